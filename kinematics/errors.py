@@ -1,0 +1,30 @@
+"""The library's own exceptions; ``app/`` maps them to CLI messages and HTTP errors."""
+
+from __future__ import annotations
+
+
+class CockpitError(Exception):
+    """Base of every error the library raises on bad input."""
+
+
+class RobotError(CockpitError):
+    """A robot or cell file that cannot be loaded."""
+
+
+class SpecError(CockpitError):
+    """A model spec that names an unknown effect, location or option."""
+
+
+class DataFileError(CockpitError):
+    """A measurement or pose file that cannot be read; the message names file, line and problem."""
+
+    def __init__(self, path: str, line: int | None, problem: str):
+        self.path = path
+        self.line = line
+        self.problem = problem
+        where = f"{path}:{line}" if line is not None else path
+        super().__init__(f"{where}: {problem}")
+
+
+class ParamsFileError(CockpitError):
+    """A parameter file that does not fit the robot or model."""
