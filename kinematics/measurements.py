@@ -1,0 +1,309 @@
+"""The measurement file (CSV): one row per observation of one target in one pose.
+
+Columns: ``pose`` (identifier), one column per actuated joint named after it (revolute in degrees,
+prismatic in mm), ``smr`` (target name), ``x, y, z`` (measured centre [mm] in the tracker frame), optionally
+``time_s`` [s since collection start], ``temp_c`` [°C], ``payload_kg`` [kg]. A header row comes first; lines
+starting with ``#`` are comments. Every row of a pose carries the same joint values. Other columns are ignored.
+
+Bad input raises :class:`DataFileError` naming file, line and problem; suspicious input is reported in
+``Dataset.warnings``. Inside, a :class:`Dataset` is SI (rad, m).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DataFileError
+from .model import Context
+from .robot import Robot
+from .transforms import Array
+
+OPTIONAL = ("time_s", "temp_c", "payload_kg")
+MAX_WARNINGS = 10
+
+
+@dataclass
+class Dataset:
+    """Poses and target observations, in SI units."""
+
+    robot: str
+    joint_names: list[str]
+    pose_ids: list[str]
+    q: Array
+    """(P, dof) joint values [rad, m]."""
+    target_names: list[str]
+    """Names indexed by ``obs_target`` (the robot's targets, then ``TCP``)."""
+    obs_pose: np.ndarray
+    """(K,) pose index of each observation."""
+    obs_target: np.ndarray
+    """(K,) target index of each observation."""
+    xyz: Array
+    """(K, 3) measured positions [m]."""
+    time_s: Array | None = None
+    """(P,) per pose: the mean time of its observations."""
+    temp_c: Array | None = None
+    payload_kg: Array | None = None
+    source: str = "<memory>"
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.pose_ids)
+
+    @property
+    def n_obs(self) -> int:
+        return len(self.obs_pose)
+
+    def context(self, poses: np.ndarray | None = None) -> Context:
+        """Per-pose conditions for the model (optionally for a subset of poses)."""
+        def pick(a: Array | None) -> Array | None:
+            return None if a is None else (a if poses is None else a[poses])
+        return Context(time_s=pick(self.time_s), temp_c=pick(self.temp_c), payload_kg=pick(self.payload_kg))
+
+    def subset(self, poses: np.ndarray) -> Dataset:
+        """The dataset restricted to the given pose indices (re-indexed)."""
+        poses = np.asarray(poses, dtype=int)
+        remap = np.full(self.n_poses, -1)
+        remap[poses] = np.arange(len(poses))
+        keep = remap[self.obs_pose] >= 0
+        return Dataset(
+            self.robot, self.joint_names, [self.pose_ids[i] for i in poses], self.q[poses], self.target_names,
+            remap[self.obs_pose[keep]], self.obs_target[keep], self.xyz[keep],
+            None if self.time_s is None else self.time_s[poses],
+            None if self.temp_c is None else self.temp_c[poses],
+            None if self.payload_kg is None else self.payload_kg[poses],
+            self.source, list(self.warnings))
+
+
+def _num(text: str, path: str, line: int, column: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise DataFileError(path, line, f"column '{column}': {text!r} is not a number") from None
+    if not np.isfinite(v):
+        raise DataFileError(path, line, f"column '{column}': value {text!r} is not finite (NaN or inf)")
+    return v
+
+
+def _rows(text: str, path: str) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
+    lines = text.splitlines()
+    body = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not body:
+        raise DataFileError(path, None, "the file is empty (no header row)")
+    header_line = body[0][0]
+    parsed = list(csv.reader([ln for _, ln in body]))
+    header = [h.strip() for h in parsed[0]]
+    rows = [(body[k][0], [c.strip() for c in parsed[k]]) for k in range(1, len(body))]
+    return header_line, header, rows
+
+
+def _columns(header: list[str], need: list[str], path: str, line: int) -> dict[str, int]:
+    idx: dict[str, int] = {}
+    for k, h in enumerate(header):
+        if h in idx:
+            raise DataFileError(path, line, f"column '{h}' appears twice in the header")
+        idx[h] = k
+    missing = [c for c in need if c not in idx]
+    if missing:
+        raise DataFileError(path, line, f"missing column{'s' if len(missing) > 1 else ''} "
+                            f"{', '.join(repr(m) for m in missing)} (header has: {', '.join(header)})")
+    return idx
+
+
+def _read_text(path: str | Path, text: str | None) -> str:
+    if text is not None:
+        return text
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise DataFileError(str(path), None, "no such file") from None
+    except UnicodeDecodeError as exc:
+        raise DataFileError(str(path), None, f"not a UTF-8 text file ({exc.reason})") from None
+
+
+def _joint_checks(robot: Robot, q_file: Array, ids: list[str], lines: list[int], path: str) -> list[str]:
+    warns: list[str] = []
+    rev = [k for k, j in enumerate(robot.joints) if j.kind == "revolute"]
+    if rev and len(ids) >= 3:
+        vals = np.abs(q_file[:, rev])
+        spread = np.ptp(q_file[:, rev], axis=0)
+        if vals.max() <= np.pi * 1.01 and spread.max() > 0.05:
+            warns.append(f"{path}: every revolute joint value is within ±π and they vary: the joint columns "
+                         "look like radians, but the file must be in degrees")
+    lo, hi = robot.to_file(robot.lower[None])[0], robot.to_file(robot.upper[None])[0]
+    out = (q_file < lo - 1e-9) | (q_file > hi + 1e-9)
+    count = 0
+    for p, k in zip(*np.nonzero(out), strict=True):
+        count += 1
+        if count <= MAX_WARNINGS:
+            j = robot.joints[k]
+            warns.append(f"{path}:{lines[p]}: pose {ids[p]} joint {j.name} = {q_file[p, k]:g} {j.unit} is outside "
+                         f"its limits {lo[k]:g} … {hi[k]:g} {j.unit}")
+    if count > MAX_WARNINGS:
+        warns.append(f"{path}: {count - MAX_WARNINGS} more joint values outside their limits")
+    return warns
+
+
+def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
+                      allow_tcp: bool = False) -> Dataset:
+    """Read a measurement file for ``robot``; ``text`` parses an upload held in memory under the name ``path``."""
+    spath = str(path)
+    header_line, header, rows = _rows(_read_text(path, text), spath)
+    jn = robot.joint_names
+    idx = _columns(header, ["pose", *jn, "smr", "x", "y", "z"], spath, header_line)
+    opt = [c for c in OPTIONAL if c in idx]
+    targets = robot.target_names + ["TCP"]
+    allowed = set(targets if allow_tcp else robot.target_names)
+    tindex = {t: i for i, t in enumerate(targets)}
+    if not rows:
+        raise DataFileError(spath, None, "no data rows after the header")
+    pose_of: dict[str, int] = {}
+    pose_line: list[int] = []
+    pose_q: list[list[float]] = []
+    pose_opt: list[dict[str, list[float]]] = []
+    seen: dict[tuple[str, str], int] = {}
+    obs_p, obs_t, xyz = [], [], []
+    for line, cells in rows:
+        if len(cells) != len(header):
+            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
+        pid = cells[idx["pose"]]
+        if not pid:
+            raise DataFileError(spath, line, "column 'pose' is empty")
+        tname = cells[idx["smr"]]
+        if tname not in allowed:
+            raise DataFileError(spath, line, f"unknown target {tname!r}: {robot.name} has "
+                                f"{', '.join(sorted(allowed, key=targets.index))}")
+        key = (pid, tname)
+        if key in seen:
+            raise DataFileError(spath, line, f"pose {pid} target {tname} appears twice (first at line {seen[key]})")
+        seen[key] = line
+        qv = [_num(cells[idx[c]], spath, line, c) for c in jn]
+        p = [_num(cells[idx[c]], spath, line, c) for c in ("x", "y", "z")]
+        extra = {c: _num(cells[idx[c]], spath, line, c) for c in opt}
+        if pid not in pose_of:
+            pose_of[pid] = len(pose_q)
+            pose_line.append(line)
+            pose_q.append(qv)
+            pose_opt.append({c: [] for c in opt})
+        else:
+            k = pose_of[pid]
+            for c, a, b in zip(jn, pose_q[k], qv, strict=True):
+                if abs(a - b) > 1e-9 * max(1.0, abs(a)):
+                    raise DataFileError(spath, line, f"pose {pid} has {c} = {b:g} here but {a:g} at line "
+                                        f"{pose_line[k]}: every row of a pose must carry the same joint values")
+        k = pose_of[pid]
+        for c in opt:
+            pose_opt[k][c].append(extra[c])
+        obs_p.append(k)
+        obs_t.append(tindex[tname])
+        xyz.append(p)
+    q_file = np.array(pose_q)
+    ids = list(pose_of)
+    warns = _joint_checks(robot, q_file, ids, pose_line, spath)
+    per_pose = {c: np.array([np.mean(d[c]) for d in pose_opt]) for c in opt}
+    for c in ("temp_c", "payload_kg"):
+        if c in per_pose:
+            spread = np.array([np.ptp(d[c]) for d in pose_opt])
+            if np.any(spread > 1e-9):
+                k = int(np.argmax(spread))
+                warns.append(f"{spath}:{pose_line[k]}: {c} varies within pose {ids[k]}; its mean is used")
+    if "payload_kg" in per_pose and np.any(per_pose["payload_kg"] < 0):
+        k = int(np.argmin(per_pose["payload_kg"]))
+        raise DataFileError(spath, pose_line[k], f"pose {ids[k]}: payload_kg is negative")
+    return Dataset(robot.name, jn, ids, robot.to_si(q_file), targets, np.array(obs_p, dtype=int),
+                   np.array(obs_t, dtype=int), np.array(xyz) / 1000.0, per_pose.get("time_s"),
+                   per_pose.get("temp_c"), per_pose.get("payload_kg"), spath, warns)
+
+
+def read_poses(path: str | Path, robot: Robot, text: str | None = None) -> tuple[list[str], Array, list[str]]:
+    """Pose ids, joint values (P, dof) [rad, m] and warnings of a pose file (pose + joint columns; a
+    measurement file works too: its other columns are ignored, rows of one pose must agree)."""
+    spath = str(path)
+    header_line, header, rows = _rows(_read_text(path, text), spath)
+    jn = robot.joint_names
+    idx = _columns(header, ["pose", *jn], spath, header_line)
+    if not rows:
+        raise DataFileError(spath, None, "no data rows after the header")
+    order: dict[str, int] = {}
+    qs: list[list[float]] = []
+    lines: list[int] = []
+    for line, cells in rows:
+        if len(cells) != len(header):
+            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
+        pid = cells[idx["pose"]]
+        if not pid:
+            raise DataFileError(spath, line, "column 'pose' is empty")
+        qv = [_num(cells[idx[c]], spath, line, c) for c in jn]
+        if pid in order:
+            k = order[pid]
+            for c, a, b in zip(jn, qs[k], qv, strict=True):
+                if abs(a - b) > 1e-9 * max(1.0, abs(a)):
+                    raise DataFileError(spath, line, f"pose {pid} has {c} = {b:g} here but {a:g} at line {lines[k]}")
+            continue
+        order[pid] = len(qs)
+        qs.append(qv)
+        lines.append(line)
+    q_file = np.array(qs)
+    return list(order), robot.to_si(q_file), _joint_checks(robot, q_file, list(order), lines, spath)
+
+
+def atomic_write(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename: a reader never sees half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: np.ndarray, names: list[str],
+                        xyz: Array, time_s: Array | None = None, temp_c: Array | None = None,
+                        payload_kg: Array | None = None, comments: list[str] | None = None) -> str:
+    """Measurement-file text: ``q`` (P, dof) [SI] per pose, observations (K,) with target ``names`` and
+    ``xyz`` (K, 3) [m]; ``time_s`` per observation, ``temp_c`` and ``payload_kg`` per pose."""
+    buf = io.StringIO()
+    for c in comments or []:
+        buf.write(f"# {c}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    cols = ["pose", *robot.joint_names, "smr", "x", "y", "z"]
+    if time_s is not None:
+        cols.append("time_s")
+    if temp_c is not None:
+        cols.append("temp_c")
+    if payload_kg is not None:
+        cols.append("payload_kg")
+    w.writerow(cols)
+    q_file = robot.to_file(q)
+    for k in range(len(obs_pose)):
+        p = obs_pose[k]
+        row = [pose_ids[p], *(f"{v:.6f}" for v in q_file[p]), names[k],
+               *(f"{v * 1000:.6f}" for v in xyz[k])]
+        if time_s is not None:
+            row.append(f"{time_s[k]:.3f}")
+        if temp_c is not None:
+            row.append(f"{temp_c[p]:.3f}")
+        if payload_kg is not None:
+            row.append(f"{payload_kg[p]:.3f}")
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def dataset_from_arrays(robot: Robot, pose_ids: list[str], q: Array, obs_pose: np.ndarray,
+                        obs_target: np.ndarray, xyz: Array, **extra: Array | None) -> Dataset:
+    """A dataset built in memory (the simulator's), SI units."""
+    return Dataset(robot.name, robot.joint_names, list(pose_ids), np.asarray(q, float), robot.target_names + ["TCP"],
+                   np.asarray(obs_pose, int), np.asarray(obs_target, int), np.asarray(xyz, float),
+                   extra.get("time_s"), extra.get("temp_c"), extra.get("payload_kg"))
