@@ -1,13 +1,15 @@
 """The gravity wrench each link carries, in closed form for a batch of poses.
 
-For chain joint ``i`` with origin ``o_i`` and rotation ``R_world_i`` (nominal kinematics), the wrench that
-the link before it applies to link ``i`` (what holds up every link beyond ``i`` and the payload), expressed
-in link ``i``'s frame at ``o_i`` — pinocchio's ``data.f[i]`` of RNEA with zero velocity and acceleration::
+For chain joint ``i`` with origin ``o_i`` and rotation ``R_world_i`` (nominal kinematics), the gravity load
+of every link beyond ``i`` and the payload, as a wrench about ``o_i`` expressed in link ``i``'s frame. It is the
+load that bends joint ``i`` and link ``i`` (a positive compliance sags along it), and the negative of
+pinocchio's ``data.f[i]`` (the wrench the parent applies to hold the subtree up) of RNEA with zero velocity
+and acceleration::
 
     M_i = Σ_{j≥i} m_j + m_p                      total mass beyond joint i              [kg]
     S_i = Σ_{j≥i} m_j c_j + m_p c_p              first moment (world)                  [kg·m]
-    f_i = R_world_iᵀ (−g M_i)                     force                                 [N]
-    τ_i = R_world_iᵀ ((S_i − M_i o_i) × (−g))     moment about o_i                      [N·m]
+    f_i = R_world_iᵀ (g M_i)                      force                                 [N]
+    τ_i = R_world_iᵀ ((S_i − M_i o_i) × g)        moment about o_i                      [N·m]
     F_i = [f_i, τ_i]                              (fx, fy, fz, mx, my, mz)
 
 The payload (mass ``m_p``, centre of mass ``c_p`` in the flange frame) enters linearly in ``m_p`` and
@@ -81,17 +83,17 @@ def gravity_wrench(robot: Robot, chain: NominalChain, payload_mass: Array | floa
     # Suffix sums over links j ≥ i.
     M = np.cumsum(m[::-1])[::-1][None, :] + mp[:, None]
     S = np.cumsum((m[None, :, None] * c_world)[:, ::-1], axis=1)[:, ::-1] + (mp[:, None] * cp_world)[:, None, :]
-    neg_g = -g
-    f_w = M[..., None] * neg_g
-    tau_w = np.cross(S - M[..., None] * p, neg_g)
+    g_load = g  # the load is gravity itself (pinocchio's data.f is its negative)
+    f_w = M[..., None] * g_load
+    tau_w = np.cross(S - M[..., None] * p, g_load)
     Rt = np.swapaxes(R, -1, -2)
     F = np.concatenate([np.einsum("nkij,nkj->nki", Rt, f_w), np.einsum("nkij,nkj->nki", Rt, tau_w)], axis=-1)
     # Derivatives with respect to the payload.
-    dM_f = np.broadcast_to(neg_g, (n_pose, n, 3))
-    dtau_m = np.cross(cp_world[:, None, :] - p, neg_g)
+    dM_f = np.broadcast_to(g_load, (n_pose, n, 3))
+    dtau_m = np.cross(cp_world[:, None, :] - p, g_load)
     dF_dm = np.concatenate([np.einsum("nkij,nkj->nki", Rt, dM_f), np.einsum("nkij,nkj->nki", Rt, dtau_m)], -1)
     # d(S)/d(c_p) = m_p R_f  → dτ_w/dc_p[:, k] = m_p (R_f e_k) × (−g)
-    cols = np.cross(np.swapaxes(R_f, -1, -2), neg_g)  # (N, 3, 3): row k = (R_f e_k) × (−g)
+    cols = np.cross(np.swapaxes(R_f, -1, -2), g_load)  # (N, 3, 3): row k = (R_f e_k) × (−g)
     dtau_c = mp[:, None, None] * np.swapaxes(cols, -1, -2)  # (N, 3 comps, 3 k)
     dF_dc = np.zeros((n_pose, n, 6, 3))
     dF_dc[:, :, 3:, :] = np.einsum("nkij,njl->nkil", Rt, dtau_c)

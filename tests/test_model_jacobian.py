@@ -1,0 +1,110 @@
+"""Every effect's analytic Jacobian against central finite differences, on random poses and values."""
+
+import numpy as np
+import pytest
+
+from kinematics.model import Context, FlexibleModel
+from kinematics.spec import EFFECTS
+
+SPEC_OPTIONS = {
+    "joint_harmonic": "joint_harmonic(orders=2,3,31)",
+    "joint_error_map": "joint_error_map(knots=7)",
+    "link_compliance": "link_compliance(entries=all)",
+    "rail_straightness": "rail_straightness(order=3)",
+    "rail_local_anomaly": "rail_local_anomaly(knots=9)",
+}
+
+
+def _step(p) -> float:
+    """A step that moves points by ~1 µm–0.1 mm for each kind of parameter [SI]."""
+    if p.effect in ("joint_compliance", "link_compliance"):
+        return 1e-3 / p.scale  # 0.001 display units (deg/(kN·m), mm/kN …)
+    if p.effect == "thermal_expansion":
+        return 1e-6
+    if p.effect == "tracker_drift":
+        return 1e-8
+    if p.effect == "payload":
+        return 1e-3
+    return 1e-6
+
+
+def _fd_check(model: FlexibleModel, q, ctx, rng, effect: str):
+    reg = model.registry
+    reg.values = reg.values + rng.normal(0, 1, len(reg)) * np.array([_step(p) for p in reg.params]) * 50
+    sel = reg.select(effect)
+    assert len(sel) > 0
+    reg.active[:] = False
+    reg.active[sel] = True
+    pred = model.predict(q, ctx, jacobian=True)
+    assert pred.J.shape == pred.points.shape + (len(sel),)
+    assert np.abs(pred.J).max() > 0, f"{effect}: the Jacobian is identically zero"
+    v0 = reg.values.copy()
+    for c, i in enumerate(sel):
+        h = _step(reg.params[i])
+        vp, vm = v0.copy(), v0.copy()
+        vp[i] += h
+        vm[i] -= h
+        pp = model.predict(q, ctx, values=vp)
+        pm = model.predict(q, ctx, values=vm)
+        fd = (pp.points - pm.points) / (2 * h)
+        # relative error, with a floor of 1e-12 m of point motion over the step (columns that are truly ~0)
+        err = np.abs(fd - pred.J[..., c]).max()
+        tol = 2e-5 * np.abs(fd).max() + 1e-12 / h
+        assert err <= tol, f"{reg.params[i].name}: error {err:.2e} > {tol:.2e}"
+        # TCP rotation Jacobian: R(v+h) R(v-h)^T ≈ exp(2h ω)
+        dR = pp.R_tcp @ np.swapaxes(pm.R_tcp, -1, -2)
+        w = np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1) / 2
+        fd_w = w / (2 * h)
+        assert np.abs(fd_w - pred.J_rot[..., c]).max() <= 2e-5 * max(np.abs(fd_w).max(), 1e-9) + 1e-12
+
+
+@pytest.mark.parametrize("effect", EFFECTS)
+def test_jacobian_every_effect_kr360(kr360, effect):
+    rng = np.random.default_rng(abs(hash(effect)) % 2**32)
+    spec = "+".join([SPEC_OPTIONS.get(e, e) for e in EFFECTS])
+    model = FlexibleModel(kr360, spec)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(12, kr360.dof))
+    ctx = Context(time_s=np.linspace(0, 7200, 12), temp_c=np.linspace(19, 24, 12))
+    _fd_check(model, q, ctx, rng, effect)
+
+
+@pytest.mark.parametrize("effect", ["joint_compliance", "link_compliance", "payload", "encoder_eccentricity"])
+def test_jacobian_with_per_pose_payload(kr360, effect):
+    rng = np.random.default_rng(7)
+    model = FlexibleModel(kr360, "payload+joint_compliance+link_compliance+encoder_eccentricity")
+    q = rng.uniform(kr360.lower, kr360.upper, size=(10, kr360.dof))
+    payload = np.where(np.arange(10) % 2 == 0, 150.0, np.nan)  # half the poses weigh their payload
+    _fd_check(model, q, Context(payload_kg=payload), rng, effect)
+
+
+@pytest.mark.parametrize("robot_name", ["ur10", "tiago"])
+def test_jacobian_full_other_robots(request, robot_name):
+    robot = request.getfixturevalue(robot_name)
+    rng = np.random.default_rng(11)
+    model = FlexibleModel(robot, "full")
+    q = rng.uniform(robot.lower, robot.upper, size=(8, robot.dof))
+    for effect in ("link_geometry", "joint_compliance", "link_compliance", "smr_offset", "thermal_expansion"):
+        _fd_check(FlexibleModel(robot, "full"), q, Context(temp_c=np.full(8, 23.0)), rng, effect)
+    assert len(model.registry) > 100
+
+
+def test_batch_equals_single_pose(kr360):
+    rng = np.random.default_rng(5)
+    model = FlexibleModel(kr360, "full")
+    model.registry.values += rng.normal(0, 1e-5, len(model.registry))
+    q = rng.uniform(kr360.lower, kr360.upper, size=(6, kr360.dof))
+    batch = model.predict(q, jacobian=True)
+    for k in range(6):
+        one = model.predict(q[k:k + 1], jacobian=True)
+        assert np.allclose(one.points[0], batch.points[k], atol=1e-13)
+        assert np.allclose(one.J[0], batch.J[k], atol=1e-12)
+
+
+def test_compliance_sags_under_payload(kr360):
+    # A positive joint compliance at q2 must let a heavier payload drop the TCP (physics, sign check).
+    model = FlexibleModel(kr360, "joint_compliance@q2+payload")
+    model.registry.values[model.registry.index("joint_compliance.q2.c")] = 5e-8
+    q = kr360.to_si(np.array([[1000, 90, 20, 10, 0, 30, 0]]))
+    light = model.predict(q, Context(payload_kg=np.array([0.0])), frame="world").points[0, -1]
+    heavy = model.predict(q, Context(payload_kg=np.array([400.0])), frame="world").points[0, -1]
+    assert heavy[2] < light[2] - 1e-4
