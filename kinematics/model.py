@@ -271,7 +271,7 @@ class FlexibleModel:
 
         # --- tracker segment
         if frame == "tracker":
-            Tn = np.linalg.inv(r.T_world_tracker)
+            Tn = np.asarray(np.linalg.inv(r.T_world_tracker), dtype=float)
             const(Tn[:3, :3], Tn[:3, 3])
             if self.has("tracker_frame"):
                 six("tracker_frame", "-")
@@ -312,10 +312,10 @@ class FlexibleModel:
                          if self.has("joint_harmonic", nm) else [])
             for kk in orders + hi_orders:
                 eff = "encoder_eccentricity" if kk == 1 else "joint_harmonic"
-                s, c = np.sin(kk * th), np.cos(kk * th)
+                sin_k, cos_k = np.sin(kk * th), np.cos(kk * th)
                 ia, ib = pidx(eff, nm, f"sin{kk}"), pidx(eff, nm, f"cos{kk}")
-                value += vals[ia] * s + vals[ib] * c
-                grads += [(col[ia], s), (col[ib], c)]
+                value += vals[ia] * sin_k + vals[ib] * cos_k
+                grads += [(col[ia], sin_k), (col[ib], cos_k)]
             if self.has("joint_error_map", nm):
                 inst = self._by_loc[("joint_error_map", nm)]
                 K = parse_int_list(inst.opt("knots"), nm)[0]
@@ -412,8 +412,8 @@ class FlexibleModel:
             else:
                 col_pts = np.broadcast_to(a[:, None, :], pts.shape)
             J[..., cols] += col_pts[..., None] * G[:, None, None, :]
-        for m, k3, c in smr_cols:
-            J[:, m, :, c] += R[:, :, k3]
+        for m, k3, ci in smr_cols:
+            J[:, m, :, ci] += R[:, :, k3]
         return Prediction(pts, names, R_tcp, J, Jr)
 
     @staticmethod

@@ -87,7 +87,7 @@ def draw_truth(robot: Robot, effects: list[EffectInstance], rng: np.random.Gener
             s = 0.002 * deg if j is not None and j.kind == "revolute" else 0.02 * mm
         elif e == "joint_compliance":
             assert j is not None and wr is not None
-            tau = wr[jidx[j.name], 3:] @ j.axis if j.kind == "revolute" else wr[jidx[j.name], :3] @ j.axis
+            tau = float(wr[jidx[j.name], 3:] @ j.axis if j.kind == "revolute" else wr[jidx[j.name], :3] @ j.axis)
             target = 0.6e-3 if j.kind == "revolute" else 0.05 * mm  # deflection at typical load
             reg.values[i] = magnitude * rng.uniform(0.5, 1.5) * target / max(abs(tau), 1e-6)
             continue
@@ -191,7 +191,7 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
         from .transforms import pose_to_T
         it = truth.registry.select("tracker_frame", "-")
         dT = pose_to_T(truth.registry.values[it[:3]], truth.registry.values[it[3:]])
-        T_wt = np.linalg.inv(np.linalg.inv(robot.T_world_tracker) @ dT)
+        T_wt = np.asarray(np.linalg.inv(np.linalg.inv(robot.T_world_tracker) @ dT), dtype=float)
     R_wf = truth_world.R_tcp @ robot.T_flange_tcp[:3, :3].T
     vis = visible(robot, truth_world.points[:, :-1], R_wf, T_wt[:3, 3])
     vis &= rng.random(vis.shape) >= opts.dropout

@@ -4,7 +4,15 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from kinematics.transforms import (
-    inv_T, kabsch, pose_to_T, rot_to_wxyz, rot_xyz, rotation_angle, wxyz_to_rot, wxyz_to_xyzw, xyz_from_rot,
+    inv_T,
+    kabsch,
+    pose_to_T,
+    rot_to_wxyz,
+    rot_xyz,
+    rotation_angle,
+    wxyz_to_rot,
+    wxyz_to_xyzw,
+    xyz_from_rot,
     xyzw_to_wxyz,
 )
 

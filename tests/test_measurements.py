@@ -1,0 +1,87 @@
+"""The measurement file: real data parses; every kind of malformed file gets its exact message."""
+
+import numpy as np
+import pytest
+from conftest import data_file
+
+from kinematics.errors import DataFileError
+from kinematics.measurements import format_measurements, read_measurements, read_poses
+
+HEAD = "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n"
+ROW = "1,100,10,20,30,0,40,0,S1,1000,2000,3000\n"
+
+
+def _read(kr360, body: str, head: str = HEAD):
+    return read_measurements("cell.csv", kr360, text=head + body)
+
+
+@pytest.mark.parametrize("body,head,message", [
+    (ROW, "pose,e1,q1,q2,q4,q5,q6,smr,x,y,z\n",
+     "cell.csv:1: missing column 'q3' (header has: pose, e1, q1, q2, q4, q5, q6, smr, x, y, z)"),
+    ("1,100,10,20,30,0,40,0,S1,1000,abc,3000\n", HEAD, "cell.csv:2: column 'y': 'abc' is not a number"),
+    ("1,100,10,20,30,0,40,0,S1,1000,nan,3000\n", HEAD, "cell.csv:2: column 'y': value 'nan' is not finite (NaN or inf)"),
+    (ROW + "# a comment\n" + ROW, HEAD, "cell.csv:4: pose 1 target S1 appears twice (first at line 2)"),
+    ("1,100,10,20,30,0,40,0,S7,1000,2000,3000\n", HEAD, "cell.csv:2: unknown target 'S7': kr360-rail has S1, S2, S3"),
+    (ROW + "1,100,10,20.5,30,0,40,0,S2,1000,2000,3000\n", HEAD,
+     "cell.csv:3: pose 1 has q2 = 20.5 here but 20 at line 2: every row of a pose must carry the same joint values"),
+    ("1,100,10,20,30,0,40,0,S1,1000,2000\n", HEAD, "cell.csv:2: 11 fields, but the header has 12"),
+    ("", HEAD, "cell.csv: no data rows after the header"),
+    ("", "", "cell.csv: the file is empty (no header row)"),
+    (",100,10,20,30,0,40,0,S1,1000,2000,3000\n", HEAD, "cell.csv:2: column 'pose' is empty"),
+    (ROW, "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,x,z\n", "cell.csv:1: column 'x' appears twice in the header"),
+])
+def test_malformed_files(kr360, body, head, message):
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, body, head)
+    assert str(exc.value) == message
+
+
+def test_missing_file_message(kr360, tmp_path):
+    with pytest.raises(DataFileError, match=r"nope\.csv: no such file"):
+        read_measurements(tmp_path / "nope.csv", kr360)
+
+
+def test_warnings_limits_and_radians(kr360):
+    ds = _read(kr360, "1,100,10,120,30,0,40,0,S1,1000,2000,3000\n")
+    assert ds.warnings == ["cell.csv:2: pose 1 joint q2 = 120 deg is outside its limits -60 … 110 deg"]
+    rad = "".join(f"{i},100,{0.1 * i},{0.2 + 0.05 * i},0.3,0,0.4,0,S1,1,2,3\n" for i in range(1, 6))
+    ds = _read(kr360, rad)
+    assert any("look like radians" in w for w in ds.warnings)
+
+
+def test_comments_optional_columns_and_units(kr360):
+    text = ("# tracker file\n" + "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z,time_s,temp_c,payload_kg,note\n"
+            "7,1000,90,0,0,0,0,0,S1,1,2,3,10,21.5,180,ok\n7,1000,90,0,0,0,0,0,S2,4,5,6,20,21.5,180,ok\n")
+    ds = read_measurements("f.csv", kr360, text=text)
+    assert ds.pose_ids == ["7"] and ds.n_obs == 2
+    assert np.allclose(ds.q[0, :2], [1.0, np.pi / 2])
+    assert np.allclose(ds.xyz[1], [0.004, 0.005, 0.006])
+    assert ds.time_s[0] == 15.0 and ds.temp_c[0] == 21.5 and ds.payload_kg[0] == 180
+
+
+def test_write_read_round_trip(kr360):
+    rng = np.random.default_rng(0)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(4, 7))
+    obs = np.repeat(np.arange(4), 2)
+    xyz = rng.normal(size=(8, 3))
+    text = format_measurements(kr360, ["a", "b", "c", "d"], q, obs, ["S1", "S3"] * 4, xyz,
+                               time_s=np.arange(8.0), temp_c=np.full(4, 20.0))
+    ds = read_measurements("rt.csv", kr360, text=text)
+    assert ds.pose_ids == ["a", "b", "c", "d"]
+    assert np.allclose(ds.q, q, atol=1e-8) and np.allclose(ds.xyz, xyz, atol=1e-9)
+    assert [ds.target_names[t] for t in ds.obs_target] == ["S1", "S3"] * 4
+    ids, q2, _ = read_poses("rt.csv", kr360, text=text)
+    assert ids == ["a", "b", "c", "d"] and np.allclose(q2, q, atol=1e-8)
+
+
+@pytest.mark.parametrize("rel,robot,poses,obs", [
+    ("ur10-ipa/series_C.csv", "ur10", 2773, 2773), ("ur10-ipa/series_D.csv", "ur10", 632, 632),
+    ("ur10-ipa/series_C_6d.csv", "ur10", 2773, 8319), ("ur10-ipa/series_D_6d.csv", "ur10", 632, 1896),
+    ("tiago-figaroh/train.csv", "tiago", 37, 148), ("tiago-figaroh/validation.csv", "tiago", 62, 248),
+])
+def test_every_real_file_parses(request, rel, robot, poses, obs):
+    ds = read_measurements(data_file(rel), request.getfixturevalue(robot))
+    assert ds.n_poses == poses and ds.n_obs == obs
+    assert np.all(np.isfinite(ds.xyz)) and np.all(np.isfinite(ds.q))
+    # no file in ../shared/data is in radians
+    assert not any("radians" in w for w in ds.warnings)

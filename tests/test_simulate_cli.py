@@ -1,0 +1,112 @@
+"""Simulator, registration, PARAMS.json and the CLI round trip."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from kinematics.errors import SpecError
+from kinematics.measurements import read_measurements
+from kinematics.model import FlexibleModel
+from kinematics.params_io import load_params
+from kinematics.registration import register
+from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
+from kinematics.spec import parse_spec
+
+
+def test_noise_free_simulation_is_the_truth_model(kr360):
+    rng = np.random.default_rng(4)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    q = random_poses(kr360, 30, rng)
+    sim = simulate(kr360, q, truth, rng, SimOptions(noise=0.0, dropout=0.0))
+    d = sim.data
+    pred = truth.predict(d.q, d.context(), frame="tracker")
+    assert np.allclose(pred.points[d.obs_pose, d.obs_target], d.xyz, atol=1e-12)
+    # every reading faces the tracker; at least two per pose
+    assert np.all(np.bincount(d.obs_pose) >= 2)
+    assert np.all(np.diff(d.time_s) > 0)
+
+
+def test_tracker_noise_model_scatter(kr360):
+    rng = np.random.default_rng(8)
+    truth = draw_truth(kr360, effects_for(kr360, "none"), rng)
+    q = np.repeat(random_poses(kr360, 1, rng), 400, axis=0)
+    sim = simulate(kr360, q, truth, rng, SimOptions(noise="tracker", dropout=0.0))
+    d = sim.data
+    first = d.obs_target == d.obs_target[0]
+    spread = d.xyz[first].std(axis=0).mean()
+    dist = np.linalg.norm(truth.predict(q[:1], frame="tracker").points[0, d.obs_target[0]])
+    assert spread == pytest.approx(15e-6 + 6e-6 * dist, rel=0.12)
+
+
+def test_registration_recovers_tracker_and_unknown_targets(tiago):
+    rng = np.random.default_rng(2)
+    truth = draw_truth(tiago, effects_for(tiago, "none"), rng)
+    q = random_poses(tiago, 60, rng)
+    sim = simulate(tiago, q, truth, rng, SimOptions(noise=0.0, dropout=0.0))
+    model = FlexibleModel(tiago, "rigid")
+    rms = register(model, sim.data)
+    assert rms < 1e-9
+    for name in ("BL", "TR"):
+        for c in "xyz":
+            key = f"smr_offset.{name}.{c}"
+            assert model.registry.values[model.registry.index(key)] == pytest.approx(
+                truth.registry.values[truth.registry.index(key)], abs=1e-8)
+
+
+def test_spec_errors_name_what_is_valid(kr360):
+    with pytest.raises(SpecError, match="link_geometry cannot sit at 'e1' on kr360-rail: valid locations are q1"):
+        parse_spec(kr360, "link_geometry@e1")
+    with pytest.raises(SpecError, match="option 'order' is not known for joint_harmonic \\(options: orders\\)"):
+        parse_spec(kr360, "joint_harmonic@q2(order=3)")
+    with pytest.raises(SpecError, match="harmonic orders start at 2"):
+        parse_spec(kr360, "joint_harmonic@q2(orders=1,2)")
+    insts = parse_spec(kr360, "seed")
+    labels = {i.label for i in insts}
+    assert "joint_compliance@q2" in labels and "link_compliance@q1(entries=diag)" in labels
+    assert "encoder_eccentricity@q6" in labels and "rail_geometry@e1" in labels
+
+
+def test_cli_round_trip(tmp_path, capsys):
+    meas, truth, pred = tmp_path / "m.csv", tmp_path / "truth.json", tmp_path / "p.csv"
+    assert main(["simulate", "--robot", "kr360-rail", "--poses", "25", "--seed", "3", "--effects", "seed",
+                 "--noise-mm", "0", "--dropout", "0", "--out", str(meas), "--truth", str(truth)]) == 0
+    doc = json.loads(truth.read_text())
+    assert doc["robot"] == "kr360-rail" and {"name", "effect", "location", "unit", "value", "sigma"} <= set(
+        doc["parameters"][0])
+    assert main(["predict", str(meas), "--params", str(truth), "--frame", "tracker", "--out", str(pred)]) == 0
+    from kinematics.robot import load_robot
+    r = load_robot("kr360-rail")
+    m = read_measurements(meas, r)
+    p = read_measurements(pred, r, allow_tcp=True)
+    # predicted (truth model, no time/temperature) vs measured (noise-free): equal up to drift/thermal (absent in seed)
+    pairs = zip(p.obs_pose, p.obs_target, strict=True)
+    key = {(p.pose_ids[a], p.target_names[b]): p.xyz[k] for k, (a, b) in enumerate(pairs)}
+    got = np.array([key[(m.pose_ids[a], m.target_names[b])] for a, b in zip(m.obs_pose, m.obs_target, strict=True)])
+    assert np.allclose(got, m.xyz, atol=1e-8)
+    model, _ = load_params(truth, r)
+    assert len(model.registry) == len(doc["parameters"])
+
+
+def test_cli_simulate_from_pose_file_keeps_order(tmp_path):
+    poses = tmp_path / "poses.csv"
+    poses.write_text("pose,e1,q1,q2,q3,q4,q5,q6\nB,1000,80,10,10,0,-10,0\nA,2000,100,0,20,0,-20,0\n")
+    out = tmp_path / "m.csv"
+    assert main(["simulate", "--poses", str(poses), "--effects", "rigid", "--out", str(out), "--dropout", "0"]) == 0
+    from kinematics.robot import load_robot
+    ds = read_measurements(out, load_robot("kr360-rail"))
+    assert ds.pose_ids == ["B", "A"]
+
+
+def test_cli_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("pose,e1\n1,2\n")
+    assert main(["predict", str(bad), "--out", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv:1: missing columns 'q1', 'q2', 'q3', 'q4', 'q5', 'q6'" in err
+    assert not (tmp_path / "o.csv").exists()
+    assert main(["simulate", "--effects", "rigid+joint_harmonic@q9", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "joint_harmonic cannot sit at 'q9'" in capsys.readouterr().err
+    assert main(["robots"]) == 0
+    assert "kr360-rail" in capsys.readouterr().out
