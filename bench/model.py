@@ -1,0 +1,77 @@
+"""Model benchmark: one residual + Jacobian evaluation of 200 poses × 3 SMRs, batched vs a per-pose loop.
+
+Prints the time of one evaluation with the ``seed`` and ``full`` specs on the default robot, and the same
+computed with a naive Python loop over poses (one pose per model call). Aim: ≤ 20 ms for ``seed``.
+
+    python bench/model.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from kinematics.measurements import Dataset
+from kinematics.model import FlexibleModel
+from kinematics.residuals import residuals
+from kinematics.robot import load_robot
+from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
+
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def per_pose_loop(model: FlexibleModel, data: Dataset) -> None:
+    for k in range(data.n_poses):
+        sel = data.obs_pose == k
+        one = model.predict(data.q[k:k + 1], data.context(np.array([k])), jacobian=True)
+        assert one.J is not None
+        _ = one.points[0, data.obs_target[sel]] - data.xyz[sel]
+        _ = one.J[0, data.obs_target[sel]]
+
+
+def check_loop_agrees(model: FlexibleModel, data: Dataset, J: np.ndarray) -> None:
+    """The batched Jacobian equals the per-pose one (the two timings compute the same thing)."""
+    one = model.predict(data.q[:1], data.context(np.array([0])), jacobian=True)
+    assert one.J is not None
+    rows = J[: 3 * int(np.sum(data.obs_pose == 0))].reshape(-1, 3, J.shape[1])
+    assert np.allclose(rows, one.J[0, data.obs_target[data.obs_pose == 0]], atol=1e-12)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--poses", type=int, default=200)
+    ap.add_argument("--repeat", type=int, default=15, help="timing repeats (best of)")
+    args = ap.parse_args(argv)
+    robot = load_robot("kr360-rail")
+    rng = np.random.default_rng(0)
+    q = random_poses(robot, args.poses, rng)
+    truth = draw_truth(robot, effects_for(robot, "seed"), rng)
+    data = simulate(robot, q, truth, rng, SimOptions(dropout=0.0, noise=15e-6)).data
+    # All three SMRs in every pose (occlusion off) so the figure is 200 × 3 observations.
+    full = np.repeat(np.arange(data.n_poses), 3)
+    data = Dataset(data.robot, data.joint_names, data.pose_ids, data.q, data.target_names, full,
+                   np.tile(np.arange(3), data.n_poses), np.zeros((len(full), 3)), data.time_s, data.temp_c)
+    print(f"kr360-rail, {data.n_poses} poses × 3 SMRs = {data.n_obs} observations ({data.n_obs * 3} residuals)")
+    print(f"{'spec':<6} {'params':>7} {'batched [ms]':>13} {'per-pose loop [ms]':>19} {'speed-up':>9}")
+    for spec in ("seed", "full"):
+        model = FlexibleModel(robot, spec)
+        res = residuals(model, data)
+        assert res.J is not None
+        check_loop_agrees(model, data, res.J)
+        t_b = best_of(lambda m=model: residuals(m, data), args.repeat)
+        t_l = best_of(lambda m=model: per_pose_loop(m, data), max(1, args.repeat // 8))
+        print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
+    print("aim: seed ≤ 20 ms")
+
+
+if __name__ == "__main__":
+    main()
