@@ -67,6 +67,13 @@ class Dataset:
             return None if a is None else (a if poses is None else a[poses])
         return Context(time_s=pick(self.time_s), temp_c=pick(self.temp_c), payload_kg=pick(self.payload_kg))
 
+    def without_readings(self, drop: np.ndarray) -> Dataset:
+        """The dataset without the readings masked by ``drop`` (K,) bool (e.g. flagged outliers)."""
+        keep = ~np.asarray(drop, dtype=bool)
+        return Dataset(self.robot, self.joint_names, self.pose_ids, self.q, self.target_names, self.obs_pose[keep],
+                       self.obs_target[keep], self.xyz[keep], self.time_s, self.temp_c, self.payload_kg,
+                       self.source, list(self.warnings))
+
     def subset(self, poses: np.ndarray) -> Dataset:
         """The dataset restricted to the given pose indices (re-indexed)."""
         poses = np.asarray(poses, dtype=int)

@@ -1,0 +1,153 @@
+"""The calibration workflow: registration, identifiability, solve, term selection, validation.
+
+``calibrate`` takes a model (its active parameters are what is fitted), training data and optionally held-out
+data; without held-out data it holds out a seeded random 20 % of the poses and records which.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .measurements import Dataset
+from .model import FlexibleModel
+from .registration import register
+from .residuals import residuals
+from .solver import Progress, SolveOptions, SolveResult, solve
+from .validation import evaluate
+
+RIGID_EFFECTS = ("tracker_frame", "smr_offset", "rail_geometry", "link_geometry", "joint_offset")
+
+
+@dataclass
+class Calibration:
+    model: FlexibleModel
+    nominal: FlexibleModel
+    """The registered nominal robot (tracker frame and unknown targets only)."""
+    result: SolveResult
+    report: dict
+    selection: list[dict] = field(default_factory=list)
+
+
+def split_holdout(data: Dataset, fraction: float = 0.2, seed: int = 0) -> tuple[Dataset, Dataset, list[str]]:
+    """Split poses at random: (training, held-out, held-out pose ids)."""
+    rng = np.random.default_rng(seed)
+    n = data.n_poses
+    k = max(1, int(round(fraction * n))) if n > 4 else 0
+    hold = np.sort(rng.choice(n, size=k, replace=False)) if k else np.array([], dtype=int)
+    train = np.setdiff1d(np.arange(n), hold)
+    return data.subset(train), data.subset(hold), [data.pose_ids[i] for i in hold]
+
+
+def _terms(model: FlexibleModel) -> list[tuple[str, np.ndarray]]:
+    """Removable terms of a model: each non-rigid effect instance, each link-compliance entry on its own."""
+    reg = model.registry
+    terms: list[tuple[str, np.ndarray]] = []
+    for e in model.effects:
+        if e.effect in RIGID_EFFECTS or e.effect == "payload":
+            continue
+        idx = reg.select(e.effect, e.location)
+        idx = idx[reg.active[idx]]
+        if not len(idx):
+            continue
+        if e.effect == "link_compliance":
+            for i in idx:
+                terms.append((reg.params[i].name, np.array([i])))
+        else:
+            terms.append((f"{e.effect}@{e.location}", idx))
+    return terms
+
+
+def _bic(model: FlexibleModel, data: Dataset) -> float:
+    r = residuals(model, data, jacobian=False).r
+    n = len(r)
+    k = int(model.registry.active.sum())
+    return float(n * np.log(np.sum(r**2) / n) + k * np.log(n))
+
+
+def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None = None,
+                 should_stop: Callable[[], bool] | None = None) -> list[dict]:
+    """Backward elimination of flexibility / harmonic / map terms by the Bayesian information criterion.
+
+    Starting from the fitted model, repeatedly drop the term whose removal lowers BIC most (refit each time);
+    stop when every remaining term raises BIC if dropped. Returns the log: one record per decision.
+    """
+    reg = model.registry
+    quick = SolveOptions(max_iterations=25, robust=False, identifiability=False)
+    log: list[dict] = []
+    best = _bic(model, data)
+    while True:
+        trials = []
+        base_vals, base_act = reg.values.copy(), reg.active.copy()
+        for name, idx in _terms(model):
+            reg.values[:], reg.active[:] = base_vals, base_act
+            reg.values[idx] = 0.0
+            reg.active[idx] = False
+            solve(model, data, quick, should_stop=should_stop)
+            trials.append((_bic(model, data), name, idx))
+        reg.values[:], reg.active[:] = base_vals, base_act
+        if not trials:
+            break
+        trials.sort(key=lambda t: t[0])
+        bic, name, idx = trials[0]
+        if bic < best:
+            reg.values[idx] = 0.0
+            reg.active[idx] = False
+            solve(model, data, quick, should_stop=should_stop)
+            log.append({"term": name, "action": "dropped", "bic_before": best, "bic_after": bic})
+            best = _bic(model, data)
+            if progress:
+                progress(len(log), best, 0.0)
+            continue
+        for b, n_, _ in trials:
+            log.append({"term": n_, "action": "kept", "delta_bic_if_dropped": b - best})
+        break
+    return log
+
+
+def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, register_first: bool = True,
+              select: str = "none", opts: SolveOptions | None = None, progress: Progress | None = None,
+              should_stop: Callable[[], bool] | None = None, holdout_ids: list[str] | None = None) -> Calibration:
+    """Fit ``model``'s active parameters on ``train``; validate on ``holdout`` beside the registered nominal robot."""
+    robot = model.robot
+    nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
+    register(nominal, train)
+    if register_first and model.has("tracker_frame"):
+        # Start from the registration: tracker frame and roughly known targets.
+        for i, p in enumerate(nominal.registry.params):
+            if p.name in model.registry:
+                model.registry.values[model.registry.index(p.name)] = nominal.registry.values[i]
+    # The nominal robot with its tracker registration refined by least squares.
+    solve(nominal, train, SolveOptions(identifiability=True), should_stop=should_stop)
+    result = solve(model, train, opts, progress=progress, should_stop=should_stop)
+    selection: list[dict] = []
+    if select == "bic":
+        drop = np.zeros(train.n_obs, dtype=bool)
+        flagged = {(p, t) for p, t, _ in result.outliers}
+        for k in range(train.n_obs):
+            drop[k] = (train.pose_ids[train.obs_pose[k]], train.target_names[train.obs_target[k]]) in flagged
+        selection = select_terms(model, train.without_readings(drop), progress, should_stop)
+        result = solve(model, train, opts, progress=progress, should_stop=should_stop)
+    elif select != "none":
+        raise ValueError(f"select must be 'none' or 'bic', got {select!r}")
+    report: dict = {
+        "robot": robot.name,
+        "model": [e.label for e in model.effects],
+        "n_parameters_fitted": int(model.registry.active.sum()),
+        "training": {"poses": train.n_poses, "readings": train.n_obs, "rms_mm": result.rms * 1e3,
+                     "sigma_hat_mm": result.sigma_hat * 1e3, "iterations": result.iterations,
+                     "converged": result.converged},
+        "identifiability": None if result.identifiability is None else result.identifiability.to_json(),
+        "fixed_parameters": result.fixed,
+        "correlations": result.correlations,
+        "outliers": [{"pose": p, "smr": t, "error_mm": e * 1e3} for p, t, e in result.outliers],
+        "selection": selection,
+    }
+    if holdout is not None and holdout.n_obs:
+        report["holdout"] = {"poses": holdout.n_poses, "readings": holdout.n_obs,
+                             "pose_ids": holdout_ids, "calibrated": evaluate(model, holdout),
+                             "nominal": evaluate(nominal, holdout)}
+    report["training"]["calibrated"] = evaluate(model, train)
+    return Calibration(model, nominal, result, report, selection)

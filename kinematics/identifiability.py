@@ -1,0 +1,109 @@
+"""Identifiability: which active parameters the data can tell apart, before solving.
+
+The Jacobian's columns are scaled to unit norm (so units do not matter) and ordered by a physical priority
+(tracker frame, target offsets, joint offsets, rail and link geometry, then flexibility and maps); a QR
+factorisation then gives, for each column, the part of it that the columns before it cannot explain. A column
+whose part falls below ``tol`` is a combination of earlier ones: it is named with the parameters it cannot be
+told apart from (the largest coefficients of that combination) and fixed at its current value. The report carries the
+condition number of what stays, and — after a solve — σ and the strongest correlations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .params import Registry
+from .transforms import Array
+
+RANK_TOL = 1e-7
+"""Relative pivot below which a scaled column counts as dependent."""
+
+
+@dataclass
+class Dependency:
+    """A parameter that the data cannot tell apart from others."""
+
+    name: str
+    aliases: list[tuple[str, float]]
+    """The parameters it is (nearly) a combination of, with their coefficients in scaled units."""
+
+    def to_json(self) -> dict:
+        return {"parameter": self.name, "depends_on": [{"parameter": n, "coefficient": round(c, 6)}
+                                                        for n, c in self.aliases]}
+
+
+@dataclass
+class Identifiability:
+    """Result of :func:`analyse`."""
+
+    keep: np.ndarray
+    """Indices (into the active columns) of the identifiable parameters."""
+    dependent: list[Dependency]
+    condition: float
+    """Condition number of the scaled Jacobian of the kept columns."""
+    unobservable: list[str] = field(default_factory=list)
+    """Parameters whose column is zero (the data does not see them at all)."""
+
+    def to_json(self) -> dict:
+        return {"condition_number": self.condition, "n_identifiable": int(len(self.keep)),
+                "dependent": [d.to_json() for d in self.dependent], "unobservable": self.unobservable}
+
+
+PRIORITY = ("tracker_frame", "smr_offset", "joint_offset", "rail_geometry", "link_geometry")
+"""Effects kept first when parameters cannot be told apart (the rest — flexibility, maps — come after)."""
+
+
+def _priority(name: str) -> int:
+    effect = name.split(".", 1)[0]
+    return PRIORITY.index(effect) if effect in PRIORITY else len(PRIORITY)
+
+
+def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiability:
+    """Rank analysis of the Jacobian ``J`` (m, p) whose columns belong to ``names``.
+
+    Columns are taken in order of :data:`PRIORITY` (then as given); a column whose part orthogonal to the
+    columns kept before it is below ``tol`` (unit-norm columns) is dependent and named with its aliases.
+    """
+    norms = np.linalg.norm(J, axis=0)
+    zero = norms <= 1e-300
+    Js = J / np.where(zero, 1.0, norms)
+    order = sorted(range(len(names)), key=lambda i: (_priority(names[i]), i))
+    if not order:
+        return Identifiability(np.array([], dtype=int), [], 1.0, [])
+    _, R = np.linalg.qr(Js[:, order])
+    d = np.abs(np.diag(R))
+    kept: list[int] = []
+    dependent: list[Dependency] = []
+    for pos, col in enumerate(order):
+        if zero[col]:
+            continue
+        if d[pos] > tol:
+            kept.append(col)
+            continue
+        coef, *_ = np.linalg.lstsq(Js[:, kept], Js[:, col], rcond=None)
+        top = np.argsort(-np.abs(coef))[:4]
+        dependent.append(Dependency(names[col], [(names[kept[i]], float(coef[i])) for i in top
+                                                 if abs(coef[i]) > 1e-3]))
+    keep = np.array(sorted(kept), dtype=int)
+    s = np.linalg.svd(Js[:, keep], compute_uv=False) if len(keep) else np.array([1.0])
+    return Identifiability(keep, dependent, float(s[0] / s[-1]), [names[i] for i in np.flatnonzero(zero)])
+
+
+def correlations(cov: Array, names: list[str], top: int = 10) -> list[dict]:
+    """The ``top`` strongest parameter correlations of a covariance matrix."""
+    sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    C = cov / np.outer(sd, sd)
+    iu = np.triu_indices(len(names), 1)
+    vals = C[iu]
+    order = np.argsort(-np.abs(vals))[:top]
+    return [{"a": names[iu[0][k]], "b": names[iu[1][k]], "correlation": round(float(vals[k]), 4)} for k in order]
+
+
+def fix_dependent(reg: Registry, ident: Identifiability) -> list[str]:
+    """Deactivate the dependent and unobservable parameters of the registry's active set; returns their names."""
+    act = reg.active_indices
+    drop = np.setdiff1d(np.arange(len(act)), ident.keep)
+    reg.active[act[drop]] = False
+    return [reg.params[i].name for i in act[drop]]
