@@ -66,10 +66,11 @@ def nominal_chain(robot: Robot, q: Array) -> NominalChain:
 
 
 def gravity_wrench(robot: Robot, chain: NominalChain, payload_mass: Array | float,
-                   payload_com: Array) -> Wrench:
+                   payload_com: Array, derivatives: bool = True) -> Wrench:
     """Gravity wrench of every link for the poses of ``chain``.
 
     ``payload_mass`` [kg] is a scalar or (N,) (per-pose masses), ``payload_com`` (3,) [m] in the flange frame.
+    ``derivatives=False`` leaves the payload derivatives as zeros (cheaper).
     """
     R, p = chain.R, chain.p
     n_pose, n = p.shape[:2]
@@ -88,6 +89,8 @@ def gravity_wrench(robot: Robot, chain: NominalChain, payload_mass: Array | floa
     tau_w = np.cross(S - M[..., None] * p, g_load)
     Rt = np.swapaxes(R, -1, -2)
     F = np.concatenate([np.einsum("nkij,nkj->nki", Rt, f_w), np.einsum("nkij,nkj->nki", Rt, tau_w)], axis=-1)
+    if not derivatives:
+        return Wrench(F, np.zeros_like(F), np.zeros(F.shape + (3,)))
     # Derivatives with respect to the payload.
     dM_f = np.broadcast_to(g_load, (n_pose, n, 3))
     dtau_m = np.cross(cp_world[:, None, :] - p, g_load)

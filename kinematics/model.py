@@ -42,6 +42,7 @@ from .transforms import AXES, Array, rot_axis
 DEG = float(np.degrees(1.0))
 COMPONENTS = ("x", "y", "z", "rx", "ry", "rz")
 _KIND = {"x": "T", "y": "T", "z": "T", "rx": "R", "ry": "R", "rz": "R"}
+_ELEMENTARY = {(1.0, 0.0, 0.0): 0, (0.0, 1.0, 0.0): 1, (0.0, 0.0, 1.0): 2}
 _AX = {"x": AXES["x"], "y": AXES["y"], "z": AXES["z"], "rx": AXES["x"], "ry": AXES["y"], "rz": AXES["z"]}
 
 
@@ -69,6 +70,8 @@ class Prediction(NamedTuple):
     """(N, M, 3, P) ∂points/∂(active parameters) [m per SI unit], or None."""
     J_rot: Array | None
     """(N, 3, P) TCP rotation Jacobian [rad per SI unit] (world-axis angular velocity), or None."""
+    Jq: Array | None = None
+    """(N, 6, dof) TCP Jacobian with respect to the joint values (linear; angular), rigid part, or None."""
 
 
 def _unit(kind_is_rot: bool) -> tuple[str, float]:
@@ -189,11 +192,13 @@ class FlexibleModel:
 
     # ------------------------------------------------------------------ evaluation
     def predict(self, q: Array, ctx: Context | None = None, *, frame: str = "tracker",
-                values: Array | None = None, jacobian: bool = False) -> Prediction:
+                values: Array | None = None, jacobian: bool = False, joint_jacobian: bool = False) -> Prediction:
         """Target and TCP positions for joint values ``q`` (N, dof) [rad, m].
 
         ``frame``: ``tracker`` (what the tracker measures) or ``world``. ``values``: full parameter vector
         [SI] (default: the registry's). ``jacobian``: also return the Jacobian for the active parameters.
+        ``joint_jacobian``: also return the TCP's joint Jacobian (joint axes only: the slope of Θ(θ) and the
+        pose dependence of the gravity load are left out — Newton steps on the full model converge with it).
         """
         if frame not in ("tracker", "world"):
             raise ValueError(f"frame must be 'tracker' or 'world', got {frame!r}")
@@ -233,12 +238,13 @@ class FlexibleModel:
             mass[given] = np.asarray(ctx.payload_kg)[given]
             payload_free = ~given
         if any(e.effect in ("joint_compliance", "link_compliance") for e in self.effects):
-            wrench = gravity_wrench(r, nominal_chain(r, q), mass, pc)
+            wrench = gravity_wrench(r, nominal_chain(r, q), mass, pc, derivatives=jacobian and has_payload)
 
         # Frame state and the elementary factors that carry derivatives.
         R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         p = np.zeros((n, 3))
         jac_ops: list[tuple[bool, Array, Array, list[tuple[int, Array]]]] = []
+        joint_axes: list[tuple[bool, Array, Array]] = []
 
         def const(Rc: Array | None = None, tc: Array | None = None) -> None:
             nonlocal R, p
@@ -249,20 +255,31 @@ class FlexibleModel:
 
         def op(is_rot: bool, axis: Array, value: Array | float, grads: list[tuple[int, Array]]) -> None:
             nonlocal R, p
-            v = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+            v = np.asarray(value, dtype=float)
             grads = [(c, g) for c, g in grads if c >= 0]
             if not grads and not np.any(v):
                 return
-            a = R @ axis
+            ax_i = _ELEMENTARY.get(tuple(axis))
+            a = R[:, :, ax_i] if ax_i is not None else R @ axis
             if grads:
                 merged: dict[int, Array] = {}
                 for c, g in grads:
                     merged[c] = merged.get(c, 0.0) + np.broadcast_to(g, (n,))
-                jac_ops.append((is_rot, a, p.copy(), list(merged.items())))
-            if is_rot:
-                R = R @ rot_axis(axis, v)
+                jac_ops.append((is_rot, a.copy(), p.copy(), list(merged.items())))
+            if not is_rot:
+                p = p + a * (v[:, None] if v.ndim else v)
+            elif ax_i is not None:
+                # R · Rot(e_i, v) only mixes the two other columns
+                j2, k2 = (ax_i + 1) % 3, (ax_i + 2) % 3
+                cv, sv = np.cos(v), np.sin(v)
+                if v.ndim:
+                    cv, sv = cv[:, None], sv[:, None]
+                Rj, Rk = R[:, :, j2], R[:, :, k2]
+                R = R.copy()
+                R[:, :, j2] = Rj * cv + Rk * sv
+                R[:, :, k2] = Rk * cv - Rj * sv
             else:
-                p = p + a * v[:, None]
+                R = R @ rot_axis(axis, v)
 
         def six(effect: str, loc: str, comps: tuple[str, ...] = COMPONENTS) -> None:
             for c in comps:
@@ -337,6 +354,8 @@ class FlexibleModel:
                 grads += self._payload_grads(wrench_j, vals[i] * coef, col, has_payload, jacobian,
                                              payload_free, i_m if has_payload else -1,
                                              i_c if has_payload else [])
+            if joint_jacobian:
+                joint_axes.append((j.kind == "revolute", R @ j.axis, p.copy()))
             op(j.kind == "revolute", j.axis, value, grads)
             # rail shape as a function of the rail position
             if j.kind == "prismatic" and (self.has("rail_straightness", nm) or self.has("rail_local_anomaly", nm)):
@@ -398,8 +417,18 @@ class FlexibleModel:
                         smr_cols.append((m, k3, col[i]))
         pts = np.einsum("nij,nmj->nmi", R, local) + p[:, None, :]
         R_tcp = R @ r.T_flange_tcp[:3, :3]
+        Jq = None
+        if joint_jacobian:
+            Jq = np.zeros((n, 6, r.dof))
+            tcp = pts[:, -1]
+            for k, (is_rot, a, o) in enumerate(joint_axes):
+                if is_rot:
+                    Jq[:, :3, k] = np.cross(a, tcp - o)
+                    Jq[:, 3:, k] = a
+                else:
+                    Jq[:, :3, k] = a
         if not jacobian:
-            return Prediction(pts, names, R_tcp, None, None)
+            return Prediction(pts, names, R_tcp, None, None, Jq)
 
         J = np.zeros((n, len(names), 3, n_act))
         Jr = np.zeros((n, 3, n_act))
@@ -414,7 +443,7 @@ class FlexibleModel:
             J[..., cols] += col_pts[..., None] * G[:, None, None, :]
         for m, k3, ci in smr_cols:
             J[:, m, :, ci] += R[:, :, k3]
-        return Prediction(pts, names, R_tcp, J, Jr)
+        return Prediction(pts, names, R_tcp, J, Jr, Jq)
 
     @staticmethod
     def _wrench_at(wrench: Wrench, k: int) -> Wrench:

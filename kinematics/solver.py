@@ -70,6 +70,17 @@ def _robust_scale(e3: Array) -> float:
     return float(np.median(e3) / 1.5382) if len(e3) else 0.0
 
 
+def _weights(e3: Array, outlier_mask: np.ndarray, opts: SolveOptions) -> Array:
+    """IRLS weights per reading: Huber on the 3D error norm, zero for flagged outliers."""
+    if not opts.robust:
+        return (~outlier_mask).astype(float)
+    s = max(_robust_scale(e3[~outlier_mask]), 1e-9)
+    k = opts.huber_k * s * 1.5382
+    ww = np.where(e3 <= k, 1.0, k / np.maximum(e3, 1e-300))
+    ww[outlier_mask] = 0.0
+    return ww
+
+
 def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
           progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> SolveResult:
     """Fit the model's active parameters to ``data`` in place; σ of each fitted parameter goes to the registry."""
@@ -96,17 +107,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
             assert res.J is not None
             r, J = res.r, res.J
             e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
-
-            def weights(e3: Array) -> Array:
-                if not opts.robust:
-                    return (~outlier_mask).astype(float)
-                s = max(_robust_scale(e3[~outlier_mask]), 1e-9)
-                k = opts.huber_k * s * 1.5382
-                ww = np.where(e3 <= k, 1.0, k / np.maximum(e3, 1e-300))
-                ww[outlier_mask] = 0.0
-                return ww
-
-            w = weights(e3)
+            w = _weights(e3, outlier_mask, opts)
             cost = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
             for _ in range(opts.max_iterations):
                 if should_stop is not None and should_stop():
@@ -132,7 +133,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                     new = residuals(model, data)
                     assert new.J is not None
                     e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
-                    wn = weights(e3n)
+                    wn = _weights(e3n, outlier_mask, opts)
                     new_cost = 0.5 * float(np.sum(np.repeat(w, 3) * new.r**2))
                     if np.isfinite(new_cost) and new_cost <= cost:
                         rel = (cost - new_cost) / max(cost, 1e-300)
@@ -175,7 +176,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     if n_par:
         Ji = J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
         try:
-            cov = sig2 * np.linalg.inv(Ji.T @ Ji)
+            cov = np.asarray(sig2 * np.linalg.inv(Ji.T @ Ji), dtype=float)
             reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
             corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
         except np.linalg.LinAlgError:

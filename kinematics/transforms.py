@@ -33,10 +33,23 @@ def skew(v: Array) -> Array:
 def rot_axis(axis: Array, angle: Array) -> Array:
     """Rotation about unit ``axis`` (3,) by ``angle`` (N,) [rad] → (N, 3, 3) (Rodrigues)."""
     angle = np.asarray(angle, dtype=float)
-    k = skew(np.asarray(axis, dtype=float))
-    s = np.sin(angle)[..., None, None]
-    c = np.cos(angle)[..., None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    axis = np.asarray(axis, dtype=float)
+    s, c = np.sin(angle), np.cos(angle)
+    nz = np.flatnonzero(np.abs(axis) > 0)
+    if len(nz) == 1 and abs(axis[nz[0]]) == 1.0:
+        # elementary axis: fill the four entries directly
+        i = int(nz[0])
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = s * axis[i]
+        out = np.zeros(angle.shape + (3, 3))
+        out[..., i, i] = 1.0
+        out[..., j, j] = c
+        out[..., k, k] = c
+        out[..., j, k] = -s
+        out[..., k, j] = s
+        return out
+    kk = skew(axis)
+    return np.eye(3) + s[..., None, None] * kk + (1.0 - c)[..., None, None] * (kk @ kk)
 
 
 def rot_xyz(angles: Array) -> Array:
