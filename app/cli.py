@@ -3,6 +3,10 @@
     cockpit robots                      the robots it knows
     cockpit simulate ...                a simulated laser-tracker collection on a hidden "real" robot
     cockpit predict POSES.csv ...       predicted target and TCP positions (what a tracker operator aims at)
+    cockpit poses ...                   a pose set in a working volume (random or D-optimal, ordered for travel)
+    cockpit calibrate DATA.csv ...      solve the model's parameters, validate on held-out poses
+    cockpit compensate TARGETS.csv ...  joint commands that put the real TCP on target poses
+    cockpit export ...                  the calibrated model as a URDF (geometry folded into the joint origins)
 """
 
 from __future__ import annotations
@@ -123,6 +127,181 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(text: str, n: int, flag: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n:
+        raise CockpitError(f"{flag} {text!r}: expected {n} comma-separated numbers")
+    return vals
+
+
+def cmd_poses(args: argparse.Namespace) -> int:
+    from kinematics.poses import optimal_pose_set, random_pose_set
+
+    robot = load_robot(args.robot)
+    volume = np.array(_floats(args.volume, 6, "--volume")) / 1000.0
+    if np.any(np.abs(volume[3:] - volume[:3]) < 1e-6):
+        raise CockpitError("--volume: X0,Y0,Z0,X1,Y1,Z1 must span a box (every side longer than zero)")
+    if args.count < 1:
+        raise CockpitError("--count must be at least 1")
+    rail = None
+    if args.rail:
+        a, b = _floats(args.rail, 2, "--rail")
+        j = robot.joints[0]
+        if j.kind != "prismatic":
+            raise CockpitError(f"--rail: {robot.name} has no rail (its first joint {j.name} is {j.kind})")
+        rail = (max(min(a, b) / 1000.0, j.lower), min(max(a, b) / 1000.0, j.upper))
+    rng = np.random.default_rng(args.seed)
+    orient = float(np.radians(args.orientation_deg))
+    try:
+        if args.method == "optimal":
+            ps = optimal_pose_set(robot, volume, args.count, orient, rng, spec=args.model, rail=rail)
+        else:
+            ps = random_pose_set(robot, volume, args.count, orient, rng, rail)
+    except ValueError as exc:
+        raise CockpitError(str(exc)) from None
+    ids = [str(i + 1) for i in range(len(ps.q))]
+    q_file = robot.to_file(ps.q)
+    lines = [f"# cockpit poses: robot {robot.name}, volume {args.volume} mm, ±{args.orientation_deg:g} deg, "
+             f"method {args.method}, seed {args.seed}",
+             f"# estimated collection time {ps.collection_time_s / 3600:.2f} h",
+             ",".join(["pose", *robot.joint_names, "visible"])]
+    for k in range(len(ids)):
+        vis = ";".join(t.name for t, v in zip(robot.targets, ps.visible[k], strict=True) if v)
+        lines.append(",".join([ids[k], *(f"{v:.6f}" for v in q_file[k]), vis]))
+    atomic_write(args.out, "\n".join(lines) + "\n")
+    msg = f"{args.out}: {len(ids)} poses ({args.method}), {int(ps.visible.sum())} targets visible, " \
+          f"estimated collection time {ps.collection_time_s / 3600:.2f} h"
+    if ps.condition_number is not None:
+        msg += f", condition number {ps.condition_number:.1f} ({args.model} model)"
+    print(msg)
+    return 0
+
+
+def _load_data(path: str, robot):
+    from kinematics.measurements import read_measurements
+
+    data = read_measurements(path, robot)
+    _warn(data.warnings)
+    return data
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from kinematics.calibrate import calibrate, split_holdout
+    from kinematics.registration import register
+    from kinematics.spec import parse_spec
+    from kinematics.validation import table
+
+    robot = load_robot(args.robot)
+    data = _load_data(args.data, robot)
+    spec = parse_spec(robot, args.model)
+    if args.from_params:
+        model, _ = load_params(args.from_params, robot)
+        model = model.with_effects(spec)
+        names = {(e.effect, e.location) for e in spec}
+        reg = model.registry
+        reg.active[:] = [(p.effect, p.location) in names for p in reg.params]
+        if model.has("tracker_frame") and ("tracker_frame", "-") in names:
+            register(model, data, solve_targets=False)
+    else:
+        model = FlexibleModel(robot, spec)
+    hold_ids = None
+    if args.holdout:
+        train, hold = data, _load_data(args.holdout, robot)
+    elif args.holdout_fraction > 0:
+        train, hold, hold_ids = split_holdout(data, args.holdout_fraction, args.seed)
+    else:
+        train, hold = data, None
+
+    def progress(it: int, cost: float, step: float) -> None:
+        if args.verbose:
+            print(f"  iteration {it:3d}  cost {cost:.6e} m²  step {step:.3e}", file=sys.stderr)
+
+    cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
+                    progress=progress, holdout_ids=hold_ids)
+    rep = cal.report
+    rep["data"] = args.data
+    rep["holdout_file"] = args.holdout
+    save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
+                                                  "training_rms_mm": rep["training"]["rms_mm"]})
+    if args.report:
+        atomic_write(args.report, json.dumps(rep, indent=1, default=float) + "\n")
+    t = rep["training"]
+    print(f"{robot.name}: {rep['n_parameters_fitted']} parameters fitted on {t['poses']} poses "
+          f"({t['readings']} readings), training RMS {t['rms_mm']:.4f} mm, {t['iterations']} iterations"
+          + ("" if t["converged"] else " (not converged)"))
+    ident = rep["identifiability"]
+    if ident:
+        print(f"identifiability: condition number {ident['condition_number']:.1f}, "
+              f"{len(rep['fixed_parameters'])} dependent parameters fixed"
+              + (f" (e.g. {', '.join(rep['fixed_parameters'][:3])})" if rep["fixed_parameters"] else ""))
+    if rep["outliers"]:
+        print(f"outliers flagged: {len(rep['outliers'])}: " + ", ".join(
+            f"pose {o['pose']} {o['smr']} ({o['error_mm']:.3f} mm)" for o in rep["outliers"][:8]))
+    if cal.selection:
+        dropped = [s["term"] for s in cal.selection if s["action"] == "dropped"]
+        kept = [s["term"] for s in cal.selection if s["action"] == "kept"]
+        print(f"term selection (BIC): kept {len(kept)}, dropped {len(dropped)}"
+              + (f": {', '.join(dropped)}" if dropped else ""))
+    if "holdout" in rep:
+        h = rep["holdout"]
+        print(f"held-out: {h['poses']} poses, {h['readings']} readings")
+        print(table({"nominal": h["nominal"], "calibrated": h["calibrated"]}))
+    print(f"{args.out}: {len(cal.model.registry)} parameters" + (f"; {args.report}: report" if args.report else ""))
+    return 0
+
+
+def cmd_compensate(args: argparse.Namespace) -> int:
+    from kinematics.compensate import compensated_ik
+    from kinematics.measurements import read_targets
+
+    doc_robot = json.loads(Path(args.params).read_text()).get("robot") if Path(args.params).is_file() else None
+    robot = load_robot(args.robot or doc_robot or "kr360-rail")
+    model, _ = load_params(args.params, robot)
+    tg = read_targets(args.targets, robot)
+    hold = [c for c in tg.given if robot.joints[robot.joint_names.index(c)].kind == "prismatic"]
+    seed = tg.q_seed if tg.q_seed is not None and len(tg.given) == robot.dof else None
+    if seed is None and tg.q_seed is not None:
+        seed = tg.q_seed  # partial: the held (prismatic) joints matter, the rest are re-seeded
+    if seed is None:
+        # redundant rail: hold it near the target's x
+        hold = [j.name for j in robot.joints if j.kind == "prismatic"]
+        seed = np.zeros((len(tg.pose_ids), robot.dof))
+        for k, j in enumerate(robot.joints):
+            if j.kind == "prismatic":
+                seed[:, k] = np.clip(tg.T_world_tcp[:, 0, 3] if k == 0 and j.axis[0] == 1.0 else 0.5 * (
+                    j.lower + j.upper), j.lower, j.upper)
+    ctx = Context(payload_kg=tg.payload_kg)
+    res = compensated_ik(model, tg.T_world_tcp, seed, hold, ctx)
+    q_file = robot.to_file(res.q)
+    lines = [f"# cockpit compensate: params {args.params}; joints in deg / mm; residual TCP error of the "
+             "calibrated model", ",".join(["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged",
+                                           "within_limits"])]
+    for k, pid in enumerate(tg.pose_ids):
+        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
+                               f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
+                               str(bool(res.within_limits[k])).lower()]))
+    atomic_write(args.out, "\n".join(lines) + "\n")
+    bad = int(np.sum(~(res.converged & res.within_limits)))
+    print(f"{args.out}: {len(tg.pose_ids)} targets, max residual {res.pos_err.max() * 1e6:.3f} µm / "
+          f"{res.rot_err.max() * 1e6:.3f} µrad" + (f"; {bad} not reached within tolerance and limits" if bad else ""))
+    return 0 if bad == 0 else 1
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from kinematics.compensate import export_urdf
+
+    doc_robot = json.loads(Path(args.params).read_text()).get("robot") if Path(args.params).is_file() else None
+    robot = load_robot(args.robot or doc_robot or "kr360-rail")
+    model, _ = load_params(args.params, robot)
+    missing = export_urdf(model, args.urdf)
+    print(f"{args.urdf}: geometry and joint offsets folded into the joint origins"
+          + (f"; not in a URDF: {', '.join(missing)} (keep using {args.params})" if missing else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -156,13 +335,54 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frame", choices=("world", "tracker"), default="world")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_predict)
+
+    s = sub.add_parser("poses", help="generate a pose set in a working volume")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--volume", required=True, help="X0,Y0,Z0,X1,Y1,Z1 in mm, world frame")
+    s.add_argument("--count", type=int, required=True)
+    s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
+    s.add_argument("--rail", help="A,B: rail positions to use [mm]")
+    s.add_argument("--method", choices=("random", "optimal"), default="random")
+    s.add_argument("--model", default="seed", help="model spec the optimal set is chosen for")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_poses)
+
+    s = sub.add_parser("calibrate", help="solve the model's parameters from measurements")
+    s.add_argument("data", help="measurement file (CSV)")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--model", default="seed", help="preset (rigid, seed, full) or spec")
+    s.add_argument("--holdout", help="held-out measurement file for validation")
+    s.add_argument("--holdout-fraction", type=float, default=0.2,
+                   help="without --holdout: fraction of poses held out at random (recorded in the report)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
+    s.add_argument("--select", choices=("none", "bic"), default="none",
+                   help="automatic term selection (backward elimination by BIC)")
+    s.add_argument("--from", dest="from_params", help="start from an earlier PARAMS.json; refit only --model's effects")
+    s.add_argument("--out", required=True, help="PARAMS.json to write")
+    s.add_argument("--report", help="REPORT.json to write")
+    s.add_argument("--verbose", action="store_true", help="print solver progress")
+    s.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser("compensate", help="joint commands that put the real TCP on target poses")
+    s.add_argument("targets", help="TARGETS.csv: pose, x, y, z [mm] + rx, ry, rz [deg] or qw, qx, qy, qz")
+    s.add_argument("--params", required=True)
+    s.add_argument("--robot", help="default: the robot named in PARAMS.json")
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_compensate)
+
+    s = sub.add_parser("export", help="export the calibrated model as a URDF")
+    s.add_argument("--params", required=True)
+    s.add_argument("--robot", help="default: the robot named in PARAMS.json")
+    s.add_argument("--urdf", required=True)
+    s.set_defaults(func=cmd_export)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for attr in ("out", "truth"):
+    for attr in ("out", "truth", "report", "urdf"):
         val = getattr(args, attr, None)
         if val and Path(val).is_dir():
             parser.error(f"--{attr} {val} is a directory")

@@ -65,7 +65,8 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
     e = np.zeros((n, 6))
     todo = np.arange(n)  # poses still iterating: only those are evaluated again
     it = 0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         sub_ctx = _sub_context(ctx, todo)
         e_t, Jq = tcp_error(model, q[todo], T_target[todo], sub_ctx, joint_jacobian=True)
         e[todo] = e_t

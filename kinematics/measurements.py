@@ -314,3 +314,66 @@ def dataset_from_arrays(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
     return Dataset(robot.name, robot.joint_names, list(pose_ids), np.asarray(q, float), robot.target_names + ["TCP"],
                    np.asarray(obs_pose, int), np.asarray(obs_target, int), np.asarray(xyz, float),
                    extra.get("time_s"), extra.get("temp_c"), extra.get("payload_kg"))
+
+
+@dataclass
+class Targets:
+    """TCP target poses for compensated IK (world frame, SI)."""
+
+    pose_ids: list[str]
+    T_world_tcp: Array
+    """(N, 4, 4)."""
+    q_seed: Array | None
+    """(N, dof) joint seeds where the file gives every joint, else None."""
+    given: list[str]
+    """Joint columns present in the file (prismatic ones are held at their given values)."""
+    payload_kg: Array | None
+
+
+def read_targets(path: str | Path, robot: Robot, text: str | None = None) -> Targets:
+    """A target file: ``pose, x, y, z`` [mm] and the TCP orientation as ``rx, ry, rz`` [deg, x-y-z] or
+    ``qw, qx, qy, qz``; optional joint columns (seeds; prismatic ones held) and ``payload_kg``."""
+    from .transforms import make_T, rot_xyz, wxyz_to_rot
+
+    spath = str(path)
+    header_line, header, rows = _rows(_read_text(path, text), spath)
+    idx = _columns(header, ["pose", "x", "y", "z"], spath, header_line)
+    if all(c in idx for c in ("qw", "qx", "qy", "qz")):
+        rot_cols = ["qw", "qx", "qy", "qz"]
+    elif all(c in idx for c in ("rx", "ry", "rz")):
+        rot_cols = ["rx", "ry", "rz"]
+    else:
+        raise DataFileError(spath, header_line, "give the TCP orientation as columns rx, ry, rz (deg) or qw, qx, qy, qz")
+    joints = [c for c in robot.joint_names if c in idx]
+    if not rows:
+        raise DataFileError(spath, None, "no data rows after the header")
+    ids, P, O, Q, PL = [], [], [], [], []
+    seen: dict[str, int] = {}
+    for line, cells in rows:
+        if len(cells) != len(header):
+            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
+        pid = cells[idx["pose"]]
+        if not pid:
+            raise DataFileError(spath, line, "column 'pose' is empty")
+        if pid in seen:
+            raise DataFileError(spath, line, f"pose {pid} appears twice (first at line {seen[pid]})")
+        seen[pid] = line
+        ids.append(pid)
+        P.append([_num(cells[idx[c]], spath, line, c) for c in ("x", "y", "z")])
+        O.append([_num(cells[idx[c]], spath, line, c) for c in rot_cols])
+        Q.append([_num(cells[idx[c]], spath, line, c) for c in joints])
+        if "payload_kg" in idx:
+            PL.append(_num(cells[idx["payload_kg"]], spath, line, "payload_kg"))
+        if rot_cols[0] == "qw" and abs(np.linalg.norm(O[-1]) - 1.0) > 1e-3:
+            raise DataFileError(spath, line, f"quaternion {O[-1]} is not of unit length")
+    o = np.array(O)
+    R = wxyz_to_rot(o) if rot_cols[0] == "qw" else rot_xyz(np.radians(o))
+    T = make_T(R, np.array(P) / 1000.0)
+    q_seed = None
+    if joints:
+        scale = {j.name: j.file_scale for j in robot.joints}
+        q_given = np.array(Q) / np.array([scale[c] for c in joints])
+        q_seed = np.zeros((len(ids), robot.dof))
+        for k, c in enumerate(joints):
+            q_seed[:, robot.joint_names.index(c)] = q_given[:, k]
+    return Targets(ids, T, q_seed, joints, np.array(PL) if PL else None)
