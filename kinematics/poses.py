@@ -82,14 +82,12 @@ def _facing(p: Array, target: Array) -> Array:
 
 
 def _conditioning(robot: Robot, model: FlexibleModel, q: Array) -> Array:
-    """Smallest singular value of the column-normalised joint Jacobian (a distance from singularity)."""
+    """Smallest singular value of the revolute joints' TCP Jacobian [m/rad, rad/rad] (distance from singularity)."""
     Jq = model.predict(q, frame="world", joint_jacobian=True).Jq
     assert Jq is not None
     free = [k for k, j in enumerate(robot.joints) if j.kind == "revolute"]
-    J = Jq[:, :, free].copy()
-    J[:, :3] /= 1.0  # m per rad
-    s = np.linalg.svd(J, compute_uv=False)
-    return s[:, -1]
+    s = np.linalg.svd(Jq[:, :, free], compute_uv=False)
+    return np.asarray(s[:, -1], dtype=float)
 
 
 def random_pose_set(robot: Robot, volume: Array, count: int, orientation: float, rng: np.random.Generator,
