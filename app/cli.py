@@ -254,30 +254,28 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
-    from kinematics.compensate import compensated_ik
+    from kinematics.compensate import compensated_ik, tracker_placement
     from kinematics.measurements import read_targets
 
     doc_robot = json.loads(Path(args.params).read_text()).get("robot") if Path(args.params).is_file() else None
     robot = load_robot(args.robot or doc_robot or "kr360-rail")
     model, _ = load_params(args.params, robot)
     tg = read_targets(args.targets, robot)
-    hold = [c for c in tg.given if robot.joints[robot.joint_names.index(c)].kind == "prismatic"]
-    seed = tg.q_seed if tg.q_seed is not None and len(tg.given) == robot.dof else None
-    if seed is None and tg.q_seed is not None:
-        seed = tg.q_seed  # partial: the held (prismatic) joints matter, the rest are re-seeded
-    if seed is None:
-        # redundant rail: hold it near the target's x
-        hold = [j.name for j in robot.joints if j.kind == "prismatic"]
-        seed = np.zeros((len(tg.pose_ids), robot.dof))
-        for k, j in enumerate(robot.joints):
-            if j.kind == "prismatic":
-                seed[:, k] = np.clip(tg.T_world_tcp[:, 0, 3] if k == 0 and j.axis[0] == 1.0 else 0.5 * (
-                    j.lower + j.upper), j.lower, j.upper)
+    # Targets in the world frame (for seeding the rail and nominal IK).
+    T_world = tg.T_tcp if args.frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
+    # Prismatic joints (a rail) make the robot redundant: they are held, at the file's value or near the target.
+    hold = [j.name for j in robot.joints if j.kind == "prismatic"]
+    seed = np.zeros((len(tg.pose_ids), robot.dof)) if tg.q_seed is None else tg.q_seed.copy()
+    for k, j in enumerate(robot.joints):
+        if j.kind == "prismatic" and j.name not in tg.given:
+            along_x = k == 0 and j.axis[0] == 1.0
+            seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
+    full_seed = seed if len(tg.given) == robot.dof else None
     ctx = Context(payload_kg=tg.payload_kg)
-    res = compensated_ik(model, tg.T_world_tcp, seed, hold, ctx)
+    res = compensated_ik(model, tg.T_tcp, full_seed if full_seed is not None else seed, hold, ctx, frame=args.frame)
     q_file = robot.to_file(res.q)
-    lines = [f"# cockpit compensate: params {args.params}; joints in deg / mm; residual TCP error of the "
-             "calibrated model", ",".join(["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged",
+    lines = [f"# cockpit compensate: params {args.params}; targets in the {args.frame} frame; joints in deg / mm; "
+             "residual TCP error of the calibrated model", ",".join(["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged",
                                            "within_limits"])]
     for k, pid in enumerate(tg.pose_ids):
         lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
@@ -368,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("targets", help="TARGETS.csv: pose, x, y, z [mm] + rx, ry, rz [deg] or qw, qx, qy, qz")
     s.add_argument("--params", required=True)
     s.add_argument("--robot", help="default: the robot named in PARAMS.json")
+    s.add_argument("--frame", choices=("tracker", "world"), default="tracker",
+                   help="frame of the targets: the tracker (cell measurement) frame the calibration is tied to, "
+                        "or the calibrated model's world frame")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)
 

@@ -45,9 +45,9 @@ def _log_rot(R: Array) -> Array:
 
 
 def tcp_error(model: FlexibleModel, q: Array, T_target: Array, ctx: Context | None = None,
-              joint_jacobian: bool = False) -> tuple[Array, Array | None]:
-    """Stacked 6-D TCP error (N, 6) [m, rad] in the world frame, and the joint Jacobian."""
-    pred = model.predict(q, ctx, frame="world", joint_jacobian=joint_jacobian)
+              joint_jacobian: bool = False, frame: str = "world") -> tuple[Array, Array | None]:
+    """Stacked 6-D TCP error (N, 6) [m, rad] in ``frame`` (world or tracker), and the joint Jacobian."""
+    pred = model.predict(q, ctx, frame=frame, joint_jacobian=joint_jacobian)
     e = np.concatenate([T_target[:, :3, 3] - pred.points[:, -1],
                         _log_rot(T_target[:, :3, :3] @ np.swapaxes(pred.R_tcp, -1, -2))], axis=1)
     return e, pred.Jq
@@ -55,8 +55,9 @@ def tcp_error(model: FlexibleModel, q: Array, T_target: Array, ctx: Context | No
 
 def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
              ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 60,
-             damping: float = 1e-6) -> IKResult:
-    """Newton / damped least squares on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4)."""
+             damping: float = 1e-6, frame: str = "world") -> IKResult:
+    """Newton / damped least squares on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4)
+    given in ``frame``."""
     robot = model.robot
     q = np.array(q_seed, dtype=float, copy=True)
     held = np.array([j.name in (hold or []) for j in robot.joints])
@@ -68,7 +69,7 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
     while it < max_iter:
         it += 1
         sub_ctx = _sub_context(ctx, todo)
-        e_t, Jq = tcp_error(model, q[todo], T_target[todo], sub_ctx, joint_jacobian=True)
+        e_t, Jq = tcp_error(model, q[todo], T_target[todo], sub_ctx, joint_jacobian=True, frame=frame)
         e[todo] = e_t
         open_ = (np.linalg.norm(e_t[:, :3], axis=1) > tol_pos) | (np.linalg.norm(e_t[:, 3:], axis=1) > tol_rot)
         todo, e_t = todo[open_], e_t[open_]
@@ -86,7 +87,7 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
         step = step * np.minimum(1.0, 0.5 / np.maximum(big, 1e-300))
         q[np.ix_(todo, free)] += step
     if len(todo):
-        e[todo], _ = tcp_error(model, q[todo], T_target[todo], _sub_context(ctx, todo))
+        e[todo], _ = tcp_error(model, q[todo], T_target[todo], _sub_context(ctx, todo), frame=frame)
     pe = np.linalg.norm(e[:, :3], axis=1)
     re = np.linalg.norm(e[:, 3:], axis=1)
     lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=1)
@@ -176,10 +177,28 @@ def nominal_ik(robot: Robot, T_target: Array, q_seed: Array | None = None, hold:
 
 
 def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None = None, hold: list[str] | None = None,
-                   ctx: Context | None = None, tol: float = 1e-7) -> IKResult:
-    """Joint commands putting the calibrated model's TCP at ``T_target`` (N, 4, 4): nominal IK, then Newton."""
-    nom = nominal_ik(model.robot, T_target, q_seed, hold)
-    return solve_ik(model, T_target, nom.q, hold, ctx, tol_pos=tol, tol_rot=tol)
+                   ctx: Context | None = None, tol: float = 1e-7, frame: str = "world") -> IKResult:
+    """Joint commands putting the calibrated model's TCP at ``T_target`` (N, 4, 4): nominal IK, then Newton.
+
+    ``frame="tracker"``: targets in the tracker (cell measurement) frame, the frame the calibration is tied to;
+    the nominal IK seed then works in the world frame the calibrated tracker frame implies.
+    """
+    T_seed = tracker_placement(model)[None] @ T_target if frame == "tracker" else T_target
+    nom = nominal_ik(model.robot, T_seed, q_seed, hold)
+    return solve_ik(model, T_target, nom.q, hold, ctx, tol_pos=tol, tol_rot=tol, frame=frame)
+
+
+def tracker_placement(model: FlexibleModel) -> Array:
+    """``T_world_tracker`` (4, 4) of the model's tracker frame (drift at t = 0)."""
+    from .transforms import pose_to_T
+
+    r = model.robot
+    T_tw = np.linalg.inv(r.T_world_tracker)
+    if model.has("tracker_frame"):
+        reg = model.registry
+        it = reg.select("tracker_frame", "-")
+        T_tw = T_tw @ pose_to_T(reg.values[it[:3]], reg.values[it[3:]])
+    return np.asarray(np.linalg.inv(T_tw), dtype=float)
 
 
 # ---------------------------------------------------------------------------------------------- URDF export

@@ -1,7 +1,7 @@
 """Identifiability: which active parameters the data can tell apart, before solving.
 
 The Jacobian's columns are scaled to unit norm (so units do not matter) and ordered by a physical priority
-(tracker frame, target offsets, joint offsets, rail and link geometry, then flexibility and maps); a QR
+(tracker frame, joint offsets, rail and link geometry, target offsets, then flexibility and maps); a QR
 factorisation then gives, for each column, the part of it that the columns before it cannot explain. A column
 whose part falls below ``tol`` is a combination of earlier ones: it is named with the parameters it cannot be
 told apart from (the largest coefficients of that combination) and fixed at its current value. The report carries the
@@ -51,8 +51,12 @@ class Identifiability:
                 "dependent": [d.to_json() for d in self.dependent], "unobservable": self.unobservable}
 
 
-PRIORITY = ("tracker_frame", "smr_offset", "joint_offset", "rail_geometry", "link_geometry")
-"""Effects kept first when parameters cannot be told apart (the rest — flexibility, maps — come after)."""
+PRIORITY = ("tracker_frame", "joint_offset", "rail_geometry", "link_geometry", "smr_offset")
+"""Effects kept first when parameters cannot be told apart (the rest — flexibility, maps — come after).
+
+Link geometry comes before the target offsets: a shift common to every SMR is read as an error of the last
+links, which carries the TCP along (the end effector's nests are known relative to its TCP from its own
+metrology), and only what the links cannot explain is put on the nests."""
 
 
 def _priority(name: str) -> int:

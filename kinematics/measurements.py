@@ -318,11 +318,11 @@ def dataset_from_arrays(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
 
 @dataclass
 class Targets:
-    """TCP target poses for compensated IK (world frame, SI)."""
+    """TCP target poses for compensated IK (SI)."""
 
     pose_ids: list[str]
-    T_world_tcp: Array
-    """(N, 4, 4)."""
+    T_tcp: Array
+    """(N, 4, 4) in the frame the user names (tracker or world)."""
     q_seed: Array | None
     """(N, dof) joint seeds where the file gives every joint, else None."""
     given: list[str]

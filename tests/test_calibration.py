@@ -1,0 +1,130 @@
+"""Calibration: recovery of injected errors within σ for every preset, identifiability, outliers, term
+selection, progress and cancellation, --from."""
+
+import numpy as np
+import pytest
+
+from kinematics.calibrate import calibrate, select_terms
+from kinematics.identifiability import analyse
+from kinematics.model import FlexibleModel
+from kinematics.poses import random_pose_set
+from kinematics.residuals import residuals
+from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.solver import Cancelled, SolveOptions, solve
+
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
+
+
+def _identifiable_truth(robot, spec, q, rng):
+    """A hidden robot with errors only where the data can tell them apart (the rest at nominal)."""
+    truth = draw_truth(robot, effects_for(robot, spec), rng)
+    probe = simulate(robot, q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    m = FlexibleModel(robot, spec)
+    ident = analyse(residuals(m, probe).J, m.registry.names)
+    dep = {d.name for d in ident.dependent} | set(ident.unobservable)
+    for name in dep:
+        i = truth.registry.index(name)
+        truth.registry.values[i] = truth.registry.params[i].nominal
+    return truth, dep
+
+
+@pytest.mark.parametrize("spec,n_poses", [("rigid", 150), ("seed", 200), ("full", 400)])
+def test_recovers_injected_errors_within_sigma(kr360, spec, n_poses):
+    rng = np.random.default_rng(5)
+    ps = random_pose_set(kr360, VOLUME, n_poses, np.radians(35), rng)
+    truth, dep = _identifiable_truth(kr360, spec, ps.q, rng)
+    data = simulate(kr360, ps.q, truth, np.random.default_rng(6), SimOptions(noise=15e-6, dropout=0.0)).data
+    cal = calibrate(FlexibleModel(kr360, spec), data, None)
+    assert set(cal.result.fixed) == dep  # the solver names and fixes exactly the dependent parameters
+    reg = cal.model.registry
+    z = np.array([(reg.values[i] - truth.registry.values[truth.registry.index(reg.params[i].name)]) / reg.sigma[i]
+                  for i in reg.active_indices])
+    assert len(z) > 30 and np.all(np.isfinite(z))
+    assert np.abs(z).max() < 4.5, f"worst |z| {np.abs(z).max():.2f}"
+    assert 0.3 < np.mean(z**2) < 2.0
+    assert cal.result.rms < 1.2 * np.sqrt(3) * 15e-6
+
+
+def test_identifiability_names_dependent_parameters(kr360):
+    # A rotation of link q1 about its own joint axis is the joint offset of q1; the rail's ΔA is the tracker frame.
+    rng = np.random.default_rng(1)
+    ps = random_pose_set(kr360, VOLUME, 40, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "none"), rng)
+    data = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6)).data
+    m = FlexibleModel(kr360, "tracker_frame+joint_offset@q1+link_geometry@q1+rail_geometry")
+    ident = analyse(residuals(m, data).J, m.registry.names)
+    deps = {d.name: [a for a, _ in d.aliases] for d in ident.dependent}
+    assert "joint_offset.q1.offset" in deps["link_geometry.q1.rz"]
+    assert "rail_geometry.e1.x" in deps and "tracker_frame.-.x" in deps["rail_geometry.e1.x"]
+    assert "joint_offset.q1.offset" not in deps and "tracker_frame.-.x" not in deps
+
+
+def test_outliers_flagged_and_do_not_bend_the_fit(kr360):
+    rng = np.random.default_rng(3)
+    ps = random_pose_set(kr360, VOLUME, 150, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    sim = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, outliers=0.02, dropout=0.0))
+    assert len(sim.outliers) >= 3
+    cal = calibrate(FlexibleModel(kr360, "seed"), sim.data, None)
+    flagged = {(p, t) for p, t, _ in cal.result.outliers}
+    assert flagged == set(sim.outliers)
+    assert cal.result.rms < 1.2 * np.sqrt(3) * 15e-6
+
+
+def test_progress_and_cancellation(kr360):
+    rng = np.random.default_rng(4)
+    ps = random_pose_set(kr360, VOLUME, 60, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    data = simulate(kr360, ps.q, truth, rng, SimOptions()).data
+    model = FlexibleModel(kr360, "seed")
+    before = model.registry.values.copy()
+    calls: list[tuple[int, float, float]] = []
+
+    def stop() -> bool:
+        return len(calls) >= 2
+
+    with pytest.raises(Cancelled):
+        solve(model, data, SolveOptions(), progress=lambda i, c, s: calls.append((i, c, s)), should_stop=stop)
+    assert len(calls) == 2 and calls[1][1] <= calls[0][1]
+    assert np.array_equal(model.registry.values, before)  # a cancelled run leaves nothing half-fitted
+
+
+def test_term_selection_keeps_real_terms_and_drops_absent_ones(kr360):
+    rng = np.random.default_rng(9)
+    ps = random_pose_set(kr360, VOLUME, 150, np.radians(35), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "rigid+joint_compliance@q2,q3"), rng)
+    data = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    model = FlexibleModel(kr360, "rigid+joint_compliance@q2,q3+encoder_eccentricity@q2,q3,q5")
+    solve(model, data)
+    log = select_terms(model, data)
+    dropped = {e["term"] for e in log if e["action"] == "dropped"}
+    kept = {e["term"] for e in log if e["action"] == "kept"}
+    assert {"joint_compliance@q2", "joint_compliance@q3"} <= kept
+    assert len(dropped & {"encoder_eccentricity@q2", "encoder_eccentricity@q3", "encoder_eccentricity@q5"}) >= 2
+    assert all(e["delta_bic_if_dropped"] > 0 for e in log if e["action"] == "kept")
+
+
+def test_refit_tracker_frame_from_earlier_calibration(kr360):
+    rng = np.random.default_rng(12)
+    ps = random_pose_set(kr360, VOLUME, 200, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    first = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    cal = calibrate(FlexibleModel(kr360, "seed"), first, None)
+    # The tracker is moved: 40 poses measured from its new place.
+    moved = truth.registry.copy()
+    it = truth.registry.select("tracker_frame")
+    moved.values[it] += np.array([0.3, -0.2, 0.05, 0.02, -0.01, 0.03])
+    truth.registry = moved
+    again = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    few, rest = again.subset(np.arange(40)), again.subset(np.arange(40, again.n_poses))
+    model = cal.model
+    model.registry.active[:] = False
+    model.registry.active[it] = True
+    from kinematics.registration import register
+    register(model, few, solve_targets=False)
+    res = solve(model, few)
+    assert res.fixed == [] and int(model.registry.active.sum()) == 6
+    assert res.rms < 1.3 * np.sqrt(3) * 15e-6
+    # the other 160 poses, measured from the new place, are predicted at the noise floor
+    from kinematics.residuals import rms_3d
+    assert rms_3d(residuals(model, rest, jacobian=False).r) < 1.3 * np.sqrt(3) * 15e-6
