@@ -270,13 +270,12 @@ def cmd_compensate(args: argparse.Namespace) -> int:
         if j.kind == "prismatic" and j.name not in tg.given:
             along_x = k == 0 and j.axis[0] == 1.0
             seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
-    full_seed = seed if len(tg.given) == robot.dof else None
     ctx = Context(payload_kg=tg.payload_kg)
-    res = compensated_ik(model, tg.T_tcp, full_seed if full_seed is not None else seed, hold, ctx, frame=args.frame)
+    res = compensated_ik(model, tg.T_tcp, seed, hold, ctx, frame=args.frame)
     q_file = robot.to_file(res.q)
+    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits"]
     lines = [f"# cockpit compensate: params {args.params}; targets in the {args.frame} frame; joints in deg / mm; "
-             "residual TCP error of the calibrated model", ",".join(["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged",
-                                           "within_limits"])]
+             "residual TCP error of the calibrated model", ",".join(header)]
     for k, pid in enumerate(tg.pose_ids):
         lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
                                f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
