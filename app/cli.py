@@ -157,7 +157,8 @@ def cmd_poses(args: argparse.Namespace) -> int:
     orient = float(np.radians(args.orientation_deg))
     try:
         if args.method == "optimal":
-            ps = optimal_pose_set(robot, volume, args.count, orient, rng, spec=args.model, rail=rail)
+            ps = optimal_pose_set(robot, volume, args.count, orient, rng, spec=args.model, rail=rail,
+                                  criterion=args.criterion)
         else:
             ps = random_pose_set(robot, volume, args.count, orient, rng, rail)
     except ValueError as exc:
@@ -341,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rail", help="A,B: rail positions to use [mm]")
     s.add_argument("--method", choices=("random", "optimal"), default="random")
     s.add_argument("--model", default="seed", help="model spec the optimal set is chosen for")
+    s.add_argument("--criterion", choices=("d", "i"), default="d",
+                   help="optimal design: d = D-optimal (log det), i = I-optimal (prediction variance over the volume)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_poses)

@@ -67,8 +67,12 @@ def main(argv: list[str] | None = None) -> None:
         res = residuals(model, data)
         assert res.J is not None
         check_loop_agrees(model, data, res.J)
-        t_b = best_of(lambda m=model: residuals(m, data), args.repeat)
-        t_l = best_of(lambda m=model: per_pose_loop(m, data), max(1, args.repeat // 8))
+        def cold(m: FlexibleModel = model) -> None:
+            m.clear_cache()  # a full evaluation: the gravity wrench of the poses is computed again
+            residuals(m, data)
+
+        t_b = best_of(cold, args.repeat)
+        t_l = best_of(lambda m=model: (m.clear_cache(), per_pose_loop(m, data)), max(1, args.repeat // 8))
         print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
     print("aim: seed ≤ 20 ms")
 

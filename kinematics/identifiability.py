@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from .params import Registry
 from .transforms import Array
@@ -76,7 +77,7 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     order = sorted(range(len(names)), key=lambda i: (_priority(names[i]), i))
     if not order:
         return Identifiability(np.array([], dtype=int), [], 1.0, [])
-    _, R = np.linalg.qr(Js[:, order])
+    R = scipy.linalg.qr(Js[:, order], mode="r", check_finite=False)[0]
     d = np.abs(np.diag(R))
     kept: list[int] = []
     dependent: list[Dependency] = []
@@ -86,7 +87,9 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
         if d[pos] > tol:
             kept.append(col)
             continue
-        coef, *_ = np.linalg.lstsq(Js[:, kept], Js[:, col], rcond=None)
+        # coefficients of the column on the kept ones, from the triangular factor (kept rows and columns of R)
+        kpos = [order.index(k) for k in kept]
+        coef = np.linalg.lstsq(R[np.ix_(kpos, kpos)], R[kpos, pos], rcond=None)[0]
         top = np.argsort(-np.abs(coef))[:4]
         dependent.append(Dependency(names[col], [(names[kept[i]], float(coef[i])) for i in top
                                                  if abs(coef[i]) > 1e-3]))

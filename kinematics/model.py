@@ -74,6 +74,13 @@ class Prediction(NamedTuple):
     """(N, 6, dof) TCP Jacobian with respect to the joint values (linear; angular), rigid part, or None."""
 
 
+def _cross(a: Array, b: Array) -> Array:
+    """Cross product over the last axis (cheaper than np.cross for many small vectors)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _unit(kind_is_rot: bool) -> tuple[str, float]:
     return ("deg", DEG) if kind_is_rot else ("mm", 1000.0)
 
@@ -109,6 +116,7 @@ class FlexibleModel:
             seen.add((e.effect, e.location))
         self._by_loc: dict[tuple[str, str], EffectInstance] = {(e.effect, e.location): e for e in self.effects}
         self.registry = Registry(self._declare())
+        self._wrench_cache: tuple | None = None
         self._jidx = {j.name: k for k, j in enumerate(robot.joints)}
 
     # ------------------------------------------------------------------ parameters
@@ -238,7 +246,7 @@ class FlexibleModel:
             mass[given] = np.asarray(ctx.payload_kg)[given]
             payload_free = ~given
         if any(e.effect in ("joint_compliance", "link_compliance") for e in self.effects):
-            wrench = gravity_wrench(r, nominal_chain(r, q), mass, pc, derivatives=jacobian and has_payload)
+            wrench = self._wrench(q, mass, np.asarray(pc, dtype=float), jacobian and has_payload)
 
         # Frame state and the elementary factors that carry derivatives.
         R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
@@ -281,10 +289,12 @@ class FlexibleModel:
             else:
                 R = R @ rot_axis(axis, v)
 
+        ones = np.ones(n)
+
         def six(effect: str, loc: str, comps: tuple[str, ...] = COMPONENTS) -> None:
             for c in comps:
                 i = pidx(effect, loc, c)
-                op(_KIND[c] == "R", _AX[c], vals[i], [(col[i], np.ones(n))])
+                op(_KIND[c] == "R", _AX[c], vals[i], [(col[i], ones)])
 
         # --- tracker segment
         if frame == "tracker":
@@ -430,20 +440,46 @@ class FlexibleModel:
         if not jacobian:
             return Prediction(pts, names, R_tcp, None, None, Jq)
 
-        J = np.zeros((n, len(names), 3, n_act))
+        # Each elementary factor moves the points by a twist (ω, v) in the root frame: a rotation about axis a
+        # through o is (a, o × a), a translation along a is (0, a). A parameter's twist is Σ_op ∂value/∂θ · twist,
+        # one batched product; its point columns are ω × p + v, its rotation column ω.
+        M = len(names)
+        J = np.zeros((n, M, 3, n_act))
         Jr = np.zeros((n, 3, n_act))
-        for is_rot, a, o, gl in jac_ops:
-            cols = np.array([c for c, _ in gl])
-            G = np.stack([g for _, g in gl], axis=1)  # (N, k)
-            if is_rot:
-                col_pts = np.cross(a[:, None, :], pts - o[:, None, :])  # (N, M, 3)
-                Jr[:, :, cols] += a[:, :, None] * G[:, None, :]
-            else:
-                col_pts = np.broadcast_to(a[:, None, :], pts.shape)
-            J[..., cols] += col_pts[..., None] * G[:, None, None, :]
+        if jac_ops:
+            A = np.stack([a for _, a, _, _ in jac_ops], axis=1)  # (N, ops, 3)
+            O = np.stack([o for _, _, o, _ in jac_ops], axis=1)
+            rot = np.array([is_rot for is_rot, _, _, _ in jac_ops])
+            S = np.concatenate([A * rot[None, :, None], np.where(rot[None, :, None], _cross(O, A), A)], axis=-1)
+            Xi = np.zeros((n, n_act, 6))
+            for k, (_, _, _, gl) in enumerate(jac_ops):
+                for c, g in gl:
+                    Xi[:, c, :] += (g[:, None] if np.ndim(g) else g) * S[:, k, :]
+            wx, wy, wz = (Xi[:, None, :, i] for i in range(3))  # (N, 1, P)
+            vx, vy, vz = (Xi[:, None, :, 3 + i] for i in range(3))
+            px, py, pz = (pts[:, :, None, i] for i in range(3))  # (N, M, 1)
+            J[:, :, 0] = wy * pz - wz * py + vx
+            J[:, :, 1] = wz * px - wx * pz + vy
+            J[:, :, 2] = wx * py - wy * px + vz
+            Jr = np.swapaxes(Xi[:, :, :3], 1, 2)
         for m, k3, ci in smr_cols:
             J[:, m, :, ci] += R[:, :, k3]
         return Prediction(pts, names, R_tcp, J, Jr, Jq)
+
+    def clear_cache(self) -> None:
+        """Forget the cached gravity wrench (benchmarks that time a cold evaluation)."""
+        self._wrench_cache = None
+
+    def _wrench(self, q: Array, mass: Array, com: Array, derivatives: bool) -> Wrench:
+        """Gravity wrench of the poses, kept for the next call with the same poses and payload (a solver
+        evaluates the same poses again and again)."""
+        c = self._wrench_cache
+        if c is not None and c[0].shape == q.shape and np.array_equal(c[0], q) and np.array_equal(c[1], mass) \
+                and np.array_equal(c[2], com) and (c[3] or not derivatives):
+            return c[4]
+        w = gravity_wrench(self.robot, nominal_chain(self.robot, q), mass, com, derivatives=derivatives)
+        self._wrench_cache = (q.copy(), mass.copy(), com.copy(), derivatives, w)
+        return w
 
     @staticmethod
     def _wrench_at(wrench: Wrench, k: int) -> Wrench:

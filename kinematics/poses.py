@@ -173,6 +173,37 @@ def d_optimal(rows: Array, count: int, ridge: float = 1e-9) -> tuple[np.ndarray,
     return np.array(chosen), float(np.linalg.slogdet(M)[1])
 
 
+def i_optimal(rows: Array, count: int, weight_rows: Array, ridge: float = 1e-6, start: int | None = None
+              ) -> tuple[np.ndarray, float]:
+    """Greedy I-optimal choice: each step adds the pose that most lowers the integrated prediction variance
+    trace(M⁻¹ W), W = Σ JᵀJ over ``weight_rows`` (poses that stand for the working volume). Starts from the
+    D-optimal set of ``start`` poses (a non-singular M). Returns (indices, final trace)."""
+    C, r, P = rows.shape
+    scale = np.linalg.norm(rows.reshape(-1, P), axis=0)
+    scale[scale == 0] = 1.0
+    X = rows / scale
+    Wr = weight_rows.reshape(-1, P) / scale
+    W = Wr.T @ Wr / len(weight_rows)
+    n0 = start if start is not None else min(count, max(P // 2, 10))
+    chosen = list(d_optimal(rows, n0)[0])
+    free = np.ones(C, dtype=bool)
+    free[chosen] = False
+    M = ridge * np.eye(P) + sum(X[i].T @ X[i] for i in chosen)
+    Minv = np.linalg.inv(M)
+    for _ in range(count - n0):
+        Y = X @ Minv  # (C, r, P)
+        B = Y @ np.swapaxes(X, 1, 2)  # (C, r, r)
+        YW = Y @ W @ np.swapaxes(Y, 1, 2)  # (C, r, r)
+        gain = np.trace(np.linalg.solve(np.eye(r)[None] + B, YW), axis1=1, axis2=2)
+        gain[~free] = -np.inf
+        best = int(np.argmax(gain))
+        chosen.append(best)
+        free[best] = False
+        yb = Y[best]
+        Minv = Minv - yb.T @ np.linalg.solve(np.eye(r) + B[best], yb)
+    return np.array(chosen), float(np.trace(Minv @ W))
+
+
 def condition_number(rows: Array) -> float:
     """Condition number of the column-normalised stacked Jacobian of a pose set."""
     J = rows.reshape(-1, rows.shape[-1])
@@ -212,14 +243,22 @@ def order_for_travel(robot: Robot, q: Array, passes: int = 4) -> np.ndarray:
 
 
 def optimal_pose_set(robot: Robot, volume: Array, count: int, orientation: float, rng: np.random.Generator,
-                     spec: str = "seed", rail: tuple[float, float] | None = None, pool_factor: int = 5) -> PoseSet:
-    """D-optimal ``count`` poses from a random pool, ordered for travel time."""
+                     spec: str = "seed", rail: tuple[float, float] | None = None, pool_factor: int = 5,
+                     criterion: str = "d") -> PoseSet:
+    """Optimal ``count`` poses from a random pool (criterion ``d``: D-optimal; ``i``: I-optimal, the prediction
+    variance over the volume), ordered for travel time."""
     pool = random_pose_set(robot, volume, pool_factor * count, orientation, rng, rail)
     model = FlexibleModel(robot, parse_spec(robot, spec))
     rows = identification_rows(model, pool.q, pool.visible)
     ident = analyse(rows.reshape(-1, rows.shape[-1]), model.registry.names)
     rows = rows[:, :, ident.keep]
-    idx, logdet = d_optimal(rows, count)
+    if criterion == "d":
+        idx, _ = d_optimal(rows, count)
+    elif criterion == "i":
+        idx, _ = i_optimal(rows, count, rows)
+    else:
+        raise ValueError(f"criterion must be 'd' or 'i', got {criterion!r}")
+    logdet = float(np.linalg.slogdet(np.einsum("cri,crj->ij", rows[idx], rows[idx]))[1])
     q, vis = pool.q[idx], pool.visible[idx]
     order = order_for_travel(robot, q)
     q, vis = q[order], vis[order]

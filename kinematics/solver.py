@@ -36,8 +36,9 @@ Progress = Callable[[int, float, float], None]
 @dataclass
 class SolveOptions:
     max_iterations: int = 100
-    tol: float = 1e-10
-    """Stop when the relative cost decrease falls below this."""
+    tol: float = 1e-8
+    """Stop when the relative cost decrease (achieved or promised by the linear model) falls below this
+    (scipy's ``ftol``)."""
     robust: bool = True
     huber_k: float = 3.0
     outlier_k: float = 6.0
@@ -89,11 +90,13 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     saved = (reg.values.copy(), reg.active.copy())
     ident = None
     fixed: list[str] = []
+    first = None
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
         ident = analyse(res0.J, [reg.params[i].name for i in reg.active_indices], opts.rank_tol)
         fixed = fix_dependent(reg, ident)
+        first = (res0.r, res0.J[:, ident.keep])  # the start point's Jacobian, reduced to what stays
     n_obs = data.n_obs
     w = np.ones(n_obs)
     outlier_mask = np.zeros(n_obs, dtype=bool)
@@ -103,9 +106,12 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     converged = False
     try:
         for phase in (0, 1):
-            res = residuals(model, data)
-            assert res.J is not None
-            r, J = res.r, res.J
+            if first is not None and phase == 0:
+                r, J = first
+            else:
+                res = residuals(model, data)
+                assert res.J is not None
+                r, J = res.r, res.J
             e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
             w = _weights(e3, outlier_mask, opts)
             cost = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
@@ -121,25 +127,31 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                 dA = np.diag(A).copy()
                 dA[dA <= 0] = 1.0
                 improved = False
-                for _inner in range(30):
+                rel = 0.0
+                step = np.zeros_like(g)
+                for _inner in range(12):
                     try:
                         c, low = scipy.linalg.cho_factor(A + lam * np.diag(dA))
                         step = -scipy.linalg.cho_solve((c, low), g)
                     except np.linalg.LinAlgError:
                         lam *= 10
                         continue
+                    # the decrease the linear model promises; below ftol the fit has converged
+                    predicted = -(g @ step + 0.5 * step @ (A @ step))
+                    if predicted <= opts.tol * cost:
+                        break
                     x_old = reg.get_active()
                     reg.set_active(x_old + step)
                     new = residuals(model, data)
                     assert new.J is not None
                     e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
-                    wn = _weights(e3n, outlier_mask, opts)
                     new_cost = 0.5 * float(np.sum(np.repeat(w, 3) * new.r**2))
-                    if np.isfinite(new_cost) and new_cost <= cost:
-                        rel = (cost - new_cost) / max(cost, 1e-300)
+                    if np.isfinite(new_cost) and new_cost < cost:
                         r, J, e3 = new.r, new.J, e3n
-                        w = wn
-                        cost = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
+                        w = _weights(e3n, outlier_mask, opts)
+                        new_cost_w = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
+                        rel = (cost - new_cost) / max(cost, 1e-300)
+                        cost = new_cost_w
                         lam = max(lam / 5, 1e-12)
                         improved = True
                         break

@@ -23,3 +23,25 @@ def test_ci_runs_the_readme_test_command():
     test_cmd = blocks[1].strip()
     assert "pytest" in test_cmd
     assert test_cmd in (REPO / ".ci" / "run").read_text()
+
+
+def test_bench_calibration_quick(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["bench/calibration.py", "--quick", "--only", "accuracy,speed,ik"])
+    runpy.run_path(str(REPO / "bench" / "calibration.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    ratio = float(re.search(r"ratio \(vs measured\): ([\d.]+)", out).group(1))
+    assert 0.8 < ratio < 1.3  # the seed model describes this truth: it calibrates to the noise-only limit
+    assert re.search(r"speed ratio: [\d.]+×", out)
+    assert re.search(r"100\.00 % within tolerance", out)
+
+
+def test_bench_real_data_quick(capsys, monkeypatch):
+    from conftest import data_file
+    data_file("ur10-ipa/series_C.csv")
+    monkeypatch.setattr(sys, "argv", ["bench/real_data.py", "--quick"])
+    runpy.run_path(str(REPO / "bench" / "real_data.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    rigid = float(re.search(r"^rigid\s+\d+\s+[\d.]+\s+([\d.]+)", out, re.M).group(1))
+    nominal = float(re.search(r"^nominal .*?([\d.]+)\s+0\.99$", out, re.M).group(1))
+    # the README's independent reference: 0.99 mm nominal, 0.49 mm rigid on the held-out poses
+    assert abs(nominal - 0.99) < 0.03 and abs(rigid - 0.49) < 0.03

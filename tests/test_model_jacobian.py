@@ -108,3 +108,22 @@ def test_compliance_sags_under_payload(kr360):
     light = model.predict(q, Context(payload_kg=np.array([0.0])), frame="world").points[0, -1]
     heavy = model.predict(q, Context(payload_kg=np.array([400.0])), frame="world").points[0, -1]
     assert heavy[2] < light[2] - 1e-4
+
+
+def test_dense_and_sparse_jacobian_assembly_agree(kr360):
+    # With every parameter of `full` active the model scatters factor by factor; with one effect active it uses
+    # one dense product. Both must give the same columns (the dense path is finite-difference checked above).
+    rng = np.random.default_rng(3)
+    model = FlexibleModel(kr360, "full")
+    model.registry.values += rng.normal(0, 1e-5, len(model.registry))
+    q = rng.uniform(kr360.lower, kr360.upper, size=(5, kr360.dof))
+    ctx = Context(time_s=np.arange(5.0) * 600, temp_c=np.linspace(19, 23, 5))
+    full = model.predict(q, ctx, jacobian=True)
+    for effect in ("link_compliance", "joint_error_map", "payload"):
+        sel = model.registry.select(effect)
+        model.registry.active[:] = False
+        model.registry.active[sel] = True
+        part = model.predict(q, ctx, jacobian=True)
+        assert np.allclose(part.J, full.J[..., sel], rtol=1e-10, atol=1e-14)
+        assert np.allclose(part.J_rot, full.J_rot[..., sel], rtol=1e-10, atol=1e-14)
+        model.registry.active[:] = True

@@ -1,0 +1,203 @@
+"""Calibration benchmarks on the default robot: accuracy, poses needed, solver speed, compensated IK.
+
+    python bench/calibration.py [--quick] [--only accuracy,poses,speed,ik]
+
+- accuracy: truth = rigid errors + encoder eccentricity + joint compliance at q2, q3, σ = 15 µm, 200 poses,
+  ``seed`` model → held-out 3σ beside the noise-only limit (the same pipeline fed data of a robot that the
+  model describes exactly apart from noise: truth = the ``seed`` model). Aim ≤ 1.15×.
+- poses needed: optimal vs random pose sets, held-out 3σ against N = 30 … 200 (aim: optimal reaches the
+  random-200 accuracy with ≤ 70 poses). Held-out accuracy is shown against the measurements and against the
+  true (noise-free) positions, which is what the calibration itself is worth.
+- speed: the full ``seed`` solve against scipy.optimize.least_squares on the same residuals with its 2-point
+  finite-difference Jacobian, in one run, as a ratio (aim ≥ 20×).
+- IK: compensated IK poses per second in batch and single-call latency, beside one nominal pinocchio FK call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import scipy.optimize
+
+from kinematics.calibrate import calibrate
+from kinematics.compensate import compensated_ik, nominal_ik, solve_ik
+from kinematics.model import FlexibleModel
+from kinematics.poses import optimal_pose_set, random_pose_set
+from kinematics.registration import register
+from kinematics.residuals import residuals
+from kinematics.robot import load_robot
+from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.transforms import make_T
+
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])  # 4 m × 1.7 m × 2 m beside the rail [m]
+ORIENT = np.radians(35)
+SIGMA = 15e-6
+ACCURACY_TRUTH = "rigid+encoder_eccentricity+joint_compliance@q2,q3"
+
+
+def three_sigma(e: np.ndarray) -> float:
+    """3σ [mm] of 3D errors (K, 3) [m]: three times the pooled per-axis σ."""
+    return float(3 * np.sqrt(np.mean(np.sum(e**2, axis=1)) / 3) * 1e3)
+
+
+def held_out(model, truth, hold) -> tuple[float, float]:
+    """Held-out 3σ [mm] against the measurements and against the true positions."""
+    pred = model.predict(hold.q, hold.context(), frame="tracker").points[hold.obs_pose, hold.obs_target]
+    true = truth.predict(hold.q, hold.context(), frame="tracker").points[hold.obs_pose, hold.obs_target]
+    return three_sigma(pred - hold.xyz), three_sigma(pred - true)
+
+
+def run_pipeline(robot, truth_spec: str, n_train: int, seed: int, q_train=None, n_hold: int = 300):
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(robot, effects_for(robot, truth_spec), rng)
+    if q_train is None:
+        q_train = random_pose_set(robot, VOLUME, n_train, ORIENT, rng).q
+    q_hold = random_pose_set(robot, VOLUME, n_hold, ORIENT, np.random.default_rng(seed + 1000)).q
+    opts = SimOptions(noise=SIGMA, dropout=0.0)
+    train = simulate(robot, q_train, truth, rng, opts).data
+    hold = simulate(robot, q_hold, truth, rng, opts).data
+    cal = calibrate(FlexibleModel(robot, "seed"), train, None)
+    return held_out(cal.model, truth, hold)
+
+
+def bench_accuracy(robot, reps: int) -> None:
+    print("== accuracy: 200 poses, σ = 15 µm, seed model; held-out 300 poses (3σ of 3D SMR error, mm)")
+    ours, limit = [], []
+    for s in range(reps):
+        ours.append(run_pipeline(robot, ACCURACY_TRUTH, 200, 100 + s))
+        limit.append(run_pipeline(robot, "seed", 200, 100 + s))
+    o, lim = np.mean(ours, axis=0), np.mean(limit, axis=0)
+    print(f"{'':<34}{'vs measured':>12}{'vs true':>10}")
+    print(f"{'truth: ' + ACCURACY_TRUTH:<34}{o[0]:>12.4f}{o[1]:>10.4f}")
+    print(f"{'noise-only limit (truth = seed)':<34}{lim[0]:>12.4f}{lim[1]:>10.4f}")
+    print(f"ratio (vs measured): {o[0] / lim[0]:.3f}   (aim ≤ 1.15; {reps} repetitions)")
+
+
+def bench_poses(robot, counts: list[int], reps: int) -> None:
+    print("== poses needed: held-out 3σ [mm] (vs measured / vs true) against the number of poses")
+    print(f"{'N':>5}{'random':>20}{'optimal':>20}")
+    res: dict[str, dict[int, np.ndarray]] = {"random": {}, "optimal": {}}
+    for n in counts:
+        row = []
+        for method in ("random", "optimal"):
+            vals = []
+            for s in range(reps):
+                rng = np.random.default_rng(300 + s)
+                if method == "random":
+                    q = random_pose_set(robot, VOLUME, n, ORIENT, rng).q
+                else:
+                    q = optimal_pose_set(robot, VOLUME, n, ORIENT, rng, spec="seed").q
+                vals.append(run_pipeline(robot, ACCURACY_TRUTH, n, 300 + s, q_train=q))
+            res[method][n] = np.mean(vals, axis=0)
+            row.append(f"{res[method][n][0]:>9.4f} / {res[method][n][1]:.4f}")
+        print(f"{n:>5}" + "".join(f"{c:>20}" for c in row))
+    ref = res["random"][max(counts)][1]
+    reach = [n for n in counts if res["optimal"][n][1] <= ref]
+    print(f"random-{max(counts)} accuracy vs true: {ref:.4f} mm; the optimal set reaches it with "
+          + (f"{min(reach)} poses" if reach else f"more than {max(counts)} poses") + " (aim ≤ 70)")
+
+
+def bench_speed(robot) -> None:
+    print("== speed: the seed solve, analytic Jacobian (ours) vs scipy least_squares with 2-point FD")
+    rng = np.random.default_rng(7)
+    truth = draw_truth(robot, effects_for(robot, ACCURACY_TRUTH), rng)
+    q = random_pose_set(robot, VOLUME, 200, ORIENT, rng).q
+    data = simulate(robot, q, truth, rng, SimOptions(noise=SIGMA, dropout=0.0)).data
+    from kinematics.solver import SolveOptions, solve
+
+    def start():
+        m = FlexibleModel(robot, "seed")
+        register(m, data)
+        return m
+
+    def ours():
+        m = start()
+        t0 = time.perf_counter()
+        r = solve(m, data, SolveOptions(robust=False))
+        return time.perf_counter() - t0, m, r
+
+    ours()  # warm-up (imports, caches)
+    runs = [ours() for _ in range(3)]
+    t_ours, m1, r1 = min(runs, key=lambda t: t[0])
+    m2 = start()
+    # the same active set as ours after identifiability, so both solve the same problem
+    m2.registry.active[:] = m1.registry.active
+    x0 = m2.registry.get_active()
+    vals = m2.registry.values.copy()
+    act = m2.registry.active
+
+    def fun(x):
+        v = vals.copy()
+        v[act] = x
+        return residuals(m2, data, values=v, jacobian=False).r
+
+    t_ref = np.inf
+    for _ in range(2):
+        t0 = time.perf_counter()
+        sol = scipy.optimize.least_squares(fun, x0, jac="2-point", method="trf", x_scale="jac")
+        t_ref = min(t_ref, time.perf_counter() - t0)
+    rms_ref = float(np.sqrt(np.mean(np.sum(sol.fun.reshape(-1, 3) ** 2, axis=1))))
+    print(f"{int(act.sum())} parameters, {data.n_obs} readings")
+    print(f"ours: {t_ours * 1e3:.0f} ms ({r1.iterations} iterations, RMS {r1.rms * 1e3:.4f} mm)")
+    print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms ({sol.nfev} evaluations, RMS {rms_ref * 1e3:.4f} mm)")
+    print(f"speed ratio: {t_ref / t_ours:.1f}× (aim ≥ 20×)")
+
+
+def bench_ik(robot, n: int) -> None:
+    import pinocchio as pin
+
+    print(f"== compensated IK: {n} targets across the volume, seed-calibrated robot, tolerance 0.1 µm / 0.1 µrad")
+    rng = np.random.default_rng(11)
+    truth = draw_truth(robot, effects_for(robot, "seed"), rng)
+    ps = random_pose_set(robot, VOLUME, n, ORIENT, rng)
+    nom = FlexibleModel(robot, []).predict(ps.q, frame="world")
+    T = make_T(nom.R_tcp, nom.points[:, -1])
+    q_nom = nominal_ik(robot, T, ps.q * np.eye(robot.dof)[0], ["e1"]).q  # nominal IK (the run-time seed)
+    t0 = time.perf_counter()
+    res = solve_ik(truth, T, q_nom, ["e1"], tol_pos=1e-7, tol_rot=1e-7)
+    dt = time.perf_counter() - t0
+    ok = res.converged
+    print(f"batch (Newton on the calibrated model from nominal IK): {n / dt:,.0f} poses/s, "
+          f"{ok.mean() * 100:.2f} % within tolerance, max error {res.pos_err[ok].max() * 1e6:.4f} µm / "
+          f"{res.rot_err[ok].max() * 1e6:.4f} µrad (aim ≥ 20 000 poses/s)")
+    lat = []
+    for k in range(50):
+        t0 = time.perf_counter()
+        compensated_ik(truth, T[k:k + 1], q_nom[k:k + 1], ["e1"])
+        lat.append(time.perf_counter() - t0)
+    lat_newton = []
+    for k in range(50):
+        t0 = time.perf_counter()
+        solve_ik(truth, T[k:k + 1], q_nom[k:k + 1], ["e1"], tol_pos=1e-7, tol_rot=1e-7)
+        lat_newton.append(time.perf_counter() - t0)
+    m = pin.buildModelFromUrdf(robot.urdf_path)
+    d = m.createData()
+    t0 = time.perf_counter()
+    for k in range(2000):
+        pin.forwardKinematics(m, d, ps.q[k % n])
+    fk = (time.perf_counter() - t0) / 2000
+    print(f"single call: {np.median(lat) * 1e3:.2f} ms with nominal IK, {np.median(lat_newton) * 1e3:.2f} ms "
+          f"Newton from the nominal solution; one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    ap.add_argument("--only", default="accuracy,poses,speed,ik")
+    args = ap.parse_args(argv)
+    robot = load_robot("kr360-rail")
+    parts = args.only.split(",")
+    if "accuracy" in parts:
+        bench_accuracy(robot, 1 if args.quick else 3)
+    if "poses" in parts:
+        bench_poses(robot, [30, 60] if args.quick else [30, 50, 70, 100, 150, 200], 1 if args.quick else 2)
+    if "speed" in parts:
+        bench_speed(robot)
+    if "ik" in parts:
+        bench_ik(robot, 300 if args.quick else 10000)
+
+
+if __name__ == "__main__":
+    main()
