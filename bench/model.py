@@ -72,7 +72,11 @@ def main(argv: list[str] | None = None) -> None:
             residuals(m, data)
 
         t_b = best_of(cold, args.repeat)
-        t_l = best_of(lambda m=model: (m.clear_cache(), per_pose_loop(m, data)), max(1, args.repeat // 8))
+        def loop(m: FlexibleModel = model) -> None:
+            m.clear_cache()
+            per_pose_loop(m, data)
+
+        t_l = best_of(loop, max(1, args.repeat // 8))
         print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
     print("aim: seed ≤ 20 ms")
 

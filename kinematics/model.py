@@ -453,8 +453,8 @@ class FlexibleModel:
             S = np.concatenate([A * rot[None, :, None], np.where(rot[None, :, None], _cross(O, A), A)], axis=-1)
             Xi = np.zeros((n, n_act, 6))
             for k, (_, _, _, gl) in enumerate(jac_ops):
-                for c, g in gl:
-                    Xi[:, c, :] += (g[:, None] if np.ndim(g) else g) * S[:, k, :]
+                for ci, g in gl:
+                    Xi[:, ci, :] += (g[:, None] if np.ndim(g) else g) * S[:, k, :]
             wx, wy, wz = (Xi[:, None, :, i] for i in range(3))  # (N, 1, P)
             vx, vy, vz = (Xi[:, None, :, 3 + i] for i in range(3))
             px, py, pz = (pts[:, :, None, i] for i in range(3))  # (N, M, 1)
