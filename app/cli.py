@@ -6,6 +6,7 @@
     cockpit poses ...                   a pose set in a working volume (random or D-optimal, ordered for travel)
     cockpit calibrate DATA.csv ...      solve the model's parameters, validate on held-out poses
     cockpit compensate TARGETS.csv ...  joint commands that put the real TCP on target poses
+    cockpit diagnose DATA.csv ...       where the sim-to-real gap lies, which unmodelled effect causes it, how far it shrinks
     cockpit export ...                  the calibrated model as a URDF (geometry folded into the joint origins)
 """
 
@@ -300,6 +301,49 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    from kinematics.calibrate import split_holdout
+    from kinematics.diagnosis import DiagnoseOptions, diagnose
+
+    from .report_html import render
+
+    robot = load_robot(args.robot)
+    data = _load_data(args.data, robot)
+    if args.holdout:
+        train, hold, hold_ids = data, _load_data(args.holdout, robot), None
+    else:
+        train, hold, hold_ids = split_holdout(data, 0.5, args.seed)
+
+    def progress(frac: float, msg: str) -> None:
+        print(f"[{frac * 100:5.1f} %] {msg}", file=sys.stderr)
+
+    try:
+        diag = diagnose(robot, train, hold, args.model, DiagnoseOptions(noise_mm=args.noise_mm), progress)
+    except ValueError as exc:
+        raise CockpitError(str(exc)) from None
+    rep = diag.report
+    rep["data"] = args.data
+    rep["holdout_file"] = args.holdout
+    if hold_ids is not None:
+        rep["holdout_pose_ids"] = hold_ids
+    atomic_write(args.out, json.dumps(rep, indent=1, default=float) + "\n")
+    if args.html:
+        atomic_write(args.html, render(diag, hold, f"Diagnosis of {args.data} ({robot.name}, model {args.model})"))
+    if args.params_out:
+        save_params(diag.model, args.params_out, diagnosis={"data": args.data, "steps": rep["steps"]})
+    b, v = rep["baseline"], rep["verdict"]
+    print(f"noise floor {rep['noise_floor_mm']:.4f} mm ({rep['noise_floor_source']}); baseline {b['model']}: "
+          f"calibration {b['calibration_rms_mm']:.4f} mm, held-out {b['holdout_rms_mm']:.4f} mm")
+    for w in rep["where"][:5]:
+        print(f"  where: {w['factor']:<10} {w['what']:<60} strength {w['strength']:.3f}  p {w['p_value']:.1e}")
+    for s in rep["steps"]:
+        print(f"  + {s['effect']}@{s['location']} {s['options'] or ''}: held-out {s['holdout_rms_mm_before']:.4f} → "
+              f"{s['holdout_rms_mm_after']:.4f} mm (p {s['p_value']:.1e}, closes {s['gap_closed'] * 100:.0f} % of the gap)")
+    print(f"verdict: {v['status']}; remaining {v['remaining_rms_mm']:.4f} mm = {v['remaining_vs_floor']:.2f} × floor")
+    print(f"{args.out}" + (f", {args.html}" if args.html else "") + (f", {args.params_out}" if args.params_out else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -374,6 +418,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)
 
+    s = sub.add_parser("diagnose", help="diagnose the sim-to-real gap of a model on measurements")
+    s.add_argument("data", help="measurement file (CSV)")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--model", default="rigid", help="the current model: preset or spec")
+    s.add_argument("--holdout", help="held-out measurement file (default: a seeded half of the poses, recorded)")
+    s.add_argument("--noise-mm", type=float, help="σ per axis of a reading [mm] when the data cannot give the floor")
+    s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
+    s.add_argument("--out", required=True, help="REPORT.json")
+    s.add_argument("--html", help="REPORT.html with plots")
+    s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
+    s.set_defaults(func=cmd_diagnose)
+
     s = sub.add_parser("export", help="export the calibrated model as a URDF")
     s.add_argument("--params", required=True)
     s.add_argument("--robot", help="default: the robot named in PARAMS.json")
@@ -385,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for attr in ("out", "truth", "report", "urdf"):
+    for attr in ("out", "truth", "report", "urdf", "html", "params_out"):
         val = getattr(args, attr, None)
         if val and Path(val).is_dir():
             parser.error(f"--{attr} {val} is a directory")

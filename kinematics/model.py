@@ -172,6 +172,9 @@ class FlexibleModel:
                 for c in e.opt("components").split(","):
                     for p in range(1, parse_int_list(e.opt("order"), e.label)[0] + 1):
                         add(e, f"{c}{p}", *_unit(c.startswith("r")))
+            elif e.effect == "axis_wobble":
+                add(e, "a", "deg", DEG)
+                add(e, "b", "deg", DEG)
             elif e.effect == "rail_local_anomaly":
                 knots = parse_int_list(e.opt("knots"), e.label)[0]
                 for c in e.opt("components").split(","):
@@ -367,6 +370,16 @@ class FlexibleModel:
             if joint_jacobian:
                 joint_axes.append((j.kind == "revolute", R @ j.axis, p.copy()))
             op(j.kind == "revolute", j.axis, value, grads)
+            if self.has("axis_wobble", nm):
+                # hidden effect (simulator only): the axis tilts, the tilt's direction turning at k·θ
+                kk = parse_int_list(self._by_loc[("axis_wobble", nm)].opt("order"), nm)[0]
+                ia, ib = pidx("axis_wobble", nm, "a"), pidx("axis_wobble", nm, "b")
+                u = np.cross(j.axis, [1.0, 0.0, 0.0] if abs(j.axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+                u /= np.linalg.norm(u)
+                u2 = np.cross(j.axis, u)
+                ck, sk = np.cos(kk * th), np.sin(kk * th)
+                op(True, u, vals[ia] * ck + vals[ib] * sk, [(col[ia], ck), (col[ib], sk)])
+                op(True, u2, -vals[ia] * sk + vals[ib] * ck, [(col[ia], -sk), (col[ib], ck)])
             # rail shape as a function of the rail position
             if j.kind == "prismatic" and (self.has("rail_straightness", nm) or self.has("rail_local_anomaly", nm)):
                 s_pos = 2.0 * (th - j.lower) / (j.upper - j.lower) - 1.0

@@ -114,6 +114,8 @@ def draw_truth(robot: Robot, effects: list[EffectInstance], rng: np.random.Gener
             s = 0.005 * deg if rot else 0.1 * mm
         elif e == "rail_local_anomaly":
             s = 0.001 * deg if rot else 0.015 * mm
+        elif e == "axis_wobble":
+            s = 0.004 * deg
         else:  # pragma: no cover
             s = 0.0
         reg.values[i] = p.nominal + magnitude * rng.normal(0.0, s)
@@ -182,7 +184,9 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     move = np.max(dq / vmax, axis=1) + 2.0
     n_t = len(robot.targets)
     pose_start = np.cumsum(move + opts.settle_s + n_t * opts.read_s) - (n_t * opts.read_s)
-    temp = opts.temp_start_c + opts.temp_rise_c * pose_start / (3 * 3600.0) + 0.1 * np.sin(pose_start / 2400.0)
+    # shop temperature: a slow rise plus the air conditioning's cycle (±0.4 °C, about 50 min)
+    temp = (opts.temp_start_c + opts.temp_rise_c * pose_start / (3 * 3600.0)
+            + 0.4 * np.sin(2 * np.pi * pose_start / 3000.0 + 0.7))
     from .model import Context
     # Visibility from the hidden robot's pose and the true tracker position.
     truth_world = truth.predict(q, Context(time_s=pose_start, temp_c=temp), frame="world")

@@ -25,6 +25,10 @@ EFFECTS = (
     "joint_harmonic", "joint_error_map", "joint_compliance", "link_compliance", "payload", "thermal_expansion",
     "tracker_drift", "rail_straightness", "rail_local_anomaly",
 )
+HIDDEN_EFFECTS = ("axis_wobble",)
+"""Effects the simulator can give a hidden robot but that are outside the model vocabulary (never a preset,
+never a diagnosis candidate): ``axis_wobble`` tilts a joint's axis by a tilt whose direction turns at ``order``
+times the joint angle (an elliptical bearing race), to test that the diagnosis says ``unexplained``."""
 PRESETS = ("rigid", "seed", "full")
 DEFLECTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
@@ -34,6 +38,7 @@ OPTIONS: dict[str, dict[str, str]] = {
     "link_compliance": {"entries": "diag"},
     "rail_straightness": {"order": "3", "components": "x,y,z,rx,ry,rz"},
     "rail_local_anomaly": {"knots": "21", "components": "x,y,z,rx,ry,rz"},
+    "axis_wobble": {"order": "2"},
 }
 
 
@@ -69,6 +74,7 @@ def locations(robot: Robot, effect: str) -> list[str]:
         "link_geometry": rev, "joint_offset": alln,
         "encoder_eccentricity": rev, "joint_harmonic": rev, "joint_error_map": alln,
         "joint_compliance": alln, "link_compliance": alln, "thermal_expansion": alln,
+        "axis_wobble": rev,
     }
     return table[effect]
 
@@ -132,6 +138,12 @@ def _check_options(effect: str, opts: dict[str, str], where: str) -> tuple[tuple
     return tuple(sorted(full.items()))
 
 
+def make_instance(effect: str, location: str, options: dict[str, str] | None = None) -> EffectInstance:
+    """An effect instance with its options checked and defaulted."""
+    label = f"{effect}@{location}"
+    return EffectInstance(effect, location, _check_options(effect, dict(options or {}), label))
+
+
 def preset(robot: Robot, name: str) -> list[EffectInstance]:
     """The instances of a preset: ``rigid``, ``seed`` or ``full``."""
     names = robot.joint_names
@@ -171,7 +183,7 @@ def parse_spec(robot: Robot, text: str) -> list[EffectInstance]:
         if not m:
             raise SpecError(f"spec item {item!r} is not EFFECT[@LOC,…][(key=value;…)]")
         effect, locs, opts_text = m.group(1), m.group(2), m.group(3)
-        if effect not in EFFECTS:
+        if effect not in EFFECTS and effect not in HIDDEN_EFFECTS:
             raise SpecError(f"unknown effect {effect!r}: effects are {', '.join(EFFECTS)}; presets {', '.join(PRESETS)}")
         valid = locations(robot, effect)
         if locs is None or locs.strip() == "*":
@@ -197,7 +209,7 @@ def parse_spec(robot: Robot, text: str) -> list[EffectInstance]:
 
 def sort_instances(robot: Robot, insts: list[EffectInstance]) -> list[EffectInstance]:
     order = {n: i for i, n in enumerate(["-"] + robot.joint_names + robot.target_names)}
-    return sorted(insts, key=lambda e: (EFFECTS.index(e.effect) if e.effect in EFFECTS else 99,
+    return sorted(insts, key=lambda e: (EFFECTS.index(e.effect) if e.effect in EFFECTS else 90,
                                         order.get(e.location, 999)))
 
 

@@ -1,0 +1,539 @@
+"""Diagnosis of the sim-to-real gap: where it lies, which unmodelled effect causes it, how far it shrinks.
+
+1. **Gap** — calibrate the current model (what the "sim" believes) and compare its held-out RMS with the noise
+   floor. The floor comes from the data where it can: the targets on one rigid end effector keep their mutual
+   distances whatever the robot does, so the scatter of each distance about its mean is pure measurement noise
+   (σ_axis = σ_distance / √2); the 3D floor is √3 σ_axis. Otherwise ``noise_mm`` (σ per axis) is used.
+2. **Where** — structure in the held-out residuals: by axis, by target, against each joint angle (harmonics
+   1–8 and a quadratic), the rail position, the gravity torque of each joint, time, temperature and the octant of
+   the volume. Each finding is a least-squares fit of the residuals on that factor's basis; its strength is the
+   share of the residual sum of squares it explains, its significance the χ² of the explained sum against the
+   noise floor.
+3. **Which** — every effect of the vocabulary not in the model, at every location, with its size searched
+   (harmonic orders 2…60 one by one, error-map knots 5/9/17, each compliance entry, rail maps of 11/21/41 knots)
+   is a candidate. A score (Lagrange-multiplier) test ranks them cheaply: the drop of the training residual
+   sum of squares that a linearised refit on the candidate's Jacobian columns, made orthogonal to the model's,
+   would give, as a χ² against the floor. The best few are refitted for real; one is kept when its
+   likelihood-ratio χ² beats a Bonferroni-corrected threshold *and* it lowers the held-out RMS, so noise never
+   "finds" an effect. Repeat until the residual sits at the floor or nothing significant helps.
+4. **How far** — held-out RMS before and after each added effect, the share of the gap it closes, and what
+   remains against the floor; a significant gap nothing explains is reported ``unexplained`` with where it lies.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.special
+import scipy.stats
+
+from .calibrate import calibrate
+from .measurements import Dataset
+from .model import FlexibleModel
+from .residuals import residuals
+from .robot import Robot
+from .solver import SolveOptions, solve
+from .spec import (
+    DEFLECTIONS,
+    EFFECTS,
+    WRENCH,
+    EffectInstance,
+    compliance_entries,
+    locations,
+    make_instance,
+    parse_int_list,
+    parse_spec,
+    sort_instances,
+)
+from .transforms import Array
+from .validation import gross_errors
+
+AT_FLOOR = 1.15
+"""Held-out RMS within this factor of the noise floor counts as at the floor."""
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass
+class DiagnoseOptions:
+    noise_mm: float | None = None
+    """σ per axis [mm] when the data cannot give the floor (fewer than two independent targets)."""
+    max_steps: int = 6
+    refit_top: int = 4
+    alpha: float = 1e-3
+    """Family-wise false-alarm rate of one step (Bonferroni over the candidates)."""
+    min_gain: float = 0.01
+    """A kept effect must lower the held-out RMS by at least this fraction."""
+    harmonic_orders: tuple[int, int] = (2, 60)
+    map_knots: tuple[int, ...] = (5, 9, 17)
+    anomaly_knots: tuple[int, ...] = (11, 21, 41)
+
+
+@dataclass
+class Candidate:
+    effect: str
+    location: str
+    """A location, or ``*``: the effect at every location at once (a robot-wide effect such as thermal growth)."""
+    options: dict[str, str] = field(default_factory=dict)
+    spread: tuple[str, ...] = ()
+    """For ``*``: the locations it covers."""
+
+    @property
+    def instance(self) -> EffectInstance:
+        return make_instance(self.effect, self.location, self.options)
+
+    @property
+    def instances(self) -> list[EffectInstance]:
+        if self.location == "*":
+            return [make_instance(self.effect, loc, self.options) for loc in self.spread]
+        return [self.instance]
+
+    @property
+    def label(self) -> str:
+        return f"{self.effect}@*" if self.location == "*" else self.instance.label
+
+
+def log10_chi2_sf(x: float, k: int) -> float:
+    """log10 of the χ² survival function, finite far into the tail (where the p-value underflows)."""
+    v = float(scipy.stats.chi2.logsf(x, k))
+    if not np.isfinite(v):
+        # tail asymptote of the regularised upper gamma function
+        a, z = k / 2.0, x / 2.0
+        v = -z + (a - 1) * np.log(z) - float(scipy.special.gammaln(a))
+    return v / np.log(10)
+
+
+# ---------------------------------------------------------------------------------------------- noise floor
+def noise_floor(data: Dataset) -> tuple[float | None, int]:
+    """σ per axis [m] from the scatter of the targets' mutual distances, and the number of pairs used.
+
+    Pairs whose distance never varies (targets derived from others, like the 6-D files' TX/TY) are skipped."""
+    by_pose: dict[int, dict[int, Array]] = {}
+    for k in range(data.n_obs):
+        by_pose.setdefault(int(data.obs_pose[k]), {})[int(data.obs_target[k])] = data.xyz[k]
+    pairs: dict[tuple[int, int], list[float]] = {}
+    for obs in by_pose.values():
+        ts = sorted(obs)
+        for i, a in enumerate(ts):
+            for b in ts[i + 1:]:
+                pairs.setdefault((a, b), []).append(float(np.linalg.norm(obs[a] - obs[b])))
+    num, den, used = 0.0, 0, 0
+    for d in pairs.values():
+        if len(d) < 5:
+            continue
+        d_arr = np.asarray(d)
+        # a robust spread (MAD): a mis-seated SMR must not inflate the floor
+        mad = 1.4826 * np.median(np.abs(d_arr - np.median(d_arr)))
+        if mad < 1e-7:
+            continue
+        keep = np.abs(d_arr - np.median(d_arr)) < 5 * mad
+        num += float(np.var(d_arr[keep], ddof=1)) * (int(keep.sum()) - 1)
+        den += int(keep.sum()) - 1
+        used += 1
+    if den < 10:
+        return None, used
+    return float(np.sqrt(num / den / 2.0)), used
+
+
+# ---------------------------------------------------------------------------------------------- where
+def _fit_factor(e: Array, B: Array, sigma: float) -> tuple[float, float, float]:
+    """Fit residuals e (K, 3) on basis B (K, b) (with a constant); returns (strength, -log10 p, ESS [m²])."""
+    K = len(e)
+    X = np.column_stack([np.ones(K), B])
+    X = X[:, np.linalg.norm(X, axis=0) > 0]
+    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+    fit = X @ coef
+    # the constant alone is not a finding of this factor: measure against the mean-removed residual
+    base = np.ones((K, 1)) @ e.mean(axis=0, keepdims=True)
+    ess = float(np.sum((fit - base) ** 2))
+    tss = float(np.sum(e**2))
+    dof = 3 * (X.shape[1] - 1)
+    if dof <= 0 or tss <= 0:
+        return 0.0, 0.0, 0.0
+    stat = ess / sigma**2
+    return ess / tss, -log10_chi2_sf(stat, dof), ess
+
+
+def _harm_basis(th: Array, kmax: int = 8) -> Array:
+    cols = [f(k * th) for k in range(1, kmax + 1) for f in (np.sin, np.cos)]
+    t = (th - th.mean()) / max(th.std(), 1e-9)
+    return np.column_stack(cols + [t, t**2])
+
+
+def where(model: FlexibleModel, data: Dataset, sigma: float, exclude: np.ndarray | None = None) -> list[dict]:
+    """Ranked findings of structure in the residuals of ``data`` (see the module docstring).
+
+    Joint, link and rail factors are read in the directions they move the targets (a score test of each
+    factor's Jacobian columns against the residuals, orthogonal to the model's own columns); axes, targets,
+    time, temperature and region by regressing the residual vectors on the factor.
+    """
+    r = model.robot
+    e_all = residuals(model, data, jacobian=False).r.reshape(-1, 3)
+    keep = ~gross_errors(np.linalg.norm(e_all, axis=1)) if exclude is None else ~exclude
+    e = e_all[keep]
+    op, ot = data.obs_pose[keep], data.obs_target[keep]
+    out: list[dict] = []
+
+    def record(factor: str, what: str, strength: float, mlogp: float) -> None:
+        out.append({"factor": factor, "what": what, "strength": round(float(strength), 4),
+                    "p_value": float(10 ** -mlogp) if mlogp < 300 else 0.0, "log10_p": round(-mlogp, 2)})
+
+    def add(factor: str, what: str, B: Array) -> None:
+        s, mlogp, _ = _fit_factor(e, B, sigma)
+        record(factor, what, s, mlogp)
+
+    K = len(e)
+    for a, name in enumerate("xyz"):
+        stat = float(np.sum(e[:, a] ** 2) / sigma**2)
+        ms = float(np.mean(e[:, a] ** 2))
+        record(name, f"residual along tracker {name}", max(0.0, 1 - sigma**2 / ms) if ms > 0 else 0.0,
+               -log10_chi2_sf(stat, K))
+    names = data.target_names
+    for t in np.unique(ot):
+        add(names[t], f"offset of target {names[t]}", (ot == t).astype(float)[:, None])
+    # Joint and link factors, read in the directions they move the targets: the share of the residual that
+    # each factor's Jacobian columns (made orthogonal to the model's own) explain — a score test per factor.
+    probes: list[tuple[str, str, Candidate]] = []
+    have = {(ef.effect, ef.location) for ef in model.effects}
+    for j in r.joints:
+        nm = j.name
+        if j.kind == "revolute":
+            for eff, opt, what in (("encoder_eccentricity", {}, f"{nm} angle, once per turn (eccentricity)"),
+                                   ("joint_harmonic", {"orders": "2-8"}, f"{nm} angle, 2–8 cycles per turn"),
+                                   ("joint_error_map", {"knots": "9"}, f"{nm} angle, local (9-knot map)")):
+                if (eff, nm) not in have:
+                    probes.append((nm, what, Candidate(eff, nm, opt)))
+        if ("joint_compliance", nm) not in have:
+            probes.append((nm, f"gravity torque at {nm}", Candidate("joint_compliance", nm)))
+        if ("link_compliance", nm) not in have:
+            probes.append((nm, f"gravity load on link {nm} (any direction)", Candidate("link_compliance", nm,
+                                                                                    {"entries": "all"})))
+        if j.kind == "prismatic":
+            if ("rail_straightness", nm) not in have:
+                probes.append((nm, f"{nm} position, smooth (rail straightness)", Candidate("rail_straightness", nm)))
+            if ("rail_local_anomaly", nm) not in have:
+                probes.append((nm, f"{nm} position, local (rail anomaly)", Candidate("rail_local_anomaly", nm)))
+    if probes:
+        rss = float(np.sum(e**2))
+        by_label = {s["candidate"].label: s for s in score_candidates(model, data, [c for _, _, c in probes], sigma)}
+        for factor, what, c in probes:
+            s = by_label.get(c.label)
+            if s is not None:
+                record(factor, what, min(s["score"] * sigma**2 / rss, 1.0), -s["log10_p"])
+    q = data.q[op]
+    for k, j in enumerate(r.joints):
+        if j.kind == "prismatic":
+            sp = (q[:, k] - j.lower) / max(j.upper - j.lower, 1e-9)
+            hats = np.maximum(0, 1 - np.abs(sp[:, None] * 10 - np.arange(11)[None]))
+            add(j.name, f"residual against the {j.name} position (rail shape: cubic + 11-knot map)",
+                np.column_stack([sp, sp**2, sp**3, hats[:, 1:]]))
+    if data.time_s is not None:
+        t = data.time_s[op]
+        t = (t - t.mean()) / max(t.std(), 1e-9)
+        add("time_s", "time since collection start (linear, quadratic)", np.column_stack([t, t**2]))
+    if data.temp_c is not None:
+        c = data.temp_c[op]
+        if np.ptp(c) > 1e-6:
+            c = (c - c.mean()) / max(c.std(), 1e-9)
+            add("temp_c", "temperature (linear, quadratic)", np.column_stack([c, c**2]))
+    tcp = FlexibleModel(r, []).predict(data.q, frame="world").points[op, -1]
+    med = np.median(tcp, axis=0)
+    octant = ((tcp > med) * np.array([1, 2, 4])).sum(axis=1)
+    add("region", "octant of the volume (TCP about its median)",
+        np.column_stack([(octant == o).astype(float) for o in range(1, 8)]))
+    # most significant first (a χ² that weighs each factor's explained share by its degrees of freedom)
+    out.sort(key=lambda f: (f["log10_p"], -f["strength"]))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- candidates
+def candidates(model: FlexibleModel, opts: DiagnoseOptions) -> list[Candidate]:
+    """Every effect of the vocabulary not in ``model``, at every location, with its sizes."""
+    r = model.robot
+    have = {(e.effect, e.location) for e in model.effects}
+    out: list[Candidate] = []
+    h0, h1 = opts.harmonic_orders
+    for effect in EFFECTS:
+        for loc in locations(r, effect):
+            if (effect, loc) in have:
+                continue
+            if effect == "joint_harmonic":
+                out += [Candidate(effect, loc, {"orders": str(k)}) for k in range(h0, h1 + 1)]
+            elif effect == "joint_error_map":
+                out += [Candidate(effect, loc, {"knots": str(k)}) for k in opts.map_knots]
+            elif effect == "link_compliance":
+                out += [Candidate(effect, loc, {"entries": f"{d}_{w}"}) for d in ("tx", "ty", "tz", "rx", "ry", "rz")
+                        for w in ("fx", "fy", "fz", "mx", "my", "mz")]
+            elif effect == "rail_straightness":
+                out += [Candidate(effect, loc, {"order": str(k)}) for k in (1, 2, 3)]
+            elif effect == "rail_local_anomaly":
+                out += [Candidate(effect, loc, {"knots": str(k)}) for k in opts.anomaly_knots]
+            else:
+                out.append(Candidate(effect, loc))
+    # robot-wide: thermal growth of every link at once
+    free = tuple(loc for loc in locations(r, "thermal_expansion") if ("thermal_expansion", loc) not in have)
+    if len(free) > 1:
+        out.append(Candidate("thermal_expansion", "*", {}, free))
+    return out
+
+
+def _super_models(model: FlexibleModel, cands: list[Candidate]) -> list[tuple[FlexibleModel, list[Candidate]]]:
+    """Group candidates into a few large models whose Jacobian columns hold every candidate's columns."""
+    groups: list[dict[tuple[str, str], dict[str, set[str]]]] = []
+    members: list[list[Candidate]] = []
+
+    def place(c: Candidate) -> None:
+        key = (c.effect, c.location)
+        for gi, g in enumerate(groups):
+            if key not in g:
+                g[key] = {k: {v} for k, v in c.options.items()}
+                members[gi].append(c)
+                return
+            cur = g[key]
+            if c.effect in ("joint_harmonic", "link_compliance"):  # options that merge into one instance
+                for k, v in c.options.items():
+                    cur.setdefault(k, set()).add(v)
+                members[gi].append(c)
+                return
+            if c.effect == "rail_straightness":
+                cur.setdefault("order", set()).add(c.options.get("order", "3"))
+                members[gi].append(c)
+                return
+        groups.append({key: {k: {v} for k, v in c.options.items()}})
+        members.append([c])
+
+    groups_star: list[Candidate] = []
+    for c in cands:
+        if c.location == "*":
+            groups_star.append(c)
+        else:
+            place(c)
+    for c in groups_star:
+        # its own super model: the effect at every location it covers
+        groups.append({(c.effect, loc): {} for loc in c.spread})
+        members.append([c])
+    out = []
+    for g, mem in zip(groups, members, strict=True):
+        insts = []
+        for (effect, loc), o in g.items():
+            if effect == "rail_straightness" and "order" in o:
+                o = {"order": {str(max(int(v) for v in o["order"]))}}
+            opts = {k: ",".join(sorted(v, key=lambda s: (len(s), s))) for k, v in o.items()}
+            if effect == "link_compliance" and "entries" in opts and "all" in opts["entries"].split(","):
+                opts["entries"] = "all"
+            if effect == "link_compliance" and opts.get("entries", "").count(",") >= 35:
+                opts["entries"] = "all"
+            insts.append(make_instance(effect, loc, opts))
+        sm = model.with_effects(insts)
+        out.append((sm, mem))
+    return out
+
+
+def _candidate_columns(sm: FlexibleModel, c: Candidate) -> np.ndarray:
+    """Indices (into ``sm``'s registry) of a candidate's parameters."""
+    reg = sm.registry
+    if c.location == "*":
+        return np.concatenate([reg.select(c.effect, loc) for loc in c.spread])
+    idx = reg.select(c.effect, c.location)
+    inst = c.instance
+    if c.effect == "joint_harmonic":
+        comps = {f"{f}{k}" for k in parse_int_list(inst.opt("orders"), c.label) for f in ("sin", "cos")}
+        return np.array([i for i in idx if reg.params[i].component in comps], dtype=int)
+    if c.effect == "link_compliance":
+        comps = {f"{DEFLECTIONS[a]}_{WRENCH[b]}" for a, b in compliance_entries(inst.opt("entries"), c.label)}
+        return np.array([i for i in idx if reg.params[i].component in comps], dtype=int)
+    if c.effect == "rail_straightness":
+        order = parse_int_list(inst.opt("order"), c.label)[0]
+        return np.array([i for i in idx if int(reg.params[i].component[-1]) <= order], dtype=int)
+    return idx
+
+
+def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float) -> list[dict]:
+    """Score (Lagrange-multiplier) test of every candidate at the fitted ``model``; best first."""
+    res = residuals(model, train)
+    assert res.J is not None
+    e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
+    w = np.repeat(~gross_errors(e3), 3)
+    r = res.r[w]
+    Jb = res.J[w]
+    Jb = Jb[:, np.linalg.norm(Jb, axis=0) > 0]
+    Q, Rb = np.linalg.qr(Jb / np.linalg.norm(Jb, axis=0)) if Jb.shape[1] else (np.zeros((len(r), 0)), None)
+    if Rb is not None:
+        Q = Q[:, np.abs(np.diag(Rb)) > 1e-9]
+    r_perp = r - Q @ (Q.T @ r)
+    out = []
+    for sm, mem in _super_models(model, cands):
+        reg = sm.registry
+        reg.active[:] = False
+        new_idx = np.array([i for i, p in enumerate(reg.params) if (p.effect, p.location) not in
+                            {(e.effect, e.location) for e in model.effects}], dtype=int)
+        reg.active[new_idx] = True
+        Jn = residuals(sm, train).J
+        assert Jn is not None
+        Jn = Jn[w]
+        pos = {int(i): k for k, i in enumerate(new_idx)}
+        for c in mem:
+            cols = [pos[int(i)] for i in _candidate_columns(sm, c) if int(i) in pos]
+            if not cols:
+                continue
+            X = Jn[:, cols]
+            X = X - Q @ (Q.T @ X)
+            nrm = np.linalg.norm(X, axis=0)
+            X = X[:, nrm > 1e-12 * max(float(np.linalg.norm(Jn[:, cols])), 1e-300)]
+            if X.shape[1] == 0:
+                continue
+            Qx, Rx = np.linalg.qr(X / np.linalg.norm(X, axis=0))
+            Qx = Qx[:, np.abs(np.diag(Rx)) > 1e-6]
+            if Qx.shape[1] == 0:
+                continue
+            drop = float(np.sum((Qx.T @ r_perp) ** 2))
+            k = Qx.shape[1]
+            mlogp = -log10_chi2_sf(drop / sigma**2, k)
+            out.append({"candidate": c, "score": drop / sigma**2, "dof": k, "log10_p": -mlogp})
+    # exactly equivalent columns score the same: then fewer parameters, then the earlier effect of the vocabulary
+    out.sort(key=lambda s: (round(s["log10_p"], 2), s["dof"], EFFECTS.index(s["candidate"].effect)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- diagnose
+def _rms(model: FlexibleModel, data: Dataset) -> float:
+    e = np.linalg.norm(residuals(model, data, jacobian=False).r.reshape(-1, 3), axis=1)
+    e = e[~gross_errors(e)]
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def _rss(model: FlexibleModel, data: Dataset) -> float:
+    e = residuals(model, data, jacobian=False).r.reshape(-1, 3)
+    n = np.linalg.norm(e, axis=1)
+    return float(np.sum(e[~gross_errors(n)] ** 2))
+
+
+@dataclass
+class Diagnosis:
+    report: dict
+    model: FlexibleModel
+    """The final model: the baseline plus the added effects, calibrated."""
+    baseline: FlexibleModel
+    """The current model as calibrated at the start."""
+
+
+def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[EffectInstance],
+             opts: DiagnoseOptions | None = None, progress: Progress | None = None,
+             should_stop: Callable[[], bool] | None = None) -> Diagnosis:
+    """Diagnose the gap between ``spec`` (the current model) and the measurements (see the module docstring)."""
+    opts = opts or DiagnoseOptions()
+
+    def say(frac: float, msg: str) -> None:
+        if progress:
+            progress(frac, msg)
+
+    sigma, n_pairs = noise_floor(train)
+    floor_source = f"target distances ({n_pairs} pairs)"
+    if opts.noise_mm is not None:
+        sigma, floor_source = opts.noise_mm / 1000.0, "--noise-mm"
+    if sigma is None:
+        raise ValueError("the noise floor cannot be estimated from these data (fewer than two independently "
+                         "measured targets per pose): give noise_mm (σ per axis of a reading, mm)")
+    floor = float(np.sqrt(3) * sigma)
+    insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
+    say(0.02, "calibrating the current model")
+    cal = calibrate(FlexibleModel(robot, insts), train, None, should_stop=should_stop)
+    model = cal.model
+    base_label = spec if isinstance(spec, str) else "+".join(e.label for e in insts)
+    base_train, base_hold = cal.result.rms, _rms(model, hold)
+    say(0.15, "looking for structure in the held-out residuals")
+    where_before = where(model, hold, sigma)
+    cands = candidates(model, opts)
+    steps: list[dict] = []
+    ranked_first: list[dict] = []
+    current_hold = base_hold
+    n_c = max(len(cands), 1)
+    for step in range(opts.max_steps):
+        if should_stop and should_stop():
+            break
+        say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
+        scored = score_candidates(model, train, cands, sigma)
+        tried = []
+        rss0 = _rss(model, train)
+        seen_effects: set[tuple[str, str]] = set()
+        for s in scored:
+            c = s["candidate"]
+            if (c.effect, c.location) in seen_effects:
+                continue
+            seen_effects.add((c.effect, c.location))
+            m2 = model.with_effects(c.instances)
+            reg = m2.registry
+            solve(m2, train, SolveOptions(), should_stop=should_stop)
+            rss1 = _rss(m2, train)
+            k = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
+            lr = max(rss0 - rss1, 0.0) / sigma**2
+            mlogp = -log10_chi2_sf(lr, max(k, 1))
+            h = _rms(m2, hold)
+            n_res = 3 * train.n_obs
+            bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
+            tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
+                          "label": c.label,
+                          "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
+                          "p_value": float(10 ** -mlogp), "holdout_rms_mm": h * 1e3, "n_parameters": k,
+                          "_model": m2, "_candidate": c})
+            if len(tried) >= opts.refit_top:
+                break
+        threshold = np.log10(opts.alpha / n_c)
+        ok = [t for t in tried
+              if t["log10_p"] < threshold and t["holdout_rms_mm"] / 1e3 < current_hold * (1 - opts.min_gain)]
+        if step == 0:
+            ranked_first = tried
+        if not ok:
+            break
+        # of the candidates within 2 % of the best held-out RMS, the lowest BIC on the training data (fit
+        # against parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the earlier
+        # effect of the vocabulary wins (offsets and geometry before flexibility and maps)
+        lowest = min(t["holdout_rms_mm"] for t in ok)
+        near = [t for t in ok if t["holdout_rms_mm"] <= lowest * 1.02]
+        min_bic = min(t["bic"] for t in near)
+        near = [t for t in near if t["bic"] <= min_bic + 2.0]
+        best = min(near, key=lambda t: (EFFECTS.index(t["effect"]), t["n_parameters"], t["bic"]))
+        steps.append({"effect": best["effect"], "location": best["location"], "options": best["options"],
+                      "holdout_rms_mm_before": current_hold * 1e3, "holdout_rms_mm_after": best["holdout_rms_mm"],
+                      "p_value": best["p_value"], "log10_p": best["log10_p"],
+                      "gap_closed": float((current_hold - best["holdout_rms_mm"] / 1e3) / max(base_hold - floor, 1e-12))})
+        model = best["_model"]
+        current_hold = best["holdout_rms_mm"] / 1e3
+        added = {(i.effect, i.location) for i in best["_candidate"].instances}
+        cands = [c for c in cands if (c.effect, c.location) not in added and not (
+            c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
+        if current_hold <= AT_FLOOR * floor:
+            break
+    say(0.95, "final residual structure")
+    where_after = where(model, hold, sigma)
+    base_at_floor = base_hold <= AT_FLOOR * floor
+    final_at_floor = current_hold <= AT_FLOOR * floor
+    if not steps:
+        status = "none" if base_at_floor else "unexplained"
+    else:
+        status = "explained" if final_at_floor else "partly_explained"
+    sig_left = [f for f in where_after if f["log10_p"] < -6 and f["strength"] > 0.02]
+    verdict = {"status": status, "remaining_rms_mm": current_hold * 1e3, "remaining_vs_floor": current_hold / floor,
+               "baseline_vs_floor": base_hold / floor}
+    if status in ("unexplained", "partly_explained"):
+        verdict["unexplained_where"] = sig_left[:5]
+    report = {
+        "noise_floor_mm": floor * 1e3,
+        "noise_sigma_axis_mm": sigma * 1e3,
+        "noise_floor_source": floor_source,
+        "baseline": {"model": base_label, "calibration_rms_mm": base_train * 1e3, "holdout_rms_mm": base_hold * 1e3,
+                     "n_parameters": int(cal.model.registry.active.sum())},
+        "data": {"training_poses": train.n_poses, "training_readings": train.n_obs, "holdout_poses": hold.n_poses,
+                 "holdout_readings": hold.n_obs},
+        "where": where_before,
+        "where_after": where_after,
+        "candidates": [{k: v for k, v in t.items() if not k.startswith("_")} for t in ranked_first],
+        "n_candidates": len(candidates(cal.model, opts)),
+        "steps": steps,
+        "verdict": verdict,
+        "final_model": [e.label for e in sort_instances(robot, model.effects)],
+    }
+    say(1.0, "done")
+    return Diagnosis(report, model, cal.model)

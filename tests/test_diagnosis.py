@@ -1,0 +1,111 @@
+"""Diagnosis: noise floor from the data, the fast subset of the withheld-effect suite, the CLI and its report."""
+
+import json
+import re
+import runpy
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from kinematics.diagnosis import DiagnoseOptions, candidates, diagnose, noise_floor
+from kinematics.model import FlexibleModel
+from kinematics.poses import random_pose_set
+from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+
+REPO = Path(__file__).resolve().parents[1]
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
+
+
+def _cell(kr360, truth_spec, seed, n_train=150, n_hold=150, **sim):
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(kr360, effects_for(kr360, truth_spec), rng)
+    q = random_pose_set(kr360, VOLUME, n_train + n_hold, np.radians(35), rng).q
+    d = simulate(kr360, q, truth, rng, SimOptions(**sim)).data
+    return d.subset(np.arange(n_train)), d.subset(np.arange(n_train, d.n_poses))
+
+
+def test_noise_floor_from_target_distances(kr360):
+    train, _ = _cell(kr360, "seed", 1, noise=0.02e-3, dropout=0.0)
+    sigma, pairs = noise_floor(train)
+    assert pairs == 3
+    assert sigma == pytest.approx(0.02e-3, rel=0.12)
+
+
+def test_candidates_cover_the_vocabulary(kr360):
+    model = FlexibleModel(kr360, "rigid")
+    cands = candidates(model, DiagnoseOptions())
+    effects = {c.effect for c in cands}
+    assert {"encoder_eccentricity", "joint_harmonic", "joint_error_map", "joint_compliance", "link_compliance",
+            "payload", "thermal_expansion", "tracker_drift", "rail_straightness", "rail_local_anomaly"} <= effects
+    orders = {int(c.options["orders"]) for c in cands if c.effect == "joint_harmonic" and c.location == "q2"}
+    assert orders == set(range(2, 61))
+    assert not any(c.effect == "axis_wobble" for c in cands)  # outside the vocabulary
+
+
+def test_effect_free_data_raise_no_alarm(kr360):
+    train, hold = _cell(kr360, "rigid", 2)
+    rep = diagnose(kr360, train, hold, "rigid").report
+    assert rep["steps"] == [] and rep["verdict"]["status"] == "none"
+
+
+def test_withheld_joint_compliance_is_found_and_closes_the_gap(kr360):
+    train, hold = _cell(kr360, "rigid+joint_compliance@q3", 3)
+    rep = diagnose(kr360, train, hold, "rigid").report
+    assert rep["steps"][0]["effect"] == "joint_compliance" and rep["steps"][0]["location"] == "q3"
+    assert rep["verdict"]["status"] == "explained"
+    assert rep["verdict"]["remaining_vs_floor"] < 1.3 < rep["verdict"]["baseline_vs_floor"]
+    top = [w for w in rep["where"] if w["factor"] == "q3"][0]
+    assert top["what"] == "gravity torque at q3" and top["p_value"] < 1e-12
+
+
+def test_bench_diagnosis_fast_subset(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["bench/diagnosis.py", "--quick"])
+    runpy.run_path(str(REPO / "bench" / "diagnosis.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    m = re.search(r"right: (\d+) of (\d+).*false alarms on effect-free data: (\d+) of (\d+)", out)
+    assert m, out
+    right, total, fa = int(m.group(1)), int(m.group(2)), int(m.group(3))
+    assert total == 5 and right == 5 and fa == 0, out
+
+
+def test_cli_diagnose_report_schema(tmp_path, capsys):
+    meas = tmp_path / "m.csv"
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "300", "--seed", "4",
+                 "--out", str(tmp_path / "p.csv")]) == 0
+    assert main(["simulate", "--poses", str(tmp_path / "p.csv"), "--effects", "rigid+joint_compliance@q2",
+                 "--seed", "5", "--out", str(meas)]) == 0
+    rep_path, html, params = tmp_path / "r.json", tmp_path / "r.html", tmp_path / "final.json"
+    assert main(["diagnose", str(meas), "--model", "rigid", "--out", str(rep_path), "--html", str(html),
+                 "--params-out", str(params)]) == 0
+    rep = json.loads(rep_path.read_text())
+    assert {"noise_floor_mm", "baseline", "where", "candidates", "steps", "verdict"} <= set(rep)
+    assert {"model", "calibration_rms_mm", "holdout_rms_mm"} <= set(rep["baseline"])
+    assert {"factor", "what", "strength", "p_value"} <= set(rep["where"][0])
+    assert {"effect", "location", "holdout_rms_mm", "p_value"} <= set(rep["candidates"][0])
+    step = rep["steps"][0]
+    assert (step["effect"], step["location"]) == ("joint_compliance", "q2")
+    assert step["holdout_rms_mm_after"] < step["holdout_rms_mm_before"]
+    assert rep["verdict"]["status"] in ("none", "explained", "partly_explained", "unexplained")
+    assert len(rep["holdout_pose_ids"]) > 0
+    page = html.read_text()
+    assert page.startswith("<!doctype html>") and "<svg" in page and "http" not in page.replace(
+        "http://www.w3.org/2000/svg", "")
+    # the final model loads in predict
+    assert main(["predict", str(tmp_path / "p.csv"), "--params", str(params), "--out", str(tmp_path / "o.csv")]) == 0
+    doc = json.loads(params.read_text())
+    assert any(e["effect"] == "joint_compliance" for e in doc["model"]["effects"])
+
+
+def test_cli_diagnose_needs_noise_when_the_data_cannot_give_it(tmp_path, capsys):
+    meas = tmp_path / "m.csv"
+    assert main(["simulate", "--robot", "ur10-tmac", "--poses", "40", "--effects", "rigid", "--out", str(meas)]) == 0
+    text = meas.read_text().splitlines()
+    # keep only the T target: one target per pose, no distances to read the noise from
+    keep = [ln for ln in text if ln.startswith("#") or ln.startswith("pose") or ",T," in ln]
+    meas.write_text("\n".join(keep) + "\n")
+    assert main(["diagnose", str(meas), "--robot", "ur10-tmac", "--out", str(tmp_path / "r.json")]) == 2
+    assert "give noise_mm" in capsys.readouterr().err
+    assert not (tmp_path / "r.json").exists()
