@@ -1,11 +1,16 @@
-# The cockpit in a container. Build: docker build -t cockpit .   Run: docker run --rm -v $PWD/out:/data cockpit
+# The cockpit server in a container: REST API, browser page and 3D scene, data in a volume, token required.
+#   docker build -t cockpit .
+#   docker run --rm -p 8000:8000 -p 8080:8080 -v cockpit-data:/data -e COCKPIT_TOKEN=change-me cockpit
+# then open http://HOST:8000/?token=change-me
 FROM python:3.11-slim
 WORKDIR /opt/cockpit
 COPY pyproject.toml README.md ./
 COPY kinematics ./kinematics
 COPY app ./app
+COPY static ./static
 RUN pip install --no-cache-dir .
+ENV COCKPIT_DATA_DIR=/data
 VOLUME /data
-WORKDIR /data
-# Until the server lands: the main job on the default robot, written to the data volume.
-CMD ["sh", "-c", "cockpit simulate --robot kr360-rail --poses 200 --effects seed --seed 1 --out /data/kr360_meas.csv --truth /data/kr360_truth.json && cockpit predict /data/kr360_meas.csv --out /data/kr360_nominal.csv"]
+EXPOSE 8000 8080
+# binding 0.0.0.0 needs a token: the server refuses to start without COCKPIT_TOKEN
+CMD ["cockpit", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", "--data-dir", "/data"]

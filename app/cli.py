@@ -8,6 +8,7 @@
     cockpit compensate TARGETS.csv ...  joint commands that put the real TCP on target poses
     cockpit diagnose DATA.csv ...       where the sim-to-real gap lies, which unmodelled effect causes it, how far it shrinks
     cockpit export ...                  the calibrated model as a URDF (geometry folded into the joint origins)
+    cockpit serve ...                   the web cockpit (REST API, browser page, 3D scene); --headless: REST only
 """
 
 from __future__ import annotations
@@ -344,6 +345,21 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    import os
+
+    from .server import Settings, is_loopback, run
+
+    token = args.token or os.environ.get("COCKPIT_TOKEN")
+    if not is_loopback(args.host) and not token:
+        raise CockpitError(f"binding {args.host} needs a token: give --token or set COCKPIT_TOKEN (every API call "
+                           "is then checked against it)")
+    data_dir = Path(args.data_dir) if args.data_dir else Settings().data_dir
+    run(Settings(data_dir=data_dir, host=args.host, port=args.port, token=token, headless=args.headless,
+                 viser_port=args.viser_port))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -429,6 +445,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
     s.set_defaults(func=cmd_diagnose)
+
+    s = sub.add_parser("serve", help="the web cockpit: REST API, browser page and 3D scene")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (anything but loopback needs a token)")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--viser-port", type=int, default=8080, help="port of the 3D scene")
+    s.add_argument("--headless", action="store_true", help="REST only: no 3D scene")
+    s.add_argument("--data-dir", help="where the SQLite store lives (default ~/.local/share/cockpit or "
+                                      "$COCKPIT_DATA_DIR)")
+    s.add_argument("--token", help="API token (or $COCKPIT_TOKEN); required off loopback")
+    s.set_defaults(func=cmd_serve)
 
     s = sub.add_parser("export", help="export the calibrated model as a URDF")
     s.add_argument("--params", required=True)

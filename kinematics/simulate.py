@@ -173,17 +173,20 @@ class Simulation:
 
 
 def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Generator, opts: SimOptions,
-             pose_ids: list[str] | None = None) -> Simulation:
-    """Measure poses ``q`` (N, dof) [SI], in that order, on the hidden robot ``truth``."""
+             pose_ids: list[str] | None = None, t0: float = 0.0, q_before: Array | None = None) -> Simulation:
+    """Measure poses ``q`` (N, dof) [SI], in that order, on the hidden robot ``truth``.
+
+    ``t0`` [s] and ``q_before`` (the robot's configuration before the first pose) continue an earlier
+    collection, so a cell can be measured pose by pose on one clock."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n = len(q)
     ids = pose_ids or [str(i + 1) for i in range(n)]
     # Collection clock: move at half the speed limits, settle, then read each target.
     vmax = np.array([j.velocity for j in robot.joints]) * 0.5
-    dq = np.abs(np.diff(np.vstack([q[:1], q]), axis=0))
+    dq = np.abs(np.diff(np.vstack([q[:1] if q_before is None else np.atleast_2d(q_before), q]), axis=0))
     move = np.max(dq / vmax, axis=1) + 2.0
     n_t = len(robot.targets)
-    pose_start = np.cumsum(move + opts.settle_s + n_t * opts.read_s) - (n_t * opts.read_s)
+    pose_start = t0 + np.cumsum(move + opts.settle_s + n_t * opts.read_s) - (n_t * opts.read_s)
     # shop temperature: a slow rise plus the air conditioning's cycle (±0.4 °C, about 50 min)
     temp = (opts.temp_start_c + opts.temp_rise_c * pose_start / (3 * 3600.0)
             + 0.4 * np.sin(2 * np.pi * pose_start / 3000.0 + 0.7))

@@ -1,0 +1,165 @@
+"""The persistent store: every dataset, pose set, job and result in one SQLite database in the data directory.
+
+Each write is one transaction (``with self._db:``), so a killed server leaves either the whole record or none.
+On start, jobs that were queued or running when the last server stopped are marked ``failed`` with the reason:
+an interrupted job never shows as a half result.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS datasets (
+    id TEXT PRIMARY KEY, robot TEXT NOT NULL, name TEXT NOT NULL, created REAL NOT NULL,
+    n_poses INTEGER NOT NULL, n_readings INTEGER NOT NULL, source TEXT NOT NULL, csv TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS posesets (
+    id TEXT PRIMARY KEY, robot TEXT NOT NULL, created REAL NOT NULL, params TEXT NOT NULL, summary TEXT NOT NULL,
+    csv TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY, kind TEXT NOT NULL, status TEXT NOT NULL, progress REAL NOT NULL, message TEXT NOT NULL,
+    params TEXT NOT NULL, result TEXT, error TEXT, created REAL NOT NULL, updated REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS artifacts (
+    job TEXT NOT NULL, name TEXT NOT NULL, media_type TEXT NOT NULL, body TEXT NOT NULL, PRIMARY KEY (job, name));
+"""
+STATUSES = ("queued", "running", "done", "failed", "cancelled")
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex[:12]
+
+
+class Store:
+    """Thread-safe access to the cockpit's SQLite database."""
+
+    def __init__(self, data_dir: str | Path):
+        self.dir = Path(data_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.dir / "cockpit.sqlite"
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        with self._lock:
+            self._db.executescript(SCHEMA)
+            self._tx("UPDATE jobs SET status='failed', error=?, updated=? WHERE status IN ('queued', 'running')",
+                     ("interrupted: the server stopped before the job finished", time.time()))
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _tx(self, sql: str, args: tuple = ()) -> None:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute(sql, args)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def _one(self, sql: str, args: tuple = ()) -> dict[str, Any] | None:
+        with self._lock:
+            cur = self._db.execute(sql, args)
+            cols = [c[0] for c in cur.description]
+            row = cur.fetchone()
+            return None if row is None else dict(zip(cols, row, strict=True))
+
+    def _all(self, sql: str, args: tuple = ()) -> list[dict[str, Any]]:
+        with self._lock:
+            cur = self._db.execute(sql, args)
+            cols = [c[0] for c in cur.description]
+            return [dict(zip(cols, r, strict=True)) for r in cur.fetchall()]
+
+    # -- datasets
+    def add_dataset(self, robot: str, name: str, n_poses: int, n_readings: int, source: str, csv: str) -> str:
+        i = new_id()
+        self._tx("INSERT INTO datasets VALUES (?,?,?,?,?,?,?,?)",
+                 (i, robot, name, time.time(), n_poses, n_readings, source, csv))
+        return i
+
+    def dataset(self, i: str, with_csv: bool = False) -> dict | None:
+        cols = "*" if with_csv else "id, robot, name, created, n_poses, n_readings, source"
+        return self._one(f"SELECT {cols} FROM datasets WHERE id=?", (i,))
+
+    def datasets(self) -> list[dict]:
+        return self._all("SELECT id, robot, name, created, n_poses, n_readings, source FROM datasets ORDER BY created")
+
+    # -- pose sets
+    def add_poseset(self, robot: str, params: dict, summary: dict, csv: str) -> str:
+        i = new_id()
+        self._tx("INSERT INTO posesets VALUES (?,?,?,?,?,?)",
+                 (i, robot, time.time(), json.dumps(params), json.dumps(summary), csv))
+        return i
+
+    def poseset(self, i: str) -> dict | None:
+        row = self._one("SELECT * FROM posesets WHERE id=?", (i,))
+        if row is None:
+            return None
+        row = dict(row)
+        row["params"] = json.loads(row["params"])
+        row["summary"] = json.loads(row["summary"])
+        return row
+
+    def posesets(self) -> list[dict]:
+        rows = self._all("SELECT id, robot, created, params, summary FROM posesets ORDER BY created")
+        for r in rows:
+            r["params"], r["summary"] = json.loads(r["params"]), json.loads(r["summary"])
+        return rows
+
+    # -- jobs
+    def add_job(self, kind: str, params: dict) -> str:
+        i = new_id()
+        now = time.time()
+        self._tx("INSERT INTO jobs VALUES (?,?,?,?,?,?,?,?,?,?)",
+                 (i, kind, "queued", 0.0, "", json.dumps(params), None, None, now, now))
+        return i
+
+    def update_job(self, i: str, **fields: Any) -> None:
+        if "status" in fields and fields["status"] not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}")
+        if "result" in fields:
+            fields["result"] = json.dumps(fields["result"], default=float)
+        sets = ", ".join(f"{k}=?" for k in fields) + ", updated=?"
+        self._tx(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), time.time(), i))
+
+    def finish_job(self, i: str, result: dict, artifacts: dict[str, tuple[str, str]]) -> None:
+        """Result and artifacts in one transaction: a reader sees all of them or the job still running."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                for name, (media, body) in artifacts.items():
+                    self._db.execute("INSERT OR REPLACE INTO artifacts VALUES (?,?,?,?)", (i, name, media, body))
+                self._db.execute("UPDATE jobs SET status='done', progress=1.0, result=?, updated=? WHERE id=?",
+                                 (json.dumps(result, default=float), time.time(), i))
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def job(self, i: str) -> dict | None:
+        row = self._one("SELECT * FROM jobs WHERE id=?", (i,))
+        if row is None:
+            return None
+        row = dict(row)
+        row["params"] = json.loads(row["params"])
+        row["result"] = None if row["result"] is None else json.loads(row["result"])
+        return row
+
+    def jobs(self, kind: str) -> list[dict]:
+        rows = self._all("SELECT id, kind, status, progress, message, params, error, created, updated FROM jobs "
+                         "WHERE kind=? ORDER BY created", (kind,))
+        for r in rows:
+            r["params"] = json.loads(r["params"])
+        return rows
+
+    def artifact(self, job: str, name: str) -> tuple[str, str] | None:
+        row = self._one("SELECT media_type, body FROM artifacts WHERE job=? AND name=?", (job, name))
+        return None if row is None else (row["media_type"], row["body"])

@@ -1,0 +1,211 @@
+"""The REST API with FastAPI's test client: every endpoint, every error path, restart without loss."""
+
+import io
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.server import Settings, create_app
+from app.store import Store
+from kinematics.errors import CockpitError
+
+
+def _wait(c, kind, jid, timeout=120):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        j = c.get(f"/api/{kind}/{jid}").json()
+        if j["status"] in ("done", "failed", "cancelled"):
+            return j
+        time.sleep(0.1)
+    raise AssertionError(f"{kind} {jid} did not finish")
+
+
+@pytest.fixture()
+def client(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path, headless=True))
+    with TestClient(app) as c:
+        yield c
+
+
+@pytest.fixture()
+def measured(client):
+    ps = client.post("/api/posesets", json={"count": 50, "seed": 3}).json()
+    job = client.post("/api/measurements", json={"poseset": ps["id"]}).json()
+    j = _wait(client, "measurements", job["id"])
+    assert j["status"] == "done", j
+    return ps, j["result"]["dataset"]
+
+
+def test_health_robots_cell(client):
+    assert client.get("/api/health").json() == {"status": "ok"}
+    names = [r["name"] for r in client.get("/api/robots").json()]
+    assert names == ["kr360-rail", "ur10-tmac", "tiago-hand"]
+    cell = client.get("/api/cell").json()
+    assert cell["simulated"] and cell["headless"] and cell["viser_port"] is None
+    assert client.get("/").status_code == 200 and "Calibration cockpit" in client.get("/").text
+    assert client.get("/openapi.json").json()["info"]["title"].startswith("Accurate-robot")
+
+
+def test_posesets(client):
+    r = client.post("/api/posesets", json={"count": 20, "method": "random", "orientation_deg": 25})
+    assert r.status_code == 201
+    ps = r.json()
+    assert ps["count"] == 20 and len(ps["poses"]) == 20 and set(ps["poses"][0]["joints"]) == {
+        "e1", "q1", "q2", "q3", "q4", "q5", "q6"}
+    assert client.get(f"/api/posesets/{ps['id']}").json()["summary"]["count"] == 20
+    assert [p["id"] for p in client.get("/api/posesets").json()] == [ps["id"]]
+    csv = client.get(f"/api/posesets/{ps['id']}/csv")
+    assert csv.text.startswith("pose,e1,q1") and len(csv.text.splitlines()) == 21
+    opt = client.post("/api/posesets", json={"count": 10, "method": "optimal"}).json()
+    assert opt["condition_number"] > 1
+
+
+@pytest.mark.parametrize("body,status,text", [
+    ({"count": 0}, 422, "greater than or equal to 1"),
+    ({"count": 5, "method": "clever"}, 422, "pattern"),
+    ({"count": 5, "volume": [0, 0, 0, 0, 1, 1]}, 422, "volume must span a box"),
+    ({"count": 5, "robot": "kr999"}, 400, "unknown robot 'kr999'"),
+    ({"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]}, 422, "only 0 of 50 poses"),
+])
+def test_poseset_errors(client, body, status, text):
+    r = client.post("/api/posesets", json=body)
+    assert r.status_code == status and text in r.text
+    assert client.get("/api/posesets/nope").status_code == 404
+    assert client.get("/api/posesets/nope/csv").status_code == 404
+
+
+def test_datasets_upload_and_errors(client, measured):
+    _, ds = measured
+    csv = client.get(f"/api/datasets/{ds}/csv").text
+    r = client.post("/api/datasets", files={"file": ("../../etc/m.csv", io.BytesIO(csv.encode()))},
+                    data={"robot": "kr360-rail"})
+    assert r.status_code == 201 and r.json()["poses"] == 50
+    up = client.get(f"/api/datasets/{r.json()['id']}").json()
+    assert up["name"] == "m.csv" and up["source"] == "upload"  # a name only: no path from the request
+    assert len(client.get("/api/datasets").json()) == 2
+    nominal = client.get(f"/api/datasets/{ds}/nominal").json()
+    assert nominal["targets"]["rms_mm"] > 0.05
+    bad = client.post("/api/datasets", files={"file": ("bad.csv", b"pose,e1\n1,2\n")}, data={"robot": "kr360-rail"})
+    assert bad.status_code == 422
+    assert bad.json()["detail"].startswith("bad.csv:1: missing columns 'q1'")
+    nan = csv.replace(csv.splitlines()[3].split(",")[9], "nan", 1)
+    r = client.post("/api/datasets", files={"file": ("n.csv", nan.encode())}, data={"robot": "kr360-rail"})
+    assert r.status_code == 422 and "n.csv:4" in r.json()["detail"]
+    r = client.post("/api/datasets", files={"file": ("b.csv", b"\xff\xfe\x00bad")}, data={"robot": "kr360-rail"})
+    assert r.status_code == 422 and "not a UTF-8 text file" in r.json()["detail"]
+    assert client.get("/api/datasets/nope").status_code == 404
+    assert client.get("/api/datasets/nope/csv").status_code == 404
+    assert len(client.get("/api/datasets").json()) == 2  # nothing half-stored by the failed uploads
+
+
+def test_upload_size_limit(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path, headless=True, max_upload=1000))
+    with TestClient(app) as c:
+        r = c.post("/api/datasets", files={"file": ("big.csv", b"x" * 2000)}, data={"robot": "kr360-rail"})
+        assert r.status_code == 413 and "larger than" in r.text
+
+
+def test_calibration_job_and_exports(client, measured):
+    _, ds = measured
+    r = client.post("/api/calibrations", json={"dataset": ds, "robot": "kr360-rail", "model": "seed"})
+    assert r.status_code == 202 and r.json()["status"] == "queued"
+    j = _wait(client, "calibrations", r.json()["id"])
+    assert j["status"] == "done", j
+    hold = j["result"]["holdout"]
+    assert hold["calibrated"]["targets"]["rms_mm"] < hold["nominal"]["targets"]["rms_mm"]
+    res = j["result"]["residuals"]
+    assert len(res["calibrated_mm"]) == len(res["nominal_mm"]) == hold["readings"]
+    assert client.get(f"/api/calibrations/{j['id']}/params").json()["robot"] == "kr360-rail"
+    assert "<robot" in client.get(f"/api/calibrations/{j['id']}/urdf").text
+    assert client.get(f"/api/calibrations/{j['id']}/report").json()["n_parameters_fitted"] > 10
+    assert client.get(f"/api/calibrations/{j['id']}/html").status_code == 404
+    assert client.get(f"/api/calibrations/{j['id']}/zip").status_code == 404
+    assert [x["id"] for x in client.get("/api/calibrations").json()] == [j["id"]]
+    assert client.delete(f"/api/calibrations/{j['id']}").status_code == 409  # done: nothing to cancel
+
+
+@pytest.mark.parametrize("body,status,text", [
+    ({"dataset": "nope"}, 404, "no training dataset 'nope'"),
+    ({"dataset": "DS", "holdout": "nope"}, 404, "no held-out dataset 'nope'"),
+    ({"dataset": "DS", "model": "rigid+bogus"}, 400, "unknown effect 'bogus'"),
+    ({"dataset": "DS", "select": "maybe"}, 422, "pattern"),
+])
+def test_calibration_errors(client, measured, body, status, text):
+    _, ds = measured
+    body = {k: (ds if v == "DS" else v) for k, v in body.items()}
+    r = client.post("/api/calibrations", json=body)
+    assert r.status_code == status and text in r.text
+    assert client.get("/api/calibrations/nope").status_code == 404
+    assert client.delete("/api/calibrations/nope").status_code == 404
+
+
+def test_cancel_a_running_calibration(client, measured):
+    _, ds = measured
+    jid = client.post("/api/calibrations", json={"dataset": ds, "model": "full", "select": "bic"}).json()["id"]
+    for _ in range(100):
+        if client.get(f"/api/calibrations/{jid}").json()["status"] == "running":
+            break
+        time.sleep(0.05)
+    assert client.delete(f"/api/calibrations/{jid}").json()["status"] == "cancelling"
+    j = _wait(client, "calibrations", jid)
+    assert j["status"] == "cancelled" and "result" not in j
+    assert client.get(f"/api/calibrations/{jid}/params").status_code == 404  # no half result
+
+
+def test_diagnosis_job(client, measured):
+    _, ds = measured
+    r = client.post("/api/diagnoses", json={"dataset": ds, "model": "rigid"})
+    assert r.status_code == 202
+    j = _wait(client, "diagnoses", r.json()["id"])
+    assert j["status"] == "done", j
+    rep = j["result"]["report"]
+    assert {"noise_floor_mm", "baseline", "where", "candidates", "steps", "verdict"} <= set(rep)
+    assert client.get(f"/api/diagnoses/{j['id']}/html").text.startswith("<!doctype html>")
+    assert client.get(f"/api/diagnoses/{j['id']}/report").json()["verdict"] == rep["verdict"]
+    assert client.get(f"/api/diagnoses/{j['id']}/params").status_code == 200
+    assert client.post("/api/diagnoses", json={"dataset": "nope"}).status_code == 404
+    assert client.post("/api/diagnoses", json={"dataset": ds, "noise_mm": -1}).status_code == 422
+    assert client.get("/api/diagnoses/nope").status_code == 404
+
+
+def test_measurement_errors_and_scene_headless(client):
+    assert client.post("/api/measurements", json={"poseset": "nope"}).status_code == 404
+    assert client.get("/api/measurements/nope").status_code == 404
+    r = client.post("/api/scene/focus", json={"kind": "pose", "joints": {"q1": 10}})
+    assert r.status_code == 409 and "headless" in r.text
+
+
+def test_token_is_checked_on_every_api_call(tmp_path):
+    with pytest.raises(CockpitError, match="binding 0.0.0.0 needs a token"):
+        create_app(Settings(data_dir=tmp_path, headless=True, host="0.0.0.0"))
+    app = create_app(Settings(data_dir=tmp_path, headless=True, host="0.0.0.0", token="s3cret"))
+    with TestClient(app) as c:
+        assert c.get("/api/health").status_code == 401
+        assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/api/health", headers={"Authorization": "Bearer s3cret"}).json() == {"status": "ok"}
+        assert c.get("/api/robots", headers={"X-Cockpit-Token": "s3cret"}).status_code == 200
+        assert c.get("/api/datasets?token=s3cret").status_code == 200
+        assert c.post("/api/posesets", json={"count": 3}).status_code == 401
+
+
+def test_restart_loses_nothing_and_interrupted_jobs_fail(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path, headless=True))
+    with TestClient(app) as c:
+        ps = c.post("/api/posesets", json={"count": 30, "seed": 1}).json()
+        j = _wait(c, "measurements", c.post("/api/measurements", json={"poseset": ps["id"]}).json()["id"])
+        ds = j["result"]["dataset"]
+        cal = _wait(c, "calibrations", c.post("/api/calibrations", json={"dataset": ds, "model": "rigid"}).json()["id"])
+    # a job that was running when the server died
+    store = Store(tmp_path)
+    ghost = store.add_job("calibration", {"dataset": ds})
+    store.update_job(ghost, status="running", progress=0.4)
+    store.close()
+    app2 = create_app(Settings(data_dir=tmp_path, headless=True))
+    with TestClient(app2) as c:
+        assert c.get(f"/api/posesets/{ps['id']}").json()["summary"]["count"] == 30
+        assert c.get(f"/api/datasets/{ds}").json()["n_poses"] == j["result"]["poses"]
+        again = c.get(f"/api/calibrations/{cal['id']}").json()
+        assert again["status"] == "done" and again["result"] == cal["result"]
+        g = c.get(f"/api/calibrations/{ghost}").json()
+        assert g["status"] == "failed" and "interrupted" in g["error"] and "result" not in g
