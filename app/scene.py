@@ -43,52 +43,85 @@ class Scene:
     def __init__(self, robot: Robot, cell, port: int = 8080, host: str = "127.0.0.1"):
         import viser
 
-        self.robot = robot
         self.cell = cell
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.lock = threading.Lock()
-        self.q = np.zeros(robot.dof)
-        self.q[robot.joint_names.index("q1")] = np.pi / 2 if "q1" in robot.joint_names else 0.0
-        self.q[0] = 2.0 if robot.joints[0].kind == "prismatic" else self.q[0]
+        self.lock = threading.RLock()
         self.errors: dict | None = None
-        self.boxes = _box_visuals(robot)
-        self.link_names = self._link_names()
+        self.handles: list = []
+        self.folder: object | None = None
         s = self.server.scene
         s.set_up_direction("+z")
-        s.add_grid("/floor", width=10.0, height=10.0, position=(2.0, 1.5, 0.0))
-        if robot.joints[0].kind == "prismatic":
-            j = robot.joints[0]
-            length = j.upper - j.lower
-            s.add_box("/rail", color=(90, 90, 100), dimensions=(length + 1.0, 0.8, 0.15),
-                      position=(j.lower + length / 2, 0.0, 0.075))
-        T = robot.T_world_tracker
-        s.add_frame("/tracker", axes_length=0.3, axes_radius=0.02, wxyz=tuple(rot_to_wxyz(T[:3, :3])),
-                    position=tuple(T[:3, 3]))
-        s.add_label("/tracker/label", "laser tracker", position=(0.0, 0.0, 0.35))
-        s.add_box("/tracker/body", color=(30, 30, 30), dimensions=(0.25, 0.25, 0.35), position=(0, 0, -0.2))
+        s.add_grid("/floor", width=12.0, height=12.0, position=(2.0, 1.5, 0.0))
         gui = self.server.gui
-        with gui.add_folder("Joints"):
-            self.sliders = []
-            for k, jt in enumerate(robot.joints):
-                scale = jt.file_scale
-                sl = gui.add_slider(f"{jt.name} [{jt.unit}]", float(jt.lower * scale), float(jt.upper * scale),
-                                    1.0 if jt.kind == "prismatic" else 0.5, float(self.q[k] * scale))
-                def moved(_event: object, k: int = k, sl=sl, scale: float = scale) -> None:
-                    self._slider(k, sl.value / scale)
-
-                sl.on_update(moved)
-                self.sliders.append(sl)
         with gui.add_folder("Error vectors"):
             self.mag = gui.add_slider("magnification", 10.0, 2000.0, 10.0, 500.0)
             self.mag.on_update(lambda _e: self._draw_errors())
             self.which = gui.add_dropdown("model", ("calibrated", "nominal"), initial_value="calibrated")
             self.which.on_update(lambda _e: self._draw_errors())
-        self.draw_robot()
+        self.robot = robot
+        self._build(robot)
 
         @self.server.on_client_connect
         def _(client) -> None:  # a view of the whole cell: rail, robot, volume and tracker
             client.camera.position = (3.8, -3.2, 3.4)
             client.camera.look_at = (2.0, 1.6, 1.2)
+
+    def set_robot(self, robot: Robot) -> None:
+        """Show another robot (its own rail, tracker, sliders); nothing happens for the one shown."""
+        with self.lock:
+            if robot.name == self.robot.name:
+                return
+            for h in self.handles:
+                h.remove()
+            self.handles = []
+            if self.folder is not None:
+                self.folder.remove()  # type: ignore[attr-defined]
+            for node in ("/robot", "/poses", "/volume", "/errors", "/live"):
+                try:
+                    self.server.scene.remove_by_name(node)
+                except Exception:  # noqa: BLE001 - the node may not exist
+                    pass
+            self.errors = None
+            self.robot = robot
+            self._build(robot)
+
+    def _build(self, robot: Robot) -> None:
+        s = self.server.scene
+        self.q = np.zeros(robot.dof)
+        if "q1" in robot.joint_names:
+            self.q[robot.joint_names.index("q1")] = np.pi / 2
+        if robot.joints[0].kind == "prismatic" and robot.joints[0].axis[0] == 1.0:
+            self.q[0] = min(2.0, robot.joints[0].upper)
+        self.boxes = _box_visuals(robot)
+        self.link_names = self._link_names()
+        if robot.joints[0].kind == "prismatic" and robot.joints[0].axis[0] == 1.0:
+            j = robot.joints[0]
+            length = j.upper - j.lower
+            self.handles.append(s.add_box("/rail", color=(90, 90, 100), dimensions=(length + 1.0, 0.8, 0.15),
+                                          position=(j.lower + length / 2, 0.0, 0.075)))
+        T = robot.T_world_tracker
+        self.handles.append(s.add_frame("/tracker", axes_length=0.3, axes_radius=0.02,
+                                        wxyz=tuple(rot_to_wxyz(T[:3, :3])), position=tuple(T[:3, 3])))
+        self.handles.append(s.add_label("/tracker/label", "laser tracker", position=(0.0, 0.0, 0.35)))
+        self.handles.append(s.add_box("/tracker/body", color=(30, 30, 30), dimensions=(0.25, 0.25, 0.35),
+                                      position=(0, 0, -0.2)))
+        gui = self.server.gui
+        folder = gui.add_folder(f"Joints of {robot.name}", order=0)
+        self.folder = folder
+        with folder:
+            self.sliders = []
+            for k, jt in enumerate(robot.joints):
+                scale = jt.file_scale
+
+                sl = gui.add_slider(f"{jt.name} [{jt.unit}]", float(jt.lower * scale), float(jt.upper * scale),
+                                    1.0 if jt.kind == "prismatic" else 0.5, float(self.q[k] * scale))
+
+                def moved(_event: object, k: int = k, sl=sl, scale: float = scale) -> None:
+                    self._slider(k, sl.value / scale)
+
+                sl.on_update(moved)
+                self.sliders.append(sl)
+        self.draw_robot()
 
     def _link_names(self) -> list[str]:
         import pinocchio as pin

@@ -24,7 +24,16 @@ from kinematics.errors import CockpitError
 from kinematics.measurements import read_measurements
 from kinematics.robot import BUILTIN, load_robot
 
-from .services import Jobs, SimulatedCell, calibration_job, diagnosis_job, evaluate_nominal, measure_job
+from .robots import RobotRegistry
+from .services import (
+    Jobs,
+    SimulatedCell,
+    calibration_job,
+    diagnosis_job,
+    evaluate_nominal,
+    measure_job,
+    suggested_volume,
+)
 from .store import Store
 
 STATIC = Path(__file__).resolve().parents[1] / "static"
@@ -89,7 +98,7 @@ class DiagnosisCreate(BaseModel):
 
 
 class SceneFocus(BaseModel):
-    kind: str = Field(pattern="^(poseset|calibration|dataset|pose)$")
+    kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot)$")
     id: str | None = None
     joints: dict[str, float] | None = None
 
@@ -101,8 +110,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            "then checked against it")
     store = Store(settings.data_dir)
     jobs = Jobs(store, settings.workers)
+    registry = RobotRegistry(store)
     robot = load_robot("kr360-rail")
-    cell = SimulatedCell(robot, settings.cell_seed)
+    cells: dict[str, SimulatedCell] = {robot.name: SimulatedCell(robot, settings.cell_seed)}
+    cell = cells[robot.name]
+
+    def cell_for(name: str) -> SimulatedCell:
+        """A simulated cell per robot (the demo cell for the default one)."""
+        if name not in cells:
+            cells[name] = SimulatedCell(registry.get(name), settings.cell_seed)
+        return cells[name]
     scene = None
     if not settings.headless:
         from .scene import Scene
@@ -160,7 +177,34 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @api.get("/robots")
     def robots() -> list[dict]:
-        return [load_robot(n).summary() for n in BUILTIN]
+        return [{**registry.get(n).summary(), "custom": n not in BUILTIN} for n in registry.names()]
+
+    @api.post("/robots", status_code=201)
+    async def add_robot(cell: Annotated[UploadFile, File()], urdf: Annotated[UploadFile | None, File()] = None
+                        ) -> dict:
+        texts: list[str | None] = []
+        for f in (cell, urdf):
+            if f is None:
+                texts.append(None)
+                continue
+            raw = await f.read(settings.max_upload + 1)
+            if len(raw) > settings.max_upload:
+                raise HTTPException(413, f"{f.filename}: larger than {settings.max_upload // (1024 * 1024)} MiB")
+            try:
+                texts.append(raw.decode("utf-8-sig"))
+            except UnicodeDecodeError:
+                raise HTTPException(422, f"{f.filename}: not a UTF-8 text file") from None
+        try:
+            r = registry.add(texts[0] or "", texts[1], Path(cell.filename or "cell.toml").name)
+        except CockpitError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {**r.summary(), "custom": True}
+
+    @api.get("/robots/{name}/volume")
+    def robot_volume(name: str) -> dict:
+        r = registry.get(name)
+        vol = [0, 1500, 300, 4000, 3200, 2300] if r.name == "kr360-rail" else suggested_volume(r)
+        return {"robot": r.name, "volume": vol}
 
     @api.get("/cell")
     def cell_info() -> dict:
@@ -173,7 +217,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def create_poseset(body: PoseSetCreate) -> dict:
         from kinematics.poses import optimal_pose_set, random_pose_set
 
-        r = load_robot(body.robot)
+        r = registry.get(body.robot)
         vol = np.array(body.volume) / 1000.0
         if np.any(np.abs(vol[3:] - vol[:3]) < 1e-6):
             raise HTTPException(422, "volume must span a box: X0,Y0,Z0,X1,Y1,Z1 with every side longer than zero")
@@ -193,7 +237,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary = {"count": len(q_file), "collection_time_s": ps.collection_time_s,
                    "condition_number": ps.condition_number, "visible": int(ps.visible.sum()), "method": ps.method}
         pid = store.add_poseset(r.name, body.model_dump(), summary, "\n".join(lines) + "\n")
-        if scene is not None and r.name == robot.name:
+        if scene is not None:
+            scene.set_robot(r)
             scene.show_poseset(ps.q, body.volume)
         return {"id": pid, "robot": r.name, **summary,
                 "poses": [{"pose": str(k + 1), "joints": dict(zip(r.joint_names, np.round(q_file[k], 4).tolist(),
@@ -229,7 +274,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             text = raw.decode("utf-8-sig")
         except UnicodeDecodeError:
             raise HTTPException(422, f"{file.filename}: not a UTF-8 text file") from None
-        r = load_robot(robot_name)
+        r = registry.get(robot_name)
         name = Path(file.filename or "upload.csv").name  # a name only: no path reaches the file system
         try:
             data = read_measurements(name, r, text=text)
@@ -262,7 +307,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         d = store.dataset(did, with_csv=True)
         if d is None:
             raise HTTPException(404, f"no dataset {did!r}")
-        r = load_robot(d["robot"])
+        r = registry.get(d["robot"])
         return evaluate_nominal(r, read_measurements(d["name"], r, text=d["csv"]))
 
     # ------------------------------------------------------------------ jobs: measurements, calibrations, diagnoses
@@ -270,7 +315,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def create_measurement(body: MeasurementCreate) -> dict:
         if store.poseset(body.poseset) is None:
             raise HTTPException(404, f"no pose set {body.poseset!r}")
-        jid = jobs.submit("measurement", body.model_dump(), measure_job(cell, store))
+        jid = jobs.submit("measurement", body.model_dump(), measure_job(cell_for, store))
         return {"id": jid, "status": "queued"}
 
     def _check_dataset(did: str | None, what: str) -> None:
@@ -283,8 +328,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         _check_dataset(body.holdout, "held-out")
         from kinematics.spec import parse_spec
 
-        parse_spec(load_robot(body.robot), body.model)  # a bad spec is a 400 now, not a failed job later
-        jid = jobs.submit("calibration", body.model_dump(), calibration_job(store))
+        parse_spec(registry.get(body.robot), body.model)  # a bad spec is a 400 now, not a failed job later
+        jid = jobs.submit("calibration", body.model_dump(), calibration_job(store, registry.get))
         return {"id": jid, "status": "queued"}
 
     @api.post("/diagnoses", status_code=202)
@@ -293,8 +338,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         _check_dataset(body.holdout, "held-out")
         from kinematics.spec import parse_spec
 
-        parse_spec(load_robot(body.robot), body.model)
-        jid = jobs.submit("diagnosis", body.model_dump(), diagnosis_job(store))
+        parse_spec(registry.get(body.robot), body.model)
+        jid = jobs.submit("diagnosis", body.model_dump(), diagnosis_job(store, registry.get))
         return {"id": jid, "status": "queued"}
 
     for kind, path in (("measurement", "measurements"), ("calibration", "calibrations"), ("diagnosis", "diagnoses")):
@@ -335,17 +380,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def scene_focus(body: SceneFocus) -> dict:
         if scene is None:
             raise HTTPException(409, "the server is headless: no 3D scene")
-        if body.kind == "calibration" and body.id:
+        if body.kind == "robot" and body.id:
+            scene.set_robot(registry.get(body.id))
+        elif body.kind == "calibration" and body.id:
             j = get_job("calibration", body.id)
             if j["status"] != "done":
                 raise HTTPException(409, f"calibration {body.id} is {j['status']}")
+            scene.set_robot(registry.get(j["params"]["robot"]))
             scene.show_errors(j["result"]["residuals"])
         elif body.kind == "poseset" and body.id:
             p = store.poseset(body.id)
             if p is None:
                 raise HTTPException(404, f"no pose set {body.id!r}")
             from kinematics.measurements import read_poses
-            _, q, _ = read_poses("poses", robot, text=p["csv"])
+            r = registry.get(p["robot"])
+            _, q, _ = read_poses("poses", r, text=p["csv"])
+            scene.set_robot(r)
             scene.show_poseset(q, p["params"].get("volume"))
         elif body.kind == "pose" and body.joints:
             scene.set_joints(body.joints)

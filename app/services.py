@@ -149,12 +149,13 @@ def load_dataset(store: Store, dataset_id: str, robot: Robot) -> Dataset:
     return read_measurements(f"dataset {dataset_id} ({row['name']})", robot, text=row["csv"])
 
 
-def measure_job(cell: CellAdapter, store: Store) -> Callable[[JobContext, dict], tuple[dict, dict]]:
+def measure_job(cell_for: Callable[[str], CellAdapter], store: Store) -> Callable[[JobContext, dict], tuple[dict, dict]]:
     """Measure a pose set on the cell pose by pose; the result is a new dataset."""
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         ps = store.poseset(params["poseset"])
         if ps is None:
             raise CockpitError(f"no pose set {params['poseset']!r}")
+        cell = cell_for(ps["robot"])
         robot = cell.robot
         from kinematics.measurements import read_poses
         ids, q, _ = read_poses(f"pose set {ps['id']}", robot, text=ps["csv"])
@@ -197,9 +198,10 @@ def _residual_table(model: FlexibleModel, nominal: FlexibleModel, data: Dataset)
     }
 
 
-def calibration_job(store: Store) -> Callable[[JobContext, dict], tuple[dict, dict]]:
+def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
+                    ) -> Callable[[JobContext, dict], tuple[dict, dict]]:
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
-        robot = load_robot(params["robot"])
+        robot = get_robot(params["robot"])
         data = load_dataset(store, params["dataset"], robot)
         hold_ids = None
         if params.get("holdout"):
@@ -231,11 +233,12 @@ def calibration_job(store: Store) -> Callable[[JobContext, dict], tuple[dict, di
     return body
 
 
-def diagnosis_job(store: Store) -> Callable[[JobContext, dict], tuple[dict, dict]]:
+def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
+                  ) -> Callable[[JobContext, dict], tuple[dict, dict]]:
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         from .report_html import render
 
-        robot = load_robot(params["robot"])
+        robot = get_robot(params["robot"])
         data = load_dataset(store, params["dataset"], robot)
         if params.get("holdout"):
             train, hold = data, load_dataset(store, params["holdout"], robot)
@@ -253,6 +256,17 @@ def diagnosis_job(store: Store) -> Callable[[JobContext, dict], tuple[dict, dict
             "params.json": ("application/json", json.dumps(params_document(diag.model), indent=1)),
         }
     return body
+
+
+def suggested_volume(robot: Robot, n: int = 2000) -> list[float]:
+    """A working volume [mm] where the robot reaches well: the middle of its random TCP positions, on the side
+    facing the tracker for the default cell."""
+    from kinematics.simulate import random_poses
+
+    q = random_poses(robot, n, np.random.default_rng(0), max_batches=20)
+    p = FlexibleModel(robot, []).predict(q, frame="world").points[:, -1] * 1000
+    lo, hi = np.percentile(p, 20, axis=0), np.percentile(p, 80, axis=0)
+    return [round(float(v)) for v in (*lo, *hi)]
 
 
 def evaluate_nominal(robot: Robot, data: Dataset) -> dict:

@@ -25,6 +25,8 @@ CREATE TABLE IF NOT EXISTS posesets (
 CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, kind TEXT NOT NULL, status TEXT NOT NULL, progress REAL NOT NULL, message TEXT NOT NULL,
     params TEXT NOT NULL, result TEXT, error TEXT, created REAL NOT NULL, updated REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS robots (
+    name TEXT PRIMARY KEY, cell TEXT NOT NULL, urdf TEXT, urdf_name TEXT, created REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS artifacts (
     job TEXT NOT NULL, name TEXT NOT NULL, media_type TEXT NOT NULL, body TEXT NOT NULL, PRIMARY KEY (job, name));
 """
@@ -91,6 +93,16 @@ class Store:
 
     def datasets(self) -> list[dict]:
         return self._all("SELECT id, robot, name, created, n_poses, n_readings, source FROM datasets ORDER BY created")
+
+    # -- robots
+    def add_robot(self, name: str, cell: str, urdf: str | None, urdf_name: str | None) -> None:
+        self._tx("INSERT OR REPLACE INTO robots VALUES (?,?,?,?,?)", (name, cell, urdf, urdf_name, time.time()))
+
+    def robot(self, name: str) -> dict | None:
+        return self._one("SELECT * FROM robots WHERE name=?", (name,))
+
+    def robots(self) -> list[dict]:
+        return self._all("SELECT name, created FROM robots ORDER BY created")
 
     # -- pose sets
     def add_poseset(self, robot: str, params: dict, summary: dict, csv: str) -> str:

@@ -3,7 +3,7 @@
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 const TOKEN = params.get("token");
-const state = { poseset: null, dataset: null, calibration: null, diagnosis: null, residuals: null };
+const state = { robot: "kr360-rail", poseset: null, dataset: null, calibration: null, diagnosis: null, residuals: null };
 
 async function api(path, opts = {}) {
   opts.headers = Object.assign({}, opts.headers || {}, TOKEN ? { "X-Cockpit-Token": TOKEN } : {});
@@ -36,8 +36,31 @@ async function poll(kind, id, bar, out, onDone, cancelBtn) {
   }
 }
 
+async function refreshRobots(select) {
+  const rs = await api("/robots");
+  const sel = $("robot"); sel.innerHTML = "";
+  for (const r of rs) { const o = document.createElement("option"); o.value = r.name; o.textContent = `${r.name}${r.custom ? " (added)" : ""} — ${r.description || r.joints.length + " joints"}`; sel.appendChild(o); }
+  sel.value = select || state.robot;
+}
+async function chooseRobot(name) {
+  state.robot = name;
+  const r = (await api("/robots")).find((x) => x.name === name);
+  show("robot-out", `${name}: ${r.joints.map((j) => `${j.name} [${j.unit}]`).join(", ")}; targets ${r.targets.map((t) => t.name).join(", ")}`);
+  try { const v = await api(`/robots/${encodeURIComponent(name)}/volume`); $("volume").value = v.volume.join(","); } catch (e) { show("robot-out", e.message, true); }
+  post("/scene/focus", { kind: "robot", id: name }).catch(() => {});
+  await refreshDatasets();
+}
+$("robot").onchange = () => chooseRobot($("robot").value);
+$("btn-robot").onclick = async () => {
+  const cell = $("robot-cell").files[0], urdf = $("robot-urdf").files[0];
+  if (!cell) { show("robot-out", "choose a cell file (.toml) first", true); return; }
+  const fd = new FormData(); fd.append("cell", cell); if (urdf) fd.append("urdf", urdf);
+  try { const r = await api("/robots", { method: "POST", body: fd }); await refreshRobots(r.name); await chooseRobot(r.name); }
+  catch (e) { show("robot-out", e.message, true); }
+};
+
 async function refreshDatasets(select) {
-  const ds = await api("/datasets");
+  const ds = (await api("/datasets")).filter((d) => d.robot === state.robot);
   const sel = $("dataset"); sel.innerHTML = "";
   for (const d of ds) { const o = document.createElement("option"); o.value = d.id; o.textContent = `${d.name} · ${d.n_poses} poses, ${d.n_readings} readings`; sel.appendChild(o); }
   if (select) sel.value = select;
@@ -48,7 +71,7 @@ $("btn-poses").onclick = async () => {
   show("poses-out", "generating…");
   try {
     const volume = $("volume").value.split(",").map(Number);
-    const ps = await post("/posesets", { robot: "kr360-rail", volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value) });
+    const ps = await post("/posesets", { robot: state.robot, volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value) });
     state.poseset = ps;
     show("poses-out", `pose set ${ps.id}: ${ps.count} poses (${ps.method}), ${ps.visible} SMR readings expected, `
       + `collection ≈ ${(ps.collection_time_s / 3600).toFixed(2)} h` + (ps.condition_number ? `, condition number ${ps.condition_number.toFixed(1)}` : "")
@@ -81,7 +104,7 @@ $("btn-measure").onclick = async () => {
 
 $("upload").onchange = async () => {
   const f = $("upload").files[0]; if (!f) return;
-  const fd = new FormData(); fd.append("file", f); fd.append("robot", "kr360-rail");
+  const fd = new FormData(); fd.append("file", f); fd.append("robot", state.robot);
   try {
     const r = await api("/datasets", { method: "POST", body: fd });
     show("upload-out", `dataset ${r.id}: ${r.poses} poses, ${r.readings} readings` + (r.warnings.length ? `\n${r.warnings.join("\n")}` : ""));
@@ -93,7 +116,7 @@ $("btn-cal").onclick = async () => {
   $("btn-cal").disabled = true;
   try {
     const model = $("spec").value.trim() || $("model").value;
-    const job = await post("/calibrations", { dataset: $("dataset").value, robot: "kr360-rail", model });
+    const job = await post("/calibrations", { dataset: $("dataset").value, robot: state.robot, model });
     await poll("calibrations", job.id, "cal-progress", "cal-out", (j) => calibrated(j), $("btn-cal-cancel"));
   } catch (e) { show("cal-out", e.message, true); }
   $("btn-cal").disabled = false;
@@ -155,7 +178,7 @@ $("btn-vectors").onclick = () => post("/scene/focus", { kind: "calibration", id:
 $("btn-diag").onclick = async () => {
   $("btn-diag").disabled = true;
   try {
-    const body = { dataset: $("dataset").value, robot: "kr360-rail", model: $("diag-model").value };
+    const body = { dataset: $("dataset").value, robot: state.robot, model: $("diag-model").value };
     if ($("diag-noise").value.trim()) body.noise_mm = Number($("diag-noise").value);
     const job = await post("/diagnoses", body);
     await poll("diagnoses", job.id, "diag-progress", "diag-out", (j) => diagnosed(j), $("btn-diag-cancel"));
@@ -183,6 +206,7 @@ function diagnosed(j) {
     const c = await api("/cell");
     if (c.headless) { $("scene").hidden = true; $("scene-off").hidden = false; }
     else $("scene").src = `http://${location.hostname}:${c.viser_port}/`;
+    await refreshRobots();
     await refreshDatasets();
   } catch (e) { $("health").textContent = e.message; $("health").style.background = "#b00020"; }
 })();

@@ -209,3 +209,42 @@ def test_restart_loses_nothing_and_interrupted_jobs_fail(tmp_path):
         assert again["status"] == "done" and again["result"] == cal["result"]
         g = c.get(f"/api/calibrations/{ghost}").json()
         assert g["status"] == "failed" and "interrupted" in g["error"] and "result" not in g
+
+
+def test_add_a_robot_from_urdf_and_cell(client):
+    from kinematics.robot import ROBOTS_DIR
+
+    urdf = (ROBOTS_DIR / "kr360_rail.urdf").read_bytes()
+    cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('name = "kr360-rail"', 'name = "my-kr360"')
+    r = client.post("/api/robots", files={"cell": ("mine.toml", cell.encode()), "urdf": ("kr360_rail.urdf", urdf)})
+    assert r.status_code == 201, r.text
+    assert r.json()["name"] == "my-kr360" and r.json()["custom"]
+    assert "my-kr360" in [x["name"] for x in client.get("/api/robots").json()]
+    vol = client.get("/api/robots/my-kr360/volume").json()["volume"]
+    assert len(vol) == 6
+    ps = client.post("/api/posesets", json={"robot": "my-kr360", "count": 10})
+    assert ps.status_code == 201 and ps.json()["robot"] == "my-kr360"
+    j = _wait(client, "measurements", client.post("/api/measurements", json={"poseset": ps.json()["id"]}).json()["id"])
+    assert j["status"] == "done" and client.get(f"/api/datasets/{j['result']['dataset']}").json()["robot"] == "my-kr360"
+    ur = client.get("/api/robots/ur10-tmac/volume").json()["volume"]
+    assert ur[3] > ur[0] and abs(ur[0]) < 2000
+
+
+@pytest.mark.parametrize("cell,urdf,text", [
+    ("name = [", None, "mine.toml: not a valid TOML cell file"),
+    ('name = "kr360-rail"\nurdf = "x.urdf"', b"<robot/>", "'kr360-rail' is a built-in robot"),
+    ('name = "bad name!"\nurdf = "x.urdf"', b"<robot/>", "'name' must be 1–64 letters"),
+    ('name = "r1"\nurdf = "../../etc/x.urdf"', b"<robot/>", "'urdf' must be a plain file name"),
+    ('name = "r1"\nurdf = "x.urdf"\nbase_link = "a"\ntool_link = "b"\ntargets = []', None,
+     "names the URDF 'x.urdf': upload it with the cell file"),
+    ('name = "r1"\nurdf = "x.urdf"\nbase_link = "a"\ntool_link = "b"\ntargets = []', b"<robot name='r'/>",
+     "pinocchio cannot parse the URDF"),
+])
+def test_add_robot_errors(client, cell, urdf, text):
+    files = {"cell": ("mine.toml", cell.encode())}
+    if urdf is not None:
+        files["urdf"] = ("x.urdf", urdf)
+    r = client.post("/api/robots", files=files)
+    assert r.status_code == 422 and text in r.json()["detail"], r.text
+    assert [x["name"] for x in client.get("/api/robots").json()] == ["kr360-rail", "ur10-tmac", "tiago-hand"]
+    assert client.get("/api/robots/nope/volume").status_code == 400

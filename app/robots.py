@@ -1,0 +1,83 @@
+"""Robots the cockpit knows: the built-in ones and those uploaded as a URDF + cell file (kept in the store).
+
+An uploaded robot is written to ``<data dir>/robots/<name>/`` under names the server chooses (the URDF's
+file name from the cell, reduced to a plain base name), then loaded like any cell file.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import tomllib
+from pathlib import Path
+
+from kinematics.errors import RobotError
+from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot
+
+from .store import Store
+
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class RobotRegistry:
+    def __init__(self, store: Store):
+        self.store = store
+        self.dir = store.dir / "robots"
+        self.lock = threading.Lock()
+
+    def names(self) -> list[str]:
+        return list(BUILTIN) + [r["name"] for r in self.store.robots()]
+
+    def get(self, name: str) -> Robot:
+        if name in BUILTIN:
+            return load_robot(name)
+        row = self.store.robot(name)
+        if row is None:
+            raise RobotError(f"unknown robot {name!r}: the cockpit knows {', '.join(self.names())}")
+        return load_robot(self._materialize(row["name"], row["cell"], row["urdf"], row["urdf_name"]))
+
+    def _materialize(self, name: str, cell: str, urdf: str | None, urdf_name: str | None) -> Path:
+        with self.lock:
+            d = self.dir / name
+            d.mkdir(parents=True, exist_ok=True)
+            cell_path = d / "cell.toml"
+            if not cell_path.exists() or cell_path.read_text() != cell:
+                cell_path.write_text(cell)
+            if urdf is not None and urdf_name:
+                p = d / urdf_name
+                if not p.exists() or p.read_text() != urdf:
+                    p.write_text(urdf)
+            return cell_path
+
+    def add(self, cell_text: str, urdf_text: str | None, cell_filename: str = "cell.toml") -> Robot:
+        """Validate and store a robot; the error names what is wrong."""
+        try:
+            cell = tomllib.loads(cell_text)
+        except tomllib.TOMLDecodeError as exc:
+            raise RobotError(f"{cell_filename}: not a valid TOML cell file: {exc}") from None
+        name = str(cell.get("name", ""))
+        if not NAME.match(name):
+            raise RobotError(f"{cell_filename}: 'name' must be 1–64 letters, digits, '_', '.' or '-', got {name!r}")
+        if name in BUILTIN:
+            raise RobotError(f"{cell_filename}: {name!r} is a built-in robot; give the cell another name")
+        spec = str(cell.get("urdf", ""))
+        urdf_name = None
+        if spec.startswith(ERD_PREFIX):
+            urdf_text = None
+        else:
+            urdf_name = spec
+            if not NAME.match(spec) or spec != Path(spec).name:
+                raise RobotError(f"{cell_filename}: 'urdf' must be a plain file name (the uploaded URDF) or "
+                                 f"'{ERD_PREFIX}…', got {spec!r}")
+            if urdf_text is None:
+                raise RobotError(f"{cell_filename}: names the URDF {urdf_name!r}: upload it with the cell file")
+        # Load it from a scratch place first: nothing is stored unless it loads.
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "cell.toml").write_text(cell_text)
+            if urdf_text is not None and urdf_name:
+                (Path(tmp) / urdf_name).write_text(urdf_text)
+            load_robot(Path(tmp) / "cell.toml")
+        self.store.add_robot(name, cell_text, urdf_text, urdf_name)
+        return self.get(name)
