@@ -256,13 +256,23 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _params_model(args: argparse.Namespace):
+    """The robot (``--robot``, else the one PARAMS.json names) and the model of ``--params``."""
+    doc_robot = None
+    try:
+        doc_robot = json.loads(Path(args.params).read_text()).get("robot")
+    except (OSError, ValueError, AttributeError):
+        pass  # load_params below gives the file's own error
+    robot = load_robot(args.robot or doc_robot or "kr360-rail")
+    model, _ = load_params(args.params, robot)
+    return robot, model
+
+
 def cmd_compensate(args: argparse.Namespace) -> int:
     from kinematics.compensate import compensated_ik, tracker_placement
     from kinematics.measurements import read_targets
 
-    doc_robot = json.loads(Path(args.params).read_text()).get("robot") if Path(args.params).is_file() else None
-    robot = load_robot(args.robot or doc_robot or "kr360-rail")
-    model, _ = load_params(args.params, robot)
+    robot, model = _params_model(args)
     tg = read_targets(args.targets, robot)
     # Targets in the world frame (for seeding the rail and nominal IK).
     T_world = tg.T_tcp if args.frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
@@ -293,9 +303,7 @@ def cmd_compensate(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from kinematics.compensate import export_urdf
 
-    doc_robot = json.loads(Path(args.params).read_text()).get("robot") if Path(args.params).is_file() else None
-    robot = load_robot(args.robot or doc_robot or "kr360-rail")
-    model, _ = load_params(args.params, robot)
+    robot, model = _params_model(args)
     missing = export_urdf(model, args.urdf)
     print(f"{args.urdf}: geometry and joint offsets folded into the joint origins"
           + (f"; not in a URDF: {', '.join(missing)} (keep using {args.params})" if missing else ""))

@@ -53,8 +53,9 @@ class Scene:
         s.set_up_direction("+z")
         s.add_grid("/floor", width=12.0, height=12.0, position=(2.0, 1.5, 0.0))
         gui = self.server.gui
+        gui.configure_theme(control_width="small", control_layout="collapsible")
         with gui.add_folder("Error vectors"):
-            self.mag = gui.add_slider("magnification", 10.0, 2000.0, 10.0, 500.0)
+            self.mag = gui.add_slider("magnification", 10.0, 10000.0, 10.0, 2000.0)
             self.mag.on_update(lambda _e: self._draw_errors())
             self.which = gui.add_dropdown("model", ("calibrated", "nominal"), initial_value="calibrated")
             self.which.on_update(lambda _e: self._draw_errors())
@@ -195,16 +196,23 @@ class Scene:
             self.server.scene.add_point_cloud("/live", p, colors=(255, 215, 0), point_size=0.015,
                                               point_shape="circle")
 
-    def show_errors(self, residuals: dict) -> None:
+    def show_errors(self, residuals: dict, pose: str | None = None) -> None:
+        """Error vectors of every reading, or of one pose (the robot is then put in that pose)."""
         self.errors = residuals
+        self.error_pose = pose
+        if pose is not None:
+            k = residuals["pose"].index(pose)
+            self.set_joints(dict(zip(residuals["joints"], residuals["q"][k], strict=True)))
         self._draw_errors()
 
     def _draw_errors(self) -> None:
         if not self.errors:
             return
         key = "calibrated_mm" if self.which.value == "calibrated" else "nominal_mm"
-        p = np.asarray(self.errors["world_mm"], dtype=float) / 1000.0
-        e = np.asarray(self.errors[key], dtype=float) / 1000.0
+        pose = getattr(self, "error_pose", None)
+        sel = np.array([pose is None or p == pose for p in self.errors["pose"]])
+        p = np.asarray(self.errors["world_mm"], dtype=float)[sel] / 1000.0
+        e = np.asarray(self.errors[key], dtype=float)[sel] / 1000.0
         size = np.linalg.norm(e, axis=1)
         top = max(float(np.percentile(size, 95)), 1e-9)
         t = np.clip(size / top, 0, 1)[:, None]

@@ -101,6 +101,13 @@ class SceneFocus(BaseModel):
     kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot)$")
     id: str | None = None
     joints: dict[str, float] | None = None
+    pose: str | None = None
+    """With a calibration: show the error vectors of this pose only (and the robot in it)."""
+
+
+def _csv(text: str, filename: str) -> Response:
+    return PlainTextResponse(text, media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -134,6 +141,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             scene.stop()
 
     app = FastAPI(title="Accurate-robot calibration cockpit", version="0.1.0", lifespan=lifespan,
+                  docs_url=None, redoc_url=None,  # Swagger/ReDoc load from a CDN: /docs is our own page
                   description="Pose sets, measurements, calibrations and diagnoses of large serial robots.")
     app.state.store, app.state.jobs, app.state.cell, app.state.scene = store, jobs, cell, scene
     app.state.settings = settings
@@ -260,8 +268,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         p = store.poseset(pid)
         if p is None:
             raise HTTPException(404, f"no pose set {pid!r}")
-        return PlainTextResponse(p["csv"], media_type="text/csv",
-                                 headers={"Content-Disposition": f'attachment; filename="poses_{pid}.csv"'})
+        return _csv(p["csv"], f"poses_{pid}.csv")
 
     # ------------------------------------------------------------------ datasets
     @api.post("/datasets", status_code=201)
@@ -299,8 +306,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         d = store.dataset(did, with_csv=True)
         if d is None:
             raise HTTPException(404, f"no dataset {did!r}")
-        return PlainTextResponse(d["csv"], media_type="text/csv",
-                                 headers={"Content-Disposition": f'attachment; filename="measurements_{did}.csv"'})
+        return _csv(d["csv"], f"measurements_{did}.csv")
 
     @api.get("/datasets/{did}/nominal")
     def dataset_nominal(did: str) -> dict:
@@ -387,7 +393,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if j["status"] != "done":
                 raise HTTPException(409, f"calibration {body.id} is {j['status']}")
             scene.set_robot(registry.get(j["params"]["robot"]))
-            scene.show_errors(j["result"]["residuals"])
+            res = j["result"]["residuals"]
+            if body.pose is not None and body.pose not in res["pose"]:
+                raise HTTPException(404, f"pose {body.pose!r} is not among the held-out readings of {body.id}")
+            scene.show_errors(res, body.pose)
         elif body.kind == "poseset" and body.id:
             p = store.poseset(body.id)
             if p is None:
@@ -413,6 +422,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
         return FileResponse(STATIC / "index.html")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> FileResponse:
+        return FileResponse(STATIC / "docs.html")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 

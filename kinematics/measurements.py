@@ -158,6 +158,24 @@ def _joint_checks(robot: Robot, q_file: Array, ids: list[str], lines: list[int],
     return warns
 
 
+def _row_pose(cells: list[str], header: list[str], idx: dict[str, int], spath: str, line: int) -> str:
+    """The pose id of a data row, after the checks every row must pass."""
+    if len(cells) != len(header):
+        raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
+    pid = cells[idx["pose"]]
+    if not pid:
+        raise DataFileError(spath, line, "column 'pose' is empty")
+    return pid
+
+
+def _same_joints(jn: list[str], first: list[float], here: list[float], pid: str, spath: str, line: int,
+                 first_line: int) -> None:
+    for c, a, b in zip(jn, first, here, strict=True):
+        if abs(a - b) > 1e-9 * max(1.0, abs(a)):
+            raise DataFileError(spath, line, f"pose {pid} has {c} = {b:g} here but {a:g} at line {first_line}: "
+                                "every row of a pose must carry the same joint values")
+
+
 def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
                       allow_tcp: bool = False) -> Dataset:
     """Read a measurement file for ``robot``; ``text`` parses an upload held in memory under the name ``path``."""
@@ -178,11 +196,7 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
     seen: dict[tuple[str, str], int] = {}
     obs_p, obs_t, xyz = [], [], []
     for line, cells in rows:
-        if len(cells) != len(header):
-            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
-        pid = cells[idx["pose"]]
-        if not pid:
-            raise DataFileError(spath, line, "column 'pose' is empty")
+        pid = _row_pose(cells, header, idx, spath, line)
         tname = cells[idx["smr"]]
         if tname not in allowed:
             raise DataFileError(spath, line, f"unknown target {tname!r}: {robot.name} has "
@@ -200,11 +214,7 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
             pose_q.append(qv)
             pose_opt.append({c: [] for c in opt})
         else:
-            k = pose_of[pid]
-            for c, a, b in zip(jn, pose_q[k], qv, strict=True):
-                if abs(a - b) > 1e-9 * max(1.0, abs(a)):
-                    raise DataFileError(spath, line, f"pose {pid} has {c} = {b:g} here but {a:g} at line "
-                                        f"{pose_line[k]}: every row of a pose must carry the same joint values")
+            _same_joints(jn, pose_q[pose_of[pid]], qv, pid, spath, line, pose_line[pose_of[pid]])
         k = pose_of[pid]
         for c in opt:
             pose_opt[k][c].append(extra[c])
@@ -242,17 +252,10 @@ def read_poses(path: str | Path, robot: Robot, text: str | None = None) -> tuple
     qs: list[list[float]] = []
     lines: list[int] = []
     for line, cells in rows:
-        if len(cells) != len(header):
-            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
-        pid = cells[idx["pose"]]
-        if not pid:
-            raise DataFileError(spath, line, "column 'pose' is empty")
+        pid = _row_pose(cells, header, idx, spath, line)
         qv = [_num(cells[idx[c]], spath, line, c) for c in jn]
         if pid in order:
-            k = order[pid]
-            for c, a, b in zip(jn, qs[k], qv, strict=True):
-                if abs(a - b) > 1e-9 * max(1.0, abs(a)):
-                    raise DataFileError(spath, line, f"pose {pid} has {c} = {b:g} here but {a:g} at line {lines[k]}")
+            _same_joints(jn, qs[order[pid]], qv, pid, spath, line, lines[order[pid]])
             continue
         order[pid] = len(qs)
         qs.append(qv)
@@ -350,11 +353,7 @@ def read_targets(path: str | Path, robot: Robot, text: str | None = None) -> Tar
     ids, P, O, Q, PL = [], [], [], [], []
     seen: dict[str, int] = {}
     for line, cells in rows:
-        if len(cells) != len(header):
-            raise DataFileError(spath, line, f"{len(cells)} fields, but the header has {len(header)}")
-        pid = cells[idx["pose"]]
-        if not pid:
-            raise DataFileError(spath, line, "column 'pose' is empty")
+        pid = _row_pose(cells, header, idx, spath, line)
         if pid in seen:
             raise DataFileError(spath, line, f"pose {pid} appears twice (first at line {seen[pid]})")
         seen[pid] = line

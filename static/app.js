@@ -129,6 +129,8 @@ function calibrated(j) {
     + `${t.iterations} iterations; ${j.result.report.outliers.length} outliers flagged`);
   const xs = $("res-x"); xs.innerHTML = '<option value="index">reading</option>' + state.residuals.joints.map((n, i) => `<option value="${i}">${n}</option>`).join("");
   $("btn-vectors").disabled = false;
+  const poses = [...new Set(state.residuals.pose)];
+  $("res-pose").innerHTML = '<option value="">all</option>' + poses.map((p) => `<option>${p}</option>`).join("");
   statsTable(h);
   drawResiduals();
   $("exports").innerHTML = ["params", "urdf", "report"].map((a) => `<a href="/api/calibrations/${j.id}/${a}${TOKEN ? "?token=" + TOKEN : ""}" download>${a === "params" ? "PARAMS.json" : a === "urdf" ? "calibrated URDF" : "REPORT.json"}</a>`).join(" · ");
@@ -173,7 +175,11 @@ function drawResiduals() {
   hg.fillStyle = "#333"; hg.font = "11px sans-serif"; hg.fillText(`histogram of the 3D error, 0 … ${top.toFixed(3)} mm`, pad + 6, 14);
 }
 $("res-which").onchange = drawResiduals; $("res-x").onchange = drawResiduals;
-$("btn-vectors").onclick = () => post("/scene/focus", { kind: "calibration", id: state.calibration }).catch((e) => show("cal-out", e.message, true));
+function showVectors() {
+  const pose = $("res-pose").value;
+  post("/scene/focus", Object.assign({ kind: "calibration", id: state.calibration }, pose ? { pose } : {})).catch((e) => show("cal-out", e.message, true));
+}
+$("btn-vectors").onclick = showVectors; $("res-pose").onchange = showVectors;
 
 $("btn-diag").onclick = async () => {
   $("btn-diag").disabled = true;

@@ -45,6 +45,8 @@ def test_health_robots_cell(client):
     assert cell["simulated"] and cell["headless"] and cell["viser_port"] is None
     assert client.get("/").status_code == 200 and "Calibration cockpit" in client.get("/").text
     assert client.get("/openapi.json").json()["info"]["title"].startswith("Accurate-robot")
+    docs = client.get("/docs")
+    assert docs.status_code == 200 and "/openapi.json" in docs.text and "cdn" not in docs.text.lower()
 
 
 def test_posesets(client):

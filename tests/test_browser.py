@@ -91,5 +91,14 @@ def test_operator_path_in_a_real_browser(server):
         assert "where" in page.inner_html("#diag-out"), page.inner_text("#diag-out")
         page.screenshot(path=str(shots / "3_diagnosis.png"), full_page=True)
         assert "PARAMS.json" in page.inner_text("#exports")
+        # error vectors of one pose in the 3D scene
+        page.select_option("#res-pose", index=1)
+        page.click("#btn-vectors")
+        time.sleep(2)
+        page.screenshot(path=str(shots / "4_pose_vectors.png"), full_page=True)
+        # the API reference renders offline
+        page.goto(server + "/docs")
+        page.wait_for_function("document.querySelectorAll('.op').length > 20", timeout=30000)
+        page.screenshot(path=str(shots / "5_api_docs.png"))
         browser.close()
         assert errors == []
