@@ -117,6 +117,7 @@ class FlexibleModel:
         self._by_loc: dict[tuple[str, str], EffectInstance] = {(e.effect, e.location): e for e in self.effects}
         self.registry = Registry(self._declare())
         self._wrench_cache: tuple | None = None
+        self._turned = [not np.allclose(j.R_prev_joint, np.eye(3)) for j in robot.joints]
         self._jidx = {j.name: k for k, j in enumerate(robot.joints)}
 
     # ------------------------------------------------------------------ parameters
@@ -322,7 +323,7 @@ class FlexibleModel:
                     i = pidx("thermal_expansion", nm, "alpha")
                     dT = temp - 20.0
                     op(False, j.t_prev_joint / L, vals[i] * L * dT, [(col[i], L * dT)])
-            if not np.allclose(j.R_prev_joint, np.eye(3)):
+            if self._turned[k]:
                 const(j.R_prev_joint, None)
             geo = "rail_geometry" if j.kind == "prismatic" else "link_geometry"
             if self.has(geo, nm):
