@@ -162,6 +162,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def cockpit_error(_: Request, exc: CockpitError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
 
+    async def upload_text(f: UploadFile) -> str:
+        """An uploaded file as text, read in memory up to the size limit (413 past it, 422 if not UTF-8)."""
+        raw = await f.read(settings.max_upload + 1)
+        if len(raw) > settings.max_upload:
+            raise HTTPException(413, f"{f.filename}: upload larger than {settings.max_upload // (1024 * 1024)} MiB")
+        try:
+            return raw.decode("utf-8-sig")
+        except UnicodeDecodeError:
+            raise HTTPException(422, f"{f.filename}: not a UTF-8 text file") from None
+
     def job_view(j: dict) -> dict:
         out = {k: j[k] for k in ("id", "kind", "status", "progress", "message", "params", "error", "created",
                                  "updated")}
@@ -190,20 +200,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @api.post("/robots", status_code=201)
     async def add_robot(cell: Annotated[UploadFile, File()], urdf: Annotated[UploadFile | None, File()] = None
                         ) -> dict:
-        texts: list[str | None] = []
-        for f in (cell, urdf):
-            if f is None:
-                texts.append(None)
-                continue
-            raw = await f.read(settings.max_upload + 1)
-            if len(raw) > settings.max_upload:
-                raise HTTPException(413, f"{f.filename}: larger than {settings.max_upload // (1024 * 1024)} MiB")
-            try:
-                texts.append(raw.decode("utf-8-sig"))
-            except UnicodeDecodeError:
-                raise HTTPException(422, f"{f.filename}: not a UTF-8 text file") from None
+        cell_text = await upload_text(cell)
+        urdf_text = None if urdf is None else await upload_text(urdf)
         try:
-            r = registry.add(texts[0] or "", texts[1], Path(cell.filename or "cell.toml").name)
+            r = registry.add(cell_text, urdf_text, Path(cell.filename or "cell.toml").name)
         except CockpitError as exc:
             raise HTTPException(422, str(exc)) from None
         return {**r.summary(), "custom": True}
@@ -274,13 +274,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @api.post("/datasets", status_code=201)
     async def upload_dataset(file: Annotated[UploadFile, File()], robot_name: Annotated[str, Form(alias="robot")]
                              = "kr360-rail") -> dict:
-        raw = await file.read(settings.max_upload + 1)
-        if len(raw) > settings.max_upload:
-            raise HTTPException(413, f"upload larger than {settings.max_upload // (1024 * 1024)} MiB")
-        try:
-            text = raw.decode("utf-8-sig")
-        except UnicodeDecodeError:
-            raise HTTPException(422, f"{file.filename}: not a UTF-8 text file") from None
+        text = await upload_text(file)
         r = registry.get(robot_name)
         name = Path(file.filename or "upload.csv").name  # a name only: no path reaches the file system
         try:
