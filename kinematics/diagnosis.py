@@ -243,8 +243,9 @@ def where(model: FlexibleModel, data: Dataset, sigma: float, exclude: np.ndarray
     octant = ((tcp > med) * np.array([1, 2, 4])).sum(axis=1)
     add("region", "octant of the volume (TCP about its median)",
         np.column_stack([(octant == o).astype(float) for o in range(1, 8)]))
-    # most significant first (a χ² that weighs each factor's explained share by its degrees of freedom)
-    out.sort(key=lambda f: (f["log10_p"], -f["strength"]))
+    # most significant first (a χ² that weighs each factor's explained share by its degrees of freedom); the
+    # per-axis findings, which restate the size of the gap in each direction, after the factors that locate it
+    out.sort(key=lambda f: (f["factor"] in ("x", "y", "z"), f["log10_p"], -f["strength"]))
     return out
 
 
