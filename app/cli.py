@@ -327,7 +327,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"[{frac * 100:5.1f} %] {msg}", file=sys.stderr)
 
     try:
-        diag = diagnose(robot, train, hold, args.model, DiagnoseOptions(noise_mm=args.noise_mm), progress)
+        diag = diagnose(robot, train, hold, args.model,
+                        DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps), progress)
     except ValueError as exc:
         raise CockpitError(str(exc)) from None
     rep = diag.report
@@ -449,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--holdout", help="held-out measurement file (default: a seeded half of the poses, recorded)")
     s.add_argument("--noise-mm", type=float, help="σ per axis of a reading [mm] when the data cannot give the floor")
     s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
+    s.add_argument("--max-steps", type=int, default=6, help="most effects to add (each must pass its test)")
     s.add_argument("--out", required=True, help="REPORT.json")
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
