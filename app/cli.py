@@ -223,7 +223,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(f"  iteration {it:3d}  cost {cost:.6e} m²  step {step:.3e}", file=sys.stderr)
 
     cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
-                    progress=progress, holdout_ids=hold_ids)
+                    progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
     rep = cal.report
     rep["data"] = args.data
     rep["holdout_file"] = args.holdout
@@ -250,7 +250,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
               + (f": {', '.join(dropped)}" if dropped else ""))
     if "holdout" in rep:
         h = rep["holdout"]
-        print(f"held-out: {h['poses']} poses, {h['readings']} readings")
+        print(f"held-out: {h['poses']} poses, {h['readings']} readings"
+              + (", tracker frame refitted on them" if h["tracker"] == "refit" else ""))
+        if h["tracker"] == "same" and h["calibrated"]["all_targets"].get("rms_mm", 0) > 50 * max(t["rms_mm"], 1e-6):
+            print("warning: the held-out error is far above the training error: if the held-out file was measured "
+                  "from another tracker station, use --holdout-tracker refit", file=sys.stderr)
         print(table({"nominal": h["nominal"], "calibrated": h["calibrated"]}))
     print(f"{args.out}: {len(cal.model.registry)} parameters" + (f"; {args.report}: report" if args.report else ""))
     return 0
@@ -422,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--model", default="seed", help="preset (rigid, seed, full) or spec")
     s.add_argument("--holdout", help="held-out measurement file for validation")
+    s.add_argument("--holdout-tracker", choices=("same", "refit"), default="same",
+                   help="refit: the held-out file was measured from another tracker station; its tracker frame "
+                        "(only) is fitted again before validation")
     s.add_argument("--holdout-fraction", type=float, default=0.2,
                    help="without --holdout: fraction of poses held out at random (recorded in the report)")
     s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")

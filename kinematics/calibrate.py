@@ -107,10 +107,29 @@ def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None 
     return log
 
 
+def refit_tracker(model: FlexibleModel, data: Dataset) -> FlexibleModel:
+    """A copy of ``model`` with only its tracker frame fitted to ``data`` (measured from another station)."""
+    out = model.with_effects([])
+    reg = out.registry
+    reg.values[:] = model.registry.values
+    reg.active[:] = False
+    reg.active[reg.select("tracker_frame", "-")] = True
+    register(out, data, solve_targets=False)
+    solve(out, data, SolveOptions(identifiability=False))
+    return out
+
+
 def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, register_first: bool = True,
               select: str = "none", opts: SolveOptions | None = None, progress: Progress | None = None,
-              should_stop: Callable[[], bool] | None = None, holdout_ids: list[str] | None = None) -> Calibration:
-    """Fit ``model``'s active parameters on ``train``; validate on ``holdout`` beside the registered nominal robot."""
+              should_stop: Callable[[], bool] | None = None, holdout_ids: list[str] | None = None,
+              holdout_tracker: str = "same") -> Calibration:
+    """Fit ``model``'s active parameters on ``train``; validate on ``holdout`` beside the registered nominal robot.
+
+    ``holdout_tracker``: ``same`` (the held-out poses were measured from the same tracker station) or ``refit``
+    (another station: only the tracker frame is fitted again on the held-out data, every robot parameter kept).
+    """
+    if holdout_tracker not in ("same", "refit"):
+        raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {holdout_tracker!r}")
     robot = model.robot
     nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
     register(nominal, train)
@@ -146,8 +165,11 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         "selection": selection,
     }
     if holdout is not None and holdout.n_obs:
-        report["holdout"] = {"poses": holdout.n_poses, "readings": holdout.n_obs,
-                             "pose_ids": holdout_ids, "calibrated": evaluate(model, holdout),
-                             "nominal": evaluate(nominal, holdout)}
+        m_h, n_h = model, nominal
+        if holdout_tracker == "refit":
+            m_h, n_h = refit_tracker(model, holdout), refit_tracker(nominal, holdout)
+        report["holdout"] = {"poses": holdout.n_poses, "readings": holdout.n_obs, "tracker": holdout_tracker,
+                             "pose_ids": holdout_ids, "calibrated": evaluate(m_h, holdout),
+                             "nominal": evaluate(n_h, holdout)}
     report["training"]["calibrated"] = evaluate(model, train)
     return Calibration(model, nominal, result, report, selection)

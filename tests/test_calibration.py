@@ -128,3 +128,19 @@ def test_refit_tracker_frame_from_earlier_calibration(kr360):
     # the other 160 poses, measured from the new place, are predicted at the noise floor
     from kinematics.residuals import rms_3d
     assert rms_3d(residuals(model, rest, jacobian=False).r) < 1.3 * np.sqrt(3) * 15e-6
+
+
+def test_holdout_from_another_tracker_station(kr360):
+    rng = np.random.default_rng(14)
+    ps = random_pose_set(kr360, VOLUME, 220, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    train = simulate(kr360, ps.q[:150], truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    it = truth.registry.select("tracker_frame")
+    truth.registry.values[it] += np.array([0.8, -0.5, 0.1, 0.01, 0.02, -0.05])  # the tracker was moved
+    hold = simulate(kr360, ps.q[150:], truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    same = calibrate(FlexibleModel(kr360, "seed"), train, hold).report["holdout"]
+    refit = calibrate(FlexibleModel(kr360, "seed"), train, hold, holdout_tracker="refit").report["holdout"]
+    assert same["calibrated"]["all_targets"]["rms_mm"] > 100
+    assert refit["tracker"] == "refit" and refit["calibrated"]["targets"]["rms_mm"] < 1.3 * np.sqrt(3) * 0.015
+    with pytest.raises(ValueError, match="holdout_tracker must be 'same' or 'refit'"):
+        calibrate(FlexibleModel(kr360, "rigid"), train, hold, holdout_tracker="other")
