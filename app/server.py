@@ -85,6 +85,7 @@ class CalibrationCreate(BaseModel):
     model: str = "seed"
     holdout: str | None = None
     select: str = Field(default="none", pattern="^(none|bic)$")
+    holdout_tracker: str = Field(default="same", pattern="^(same|refit)$")
     seed: int = 0
 
 

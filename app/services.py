@@ -216,7 +216,8 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
                          iteration=it, cost=cost)
 
         cal = calibrate(model, train, hold, select=params.get("select", "none"), progress=prog,
-                        should_stop=ctx.should_stop, holdout_ids=hold_ids)
+                        should_stop=ctx.should_stop, holdout_ids=hold_ids,
+                        holdout_tracker=params.get("holdout_tracker", "same"))
         ctx.progress(0.95, "validation", force=True)
         rep = cal.report
         result = {"report": rep, "holdout": rep.get("holdout"), "training": rep["training"],
