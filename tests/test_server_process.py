@@ -1,0 +1,72 @@
+"""The real server process: killed mid-run (SIGKILL) and started again, it has lost nothing."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(data: Path, port: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--headless", "--port", str(port),
+                             "--data-dir", str(data)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    for _ in range(120):
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
+            return proc
+        except OSError:
+            time.sleep(0.25)
+    proc.kill()
+    raise RuntimeError("server did not start")
+
+
+def _call(port: int, path: str, body: dict | None = None) -> dict:
+    req = urllib.request.Request(f"http://127.0.0.1:{port}/api{path}", method="POST" if body is not None else "GET",
+                                 data=None if body is None else json.dumps(body).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
+
+
+def test_kill_mid_run_and_restart(tmp_path):
+    port = _free_port()
+    proc = _start(tmp_path, port)
+    try:
+        ps = _call(port, "/posesets", {"count": 40, "seed": 2})
+        job = _call(port, "/measurements", {"poseset": ps["id"]})
+        for _ in range(200):
+            m = _call(port, f"/measurements/{job['id']}")
+            if m["status"] == "done":
+                break
+            time.sleep(0.1)
+        ds = m["result"]["dataset"]
+        long = _call(port, "/calibrations", {"dataset": ds, "model": "full", "select": "bic"})
+        for _ in range(100):
+            if _call(port, f"/calibrations/{long['id']}")["status"] == "running":
+                break
+            time.sleep(0.05)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)  # no shutdown handler runs
+        proc.wait(timeout=10)
+    port2 = _free_port()
+    proc = _start(tmp_path, port2)
+    try:
+        assert _call(port2, f"/posesets/{ps['id']}")["summary"]["count"] == 40
+        assert _call(port2, f"/datasets/{ds}")["n_poses"] == m["result"]["poses"]
+        j = _call(port2, f"/calibrations/{long['id']}")
+        assert j["status"] == "failed" and "interrupted" in j["error"] and "result" not in j
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
