@@ -156,12 +156,6 @@ def _fit_factor(e: Array, B: Array, sigma: float) -> tuple[float, float, float]:
     return ess / tss, -log10_chi2_sf(stat, dof), ess
 
 
-def _harm_basis(th: Array, kmax: int = 8) -> Array:
-    cols = [f(k * th) for k in range(1, kmax + 1) for f in (np.sin, np.cos)]
-    t = (th - th.mean()) / max(th.std(), 1e-9)
-    return np.column_stack(cols + [t, t**2])
-
-
 def where(model: FlexibleModel, data: Dataset, sigma: float, exclude: np.ndarray | None = None) -> list[dict]:
     """Ranked findings of structure in the residuals of ``data`` (see the module docstring).
 

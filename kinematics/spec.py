@@ -247,7 +247,3 @@ def _from_json(robot: Robot, path: Path) -> list[EffectInstance]:
         opts = ";".join(f"{k}={v}" for k, v in (e.get("options") or {}).items())
         parts.append(f"{e['effect']}@{e.get('location', '*')}" + (f"({opts})" if opts else ""))
     return parse_spec(robot, "+".join(parts))
-
-
-def spec_to_text(insts: list[EffectInstance]) -> str:
-    return "+".join(i.label for i in insts)

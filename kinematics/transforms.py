@@ -94,11 +94,6 @@ def pose_to_T(xyz: Array, angles: Array) -> Array:
     return make_T(rot_xyz(np.asarray(angles, dtype=float)), np.asarray(xyz, dtype=float))
 
 
-def T_to_pose(T: Array) -> tuple[Array, Array]:
-    """Translation [m] and x-y-z angles [rad] of a 4×4 (inverse of :func:`pose_to_T`)."""
-    return np.array(T[:3, 3], dtype=float), xyz_from_rot(T[:3, :3])
-
-
 def wxyz_to_xyzw(q: Array) -> Array:
     """Quaternion order conversion ``wxyz`` → pinocchio's ``xyzw``."""
     q = np.asarray(q, dtype=float)
