@@ -253,23 +253,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "poses": [{"pose": str(k + 1), "joints": dict(zip(r.joint_names, np.round(q_file[k], 4).tolist(),
                                                                     strict=True))} for k in range(len(q_file))]}
 
-    @api.get("/posesets")
-    def list_posesets() -> list[dict]:
-        return [{k: v for k, v in p.items()} for p in store.posesets()]
-
-    @api.get("/posesets/{pid}")
-    def get_poseset(pid: str) -> dict:
+    def need_poseset(pid: str) -> dict:
         p = store.poseset(pid)
         if p is None:
             raise HTTPException(404, f"no pose set {pid!r}")
         return p
 
+    def need_dataset(did: str, with_csv: bool = False) -> dict:
+        d = store.dataset(did, with_csv=with_csv)
+        if d is None:
+            raise HTTPException(404, f"no dataset {did!r}")
+        return d
+
+    @api.get("/posesets")
+    def list_posesets() -> list[dict]:
+        return store.posesets()
+
+    @api.get("/posesets/{pid}")
+    def get_poseset(pid: str) -> dict:
+        return need_poseset(pid)
+
     @api.get("/posesets/{pid}/csv", response_class=PlainTextResponse)
     def poseset_csv(pid: str) -> Response:
-        p = store.poseset(pid)
-        if p is None:
-            raise HTTPException(404, f"no pose set {pid!r}")
-        return _csv(p["csv"], f"poses_{pid}.csv")
+        return _csv(need_poseset(pid)["csv"], f"poses_{pid}.csv")
 
     # ------------------------------------------------------------------ datasets
     @api.post("/datasets", status_code=201)
@@ -291,31 +297,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @api.get("/datasets/{did}")
     def get_dataset(did: str) -> dict:
-        d = store.dataset(did)
-        if d is None:
-            raise HTTPException(404, f"no dataset {did!r}")
-        return d
+        return need_dataset(did)
 
     @api.get("/datasets/{did}/csv", response_class=PlainTextResponse)
     def dataset_csv(did: str) -> Response:
-        d = store.dataset(did, with_csv=True)
-        if d is None:
-            raise HTTPException(404, f"no dataset {did!r}")
-        return _csv(d["csv"], f"measurements_{did}.csv")
+        return _csv(need_dataset(did, with_csv=True)["csv"], f"measurements_{did}.csv")
 
     @api.get("/datasets/{did}/nominal")
     def dataset_nominal(did: str) -> dict:
-        d = store.dataset(did, with_csv=True)
-        if d is None:
-            raise HTTPException(404, f"no dataset {did!r}")
+        d = need_dataset(did, with_csv=True)
         r = registry.get(d["robot"])
         return evaluate_nominal(r, read_measurements(d["name"], r, text=d["csv"]))
 
     # ------------------------------------------------------------------ jobs: measurements, calibrations, diagnoses
     @api.post("/measurements", status_code=202)
     def create_measurement(body: MeasurementCreate) -> dict:
-        if store.poseset(body.poseset) is None:
-            raise HTTPException(404, f"no pose set {body.poseset!r}")
+        need_poseset(body.poseset)
         jid = jobs.submit("measurement", body.model_dump(), measure_job(cell_for, store))
         return {"id": jid, "status": "queued"}
 
@@ -393,9 +390,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 raise HTTPException(404, f"pose {body.pose!r} is not among the held-out readings of {body.id}")
             scene.show_errors(res, body.pose)
         elif body.kind == "poseset" and body.id:
-            p = store.poseset(body.id)
-            if p is None:
-                raise HTTPException(404, f"no pose set {body.id!r}")
+            p = need_poseset(body.id)
             from kinematics.measurements import read_poses
             r = registry.get(p["robot"])
             _, q, _ = read_poses("poses", r, text=p["csv"])

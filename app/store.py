@@ -57,15 +57,25 @@ class Store:
         with self._lock:
             self._db.close()
 
-    def _tx(self, sql: str, args: tuple = ()) -> None:
+    def _tx(self, sql: str, args: tuple = (), *more: tuple[str, tuple]) -> None:
+        """One transaction: ``sql`` with ``args``, then any further (sql, args) pairs; all or nothing."""
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
-                self._db.execute(sql, args)
+                for q, a in ((sql, args), *more):
+                    self._db.execute(q, a)
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
+
+    @staticmethod
+    def _decode(row: dict | None, *fields: str) -> dict | None:
+        """JSON columns of a row decoded (None stays None)."""
+        if row is not None:
+            for f in fields:
+                row[f] = None if row[f] is None else json.loads(row[f])
+        return row
 
     def _one(self, sql: str, args: tuple = ()) -> dict[str, Any] | None:
         with self._lock:
@@ -112,19 +122,11 @@ class Store:
         return i
 
     def poseset(self, i: str) -> dict | None:
-        row = self._one("SELECT * FROM posesets WHERE id=?", (i,))
-        if row is None:
-            return None
-        row = dict(row)
-        row["params"] = json.loads(row["params"])
-        row["summary"] = json.loads(row["summary"])
-        return row
+        return self._decode(self._one("SELECT * FROM posesets WHERE id=?", (i,)), "params", "summary")
 
     def posesets(self) -> list[dict]:
         rows = self._all("SELECT id, robot, created, params, summary FROM posesets ORDER BY created")
-        for r in rows:
-            r["params"], r["summary"] = json.loads(r["params"]), json.loads(r["summary"])
-        return rows
+        return [self._decode(r, "params", "summary") for r in rows]  # type: ignore[misc]
 
     # -- jobs
     def add_job(self, kind: str, params: dict) -> str:
@@ -144,33 +146,18 @@ class Store:
 
     def finish_job(self, i: str, result: dict, artifacts: dict[str, tuple[str, str]]) -> None:
         """Result and artifacts in one transaction: a reader sees all of them or the job still running."""
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                for name, (media, body) in artifacts.items():
-                    self._db.execute("INSERT OR REPLACE INTO artifacts VALUES (?,?,?,?)", (i, name, media, body))
-                self._db.execute("UPDATE jobs SET status='done', progress=1.0, result=?, updated=? WHERE id=?",
-                                 (json.dumps(result, default=float), time.time(), i))
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
+        self._tx("UPDATE jobs SET status='done', progress=1.0, result=?, updated=? WHERE id=?",
+                 (json.dumps(result, default=float), time.time(), i),
+                 *(("INSERT OR REPLACE INTO artifacts VALUES (?,?,?,?)", (i, name, media, body))
+                   for name, (media, body) in artifacts.items()))
 
     def job(self, i: str) -> dict | None:
-        row = self._one("SELECT * FROM jobs WHERE id=?", (i,))
-        if row is None:
-            return None
-        row = dict(row)
-        row["params"] = json.loads(row["params"])
-        row["result"] = None if row["result"] is None else json.loads(row["result"])
-        return row
+        return self._decode(self._one("SELECT * FROM jobs WHERE id=?", (i,)), "params", "result")
 
     def jobs(self, kind: str) -> list[dict]:
         rows = self._all("SELECT id, kind, status, progress, message, params, error, created, updated FROM jobs "
                          "WHERE kind=? ORDER BY created", (kind,))
-        for r in rows:
-            r["params"] = json.loads(r["params"])
-        return rows
+        return [self._decode(r, "params") for r in rows]  # type: ignore[misc]
 
     def artifact(self, job: str, name: str) -> tuple[str, str] | None:
         row = self._one("SELECT media_type, body FROM artifacts WHERE job=? AND name=?", (job, name))
