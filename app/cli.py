@@ -26,6 +26,7 @@ from kinematics.model import Context, FlexibleModel
 from kinematics.params_io import load_params, save_params
 from kinematics.robot import BUILTIN, load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, random_poses, simulate
+from kinematics.threads import limit_blas_threads
 
 
 def _warn(msgs: list[str]) -> None:
@@ -482,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    limit_blas_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
     for attr in ("out", "truth", "report", "urdf", "html", "params_out"):

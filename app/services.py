@@ -26,6 +26,7 @@ from kinematics.model import FlexibleModel
 from kinematics.params_io import params_document
 from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.threads import limit_blas_threads
 from kinematics.validation import evaluate
 
 from .store import Store
@@ -95,7 +96,8 @@ class Jobs:
 
     def __init__(self, store: Store, workers: int = 2):
         self.store = store
-        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="cockpit-job")
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="cockpit-job",
+                                       initializer=limit_blas_threads)
         self.cancels: dict[str, threading.Event] = {}
         self.live: dict[str, dict] = {}
 

@@ -29,6 +29,7 @@ from kinematics.registration import register
 from kinematics.residuals import residuals
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.threads import limit_blas_threads
 from kinematics.transforms import make_T
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])  # 4 m × 1.7 m × 2 m beside the rail [m]
@@ -183,6 +184,7 @@ def bench_ik(robot, n: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     ap.add_argument("--only", default="accuracy,poses,speed,ik")

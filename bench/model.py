@@ -18,6 +18,7 @@ from kinematics.model import FlexibleModel
 from kinematics.residuals import residuals
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
+from kinematics.threads import limit_blas_threads
 
 
 def best_of(fn, repeat: int) -> float:
@@ -47,6 +48,7 @@ def check_loop_agrees(model: FlexibleModel, data: Dataset, J: np.ndarray) -> Non
 
 
 def main(argv: list[str] | None = None) -> None:
+    limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=15, help="timing repeats (best of)")

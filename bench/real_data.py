@@ -22,6 +22,7 @@ from kinematics.calibrate import calibrate
 from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.robot import load_robot
+from kinematics.threads import limit_blas_threads
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -84,6 +85,7 @@ def tiago(root: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--quick", action="store_true")

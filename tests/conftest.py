@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 
 from kinematics.robot import load_robot
+from kinematics.threads import limit_blas_threads
+
+limit_blas_threads()  # one BLAS thread, as in the product (kinematics/threads.py)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"

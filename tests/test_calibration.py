@@ -144,3 +144,18 @@ def test_holdout_from_another_tracker_station(kr360):
     assert refit["tracker"] == "refit" and refit["calibrated"]["targets"]["rms_mm"] < 1.3 * np.sqrt(3) * 0.015
     with pytest.raises(ValueError, match="holdout_tracker must be 'same' or 'refit'"):
         calibrate(FlexibleModel(kr360, "rigid"), train, hold, holdout_tracker="other")
+
+
+def test_cockpit_command_runs_blas_on_one_thread(tmp_path):
+    # without OPENBLAS_NUM_THREADS, `cockpit` itself limits numpy's and scipy's OpenBLAS to one thread
+    import ast
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    code = ("import io, contextlib\nfrom app.cli import main\nwith contextlib.redirect_stdout(io.StringIO()):\n"
+            "    main(['robots'])\nfrom threadpoolctl import threadpool_info\n"
+            "print(sorted({(i['prefix'], i['num_threads']) for i in threadpool_info() if i['user_api'] == 'blas'}))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120, check=True)
+    libs = ast.literal_eval(out.stdout.strip())
+    assert libs and all(n == 1 for _, n in libs), libs
