@@ -14,9 +14,13 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -89,26 +93,141 @@ class Dataset:
             self.source, list(self.warnings))
 
 
-def _num(text: str, path: str, line: int, column: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise DataFileError(path, line, f"column '{column}': {text!r} is not a number") from None
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+"""The accepted number form: ASCII decimal, optional sign, point and exponent (no ``_``, hex, other digits)."""
+_NONFINITE = {"nan", "inf", "infinity"}
+
+MAX_LINE_CHARS = 65_536
+"""A longer line is refused (a measurement row is ~100 characters; below the csv module's field limit)."""
+MAX_ROWS = 100_000
+"""Data rows per file; the read stops at the first row beyond it."""
+LENGTH_RANGE_MM = 100_000.0
+"""|x|, |y|, |z| and prismatic joints [mm]: a laser tracker measures to ~80 m."""
+ANGLE_RANGE_DEG = 3600.0
+"""|revolute joint| [deg]: ten turns."""
+RANGES: dict[str, tuple[float, float, str]] = {
+    "time_s": (-1e9, 1e9, "s"), "temp_c": (-100.0, 200.0, "°C"), "payload_kg": (-1e5, 1e5, "kg"),
+    "rx": (-ANGLE_RANGE_DEG, ANGLE_RANGE_DEG, "deg"), "ry": (-ANGLE_RANGE_DEG, ANGLE_RANGE_DEG, "deg"),
+    "rz": (-ANGLE_RANGE_DEG, ANGLE_RANGE_DEG, "deg"),
+    **{c: (-LENGTH_RANGE_MM, LENGTH_RANGE_MM, "mm") for c in "xyz"},
+    **{c: (-10.0, 10.0, "") for c in ("qw", "qx", "qy", "qz")},
+}
+"""Plausible range (low, high, unit) of each number column; joint columns are set per robot."""
+
+
+def _ranges(robot: Robot) -> dict[str, tuple[float, float, str]]:
+    out = dict(RANGES)
+    for j in robot.joints:
+        lim = ANGLE_RANGE_DEG if j.kind == "revolute" else LENGTH_RANGE_MM
+        out[j.name] = (-lim, lim, j.unit)
+    return out
+
+
+def _num(text: str, path: str, line: int, column: str,
+         ranges: dict[str, tuple[float, float, str]] | None = None) -> float:
+    """An ASCII decimal number, finite and in the column's plausible range."""
+    if not _NUMBER.fullmatch(text):
+        if text.lower().lstrip("+-") in _NONFINITE:
+            raise DataFileError(path, line, f"column '{column}': value {text!r} is not finite (NaN or inf)")
+        raise DataFileError(path, line, f"column '{column}': {text!r} is not a number "
+                            "(give an ASCII decimal number such as -12.5 or 1e3)")
+    v = float(text)
     if not np.isfinite(v):
         raise DataFileError(path, line, f"column '{column}': value {text!r} is not finite (NaN or inf)")
+    rng = (ranges or RANGES).get(column)
+    if rng is not None and not rng[0] <= v <= rng[1]:
+        lo, hi, unit = rng
+        span = f"±{hi:g}" if lo == -hi else f"{lo:g} … {hi:g}"
+        raise DataFileError(path, line, f"column '{column}': {text} {unit} is outside the plausible range "
+                            f"{span} {unit}".replace("  ", " ").rstrip())
     return v
 
 
-def _rows(text: str, path: str) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
-    lines = text.splitlines()
-    body = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
-    if not body:
-        raise DataFileError(path, None, "the file is empty (no header row)")
-    header_line = body[0][0]
-    parsed = list(csv.reader([ln for _, ln in body]))
-    header = [h.strip() for h in parsed[0]]
-    rows = [(body[k][0], [c.strip() for c in parsed[k]]) for k in range(1, len(body))]
-    return header_line, header, rows
+def _decode_line(raw: bytes | str, path: str, line: int) -> str:
+    """One physical line as text, without its line end (a UTF-8 byte line is decoded here: errors name it)."""
+    if isinstance(raw, bytes):
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise DataFileError(path, line, f"not UTF-8 text ({exc.reason} at byte {exc.start + 1} of the line)"
+                                ) from None
+    else:
+        text = raw
+    if line == 1 and text.startswith("\ufeff"):
+        text = text[1:]
+    return text.rstrip("\r\n")
+
+
+def _lines(path: str | Path, text: str | None, spath: str) -> Iterator[tuple[int, list[str]]]:
+    """(line number, stripped cells) of every non-blank, non-comment line, read one line at a time: a bad line
+    ends the read before anything after it is read."""
+    with _open(path, text) as source:
+        yield from _parse_lines(source, spath)
+
+
+def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, list[str]]]:
+    n = 0
+    rows = 0
+    while True:
+        raw = source.readline(MAX_LINE_CHARS + 1)
+        if not raw:
+            return
+        n += 1
+        if len(raw) > MAX_LINE_CHARS and raw[-1:] not in (b"\n", "\n"):
+            raise DataFileError(path, n, f"the line is longer than {MAX_LINE_CHARS} characters")
+        text = _decode_line(raw, path, n)
+        if not text.strip() or text.lstrip().startswith("#"):
+            continue
+        if "\x00" in text:
+            raise DataFileError(path, n, "the line contains a NUL character")
+        rows += 1
+        if rows > MAX_ROWS + 1:  # the header is not a data row
+            raise DataFileError(path, n, f"more than {MAX_ROWS} data rows: the reader's limit (split the "
+                                "collection into several files)")
+        try:
+            cells = next(csv.reader([text], strict=True))
+        except csv.Error as exc:
+            if "unexpected end of data" in str(exc):
+                raise DataFileError(path, n, "a quoted field does not end on its line (an unbalanced quote? "
+                                    "fields cannot span lines)") from None
+            raise DataFileError(path, n, f"not a valid CSV row: {exc}") from None
+        yield n, [c.strip() for c in cells]
+
+
+@contextmanager
+def _open(path: str | Path, text: str | None) -> Iterator[IO[bytes] | IO[str]]:
+    """The file (or the text held in memory) as a stream to read lines from."""
+    if text is not None:
+        yield io.StringIO(text, newline=None)
+        return
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed below
+    except FileNotFoundError:
+        raise DataFileError(str(path), None, "no such file") from None
+    except IsADirectoryError:
+        raise DataFileError(str(path), None, "is a directory, not a file") from None
+    except OSError as exc:
+        raise DataFileError(str(path), None, f"cannot be read ({exc.strerror})") from None
+    with fh:
+        yield fh
+
+
+def _rows(path: str | Path, text: str | None, spath: str) -> tuple[int, list[str], Iterator[tuple[int, list[str]]]]:
+    """The header line number, the header and an iterator over the data rows that follow it."""
+    it = _lines(path, text, spath)
+    first = next(it, None)
+    if first is None:
+        raise DataFileError(spath, None, "the file is empty (no header row)")
+    return first[0], first[1], _data_rows(it, spath)
+
+
+def _data_rows(it: Iterator[tuple[int, list[str]]], spath: str) -> Iterator[tuple[int, list[str]]]:
+    empty = True
+    for row in it:
+        empty = False
+        yield row
+    if empty:
+        raise DataFileError(spath, None, "no data rows after the header")
 
 
 def _columns(header: list[str], need: list[str], path: str, line: int) -> dict[str, int]:
@@ -122,17 +241,6 @@ def _columns(header: list[str], need: list[str], path: str, line: int) -> dict[s
         raise DataFileError(path, line, f"missing column{'s' if len(missing) > 1 else ''} "
                             f"{', '.join(repr(m) for m in missing)} (header has: {', '.join(header)})")
     return idx
-
-
-def _read_text(path: str | Path, text: str | None) -> str:
-    if text is not None:
-        return text
-    try:
-        return Path(path).read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise DataFileError(str(path), None, "no such file") from None
-    except UnicodeDecodeError as exc:
-        raise DataFileError(str(path), None, f"not a UTF-8 text file ({exc.reason})") from None
 
 
 def _joint_checks(robot: Robot, q_file: Array, ids: list[str], lines: list[int], path: str) -> list[str]:
@@ -180,15 +288,14 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
                       allow_tcp: bool = False) -> Dataset:
     """Read a measurement file for ``robot``; ``text`` parses an upload held in memory under the name ``path``."""
     spath = str(path)
-    header_line, header, rows = _rows(_read_text(path, text), spath)
+    header_line, header, rows = _rows(path, text, spath)
     jn = robot.joint_names
+    rg = _ranges(robot)
     idx = _columns(header, ["pose", *jn, "smr", "x", "y", "z"], spath, header_line)
     opt = [c for c in OPTIONAL if c in idx]
     targets = robot.target_names + ["TCP"]
     allowed = set(targets if allow_tcp else robot.target_names)
     tindex = {t: i for i, t in enumerate(targets)}
-    if not rows:
-        raise DataFileError(spath, None, "no data rows after the header")
     pose_of: dict[str, int] = {}
     pose_line: list[int] = []
     pose_q: list[list[float]] = []
@@ -205,9 +312,9 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
         if key in seen:
             raise DataFileError(spath, line, f"pose {pid} target {tname} appears twice (first at line {seen[key]})")
         seen[key] = line
-        qv = [_num(cells[idx[c]], spath, line, c) for c in jn]
-        p = [_num(cells[idx[c]], spath, line, c) for c in ("x", "y", "z")]
-        extra = {c: _num(cells[idx[c]], spath, line, c) for c in opt}
+        qv = [_num(cells[idx[c]], spath, line, c, rg) for c in jn]
+        p = [_num(cells[idx[c]], spath, line, c, rg) for c in ("x", "y", "z")]
+        extra = {c: _num(cells[idx[c]], spath, line, c, rg) for c in opt}
         if pid not in pose_of:
             pose_of[pid] = len(pose_q)
             pose_line.append(line)
@@ -243,17 +350,16 @@ def read_poses(path: str | Path, robot: Robot, text: str | None = None) -> tuple
     """Pose ids, joint values (P, dof) [rad, m] and warnings of a pose file (pose + joint columns; a
     measurement file works too: its other columns are ignored, rows of one pose must agree)."""
     spath = str(path)
-    header_line, header, rows = _rows(_read_text(path, text), spath)
+    header_line, header, rows = _rows(path, text, spath)
     jn = robot.joint_names
+    rg = _ranges(robot)
     idx = _columns(header, ["pose", *jn], spath, header_line)
-    if not rows:
-        raise DataFileError(spath, None, "no data rows after the header")
     order: dict[str, int] = {}
     qs: list[list[float]] = []
     lines: list[int] = []
     for line, cells in rows:
         pid = _row_pose(cells, header, idx, spath, line)
-        qv = [_num(cells[idx[c]], spath, line, c) for c in jn]
+        qv = [_num(cells[idx[c]], spath, line, c, rg) for c in jn]
         if pid in order:
             _same_joints(jn, qs[order[pid]], qv, pid, spath, line, lines[order[pid]])
             continue
@@ -339,8 +445,9 @@ def read_targets(path: str | Path, robot: Robot, text: str | None = None) -> Tar
     from .transforms import make_T, rot_xyz, wxyz_to_rot
 
     spath = str(path)
-    header_line, header, rows = _rows(_read_text(path, text), spath)
+    header_line, header, rows = _rows(path, text, spath)
     idx = _columns(header, ["pose", "x", "y", "z"], spath, header_line)
+    rg = _ranges(robot)
     if all(c in idx for c in ("qw", "qx", "qy", "qz")):
         rot_cols = ["qw", "qx", "qy", "qz"]
     elif all(c in idx for c in ("rx", "ry", "rz")):
@@ -348,8 +455,6 @@ def read_targets(path: str | Path, robot: Robot, text: str | None = None) -> Tar
     else:
         raise DataFileError(spath, header_line, "give the TCP orientation as columns rx, ry, rz (deg) or qw, qx, qy, qz")
     joints = [c for c in robot.joint_names if c in idx]
-    if not rows:
-        raise DataFileError(spath, None, "no data rows after the header")
     ids, P, O, Q, PL = [], [], [], [], []
     seen: dict[str, int] = {}
     for line, cells in rows:
@@ -358,11 +463,11 @@ def read_targets(path: str | Path, robot: Robot, text: str | None = None) -> Tar
             raise DataFileError(spath, line, f"pose {pid} appears twice (first at line {seen[pid]})")
         seen[pid] = line
         ids.append(pid)
-        P.append([_num(cells[idx[c]], spath, line, c) for c in ("x", "y", "z")])
-        O.append([_num(cells[idx[c]], spath, line, c) for c in rot_cols])
-        Q.append([_num(cells[idx[c]], spath, line, c) for c in joints])
+        P.append([_num(cells[idx[c]], spath, line, c, rg) for c in ("x", "y", "z")])
+        O.append([_num(cells[idx[c]], spath, line, c, rg) for c in rot_cols])
+        Q.append([_num(cells[idx[c]], spath, line, c, rg) for c in joints])
         if "payload_kg" in idx:
-            PL.append(_num(cells[idx["payload_kg"]], spath, line, "payload_kg"))
+            PL.append(_num(cells[idx["payload_kg"]], spath, line, "payload_kg", rg))
         if rot_cols[0] == "qw" and abs(np.linalg.norm(O[-1]) - 1.0) > 1e-3:
             raise DataFileError(spath, line, f"quaternion {O[-1]} is not of unit length")
     o = np.array(O)

@@ -18,7 +18,8 @@ def _read(kr360, body: str, head: str = HEAD):
 @pytest.mark.parametrize("body,head,message", [
     (ROW, "pose,e1,q1,q2,q4,q5,q6,smr,x,y,z\n",
      "cell.csv:1: missing column 'q3' (header has: pose, e1, q1, q2, q4, q5, q6, smr, x, y, z)"),
-    ("1,100,10,20,30,0,40,0,S1,1000,abc,3000\n", HEAD, "cell.csv:2: column 'y': 'abc' is not a number"),
+    ("1,100,10,20,30,0,40,0,S1,1000,abc,3000\n", HEAD,
+     "cell.csv:2: column 'y': 'abc' is not a number (give an ASCII decimal number such as -12.5 or 1e3)"),
     ("1,100,10,20,30,0,40,0,S1,1000,nan,3000\n", HEAD, "cell.csv:2: column 'y': value 'nan' is not finite (NaN or inf)"),
     (ROW + "# a comment\n" + ROW, HEAD, "cell.csv:4: pose 1 target S1 appears twice (first at line 2)"),
     ("1,100,10,20,30,0,40,0,S7,1000,2000,3000\n", HEAD, "cell.csv:2: unknown target 'S7': kr360-rail has S1, S2, S3"),
@@ -85,3 +86,120 @@ def test_every_real_file_parses(request, rel, robot, poses, obs):
     assert np.all(np.isfinite(ds.xyz)) and np.all(np.isfinite(ds.q))
     # no file in ../shared/data is in radians
     assert not any("radians" in w for w in ds.warnings)
+
+
+# --- hardening (issue 11 #9, #10, #13): every bad file is a clean DataFileError naming file and line
+
+@pytest.mark.parametrize("body,message", [
+    ('1,100,10,20,30,0,40,0,"S1,1000,2000,3000\n',
+     "cell.csv:2: a quoted field does not end on its line (an unbalanced quote? fields cannot span lines)"),
+    ('1,100,10,20,30,0,40,0,"S1\nx",1000,2000,3000\n',
+     "cell.csv:2: a quoted field does not end on its line (an unbalanced quote? fields cannot span lines)"),
+    ('1,100,10,20,30,0,40,0,"S1"x,1000,2000,3000\n', "cell.csv:2: not a valid CSV row: ',' expected after '\"'"),
+    ("1,100,10,20,30,0,40,0,S1,1000,2000,30\x0000\n", "cell.csv:2: the line contains a NUL character"),
+])
+def test_csv_syntax_errors(kr360, body, message):
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, body)
+    assert str(exc.value) == message
+
+
+@pytest.mark.parametrize("value", ["١٢٣", "１２３", "𝟏𝟐𝟑", "2662_0.47", "1_000", "0x10", "infinity", "1e", "--1",
+                                   "1.2.3", "+", "", " 1 2"])
+def test_only_ascii_decimal_numbers(kr360, value):
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, f"1,100,10,20,30,0,40,0,S1,{value},2000,3000\n")
+    assert exc.value.line == 2 and exc.value.path == "cell.csv"
+    assert "column 'x'" in exc.value.problem and ("not a number" in exc.value.problem
+                                                    or "not finite" in exc.value.problem)
+
+
+@pytest.mark.parametrize("value", ["12", "-12.5", "+3.", ".5", "1e3", "1E-3", "-0.0e+0"])
+def test_accepted_number_forms(kr360, value):
+    ds = _read(kr360, f"1,100,10,20,30,0,40,0,S1,{value},2000,3000\n")
+    assert ds.xyz[0, 0] == float(value) / 1000.0
+
+
+@pytest.mark.parametrize("column,row,message", [
+    ("x", "1,100,10,20,30,0,40,0,S1,1.797e308,2000,3000",
+     "cell.csv:2: column 'x': 1.797e308 mm is outside the plausible range ±100000 mm"),
+    ("q2", "1,100,10,1e9,30,0,40,0,S1,1000,2000,3000",
+     "cell.csv:2: column 'q2': 1e9 deg is outside the plausible range ±3600 deg"),
+    ("e1", "1,-2e7,10,20,30,0,40,0,S1,1000,2000,3000",
+     "cell.csv:2: column 'e1': -2e7 mm is outside the plausible range ±100000 mm"),
+])
+def test_plausible_range(kr360, column, row, message):
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, row + "\n")
+    assert str(exc.value) == message
+
+
+def test_optional_column_ranges(kr360):
+    head = HEAD.strip() + ",temp_c\n"
+    with pytest.raises(DataFileError, match=r"cell.csv:2: column 'temp_c': 5000 °C is outside the plausible range "
+                                            r"-100 … 200 °C"):
+        _read(kr360, ROW.strip() + ",5000\n", head)
+
+
+def test_long_field_is_refused_by_line(kr360):
+    body = ROW + "2,100,10,20,30,0,40,0,S1,1000,2000," + "3" * 140_000 + "\n"
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, body)
+    assert str(exc.value) == "cell.csv:3: the line is longer than 65536 characters"
+
+
+def test_32_mib_of_a(kr360, tmp_path):
+    p = tmp_path / "a.csv"
+    p.write_bytes(b"a" * (32 << 20))
+    with pytest.raises(DataFileError) as exc:
+        read_measurements(p, kr360)
+    assert str(exc.value) == f"{p}:1: the line is longer than 65536 characters"
+
+
+def test_bad_utf8_names_its_line(kr360, tmp_path):
+    p = tmp_path / "latin1.csv"
+    p.write_bytes(_rows_text(3).encode() + "4,100,10,20,30,0,40,0,S1,1000,2000,3000 # caf\xe9\n".encode("latin-1"))
+    with pytest.raises(DataFileError) as exc:
+        read_measurements(p, kr360)
+    assert str(exc.value) == f"{p}:5: not UTF-8 text (invalid continuation byte at byte 46 of the line)"
+
+
+def _rows_text(n: int, last: str | None = None) -> str:
+    rows = [f"{i},100,10,20,30,0,40,0,S1,1000,2000,3000\n" for i in range(n)]
+    if last is not None:
+        rows[-1] = last
+    return HEAD + "".join(rows)
+
+
+def test_row_limit_stops_early(kr360, monkeypatch):
+    import kinematics.measurements as m
+
+    monkeypatch.setattr(m, "MAX_ROWS", 1000)
+    with pytest.raises(DataFileError) as exc:
+        read_measurements("big.csv", kr360, text=_rows_text(5000))
+    assert str(exc.value) == ("big.csv:1002: more than 1000 data rows: the reader's limit (split the collection "
+                              "into several files)")
+    # exactly at the limit is fine
+    assert read_measurements("ok.csv", kr360, text=_rows_text(1000)).n_obs == 1000
+
+
+def test_streams_and_stops_at_first_bad_line(kr360, tmp_path, monkeypatch):
+    """A file is read line by line: the first bad line ends the read, nothing after it is even decoded."""
+    import kinematics.measurements as m
+
+    p = tmp_path / "bad.csv"
+    # the first bad line is 3; whatever follows (here a line too long to read) is never looked at
+    lines = (HEAD + "0,100,10,20,30,0,40,0,S1,1000,2000,3000\n1,100,10,20,30,0,40,0,S1,1000,x,3000\n"
+             + "z" * 200_000)
+    p.write_text(lines)
+    seen = []
+    orig = m._decode_line
+
+    def spy(raw, *a):
+        seen.append(raw)
+        return orig(raw, *a)
+
+    monkeypatch.setattr(m, "_decode_line", spy)
+    with pytest.raises(DataFileError, match=r"bad.csv:3: column 'y': 'x' is not a number"):
+        read_measurements(p, kr360)
+    assert len(seen) == 3
