@@ -1,84 +1,171 @@
-"""The diagnosis report as one self-contained HTML page: inline SVG plots, no scripts, no network."""
+"""The diagnosis report as one self-contained HTML page an engineer can file: tables and inline SVG charts,
+a print stylesheet (A4, no split figures or table rows), no scripts, no network.
+
+Charts are plain SVG drawn here (a script-free page cannot use a JavaScript chart library). Every text element
+is laid out from an estimate of its width (``text_width``, generous for a sans-serif face) so that nothing falls
+outside its view box; ``tests/test_report_html.py`` checks that on the rendered page.
+"""
 
 from __future__ import annotations
 
 import html
-import json
+import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from kinematics.diagnosis import Diagnosis
 from kinematics.measurements import Dataset
 from kinematics.residuals import residuals
+from kinematics.robot import Robot
 
-W, H, PAD = 560, 220, 44
 COLORS = ("#d62728", "#2ca02c", "#1f77b4")
+"""x, y, z."""
+BAR = "#1f77b4"
+FLOOR = "#d62728"
+CHAR_EM = 0.62
+"""Estimated advance of one character [em]: wide enough for digits and most letters of a sans-serif face."""
 
 
-def _axes(title: str, xlabel: str, ylabel: str, x0: float, x1: float, y0: float, y1: float) -> list[str]:
-    out = [f'<svg width="{W}" height="{H}" viewBox="0 0 {W} {H}" xmlns="http://www.w3.org/2000/svg">',
-           f'<rect x="{PAD}" y="10" width="{W - PAD - 10}" height="{H - PAD - 10}" fill="#fafafa" stroke="#999"/>',
-           f'<text x="{W / 2}" y="{H - 6}" text-anchor="middle" font-size="11">{html.escape(xlabel)}</text>',
-           f'<text x="12" y="{H / 2}" text-anchor="middle" font-size="11" transform="rotate(-90 12 {H / 2})">'
-           f'{html.escape(ylabel)}</text>',
-           f'<text x="{PAD + 4}" y="24" font-size="12" font-weight="bold">{html.escape(title)}</text>']
-    for v, y in ((y0, H - PAD), (y1, 10)):
-        out.append(f'<text x="{PAD - 4}" y="{y + 4}" text-anchor="end" font-size="10">{v:.3g}</text>')
-    for v, x in ((x0, PAD), (x1, W - 10)):
-        out.append(f'<text x="{x}" y="{H - PAD + 14}" text-anchor="middle" font-size="10">{v:.3g}</text>')
-    return out
+def text_width(text: str, size: float) -> float:
+    """Estimated rendered width [px] of ``text`` at font size ``size`` [px]."""
+    return CHAR_EM * size * len(text)
 
 
-def scatter(title: str, xlabel: str, ylabel: str, x: np.ndarray, series: list[tuple[str, np.ndarray]]) -> str:
-    """Scatter of several series against one x."""
-    ys = np.concatenate([s for _, s in series]) if series else np.zeros(1)
-    x0, x1 = float(np.min(x)), float(np.max(x))
-    lim = float(np.max(np.abs(ys))) or 1.0
-    y0, y1 = -lim, lim
-    sx = (W - PAD - 10) / max(x1 - x0, 1e-12)
-    sy = (H - PAD - 10) / (y1 - y0)
-    out = _axes(title, xlabel, ylabel, x0, x1, y0, y1)
-    out.append(f'<line x1="{PAD}" x2="{W - 10}" y1="{10 + (y1 - 0) * sy:.1f}" y2="{10 + (y1 - 0) * sy:.1f}" '
-               'stroke="#bbb"/>')
+def _clip(s: str, n: int) -> str:
+    """``s`` cut to ``n`` characters, with an ellipsis when cut."""
+    return s if len(s) <= n else s[: n - 1].rstrip(" (,;") + "…"
+
+
+def _esc(v: object) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def _text(x: float, y: float, s: str, size: float = 11, anchor: str = "start", extra: str = "") -> str:
+    return (f'<text x="{x:.1f}" y="{y:.1f}" font-size="{size:g}"'
+            + ("" if anchor == "start" else f' text-anchor="{anchor}"') + (f" {extra}" if extra else "")
+            + f">{_esc(s)}</text>")
+
+
+def _svg(w: float, h: float, body: list[str], label: str) -> str:
+    return (f'<svg viewBox="0 0 {w:.0f} {h:.0f}" width="{w:.0f}" height="{h:.0f}" role="img" '
+            f'aria-label="{_esc(label)}" xmlns="http://www.w3.org/2000/svg" '
+            f'font-family="Helvetica, Arial, sans-serif">{"".join(body)}</svg>')
+
+
+def nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
+    """Round tick values covering [lo, hi] (about ``n`` of them)."""
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return [lo]
+    raw = (hi - lo) / max(n, 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+    start = math.ceil(lo / step - 1e-9) * step
+    return [round(start + k * step, 12) for k in range(int((hi - start) / step + 1e-9) + 1)]
+
+
+def _fmt(v: float, step: float | None = None) -> str:
+    if step is not None and step > 0:
+        digits = max(0, -math.floor(math.log10(step) + 1e-9))
+        return f"{v:.{digits}f}"
+    return f"{v:.4g}"
+
+
+def bars(title: str, labels: list[str], values: list[float], fmt: str = "{:.4f} mm",
+         line: float | None = None, line_label: str = "", width: float = 760) -> str:
+    """Horizontal bar chart; labels on the left, each value right of its bar, an optional dashed reference line."""
+    size, row = 11.0, 20.0
+    texts = [fmt.format(v) for v in values]
+    label_w = max([text_width(s, size) for s in labels] + [40.0]) + 10
+    value_w = max([text_width(s, size - 1) for s in texts] + [30.0]) + 8
+    x0 = label_w
+    plot_w = max(width - x0 - value_w, 120.0)
+    w = x0 + plot_w + value_w
+    top = 26.0
+    foot = 16.0 if line is not None else 4.0
+    h = top + row * len(labels) + foot
+    vmax = max([v for v in values if math.isfinite(v)] + ([line] if line else []) + [1e-12])
+    body = [_text(0, 15, title, 12, extra='font-weight="bold"')]
+    for k, (lab, v, t) in enumerate(zip(labels, values, texts, strict=True)):
+        y = top + row * k
+        wb = plot_w * max(v, 0.0) / vmax if math.isfinite(v) else 0.0
+        body.append(_text(x0 - 6, y + 12, lab, size, "end"))
+        body.append(f'<rect x="{x0:.1f}" y="{y + 2:.1f}" width="{wb:.1f}" height="{row - 6:.0f}" fill="{BAR}"/>')
+        body.append(_text(x0 + wb + 4, y + 12, t, size - 1))
+    body.append(f'<line x1="{x0:.1f}" x2="{x0:.1f}" y1="{top:.1f}" y2="{top + row * len(labels):.1f}" '
+                'stroke="#444"/>')
+    if line is not None:
+        x = x0 + plot_w * line / vmax
+        lab = f"{line_label} {fmt.format(line)}".strip()
+        lx = min(x, w - text_width(lab, size - 1) / 2)
+        body.append(f'<line x1="{x:.1f}" x2="{x:.1f}" y1="{top - 4:.1f}" y2="{h - foot + 2:.1f}" stroke="{FLOOR}" '
+                    'stroke-dasharray="4 3"/>')
+        body.append(_text(max(lx, text_width(lab, size - 1) / 2), h - 3, lab, size - 1, "middle",
+                          f'fill="{FLOOR}"'))
+    return _svg(w, h, body, title)
+
+
+def scatter(title: str, xlabel: str, ylabel: str, x: np.ndarray, series: list[tuple[str, np.ndarray]],
+            ylim: float | None = None, width: float = 370, height: float = 250) -> str:
+    """Scatter of several series against one x, with ticks, axis labels and a legend."""
+    size = 10.0
+    ys = np.concatenate([np.asarray(s, dtype=float) for _, s in series]) if series else np.zeros(1)
+    lim = ylim if ylim else float(np.max(np.abs(ys[np.isfinite(ys)]), initial=0.0)) or 1.0
+    yt = nice_ticks(-lim, lim, 4)
+    y0, y1 = min(yt[0], -lim), max(yt[-1], lim)
+    xa, xb = float(np.min(x)), float(np.max(x))
+    if xb <= xa:
+        xa, xb = xa - 1.0, xb + 1.0
+    pad = 0.03 * (xb - xa)
+    xt = [t for t in nice_ticks(xa - pad, xb + pad, 5) if xa - pad <= t <= xb + pad]
+    ystep = yt[1] - yt[0] if len(yt) > 1 else None
+    xstep = xt[1] - xt[0] if len(xt) > 1 else None
+    ylabels = [_fmt(t, ystep) for t in yt]
+    left = 18 + max(text_width(s, size) for s in ylabels) + 6
+    right, top, bottom = 10.0, 34.0, 40.0
+    pw, ph = width - left - right, height - top - bottom
+
+    def X(v: float) -> float:
+        return left + (v - (xa - pad)) / ((xb + pad) - (xa - pad)) * pw
+
+    def Y(v: float) -> float:
+        return top + (y1 - v) / (y1 - y0) * ph
+
+    body = [_text(0, 13, title, 11.5, extra='font-weight="bold"'),
+            f'<rect x="{left:.1f}" y="{top:.1f}" width="{pw:.1f}" height="{ph:.1f}" fill="#fafafa" stroke="#999"/>']
+    for t, s in zip(yt, ylabels, strict=True):
+        body.append(f'<line x1="{left:.1f}" x2="{left + pw:.1f}" y1="{Y(t):.1f}" y2="{Y(t):.1f}" '
+                    f'stroke="{"#888" if t == 0 else "#e4e4e4"}"/>')
+        body.append(_text(left - 4, Y(t) + 3.5, s, size, "end"))
+    for t in xt:
+        s = _fmt(t, xstep)
+        body.append(f'<line x1="{X(t):.1f}" x2="{X(t):.1f}" y1="{top + ph:.1f}" y2="{top + ph + 4:.1f}" '
+                    'stroke="#666"/>')
+        tx = min(max(X(t), text_width(s, size) / 2), width - text_width(s, size) / 2)
+        body.append(_text(tx, top + ph + 15, s, size, "middle"))
+    body.append(_text(left + pw / 2, height - 6, xlabel, size + 1, "middle"))
+    cy = top + ph / 2
+    body.append(_text(11, cy, ylabel, size + 1, "middle", f'transform="rotate(-90 11 {cy:.1f})"'))
     for (_name, y), c in zip(series, COLORS, strict=False):
-        pts = "".join(f'<circle cx="{PAD + (xi - x0) * sx:.1f}" cy="{10 + (y1 - yi) * sy:.1f}" r="1.6"/>'
-                      for xi, yi in zip(x, y, strict=True))
-        out.append(f'<g fill="{c}" fill-opacity="0.6">{pts}</g>')
-    for k, ((name, _), c) in enumerate(zip(series, COLORS, strict=False)):
-        out.append(f'<text x="{W - 14}" y="{26 + 13 * k}" text-anchor="end" font-size="11" fill="{c}">'
-                   f'{html.escape(name)}</text>')
-    out.append("</svg>")
-    return "".join(out)
+        pts = "".join(f'<circle cx="{X(float(xi)):.1f}" cy="{Y(float(yi)):.1f}" r="1.7"/>'
+                      for xi, yi in zip(x, y, strict=True) if np.isfinite(yi) and y0 <= yi <= y1)
+        body.append(f'<g fill="{c}" fill-opacity="0.55">{pts}</g>')
+    lx = left
+    for (name, _), c in zip(series, COLORS, strict=False):  # legend in one row under the title
+        body.append(f'<circle cx="{lx + 4:.1f}" cy="25" r="3.5" fill="{c}"/>')
+        body.append(_text(lx + 11, 28.5, name, size))
+        lx += 11 + text_width(name, size) + 12
+    return _svg(width, height, body, title)
 
 
-def bars(title: str, labels: list[str], values: list[float], unit: str, line: float | None = None,
-         line_label: str = "") -> str:
-    """Horizontal bar chart."""
-    h = 24 + 18 * len(labels) + 10
-    vmax = max(values + ([line] if line else [])) or 1.0
-    lw = 260
-    out = [f'<svg width="{W + 160}" height="{h}" xmlns="http://www.w3.org/2000/svg">',
-           f'<text x="4" y="14" font-size="12" font-weight="bold">{html.escape(title)}</text>']
-    for k, (lab, v) in enumerate(zip(labels, values, strict=True)):
-        y = 24 + 18 * k
-        wbar = (W + 150 - lw) * v / vmax
-        out.append(f'<text x="{lw - 6}" y="{y + 12}" text-anchor="end" font-size="11">{html.escape(lab)}</text>'
-                   f'<rect x="{lw}" y="{y}" width="{wbar:.1f}" height="14" fill="#1f77b4"/>'
-                   f'<text x="{lw + wbar + 4:.1f}" y="{y + 12}" font-size="10">{v:.4g} {unit}</text>')
-    if line:
-        x = lw + (W + 150 - lw) * line / vmax
-        out.append(f'<line x1="{x:.1f}" x2="{x:.1f}" y1="20" y2="{h - 4}" stroke="#d62728" stroke-dasharray="4 3"/>'
-                   f'<text x="{x + 3:.1f}" y="{h - 6}" font-size="10" fill="#d62728">{html.escape(line_label)}</text>')
-    out.append("</svg>")
-    return "".join(out)
-
-
-def _factor_values(factor: str, hold: Dataset, joint_names: list[str]) -> tuple[np.ndarray, str] | None:
+def factor_values(factor: str, hold: Dataset, robot: Robot) -> tuple[np.ndarray, str] | None:
+    """The values of a diagnosis factor at every held-out reading and the axis label with its unit."""
     op = hold.obs_pose
-    if factor in joint_names:
-        k = joint_names.index(factor)
-        scale = 180 / np.pi if factor.startswith("q") or "joint" in factor else 1000.0
-        return hold.q[op, k] * scale, f"{factor} [{'deg' if scale > 100 else 'mm'}]"
+    names = robot.joint_names
+    if factor in names:
+        k = names.index(factor)
+        j = robot.joints[k]
+        return hold.q[op, k] * j.file_scale, f"{factor} [{j.unit}]"
     if factor == "time_s" and hold.time_s is not None:
         return hold.time_s[op], "time [s]"
     if factor == "temp_c" and hold.temp_c is not None:
@@ -86,45 +173,199 @@ def _factor_values(factor: str, hold: Dataset, joint_names: list[str]) -> tuple[
     return None
 
 
+def _table(head: list[str], rows: Sequence[Sequence[object]], num: set[int] | None = None, cls: str = "",
+           muted: set[int] | None = None) -> str:
+    """A table; ``num``: right-aligned (numeric) columns, ``muted``: rows shown greyed."""
+    num, muted = num or set(), muted or set()
+    th = "".join(f'<th{" class=n" if i in num else ""}>{_esc(h)}</th>' for i, h in enumerate(head))
+    body = [f'<tr{" class=fixed" if k in muted else ""}>'
+            + "".join(f'<td{" class=n" if i in num else ""}>{_esc(c)}</td>' for i, c in enumerate(r)) + "</tr>"
+            for k, r in enumerate(rows)]
+    return (f'<table{f" class={cls}" if cls else ""}><thead><tr>{th}</tr></thead>'
+            f'<tbody>{"".join(body)}</tbody></table>')
+
+
+def _p(rec: dict) -> str:
+    p, lp = rec.get("p_value"), rec.get("log10_p")
+    if p is not None and p > 0:
+        return f"{p:.2g}"
+    return f"1e{lp:.0f}" if lp is not None else "–"
+
+
+def _opts(o: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in o.items()) if o else ""
+
+
+def _step_label(s: dict) -> str:
+    return f"+ {s['effect']}@{s['location']}" + (f" ({_opts(s['options'])})" if s.get("options") else "")
+
+
+def _where_table(where: list[dict]) -> str:
+    return _table(["factor", "what", "strength [%]", "p"],
+                  [[w["factor"], w["what"], f"{100 * w['strength']:.1f}", _p(w)] for w in where], {2, 3})
+
+
+def _breakdown(v: dict) -> list[str]:
+    """The remaining gap split into its parts (when the diagnosis gives ``verdict.remaining_breakdown``)."""
+    br = v.get("remaining_breakdown")
+    if not isinstance(br, dict):
+        return []
+    parts = [("noise_mm", "measurement noise"), ("repeatability_mm", "repeatability"),
+             ("time_temperature_mm", "time / temperature"), ("pose_dependent_mm", "pose-dependent"),
+             ("other_mm", "other")]
+    known = [(lab, float(br[k])) for k, lab in parts if isinstance(br.get(k), int | float)]
+    out = ["<section><h2>What the remaining gap is made of</h2>"]
+    if known:
+        out.append(bars("Remaining held-out RMS by source", [lab for lab, _ in known], [x for _, x in known]))
+        out.append(_table(["source", "RMS [mm]"], [[lab, f"{x:.4f}"] for lab, x in known], {1}))
+    where = br.get("pose_dependent_where") or v.get("pose_dependent_where")
+    if isinstance(where, list) and where:
+        out.append("<h3>Where the pose-dependent part lies</h3>")
+        if all(isinstance(w, dict) and {"factor", "what", "strength"} <= set(w) for w in where):
+            out.append(_where_table(where))
+        else:
+            out.append("<ul>" + "".join(f"<li>{_esc(w)}</li>" for w in where) + "</ul>")
+    out.append("</section>")
+    return out
+
+
+def _num(v: float, unit: str) -> str:
+    """A parameter value in its display unit: 0.1 µm for lengths, 0.00001° for angles, 4 digits otherwise."""
+    if unit == "mm":
+        return f"{v:.4f}"
+    if unit == "deg":
+        return f"{v:.5f}"
+    return f"{v:.4g}"
+
+
+def _param_table(diag: Diagnosis) -> str:
+    recs = diag.model.registry.to_records()
+    rows = [[r["name"], _num(r["value"], r["unit"]), _num(r["value"] - r["nominal"], r["unit"]),
+             "" if r["sigma"] is None else _num(r["sigma"], r["unit"]), r["unit"], "fitted" if r["active"] else "fixed"]
+            for r in recs]
+    return _table(["parameter", "value", "value − nominal", "σ", "unit", ""], rows, {1, 2, 3}, "params",
+                  {k for k, r in enumerate(recs) if not r["active"]})
+
+
+STYLE = """
+body{font-family:Helvetica,Arial,sans-serif;color:#222;max-width:980px;margin:24px auto;padding:0 16px;line-height:1.4}
+h1{font-size:22px;margin:0 0 4px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid #ccc}
+h3{font-size:14px;margin:16px 0 6px}.meta{color:#555;font-size:13px;margin:0 0 12px}
+.verdict{border:1px solid #bbb;border-left:6px solid #1f77b4;padding:8px 12px;margin:12px 0;background:#f6f8fb}
+.verdict.explained{border-left-color:#2ca02c}.verdict.unexplained{border-left-color:#d62728}
+.verdict.partly_explained{border-left-color:#ff7f0e}
+table{border-collapse:collapse;font-size:12.5px;margin:6px 0 12px}
+th,td{border-bottom:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
+th{background:#f0f0f0}td.n,th.n{text-align:right;font-variant-numeric:tabular-nums}
+tr.fixed td{color:#888}table.kv th{background:none;font-weight:normal;color:#555}
+figure{margin:10px 0;break-inside:avoid}svg{max-width:100%;height:auto;display:block}
+.pair{display:flex;flex-wrap:wrap;gap:16px}.pair figure{flex:1 1 360px}
+code{font-size:12px}ul.model{columns:3;font-size:12px;font-family:monospace}
+@page{size:A4;margin:14mm 12mm}
+@media print{body{max-width:none;margin:0;padding:0;font-size:11px}h2{break-after:avoid}table{font-size:10px}
+ figure,tr,.verdict{break-inside:avoid}thead{display:table-header-group}
+ *{-webkit-print-color-adjust:exact;print-color-adjust:exact}.pair figure{flex:1 1 45%}}
+"""
+
+
 def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
+    """The report page for ``diag`` (held-out residual plots from ``hold``)."""
     rep = diag.report
     robot = diag.model.robot
-    floor = rep["noise_floor_mm"]
+    floor = float(rep["noise_floor_mm"])
+    v, b = rep["verdict"], rep["baseline"]
+    d = rep.get("data", {})
+    parts = [f"<h1>{_esc(title)}</h1>",
+             f'<p class="meta">robot {_esc(robot.name)} · current model <code>{_esc(b["model"])}</code>'
+             + (f" · data {_esc(d)}" if isinstance(d, str) else "") + "</p>"]
+    parts.append(f'<div class="verdict {_esc(v["status"])}"><b>Verdict: {_esc(v["status"].replace("_", " "))}</b>'
+                 f' — held-out RMS {b["holdout_rms_mm"]:.4f} mm with the current model, '
+                 f'{v["remaining_rms_mm"]:.4f} mm after {len(rep["steps"])} added effect(s); noise floor '
+                 f'{floor:.4f} mm; remaining / floor = {v["remaining_vs_floor"]:.2f}.</div>')
+    kv = [["held-out RMS, current model", f"{b['holdout_rms_mm']:.4f} mm"],
+          ["calibration RMS, current model", f"{b['calibration_rms_mm']:.4f} mm"],
+          ["held-out RMS after the added effects", f"{v['remaining_rms_mm']:.4f} mm"],
+          ["noise floor", f"{floor:.4f} mm ({rep['noise_floor_source']})"],
+          ["current / floor, remaining / floor", f"{v.get('baseline_vs_floor', float('nan')):.2f}, "
+                                                 f"{v['remaining_vs_floor']:.2f}"]]
+    if isinstance(d, dict) and d:
+        kv.append(["data", ", ".join(f"{k.replace('_', ' ')} {x}" for k, x in d.items())])
+    if rep.get("n_candidates"):
+        kv.append(["candidates scored", str(rep["n_candidates"])])
+    parts.append(_table(["", ""], kv, cls="kv").replace("<thead><tr><th></th><th></th></tr></thead>", ""))
+
+    # How far
+    labels = [_clip("current model: " + str(b["model"]), 56)] + [_clip(_step_label(s), 56) for s in rep["steps"]]
+    values = [b["holdout_rms_mm"]] + [s["holdout_rms_mm_after"] for s in rep["steps"]]
+    parts.append("<section><h2>How far: held-out RMS after each added effect</h2>")
+    parts.append("<figure>" + bars("Held-out RMS [mm]", labels, values, line=floor, line_label="noise floor")
+                 + "</figure>")
+    if rep["steps"]:
+        parts.append(_table(["step", "effect", "location", "options", "before [mm]", "after [mm]", "gap closed [%]",
+                             "p"],
+                            [[k + 1, s["effect"], s["location"], _opts(s.get("options") or {}),
+                              f"{s['holdout_rms_mm_before']:.4f}", f"{s['holdout_rms_mm_after']:.4f}",
+                              f"{100 * s['gap_closed']:.0f}" if s.get("gap_closed") is not None else "–", _p(s)]
+                             for k, s in enumerate(rep["steps"])], {0, 4, 5, 6, 7}))
+    else:
+        parts.append("<p>No effect passed its test: nothing was added.</p>")
+    parts.append("</section>")
+    parts.extend(_breakdown(v))
+
+    # Where
+    top = rep["where"][:12]
+    parts.append("<section><h2>Where: what the held-out residual of the current model depends on</h2>")
+    if top:
+        parts.append("<figure>" + bars("Share of the residual each factor explains [%] (most significant first)",
+                                       [_clip(f"{w['factor']}: {w['what']}", 64) for w in top],
+                                       [100 * w["strength"] for w in top], "{:.1f} %") + "</figure>")
+    parts.append(_where_table(rep["where"]))
+    after = [w for w in rep.get("where_after") or [] if w.get("log10_p", 0.0) < -2]
+    if rep.get("where_after"):
+        rest = len(rep["where_after"]) - len(after)
+        parts.append("<h3>Still significant after the added effects (p < 0.01)</h3>"
+                     + (_where_table(after) if after else "<p>none</p>")
+                     + (f"<p class=meta>{rest} other finding(s) with p ≥ 0.01 not listed.</p>" if rest else ""))
+    parts.append("</section>")
+
+    # Which
+    if rep["candidates"]:
+        cands = rep["candidates"]
+        parts.append("<section><h2>Which: the best candidates of the first step, refitted</h2><figure>"
+                     + bars("Held-out RMS [mm]", [_clip(c["label"], 56) for c in cands[:12]],
+                            [c["holdout_rms_mm"] for c in cands[:12]], line=floor, line_label="noise floor")
+                     + "</figure>")
+        parts.append(_table(["candidate", "held-out RMS [mm]", "parameters", "p"],
+                            [[c["label"], f"{c['holdout_rms_mm']:.4f}", c.get("n_parameters", ""), _p(c)]
+                             for c in cands], {1, 2, 3}) + "</section>")
+
+    # Residual plots against the strongest factors, before and after, on one scale
     e_before = residuals(diag.baseline, hold, jacobian=False).r.reshape(-1, 3) * 1e3
     e_after = residuals(diag.model, hold, jacobian=False).r.reshape(-1, 3) * 1e3
-    parts = [f"<h1>{html.escape(title)}</h1>"]
-    v = rep["verdict"]
-    b = rep["baseline"]
-    parts.append(f"<p><b>Verdict: {html.escape(v['status'])}</b> — held-out RMS {b['holdout_rms_mm']:.4f} mm "
-                 f"with <code>{html.escape(str(b['model']))}</code>, {v['remaining_rms_mm']:.4f} mm after "
-                 f"{len(rep['steps'])} added effect(s); noise floor {floor:.4f} mm "
-                 f"({html.escape(rep['noise_floor_source'])}), remaining / floor = {v['remaining_vs_floor']:.2f}.</p>")
-    labels = ["baseline: " + str(rep["baseline"]["model"])[:40]] + [
-        f"+ {s['effect']}@{s['location']}" + (f"({';'.join(f'{k}={x}' for k, x in s['options'].items())})"
-                                              if s["options"] else "") for s in rep["steps"]]
-    values = [rep["baseline"]["holdout_rms_mm"]] + [s["holdout_rms_mm_after"] for s in rep["steps"]]
-    parts.append(bars("How far: held-out RMS after each added effect", labels, values, "mm", floor, "noise floor"))
-    top = rep["where"][:12]
-    parts.append(bars("Where: share of the held-out residual each factor explains (most significant first)",
-                      [f"{w['factor']}: {w['what'][:38]}" for w in top], [w["strength"] for w in top], ""))
-    if rep["candidates"]:
-        parts.append(bars("Which: refitted candidates of the first step (held-out RMS)",
-                          [c["label"][:44] for c in rep["candidates"]], [c["holdout_rms_mm"] for c in rep["candidates"]],
-                          "mm", floor, "noise floor"))
+    lim = float(np.percentile(np.abs(np.concatenate([e_before, e_after])), 99.5)) * 1.1 or 1.0
     shown: list[str] = []
+    figs = []
     for w in rep["where"]:
         if w["factor"] in shown or len(shown) >= 4:
             continue
-        fv = _factor_values(w["factor"], hold, robot.joint_names)
+        fv = factor_values(w["factor"], hold, robot)
         if fv is None:
             continue
         shown.append(w["factor"])
         x, xl = fv
-        for name, e in (("before", e_before), ("after", e_after)):
-            parts.append(scatter(f"Residual per axis against {w['factor']} — {name}", xl, "residual [mm]", x,
-                                 [(f"{a} ({name})", e[:, i]) for i, a in enumerate("xyz")]))
-    parts.append("<h2>Steps</h2><pre>" + html.escape(json.dumps(rep["steps"], indent=1)) + "</pre>")
-    parts.append("<h2>Where (all findings)</h2><pre>" + html.escape(json.dumps(rep["where"], indent=1)) + "</pre>")
-    style = "body{font-family:sans-serif;max-width:900px;margin:20px auto}svg{display:block;margin:10px 0}"
-    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>" \
-           f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
+        pair = [scatter(f"against {w['factor']}: {name}", xl, "residual [mm]", x,
+                        [(a, e[:, i]) for i, a in enumerate("xyz")], ylim=lim)
+                for name, e in (("current model", e_before), ("after the added effects", e_after))]
+        figs.append('<div class="pair">' + "".join(f"<figure>{s}</figure>" for s in pair) + "</div>")
+    if figs:
+        parts.append("<section><h2>Held-out residuals per tracker axis (x, y, z)</h2>"
+                     f"<p class=meta>One scale for both columns (±{lim:.3f} mm, the 99.5th percentile; "
+                     "points beyond are not drawn).</p>" + "".join(figs) + "</section>")
+
+    parts.append("<section><h2>Parameters of the final model</h2><p class=meta>values in display units; fixed "
+                 "parameters (greyed) keep their nominal value</p>" + _param_table(diag) + "</section>")
+    if rep.get("final_model"):
+        parts.append("<section><h2>Final model</h2><ul class=model>"
+                     + "".join(f"<li>{_esc(m)}</li>" for m in rep["final_model"]) + "</ul></section>")
+    return (f"<!doctype html><html lang=en><head><meta charset='utf-8'><title>{_esc(title)}</title>"
+            f"<style>{STYLE}</style></head><body>{''.join(parts)}</body></html>\n")
