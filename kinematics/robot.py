@@ -12,8 +12,9 @@ Units: SI inside (m, rad, kg); cell files are in mm and degrees.
 from __future__ import annotations
 
 import importlib.metadata
+import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 
@@ -25,6 +26,16 @@ from .transforms import Array, pose_to_T
 ROBOTS_DIR = Path(__file__).parent / "robots"
 BUILTIN = ("kr360-rail", "ur10-tmac", "tiago-hand")
 ERD_PREFIX = "example-robot-data:"
+
+
+def _freeze_fields(obj: object) -> None:
+    """Array fields as read-only copies: a cached robot is shared between threads and callers."""
+    for f in fields(obj):  # type: ignore[arg-type]
+        v = getattr(obj, f.name)
+        if isinstance(v, np.ndarray):
+            v = np.array(v, dtype=float)
+            v.setflags(write=False)
+            object.__setattr__(obj, f.name, v)
 
 
 @dataclass(frozen=True)
@@ -51,6 +62,9 @@ class Joint:
     com: Array
     """Centre of mass (3,) [m] of that link in the joint (link) frame."""
 
+    def __post_init__(self) -> None:
+        _freeze_fields(self)
+
     @property
     def unit(self) -> str:
         """File unit of the joint value: ``deg`` or ``mm``."""
@@ -73,6 +87,9 @@ class Target:
     """Nest axis (3,) in the flange frame: the direction the target faces."""
     known: bool
     """False when the position is only a rough guess to be solved."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self)
 
 
 @dataclass(frozen=True)
@@ -102,6 +119,13 @@ class Robot:
     base_link: str
     tool_link: str
     meta: dict = field(default_factory=dict, compare=False)
+    urdf_text: str = field(default="", repr=False, compare=False)
+    """The URDF itself (read once; a robot loaded from text has no ``urdf_path``)."""
+    urdf_spec: str = ""
+    """The cell file's ``urdf`` entry as written (what users are shown instead of an install path)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self)
 
     @property
     def joint_names(self) -> list[str]:
@@ -151,27 +175,63 @@ class Robot:
             "payload": {"mass_kg": self.payload_mass, "com_mm": (self.payload_com * 1000).round(4).tolist()},
             "base_link": self.base_link,
             "tool_link": self.tool_link,
-            "urdf": self.urdf_path,
-            "cell": self.cell_path,
+            "urdf": self.urdf_spec,
+            "cell": Path(self.cell_path).name,
         }
 
 
-def resolve_urdf(spec: str, cell_dir: Path) -> Path:
-    """Path of a cell file's ``urdf`` entry: relative to the cell file, absolute, or ``example-robot-data:REL``."""
+MAX_CELL_BYTES = 1 << 20
+"""A cell file is a few hundred bytes."""
+MAX_URDF_BYTES = 4 << 20
+"""The largest URDF of example-robot-data is 0.2 MB."""
+MAX_URDF_JOINTS = 1000
+"""Joints in a URDF (the largest of example-robot-data, TIAGo dual, has 129); pinocchio's parser recurses
+along the tree and crashes the process on chains of a few thousand."""
+MAX_CHAIN_DOF = 32
+"""Moving (revolute, prismatic) joints between the base and the tool link."""
+_MOVING = ("revolute", "continuous", "prismatic")
+
+
+def _erd_root() -> Path:
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        raise RobotError("the package example-robot-data is not installed") from None
+    return Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))).resolve()
+
+
+def resolve_urdf(spec: str, cell_dir: Path | None, where: str = "cell.toml") -> Path:
+    """Path of a cell file's ``urdf`` entry: relative to the cell file, absolute, or ``example-robot-data:REL``
+    (a URDF inside that package's robots folder: nothing outside it is opened, looked at or named)."""
     if spec.startswith(ERD_PREFIX):
+        root = _erd_root()
         rel = spec[len(ERD_PREFIX):]
-        try:
-            dist = importlib.metadata.distribution("example-robot-data")
-        except importlib.metadata.PackageNotFoundError as exc:
-            raise RobotError(f"{spec}: the package example-robot-data is not installed") from exc
-        path = Path(str(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{rel}")))
-    else:
-        path = Path(spec)
-        if not path.is_absolute():
-            path = cell_dir / path
+        path = (root / rel).resolve() if rel and not Path(rel).is_absolute() else root
+        if not path.is_relative_to(root) or path.suffix.lower() not in (".urdf", ".xml") or not path.is_file():
+            raise RobotError(f"{where}: urdf = {spec!r}: not a URDF of the example-robot-data package")
+        return path
+    if cell_dir is None:
+        raise RobotError(f"{where}: names the URDF {spec!r}: give its text too")
+    path = Path(spec)
+    if not path.is_absolute():
+        path = cell_dir / path
     if not path.is_file():
-        raise RobotError(f"URDF not found: {path}")
+        raise RobotError(f"{where}: URDF not found: {spec!r} (relative to the cell file's folder)")
     return path
+
+
+def _read_limited(path: Path, limit: int, what: str, where: str) -> str:
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)
+    except OSError as exc:
+        raise RobotError(f"{where}: cannot read the {what} ({exc.strerror})") from None
+    if len(raw) > limit:
+        raise RobotError(f"{where}: the {what} is larger than {limit >> 20} MiB")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RobotError(f"{where}: the {what} is not UTF-8 text ({exc.reason})") from None
 
 
 def _vec(cell: dict, key: str, default: list[float], where: str) -> Array:
@@ -185,33 +245,115 @@ def load_robot(name_or_path: str | Path) -> Robot:
     """Load a built-in robot by name (``kr360-rail``, ``ur10-tmac``, ``tiago-hand``) or a cell file (.toml)."""
     key = str(name_or_path)
     if key in BUILTIN:
-        return _load_cell(str(ROBOTS_DIR / f"{key}.toml"))
-    path = Path(key)
-    if path.suffix == ".toml" and path.is_file():
-        return _load_cell(str(path.resolve()))
-    raise RobotError(
-        f"unknown robot {key!r}: give one of {', '.join(BUILTIN)} or the path of a cell file (.toml) "
-        "that names its URDF, base_link, tool_link and targets")
+        path = ROBOTS_DIR / f"{key}.toml"
+    else:
+        path = Path(key)
+        if path.suffix != ".toml" or not path.is_file():
+            raise RobotError(
+                f"unknown robot {key!r}: give one of {', '.join(BUILTIN)} or the path of a cell file (.toml) "
+                "that names its URDF, base_link, tool_link and targets")
+    text = _read_limited(path, MAX_CELL_BYTES, "cell file", key)
+    return load_robot_text(text, cell_name=str(path), base_dir=path.resolve().parent)
 
 
-@lru_cache(maxsize=16)
-def _load_cell(cell_path: str) -> Robot:
-    import pinocchio as pin  # imported here: keeps `import kinematics` light
+def load_robot_text(cell: str, urdf: str | None = None, *, cell_name: str = "cell.toml",
+                    base_dir: str | Path | None = None) -> Robot:
+    """A robot from the text of its cell file and (optionally) of its URDF, e.g. an upload held in memory.
 
-    where = cell_path
+    Without ``urdf`` the cell's ``urdf`` entry is read: ``example-robot-data:REL`` from that package, a path
+    relative to ``base_dir`` when given. Robots are cached by content: the same texts give the same (read-only)
+    robot, a changed file a new one.
+    """
+    doc = _parse_cell(cell, cell_name)
+    spec = str(doc["urdf"])
+    urdf_path = ""
+    if urdf is None:
+        path = resolve_urdf(spec, None if base_dir is None else Path(base_dir), cell_name)
+        urdf = _read_limited(path, MAX_URDF_BYTES, "URDF", spec)
+        urdf_path = str(path)
+    return _build(cell, cell_name, urdf, urdf_path)
+
+
+def _parse_cell(text: str, where: str) -> dict:
+    if len(text) > MAX_CELL_BYTES:
+        raise RobotError(f"{where}: the cell file is larger than {MAX_CELL_BYTES >> 20} MiB")
     try:
-        with open(cell_path, "rb") as fh:
-            cell = tomllib.load(fh)
+        cell = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise RobotError(f"{where}: not a valid TOML cell file: {exc}") from exc
+        raise RobotError(f"{where}: not a valid TOML cell file: {exc}") from None
     for req in ("name", "urdf", "base_link", "tool_link", "targets"):
         if req not in cell:
             raise RobotError(f"{where}: missing '{req}'")
-    urdf = resolve_urdf(str(cell["urdf"]), Path(cell_path).parent)
+    return cell
+
+
+def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str) -> None:
+    """Checks of a URDF before pinocchio parses it: size, no DOCTYPE / entities, well-formed, joints within
+    :data:`MAX_URDF_JOINTS`, links forming a tree, the base and tool links in it, the chain between them within
+    :data:`MAX_CHAIN_DOF` moving joints. Raises :class:`RobotError` naming the limit."""
+    import xml.etree.ElementTree as ET
+
+    size = len(text.encode("utf-8"))
+    if size > MAX_URDF_BYTES:
+        raise RobotError(f"{name}: {size} bytes, more than the limit of {MAX_URDF_BYTES >> 20} MiB")
+    head = text[:4096] if "<robot" not in text[:4096] else text[:text.index("<robot")]
+    if "<!DOCTYPE" in head or "<!ENTITY" in text:
+        raise RobotError(f"{name}: a URDF must not have a DOCTYPE or declare entities")
+    n_joints = len(re.findall(r"<joint[\s>/]", text))
+    if n_joints > MAX_URDF_JOINTS:  # before building a tree of them
+        raise RobotError(f"{name}: {n_joints} joints, more than the limit of {MAX_URDF_JOINTS} joints in a URDF")
     try:
-        model = pin.buildModelFromUrdf(str(urdf))
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise RobotError(f"{name}: not well-formed XML ({exc})") from None
+    if root.tag != "robot":
+        raise RobotError(f"{name}: the root element is <{root.tag}>, not <robot>")
+    links = {lk.get("name") for lk in root.findall("link")}
+    parent: dict[str, tuple[str, str, str]] = {}  # child link → (parent link, joint name, joint type)
+    for j in root.findall("joint"):
+        jn = str(j.get("name"))
+        pl, cl = j.find("parent"), j.find("child")
+        p = None if pl is None else pl.get("link")
+        c = None if cl is None else cl.get("link")
+        for lk in (p, c):
+            if lk not in links:
+                raise RobotError(f"{name}: joint {jn!r} names link {lk!r}, which is not in the URDF")
+        if c in parent:
+            raise RobotError(f"{name}: link {c!r} is the child of two joints ({parent[c][1]!r} and {jn!r})")
+        parent[str(c)] = (str(p), jn, str(j.get("type")))
+    for lk in parent:
+        seen, a = 0, lk
+        while a in parent:
+            a = parent[a][0]
+            seen += 1
+            if seen > len(parent):
+                raise RobotError(f"{name}: the links do not form a tree (link {lk!r} has a loop above it)")
+    for lk in (base_link, tool_link):
+        if lk not in links:
+            raise RobotError(f"{where}: link {lk!r} is not in {name}")
+    moving, a = 0, tool_link
+    while a != base_link:
+        if a not in parent:
+            raise RobotError(f"{where}: tool link {tool_link!r} is not below base link {base_link!r}")
+        a, _, kind = parent[a]
+        moving += kind in _MOVING
+    if moving > MAX_CHAIN_DOF:
+        raise RobotError(f"{where}: {moving} moving joints between base link {base_link!r} and tool link "
+                         f"{tool_link!r}, more than the limit of {MAX_CHAIN_DOF}")
+
+
+@lru_cache(maxsize=16)
+def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Robot:
+    import pinocchio as pin  # imported here: keeps `import kinematics` light
+
+    where = cell_path
+    cell = _parse_cell(cell_text, where)
+    urdf_name = str(cell["urdf"])
+    check_urdf(urdf_text, urdf_name, str(cell["base_link"]), str(cell["tool_link"]), where)
+    try:
+        model = pin.buildModelFromXML(urdf_text)
     except Exception as exc:  # pinocchio raises plain RuntimeError / ValueError
-        raise RobotError(f"{urdf}: pinocchio cannot parse the URDF: {exc}") from exc
+        raise RobotError(f"{urdf_name}: pinocchio cannot parse the URDF: {exc}") from None
     data = model.createData()
     q0 = pin.neutral(model)
     pin.forwardKinematics(model, data, q0)
@@ -219,7 +361,7 @@ def _load_cell(cell_path: str) -> Robot:
 
     def frame_id(name: str) -> int:
         if not model.existFrame(name):
-            raise RobotError(f"{where}: link {name!r} is not in {urdf.name}")
+            raise RobotError(f"{where}: link {name!r} is not in {urdf_name}")
         return model.getFrameId(name)
 
     base_f = frame_id(cell["base_link"])
@@ -268,7 +410,7 @@ def _load_cell(cell_path: str) -> Robot:
     listed = cell.get("joints")
     if listed is not None and list(listed) != [jt.name for jt in joints]:
         raise RobotError(f"{where}: 'joints' lists {listed} but the chain {cell['base_link']} → "
-                         f"{cell['tool_link']} of {urdf.name} has {[jt.name for jt in joints]}")
+                         f"{cell['tool_link']} of {urdf_name} has {[jt.name for jt in joints]}")
     T_last_tool = np.array(prev.actInv(data.oMf[tool_f]).homogeneous)
     # The model's flange frame is the last joint's link frame; a tool link offset from it is folded into
     # the targets, the TCP and the payload, which the cell file gives in the tool link's frame.
@@ -304,8 +446,9 @@ def _load_cell(cell_path: str) -> Robot:
         T_world_tracker=T_wt, tracker_known=bool(tr.get("known", True)),
         gravity=_vec(cell, "gravity", [0, 0, -9.80665], where),
         smr_acceptance=float(np.radians(cell.get("smr_acceptance_deg", 30.0))),
-        urdf_path=str(urdf), cell_path=cell_path,
+        urdf_path=urdf_path, cell_path=cell_path,
         base_link=str(cell["base_link"]), tool_link=str(cell["tool_link"]),
+        urdf_text=urdf_text, urdf_spec=urdf_name,
     )
 
 

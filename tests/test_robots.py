@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -118,3 +120,143 @@ def test_other_urdf_with_its_cell_file(tmp_path, kr360):
     assert r.joint_names == ["q2", "q3", "q4", "q5"]
     p = FlexibleModel(r, []).predict(np.zeros((1, 4)), frame="world").points[0, 0] * 1000
     assert np.allclose(p, [500 + 1025 + 100, 0, 1045 + 1300 + 55])
+
+
+# --- hardening (issue 11 #1, #3, #12): URDF limits before pinocchio, example-robot-data containment, cache
+
+def _chain_urdf(n: int, dof: int | None = None) -> str:
+    """A serial chain l0 → l1 → … → ln; the first ``dof`` joints revolute, the rest fixed."""
+    parts = ['<robot name="chain">', '<link name="l0"/>']
+    for i in range(1, n + 1):
+        kind = "revolute" if dof is None or i <= dof else "fixed"
+        parts.append(f'<link name="l{i}"/><joint name="j{i}" type="{kind}"><parent link="l{i - 1}"/>'
+                     f'<child link="l{i}"/><origin xyz="0 0 0.01"/><axis xyz="0 0 1"/>'
+                     '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>')
+    return "\n".join([*parts, "</robot>"])
+
+
+def _cell(urdf: str = "chain.urdf", tool: str = "l3", base: str = "l0", name: str = "chain") -> str:
+    return (f'name = "{name}"\nurdf = "{urdf}"\nbase_link = "{base}"\ntool_link = "{tool}"\n'
+            '[[targets]]\nname = "P"\nposition_mm = [100, 0, 0]\n')
+
+
+def test_load_robot_from_text(kr360):
+    from kinematics.robot import load_robot_text
+
+    r = load_robot_text(_cell(), _chain_urdf(3))
+    assert r.joint_names == ["j1", "j2", "j3"] and r.urdf_text.startswith("<robot")
+    p = FlexibleModel(r, []).predict(np.zeros((1, 3)), frame="world").points[0, 0]
+    assert np.allclose(p, [0.1, 0, 0.03])
+    # a built-in robot's own texts give the same robot as its files
+    cell = (Path(kr360.cell_path)).read_text()
+    r2 = load_robot_text(cell, kr360.urdf_text, cell_name="kr360.toml")
+    assert r2.joint_names == kr360.joint_names and np.allclose(r2.T_flange_tcp, kr360.T_flange_tcp)
+    with pytest.raises(RobotError, match=r"cell.toml: names the URDF 'chain.urdf': give its text too"):
+        load_robot_text(_cell())
+
+
+@pytest.mark.parametrize("n,dof,message", [
+    (5000, None, "chain.urdf: 5000 joints, more than the limit of 1000 joints in a URDF"),
+    (3000, None, "chain.urdf: 3000 joints, more than the limit of 1000 joints in a URDF"),
+    (40, None, "cell.toml: 40 moving joints between base link 'l0' and tool link 'l40', more than the limit of 32"),
+])
+def test_urdf_limits_before_pinocchio(n, dof, message):
+    from kinematics.robot import load_robot_text
+
+    with pytest.raises(RobotError) as exc:
+        load_robot_text(_cell(tool=f"l{n}"), _chain_urdf(n, dof))
+    assert str(exc.value) == message
+
+
+def test_long_chain_of_fixed_joints_is_fine():
+    from kinematics.robot import load_robot_text
+
+    assert load_robot_text(_cell(tool="l200"), _chain_urdf(200, dof=6)).dof == 6
+
+
+@pytest.mark.parametrize("urdf,message", [
+    ("<robot name='x'>" + " " * (4 << 20) + "</robot>", "chain.urdf: 4194328 bytes, more than the limit of 4 MiB"),
+    ('<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaa">]><robot name="x">&a;</robot>',
+     "chain.urdf: a URDF must not have a DOCTYPE or declare entities"),
+    ("<robot name='x'><link name='a'/>", "chain.urdf: not well-formed XML (no element found: line 1, column 32)"),
+    ("<model/>", "chain.urdf: the root element is <model>, not <robot>"),
+    ("<robot name='x'><link name='l0'/><link name='l1'/><joint name='j' type='revolute'><parent link='l1'/>"
+     "<child link='l0'/></joint><joint name='k' type='revolute'><parent link='l0'/><child link='l1'/></joint></robot>",
+     "chain.urdf: the links do not form a tree (link 'l0' has a loop above it)"),
+    ("<robot name='x'><link name='l0'/><joint name='j' type='revolute'><parent link='l0'/><child link='l9'/>"
+     "</joint></robot>", "chain.urdf: joint 'j' names link 'l9', which is not in the URDF"),
+    ("<robot name='x'><link name='l0'/><link name='l1'/><link name='l2'/>"
+     "<joint name='j' type='revolute'><parent link='l0'/><child link='l2'/></joint>"
+     "<joint name='k' type='revolute'><parent link='l1'/><child link='l2'/></joint></robot>",
+     "chain.urdf: link 'l2' is the child of two joints ('j' and 'k')"),
+], ids=["size", "entities", "xml", "root", "loop", "link", "two-parents"])
+def test_urdf_checks(urdf, message):
+    from kinematics.robot import load_robot_text
+
+    with pytest.raises(RobotError) as exc:
+        load_robot_text(_cell(), urdf)
+    assert str(exc.value) == message
+
+
+def test_base_and_tool_links_checked(tmp_path):
+    from kinematics.robot import load_robot_text
+
+    with pytest.raises(RobotError, match=r"^cell.toml: link 'l9' is not in chain.urdf$"):
+        load_robot_text(_cell(tool="l9"), _chain_urdf(3))
+    with pytest.raises(RobotError, match=r"^cell.toml: tool link 'l1' is not below base link 'l2'$"):
+        load_robot_text(_cell(base="l2", tool="l1"), _chain_urdf(3))
+
+
+@pytest.mark.parametrize("spec", [
+    "example-robot-data:../../../../../../../../etc/passwd",
+    "example-robot-data:../../../../../../../../etc/no-such-file",
+    "example-robot-data:/etc/passwd",
+    "example-robot-data:ur_description/../../../../../../../../../../etc/hostname",
+])
+def test_example_robot_data_stays_inside(tmp_path, spec):
+    cell = tmp_path / "c.toml"
+    cell.write_text(_cell(urdf=spec))
+    with pytest.raises(RobotError) as exc:
+        load_robot(cell)
+    # the same answer whether the file exists or not, and no install path in it
+    assert str(exc.value) == f"{cell}: urdf = {spec!r}: not a URDF of the example-robot-data package"
+    assert "site-packages" not in str(exc.value) and "cmeel" not in str(exc.value)
+
+
+def test_missing_example_robot_data_urdf_names_no_install_path(tmp_path):
+    cell = tmp_path / "c.toml"
+    cell.write_text(_cell(urdf="example-robot-data:ur_description/urdf/nope.urdf"))
+    with pytest.raises(RobotError) as exc:
+        load_robot(cell)
+    assert str(exc.value) == (f"{cell}: urdf = 'example-robot-data:ur_description/urdf/nope.urdf': not a URDF of "
+                              "the example-robot-data package")
+
+
+def test_summary_names_no_absolute_path(ur10, kr360):
+    for r in (ur10, kr360):
+        s = r.summary()
+        assert not s["urdf"].startswith("/") and not s["cell"].startswith("/"), s
+    assert ur10.summary()["urdf"] == "example-robot-data:ur_description/urdf/ur10_robot.urdf"
+
+
+def test_cache_is_keyed_by_content(tmp_path):
+    cell = tmp_path / "c.toml"
+    (tmp_path / "chain.urdf").write_text(_chain_urdf(3))
+    cell.write_text(_cell())
+    a = load_robot(cell)
+    assert load_robot(cell) is a  # same content: the cached robot
+    cell.write_text(_cell().replace("[100, 0, 0]", "[200, 0, 0]"))
+    b = load_robot(cell)
+    assert np.allclose(b.targets[0].p_flange, [0.2, 0, 0])
+    (tmp_path / "chain.urdf").write_text(_chain_urdf(3).replace('xyz="0 0 0.01"', 'xyz="0 0 0.02"'))
+    c = load_robot(cell)
+    assert np.allclose(c.joints[1].t_prev_joint, [0, 0, 0.02])
+
+
+def test_cached_robot_is_read_only(kr360):
+    with pytest.raises(ValueError, match="read-only"):
+        kr360.joints[0].axis[0] = 2.0
+    with pytest.raises(ValueError, match="read-only"):
+        kr360.T_flange_tcp[0, 3] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        kr360.targets[0].p_flange[:] = 0.0
