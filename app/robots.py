@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 
 from kinematics.errors import RobotError
-from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot
+from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot, load_robot_text
 
 from .store import Store
 
@@ -71,13 +71,7 @@ class RobotRegistry:
                                  f"'{ERD_PREFIX}…', got {spec!r}")
             if urdf_text is None:
                 raise RobotError(f"{cell_filename}: names the URDF {urdf_name!r}: upload it with the cell file")
-        # Load it from a scratch place first: nothing is stored unless it loads.
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            (Path(tmp) / "cell.toml").write_text(cell_text)
-            if urdf_text is not None and urdf_name:
-                (Path(tmp) / urdf_name).write_text(urdf_text)
-            load_robot(Path(tmp) / "cell.toml")
+        # Load it from the texts first (no file written): nothing is stored unless it loads.
+        load_robot_text(cell_text, urdf_text if urdf_name else None, cell_name=cell_filename)
         self.store.add_robot(name, cell_text, urdf_text, urdf_name)
         return self.get(name)

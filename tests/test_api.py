@@ -240,7 +240,7 @@ def test_add_a_robot_from_urdf_and_cell(client):
     ('name = "r1"\nurdf = "x.urdf"\nbase_link = "a"\ntool_link = "b"\ntargets = []', None,
      "names the URDF 'x.urdf': upload it with the cell file"),
     ('name = "r1"\nurdf = "x.urdf"\nbase_link = "a"\ntool_link = "b"\ntargets = []', b"<robot name='r'/>",
-     "pinocchio cannot parse the URDF"),
+     "mine.toml: link 'a' is not in x.urdf"),
 ])
 def test_add_robot_errors(client, cell, urdf, text):
     files = {"cell": ("mine.toml", cell.encode())}
