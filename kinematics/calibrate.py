@@ -60,10 +60,11 @@ def _terms(model: FlexibleModel) -> list[tuple[str, np.ndarray]]:
     return terms
 
 
-def _bic(model: FlexibleModel, data: Dataset) -> float:
+def _bic(model: FlexibleModel, data: Dataset, k: float | None = None) -> float:
+    """BIC of the fitted model; ``k`` the effective number of parameters (default: the active count)."""
     r = residuals(model, data, jacobian=False).r
     n = len(r)
-    k = int(model.registry.active.sum())
+    k = float(model.registry.active.sum()) if k is None else k
     return float(n * np.log(np.sum(r**2) / n) + k * np.log(n))
 
 
@@ -72,12 +73,13 @@ def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None 
     """Backward elimination of flexibility / harmonic / map terms by the Bayesian information criterion.
 
     Starting from the fitted model, repeatedly drop the term whose removal lowers BIC most (refit each time);
-    stop when every remaining term raises BIC if dropped. Returns the log: one record per decision.
+    stop when every remaining term raises BIC if dropped. Returns the log: one record per decision. BIC counts
+    the effective number of parameters (the trace of the hat matrix: a parameter a prior pins counts < 1).
     """
     reg = model.registry
     quick = SolveOptions(max_iterations=25, robust=False, identifiability=False)
     log: list[dict] = []
-    best = _bic(model, data)
+    best = _bic(model, data, solve(model, data, quick, should_stop=should_stop).n_effective)
     while True:
         trials = []
         base_vals, base_act = reg.values.copy(), reg.active.copy()
@@ -85,8 +87,8 @@ def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None 
             reg.values[:], reg.active[:] = base_vals, base_act
             reg.values[idx] = 0.0
             reg.active[idx] = False
-            solve(model, data, quick, should_stop=should_stop)
-            trials.append((_bic(model, data), name, idx))
+            k_eff = solve(model, data, quick, should_stop=should_stop).n_effective
+            trials.append((_bic(model, data, k_eff), name, idx))
         reg.values[:], reg.active[:] = base_vals, base_act
         if not trials:
             break
@@ -95,9 +97,9 @@ def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None 
         if bic < best:
             reg.values[idx] = 0.0
             reg.active[idx] = False
-            solve(model, data, quick, should_stop=should_stop)
+            k_eff = solve(model, data, quick, should_stop=should_stop).n_effective
             log.append({"term": name, "action": "dropped", "bic_before": best, "bic_after": bic})
-            best = _bic(model, data)
+            best = _bic(model, data, k_eff)
             if progress:
                 progress(len(log), best, 0.0)
             continue
@@ -155,6 +157,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         "robot": robot.name,
         "model": [e.label for e in model.effects],
         "n_parameters_fitted": int(model.registry.active.sum()),
+        "n_effective_parameters": result.n_effective,
         "training": {"poses": train.n_poses, "readings": train.n_obs, "rms_mm": result.rms * 1e3,
                      "sigma_hat_mm": result.sigma_hat * 1e3, "iterations": result.iterations,
                      "converged": result.converged},

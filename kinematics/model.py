@@ -195,11 +195,7 @@ class FlexibleModel:
         merged = [e for e in self.effects if (e.effect, e.location) not in keep] + add
         from .spec import sort_instances
         out = FlexibleModel(self.robot, sort_instances(self.robot, merged))
-        for i, p in enumerate(out.registry.params):
-            if p.name in self.registry:
-                k = self.registry.index(p.name)
-                out.registry.values[i] = self.registry.values[k]
-                out.registry.active[i] = self.registry.active[k]
+        out.registry.take(self.registry)  # values, active flags, priors and penalties of the shared parameters
         return out
 
     # ------------------------------------------------------------------ evaluation

@@ -3,11 +3,22 @@
 Each parameter belongs to one named effect at one location and knows its unit, nominal value, bounds and
 active flag. Values are held in SI (m, rad, kg, 1/K, m/N, rad/(N·m), …); ``unit`` and ``scale`` give the
 display unit used in files and on screens (``value_display = value_si · scale``).
+
+Priors (MAP / Tikhonov), what the solver adds to the measurements as extra residual rows:
+
+- per parameter, a Gaussian prior ``N(prior_mean, prior_sigma²)`` [SI] (``prior_sigma = inf``: none, the
+  default; ``prior_mean`` defaults to the nominal value): row ``(x_i − μ_i) / σ_i``;
+- quadratic penalties (:class:`Penalty`): rows ``√weight · (L · x[indices] − target)``, a Gaussian prior on the
+  combinations ``L·x`` with σ = 1/√weight — e.g. second differences of an error map's knots (smoothness),
+  or a decaying prior on a harmonic spectrum.
+
+Both rows are dimensionless (in units of their own σ); the solver multiplies them by a reference σ of a reading
+so that they weigh against the measurements as a prior does in a posterior. See :mod:`kinematics.solver`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,6 +45,47 @@ class Parameter:
     """Lower bound [SI]."""
     upper: float = np.inf
     """Upper bound [SI]."""
+    prior_sigma: float = np.inf
+    """σ of a Gaussian prior around the nominal value [SI]; inf: no prior (an effect may declare one)."""
+
+
+@dataclass
+class Penalty:
+    """A quadratic penalty ``weight · |L · x[indices] − target|²`` over some parameters (a Gaussian prior on L·x).
+
+    ``weight`` is 1/σ² of each row of ``L·x`` [1/SI²] (with L in SI); a penalty with the name of an existing one
+    replaces it.
+    """
+
+    name: str
+    """Unique name, e.g. ``smooth.joint_error_map.q2``."""
+    indices: np.ndarray
+    """(n,) registry indices of the parameters it involves."""
+    L: Array
+    """(m, n) matrix of the penalised combinations, e.g. second differences."""
+    weight: float
+    """λ = 1/σ² of each combination [1/SI²]; 0 switches it off."""
+    target: Array = field(default_factory=lambda: np.zeros(0))
+    """(m,) value the combinations are pulled towards (default zeros)."""
+
+    def __post_init__(self) -> None:
+        self.indices = np.asarray(self.indices, dtype=int).reshape(-1)
+        self.L = np.atleast_2d(np.asarray(self.L, dtype=float))
+        if self.L.shape[1] != len(self.indices):
+            raise ValueError(f"penalty {self.name!r}: L has {self.L.shape[1]} columns for {len(self.indices)} parameters")
+        self.target = np.zeros(self.L.shape[0]) if self.target.size == 0 else np.asarray(self.target, dtype=float)
+        if self.target.shape != (self.L.shape[0],):
+            raise ValueError(f"penalty {self.name!r}: target must have shape ({self.L.shape[0]},)")
+        if not (np.isfinite(self.weight) and self.weight >= 0):
+            raise ValueError(f"penalty {self.name!r}: weight must be finite and ≥ 0, got {self.weight}")
+
+
+def second_difference(n: int) -> Array:
+    """(n−2, n) second-difference matrix: row k is x[k] − 2 x[k+1] + x[k+2] (a smoothness penalty on a table)."""
+    D = np.zeros((max(n - 2, 0), n))
+    for k in range(n - 2):
+        D[k, k:k + 3] = (1.0, -2.0, 1.0)
+    return D
 
 
 class Registry:
@@ -49,6 +101,11 @@ class Registry:
         self.values: Array = np.array([p.nominal for p in params], dtype=float)
         self.active: np.ndarray = np.ones(len(params), dtype=bool)
         self.sigma: Array = np.full(len(params), np.nan)
+        self.prior_sigma: Array = np.array([p.prior_sigma for p in params], dtype=float)
+        """σ of each parameter's Gaussian prior [SI]; inf: none."""
+        self.prior_mean: Array = np.array([p.nominal for p in params], dtype=float)
+        """Mean of each parameter's prior [SI] (default: nominal)."""
+        self.penalties: list[Penalty] = []
 
     def __len__(self) -> int:
         return len(self.params)
@@ -87,12 +144,85 @@ class Registry:
             raise ValueError(f"expected {int(self.active.sum())} active values, got shape {x.shape}")
         self.values[self.active] = x
 
+    # ------------------------------------------------------------------ priors
+    def set_prior(self, name: str, sigma: float, mean: float | None = None) -> None:
+        """A Gaussian prior on one parameter: σ [SI] (inf removes it), mean [SI] (default: nominal)."""
+        i = self.index(name)
+        if not (sigma > 0):
+            raise ValueError(f"prior σ of {name!r} must be > 0 (inf: none), got {sigma}")
+        self.prior_sigma[i] = sigma
+        self.prior_mean[i] = self.params[i].nominal if mean is None else float(mean)
+
+    def add_penalty(self, penalty: Penalty) -> None:
+        """Add a quadratic penalty (one with the same name is replaced)."""
+        if len(penalty.indices) and (penalty.indices.min() < 0 or penalty.indices.max() >= len(self)):
+            raise ValueError(f"penalty {penalty.name!r}: parameter index out of range")
+        self.penalties = [p for p in self.penalties if p.name != penalty.name] + [penalty]
+
+    @property
+    def has_prior(self) -> bool:
+        """True when any prior or penalty touches an active parameter."""
+        act = self.active
+        return bool(np.isfinite(self.prior_sigma[act]).any()) or any(
+            p.weight > 0 and act[p.indices].any() for p in self.penalties)
+
+    def prior_rows(self, values: Array | None = None) -> tuple[Array, Array]:
+        """The prior and penalty rows at ``values`` (default: current): (residual (m,), Jacobian (m, P_active)).
+
+        Dimensionless (each row in units of its own σ); rows that touch no active parameter are left out.
+        """
+        v = self.values if values is None else values
+        act = self.active
+        col = np.full(len(self), -1)
+        col[act] = np.arange(int(act.sum()))
+        n_act = int(act.sum())
+        rows: list[Array] = []
+        jac: list[Array] = []
+        pi = np.flatnonzero(np.isfinite(self.prior_sigma) & act)
+        if len(pi):
+            rows.append((v[pi] - self.prior_mean[pi]) / self.prior_sigma[pi])
+            G = np.zeros((len(pi), n_act))
+            G[np.arange(len(pi)), col[pi]] = 1.0 / self.prior_sigma[pi]
+            jac.append(G)
+        for pen in self.penalties:
+            a = act[pen.indices]
+            if pen.weight <= 0 or not a.any():
+                continue
+            sw = np.sqrt(pen.weight)
+            rows.append(sw * (pen.L @ v[pen.indices] - pen.target))
+            G = np.zeros((pen.L.shape[0], n_act))
+            G[:, col[pen.indices[a]]] = sw * pen.L[:, a]
+            jac.append(G)
+        if not rows:
+            return np.zeros(0), np.zeros((0, n_act))
+        return np.concatenate(rows), np.vstack(jac)
+
     def copy(self) -> Registry:
         out = Registry(list(self.params))
-        out.values = self.values.copy()
-        out.active = self.active.copy()
-        out.sigma = self.sigma.copy()
+        out.take(self)
         return out
+
+    def take(self, other: Registry) -> None:
+        """Copy values, active flags, σ, priors and penalties from ``other`` for every parameter both have.
+
+        Penalties come over only when every parameter they involve is here.
+        """
+        if other.params == self.params:
+            self.values, self.active, self.sigma = other.values.copy(), other.active.copy(), other.sigma.copy()
+            self.prior_sigma, self.prior_mean = other.prior_sigma.copy(), other.prior_mean.copy()
+            self.penalties = [Penalty(p.name, p.indices.copy(), p.L.copy(), p.weight, p.target.copy())
+                              for p in other.penalties]
+            return
+        for i, p in enumerate(self.params):
+            k = other._index.get(p.name)
+            if k is not None:
+                self.values[i], self.active[i], self.sigma[i] = other.values[k], other.active[k], other.sigma[k]
+                self.prior_sigma[i], self.prior_mean[i] = other.prior_sigma[k], other.prior_mean[k]
+        for pen in other.penalties:
+            names = [other.params[k].name for k in pen.indices]
+            if all(n in self._index for n in names):
+                self.add_penalty(Penalty(pen.name, np.array([self._index[n] for n in names]), pen.L.copy(),
+                                         pen.weight, pen.target.copy()))
 
     def to_records(self) -> list[dict]:
         """One JSON-ready record per parameter, values in display units."""
@@ -105,7 +235,27 @@ class Registry:
                 "sigma": None if not np.isfinite(s) else float(s * p.scale),
                 "nominal": float(p.nominal * p.scale), "active": bool(self.active[i]),
             })
+            if np.isfinite(self.prior_sigma[i]):
+                out[-1]["prior_sigma"] = float(self.prior_sigma[i] * p.scale)
+                out[-1]["prior_mean"] = float(self.prior_mean[i] * p.scale)
         return out
+
+    def penalty_records(self) -> list[dict]:
+        """The penalties as JSON-ready records (parameters by name, L and target in SI, weight in 1/SI²)."""
+        return [{"name": p.name, "parameters": [self.params[i].name for i in p.indices], "L": p.L.tolist(),
+                 "weight": p.weight, "target": p.target.tolist()} for p in self.penalties]
+
+    def load_penalties(self, records: list[dict], source: str) -> None:
+        """Add penalties from :meth:`penalty_records`; unknown parameter names are an error."""
+        for k, rec in enumerate(records):
+            try:
+                names = list(rec["parameters"])
+                pen = Penalty(str(rec["name"]), np.array([self.index(n) for n in names], dtype=int),
+                              np.asarray(rec["L"], dtype=float), float(rec["weight"]),
+                              np.asarray(rec.get("target") or [], dtype=float))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ParamsFileError(f"{source}: penalty record {k} is not valid ({exc})") from exc
+            self.add_penalty(pen)
 
     def load_records(self, records: list[dict], source: str) -> None:
         """Set values (and σ) from records written by :meth:`to_records`; unknown names are an error."""
@@ -126,3 +276,12 @@ class Registry:
             self.values[i] = value / p.scale
             sig = rec.get("sigma")
             self.sigma[i] = np.nan if sig is None else float(sig) / p.scale
+            ps = rec.get("prior_sigma")
+            if ps is not None:
+                try:
+                    ps, pm = float(ps), float(rec.get("prior_mean", p.nominal * p.scale))
+                except (TypeError, ValueError) as exc:
+                    raise ParamsFileError(f"{source}: parameter {name!r} has a non-numeric prior") from exc
+                if not ps > 0:
+                    raise ParamsFileError(f"{source}: parameter {name!r} has prior_sigma {ps}: it must be > 0")
+                self.prior_sigma[i], self.prior_mean[i] = ps / p.scale, pm / p.scale

@@ -1,7 +1,9 @@
 """PARAMS.json: a model (robot, effects) and every parameter with name, effect, location, unit, value and σ.
 
 Written by the simulator (as the truth file) and by calibration; read by ``predict`` and ``compensate``.
-Values are in display units (mm, deg, kg, ppm/K, …) as the record's ``unit`` says.
+Values are in display units (mm, deg, kg, ppm/K, …) as the record's ``unit`` says. A parameter with a prior
+carries ``prior_sigma`` and ``prior_mean`` (display units); quadratic penalties (smoothness of a map, …) are
+listed under ``penalties`` (``name``, ``parameters`` by name, ``L`` and ``target`` in SI, ``weight`` in 1/SI²).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def params_document(model: FlexibleModel, **extra: object) -> dict:
         "robot": model.robot.name,
         "model": {"effects": [e.to_json() for e in model.effects]},
         "parameters": model.registry.to_records(),
+        **({"penalties": model.registry.penalty_records()} if model.registry.penalties else {}),
         **extra,
     }
 
@@ -58,6 +61,9 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
     checked = parse_spec(robot, text) if text else []
     model = FlexibleModel(robot, sort_instances(robot, checked))
     model.registry.load_records(doc["parameters"], path)
+    if not isinstance(doc.get("penalties", []), list):
+        raise ParamsFileError(f"{path}: penalties must be a list of {{name, parameters, L, weight}}")
+    model.registry.load_penalties(doc.get("penalties", []), path)
     for rec in doc["parameters"]:
         if "active" in rec and rec["name"] in model.registry:
             model.registry.active[model.registry.index(rec["name"])] = bool(rec["active"])

@@ -1,12 +1,30 @@
-"""Nonlinear least squares over the active parameters: Levenberg–Marquardt with the analytic Jacobian.
+"""Nonlinear least squares over the active parameters: Levenberg–Marquardt with the analytic Jacobian, a robust
+loss and priors (MAP).
 
-Minimises Σ_k ρ(|e_k|) over target observations ``e_k = p_model − p_measured`` [m] with
+Minimises, over the active parameters x [SI],
 
-- Marquardt scaling (the damping acts on diag(JᵀWJ)), so parameters of any unit are treated alike;
-- a robust loss by iteratively reweighted least squares: Huber weights with threshold ``huber_k · σ̂``
-  (σ̂ a robust scale of the 3D errors); after convergence, readings beyond ``outlier_k · σ̂`` are flagged
-  by pose and target, given weight 0, and the fit is finished without them;
-- identifiability first (:mod:`kinematics.identifiability`): dependent parameters are named and fixed;
+    F(x) = Σ_k ρ(|e_k(x)|) + ½ σ_ref² |p(x)|²
+
+- ``e_k = p_model − p_measured`` [m], one 3D error per target observation; ρ the Huber loss on its norm with
+  threshold ``huber_k · σ̂`` (σ̂ a robust per-axis scale of the errors), by iteratively reweighted least squares
+  (the weights ρ'(e)/e make ``JᵀWr`` the exact gradient of Σρ); without ``robust``, ρ(e) = ½e²;
+- ``p(x)`` the registry's prior and penalty rows (:meth:`kinematics.params.Registry.prior_rows`, dimensionless),
+  weighed against the measurements by a reference σ per axis of a reading, ``σ_ref``: ``SolveOptions.sigma_ref``
+  when given (the known tracker noise), else the noise σ estimated from the fit's own residuals. The rows are
+  stacked under the measurement rows: the problem is an ordinary least-squares problem on the augmented system;
+- Marquardt scaling (the damping acts on diag(JᵀWJ + σ_ref²GᵀG)), so parameters of any unit are treated alike,
+  starting nearly undamped (a refit from a converged model is a Gauss–Newton solve) with Nielsen's update;
+- passes: within a pass the Huber threshold, the outlier set and σ_ref are frozen, so the objective is fixed and
+  its decrease is a valid stopping rule; after a pass, readings beyond ``outlier_k · σ̂`` are flagged by pose and
+  target (weight 0), σ̂ and σ_ref are re-estimated, and another pass runs only if one of them changed;
+- stopping: a pass has converged when the last step moved the parameters by less than ``step_tol`` of their own
+  σ (its length in the metric of the normal matrix over the errors' current σ̂), or the cost stopped falling
+  (``tol``);
+- identifiability first (:mod:`kinematics.identifiability`) on the augmented Jacobian: a parameter the data cannot
+  tell apart but a prior pins is determined and stays free; dependent parameters are named and fixed;
+- σ and correlations from the posterior covariance ``(JᵀJ/σ_n² + GᵀG)⁻¹`` (σ_n = ``sigma_ref`` when given, else
+  the residual estimate); the effective number of parameters is the trace of the hat matrix (``n_effective``,
+  for BIC and the degrees of freedom of σ̂);
 - a progress callback ``(iteration, cost, step)`` and cancellation through ``should_stop()``.
 """
 
@@ -22,8 +40,12 @@ from .errors import CockpitError
 from .identifiability import Identifiability, analyse, correlations, fix_dependent
 from .measurements import Dataset
 from .model import FlexibleModel
+from .params import Registry
 from .residuals import residuals
 from .transforms import Array
+
+CHI3_MEDIAN = 1.5382
+"""Median of a χ₃ variable: the median 3D error norm is 1.538 σ per axis for Gaussian noise."""
 
 
 class Cancelled(CockpitError):
@@ -36,9 +58,11 @@ Progress = Callable[[int, float, float], None]
 @dataclass
 class SolveOptions:
     max_iterations: int = 100
-    tol: float = 1e-8
-    """Stop when the relative cost decrease (achieved or promised by the linear model) falls below this
-    (scipy's ``ftol``)."""
+    """Cap on the iterations of one solve (all passes together)."""
+    tol: float = 1e-10
+    """A pass stops when the relative cost decrease (achieved, or promised by the linear model) falls below this."""
+    step_tol: float = 1e-3
+    """A pass stops when a step moves the parameters by less than this many of their own σ."""
     robust: bool = True
     huber_k: float = 3.0
     outlier_k: float = 6.0
@@ -46,40 +70,82 @@ class SolveOptions:
     """No reading closer than this [m] is flagged an outlier."""
     identifiability: bool = True
     rank_tol: float = 1e-7
+    sigma_ref: float | None = None
+    """Known σ per axis of a reading [m]: weighs priors and penalties against the measurements and scales the
+    posterior covariance. None: estimated from the fit's residuals (re-estimated after each pass)."""
+    max_passes: int = 4
+    """Cap on the passes (outlier flagging, re-estimation of σ̂ and σ_ref between them)."""
 
 
 @dataclass
 class SolveResult:
     cost: float
-    """½ Σ w r² at the end [m²]."""
+    """F at the end [m²]: ½ Σ ρ-weighted squares of the inliers plus ½ σ_ref² |prior rows|²."""
     rms: float
     """RMS 3D error of the inlier readings [m]."""
     iterations: int
     converged: bool
     sigma_hat: float
-    """Estimated per-axis noise σ of a reading [m]."""
+    """Estimated per-axis noise σ of a reading [m] (residuals of the inliers over their degrees of freedom)."""
     outliers: list[tuple[str, str, float]]
     """(pose, target, 3D error [m]) of flagged readings."""
     identifiability: Identifiability | None
     fixed: list[str]
     correlations: list[dict] = field(default_factory=list)
     history: list[tuple[int, float, float]] = field(default_factory=list)
+    n_effective: float = 0.0
+    """Effective number of fitted parameters: trace of the hat matrix (= the active count without priors)."""
+    sigma_ref: float = float("nan")
+    """σ per axis [m] the priors were weighed with (given or estimated); nan without priors."""
+    passes: int = 0
+    """Passes run (each: a fit with frozen weights' threshold, outlier set and σ_ref)."""
 
 
 def _robust_scale(e3: Array) -> float:
     """A robust σ per axis from 3D error norms (median of a χ₃ variable is 1.538 σ)."""
-    return float(np.median(e3) / 1.5382) if len(e3) else 0.0
+    return float(np.median(e3) / CHI3_MEDIAN) if len(e3) else 0.0
 
 
-def _weights(e3: Array, outlier_mask: np.ndarray, opts: SolveOptions) -> Array:
-    """IRLS weights per reading: Huber on the 3D error norm, zero for flagged outliers."""
-    if not opts.robust:
-        return (~outlier_mask).astype(float)
-    s = max(_robust_scale(e3[~outlier_mask]), 1e-9)
-    k = opts.huber_k * s * 1.5382
-    ww = np.where(e3 <= k, 1.0, k / np.maximum(e3, 1e-300))
-    ww[outlier_mask] = 0.0
-    return ww
+class _Objective:
+    """The fixed objective of one pass: Huber threshold, outlier mask and σ_ref frozen."""
+
+    def __init__(self, reg: Registry, opts: SolveOptions, mask: np.ndarray, scale: float, sigma_ref: float):
+        self.reg, self.mask, self.s_ref = reg, mask, sigma_ref
+        self.robust = opts.robust
+        self.k = opts.huber_k * max(scale, 1e-12) * CHI3_MEDIAN  # threshold on the 3D error norm [m]
+        self.has_prior = reg.has_prior
+
+    def weights(self, e3: Array) -> Array:
+        """IRLS weights per reading: ρ'(e)/e (1 inside the Huber threshold), 0 for flagged outliers."""
+        w = np.where(e3 <= self.k, 1.0, self.k / np.maximum(e3, 1e-300)) if self.robust else np.ones(len(e3))
+        w[self.mask] = 0.0
+        return w
+
+    def cost(self, e3: Array, pr: Array) -> float:
+        if self.robust:
+            rho = np.where(e3 <= self.k, 0.5 * e3**2, self.k * e3 - 0.5 * self.k**2)
+        else:
+            rho = 0.5 * e3**2
+        return float(np.sum(rho[~self.mask])) + 0.5 * self.s_ref**2 * float(pr @ pr)
+
+
+def _noise_sigma(r: Array, inl: np.ndarray, p_eff: float) -> float:
+    """σ per axis [m] from the inlier residuals over their degrees of freedom."""
+    dof = max(3 * int(inl.sum()) - p_eff, 1.0)
+    return float(np.sqrt(np.sum(r.reshape(-1, 3)[inl] ** 2) / dof))
+
+
+def posterior(J: Array, G: Array, sigma_n: float) -> tuple[Array, float]:
+    """Posterior covariance ``(JᵀJ/σ_n² + GᵀG)⁻¹`` [SI²] and the effective number of parameters.
+
+    ``J`` (m, P) the measurement Jacobian [m/SI], ``G`` (m_p, P) the prior rows' Jacobian [1/SI], ``σ_n`` the noise σ
+    per axis [m]. The effective number is the trace of the hat matrix, tr(H⁻¹ JᵀJ/σ_n²) (P without priors).
+    Raises ``np.linalg.LinAlgError`` when the normal matrix is singular.
+    """
+    D = J.T @ J / sigma_n**2
+    H = D + G.T @ G
+    cov = np.asarray(np.linalg.inv(H), dtype=float)
+    return cov, float(np.trace(cov @ D))
 
 
 def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
@@ -88,111 +154,152 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     opts = opts or SolveOptions()
     reg = model.registry
     saved = (reg.values.copy(), reg.active.copy())
+    n_obs = data.n_obs
     ident = None
     fixed: list[str] = []
     first = None
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
-        ident = analyse(res0.J, [reg.params[i].name for i in reg.active_indices], opts.rank_tol)
+        Ja = res0.J
+        if reg.has_prior:
+            s0 = opts.sigma_ref or max(_robust_scale(np.linalg.norm(res0.r.reshape(-1, 3), axis=1)), 1e-9)
+            Ja = np.vstack([res0.J, s0 * reg.prior_rows()[1]])  # a prior makes a parameter determined
+        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol)
         fixed = fix_dependent(reg, ident)
         first = (res0.r, res0.J[:, ident.keep])  # the start point's Jacobian, reduced to what stays
-    n_obs = data.n_obs
-    w = np.ones(n_obs)
-    outlier_mask = np.zeros(n_obs, dtype=bool)
     history: list[tuple[int, float, float]] = []
-    lam = 1e-3
+    mask = np.zeros(n_obs, dtype=bool)
+    lam = 1e-6
     it_total = 0
+    passes = 0
     converged = False
+    s_ref_used = float("nan")
+    n_eff = float(reg.active.sum())
     try:
-        for phase in (0, 1):
-            if first is not None and phase == 0:
-                r, J = first
-            else:
-                res = residuals(model, data)
-                assert res.J is not None
-                r, J = res.r, res.J
-            e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
-            w = _weights(e3, outlier_mask, opts)
-            cost = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
-            for _ in range(opts.max_iterations):
+        if first is not None:
+            r, J = first
+        else:
+            res = residuals(model, data)
+            assert res.J is not None
+            r, J = res.r, res.J
+        e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
+        scale = max(_robust_scale(e3), 1e-9)
+        s_ref = opts.sigma_ref or _noise_sigma(r, ~mask, n_eff)
+        while passes < opts.max_passes and it_total < opts.max_iterations:
+            passes += 1
+            obj = _Objective(reg, opts, mask, scale, s_ref)
+            s_ref_used = s_ref if obj.has_prior else float("nan")
+            pr, G = reg.prior_rows()
+            w = obj.weights(e3)
+            cost = obj.cost(e3, pr)
+            converged = False
+            nu = 2.0
+            while it_total < opts.max_iterations:
                 if should_stop is not None and should_stop():
                     raise Cancelled("calibration cancelled")
                 it_total += 1
                 sw = np.sqrt(np.repeat(w, 3))
                 Jw = J * sw[:, None]
-                rw = r * sw
                 A = Jw.T @ Jw
-                g = Jw.T @ rw
+                g = Jw.T @ (r * sw)
+                if len(pr):
+                    A += s_ref**2 * (G.T @ G)
+                    g += s_ref**2 * (G.T @ pr)
                 dA = np.diag(A).copy()
                 dA[dA <= 0] = 1.0
                 improved = False
-                rel = 0.0
                 step = np.zeros_like(g)
-                for _inner in range(12):
+                mahal = 0.0
+                predicted = 0.0
+                for _inner in range(20):
                     try:
-                        c, low = scipy.linalg.cho_factor(A + lam * np.diag(dA))
-                        step = -scipy.linalg.cho_solve((c, low), g)
-                    except np.linalg.LinAlgError:
-                        lam *= 10
+                        c, low = scipy.linalg.cho_factor(A + lam * np.diag(dA), check_finite=False)
+                        step = -scipy.linalg.cho_solve((c, low), g, check_finite=False)
+                    except (np.linalg.LinAlgError, ValueError):
+                        lam = max(lam * 10, 1e-8)
                         continue
-                    # the decrease the linear model promises; below ftol the fit has converged
-                    predicted = -(g @ step + 0.5 * step @ (A @ step))
-                    if predicted <= opts.tol * cost:
+                    Astep = A @ step
+                    # the decrease the linear model promises; below tol the pass has converged
+                    predicted = -(g @ step + 0.5 * step @ Astep)
+                    # the step's length in units of the parameters' σ (σ per axis: the errors' robust scale now)
+                    mahal = float(np.sqrt(max(step @ Astep, 0.0))) / max(_robust_scale(e3[~mask]), 1e-9)
+                    if predicted <= opts.tol * cost or mahal < 1e-3 * opts.step_tol:
                         break
                     x_old = reg.get_active()
                     reg.set_active(x_old + step)
                     new = residuals(model, data)
                     assert new.J is not None
                     e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
-                    new_cost = 0.5 * float(np.sum(np.repeat(w, 3) * new.r**2))
+                    prn = reg.prior_rows()[0] if len(pr) else pr
+                    new_cost = obj.cost(e3n, prn)
                     if np.isfinite(new_cost) and new_cost < cost:
-                        r, J, e3 = new.r, new.J, e3n
-                        w = _weights(e3n, outlier_mask, opts)
-                        new_cost_w = 0.5 * float(np.sum(np.repeat(w, 3) * r**2))
+                        rho = (cost - new_cost) / max(predicted, 1e-300)
+                        lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
+                        nu = 2.0
                         rel = (cost - new_cost) / max(cost, 1e-300)
-                        cost = new_cost_w
-                        lam = max(lam / 5, 1e-12)
+                        r, J, e3, pr, cost = new.r, new.J, e3n, prn, new_cost
+                        w = obj.weights(e3)
                         improved = True
                         break
                     reg.set_active(x_old)
-                    lam *= 8
+                    lam = max(lam * nu, 1e-4)  # a rejected step: damp for real
+                    nu *= 2
                 step_norm = float(np.linalg.norm(step * np.sqrt(dA))) if improved else 0.0
                 history.append((it_total, cost, step_norm))
                 if progress is not None:
                     progress(it_total, cost, step_norm)
-                if not improved or rel < opts.tol:
+                if not improved or mahal < opts.step_tol or rel < opts.tol:
                     converged = True
                     break
-            if phase == 0 and opts.robust:
-                s = _robust_scale(e3)
-                thr = max(opts.outlier_k * s * 1.5382, opts.outlier_floor)
+            # between passes: flag outliers, re-estimate the scales; another pass only if something changed
+            new_mask = mask
+            new_scale = scale
+            if opts.robust:
+                new_scale = max(_robust_scale(e3[~mask]), 1e-9)
+                thr = max(opts.outlier_k * new_scale * CHI3_MEDIAN, opts.outlier_floor)
                 new_mask = e3 > thr
-                if not new_mask.any():
-                    break
-                outlier_mask = new_mask
-            else:
+            changed = bool((new_mask != mask).any()) or abs(new_scale / scale - 1) > 0.1
+            new_s_ref = s_ref
+            if obj.has_prior and opts.sigma_ref is None:
+                try:
+                    n_eff = posterior(J.reshape(n_obs, 3, -1)[~new_mask].reshape(-1, J.shape[1]), G, s_ref)[1]
+                except np.linalg.LinAlgError:
+                    pass
+                new_s_ref = _noise_sigma(r, ~new_mask, n_eff)
+                changed = changed or abs(new_s_ref / s_ref - 1) > 0.02
+            if not changed:
                 break
+            mask, scale, s_ref = new_mask, new_scale, new_s_ref
+            lam = min(lam, 1e-6)
     except Cancelled:
         reg.values[:], reg.active[:] = saved
         raise
-    # Statistics on the inliers.
-    inl = ~outlier_mask
-    e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
+    # Statistics on the inliers; σ from the posterior.
+    inl = ~mask
     rms = float(np.sqrt(np.mean(e3[inl] ** 2))) if inl.any() else float("nan")
     n_par = int(reg.active.sum())
-    dof = max(3 * int(inl.sum()) - n_par, 1)
-    sig2 = float(np.sum((r.reshape(-1, 3)[inl]) ** 2) / dof)
+    pr, G = reg.prior_rows()
     corr: list[dict] = []
     reg.sigma[:] = np.nan
+    n_eff = float(n_par)
+    sig = _noise_sigma(r, inl, n_eff)
     if n_par:
         Ji = J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
         try:
-            cov = np.asarray(sig2 * np.linalg.inv(Ji.T @ Ji), dtype=float)
+            if len(pr):
+                s_n = opts.sigma_ref or s_ref
+                cov, n_eff = posterior(Ji, G, s_n)
+                sig = _noise_sigma(r, inl, n_eff)
+                if opts.sigma_ref is None:  # the noise σ estimated with the effective degrees of freedom
+                    cov, n_eff = posterior(Ji, G, sig)
+            else:
+                cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig)
             reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
             corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
         except np.linalg.LinAlgError:
             pass
     outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(e3[k]))
-                for k in np.flatnonzero(outlier_mask)]
-    return SolveResult(cost, rms, it_total, converged, float(np.sqrt(sig2)), outliers, ident, fixed, corr, history)
+                for k in np.flatnonzero(mask)]
+    return SolveResult(cost, rms, it_total, converged, sig, outliers, ident, fixed, corr, history,
+                       n_effective=n_eff, sigma_ref=s_ref_used, passes=passes)
