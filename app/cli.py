@@ -193,10 +193,12 @@ def _load_data(path: str, robot):
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from kinematics.calibrate import calibrate, split_holdout
+    from kinematics.calibrate import calibrate
     from kinematics.registration import register
     from kinematics.spec import parse_spec
     from kinematics.validation import table
+
+    from .services import train_holdout
 
     robot = load_robot(args.robot)
     data = _load_data(args.data, robot)
@@ -211,13 +213,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             register(model, data, solve_targets=False)
     else:
         model = FlexibleModel(robot, spec)
-    hold_ids = None
-    if args.holdout:
-        train, hold = data, _load_data(args.holdout, robot)
-    elif args.holdout_fraction > 0:
-        train, hold, hold_ids = split_holdout(data, args.holdout_fraction, args.seed)
-    else:
-        train, hold = data, None
+    given = _load_data(args.holdout, robot) if args.holdout else None
+    train, hold, hold_ids = train_holdout(data, given, args.holdout_fraction, args.seed)
 
     def progress(it: int, cost: float, step: float) -> None:
         if args.verbose:
@@ -316,17 +313,16 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    from kinematics.calibrate import split_holdout
     from kinematics.diagnosis import DiagnoseOptions, diagnose
 
     from .report_html import render
+    from .services import train_holdout
 
     robot = load_robot(args.robot)
     data = _load_data(args.data, robot)
-    if args.holdout:
-        train, hold, hold_ids = data, _load_data(args.holdout, robot), None
-    else:
-        train, hold, hold_ids = split_holdout(data, 0.5, args.seed)
+    given = _load_data(args.holdout, robot) if args.holdout else None
+    train, hold, hold_ids = train_holdout(data, given, 0.5, args.seed)
+    assert hold is not None  # a fraction > 0 always holds out
 
     def progress(frac: float, msg: str) -> None:
         print(f"[{frac * 100:5.1f} %] {msg}", file=sys.stderr)
@@ -362,15 +358,12 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     import os
 
-    from .server import Settings, is_loopback, run
+    from .server import Settings, run
 
     token = args.token or os.environ.get("COCKPIT_TOKEN")
-    if not is_loopback(args.host) and not token:
-        raise CockpitError(f"binding {args.host} needs a token: give --token or set COCKPIT_TOKEN (every API call "
-                           "is then checked against it)")
     data_dir = Path(args.data_dir) if args.data_dir else Settings().data_dir
     run(Settings(data_dir=data_dir, host=args.host, port=args.port, token=token, headless=args.headless,
-                 viser_port=args.viser_port))
+                 viser_port=args.viser_port))  # refuses a non-loopback host without a token (context.check_binding)
     return 0
 
 

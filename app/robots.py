@@ -14,6 +14,7 @@ from pathlib import Path
 from kinematics.errors import RobotError
 from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot, load_robot_text
 
+from .errors import NotFound
 from .store import Store
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -33,7 +34,7 @@ class RobotRegistry:
             return load_robot(name)
         row = self.store.robot(name)
         if row is None:
-            raise RobotError(f"unknown robot {name!r}: the cockpit knows {', '.join(self.names())}")
+            raise NotFound(f"unknown robot {name!r}: the cockpit knows {', '.join(self.names())}")
         return load_robot(self._materialize(row["name"], row["cell"], row["urdf"], row["urdf_name"]))
 
     def _materialize(self, name: str, cell: str, urdf: str | None, urdf_name: str | None) -> Path:

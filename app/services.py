@@ -7,10 +7,10 @@ Long work runs in a small thread pool, never on the event loop; each job has a c
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
-import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -26,14 +26,17 @@ from kinematics.model import FlexibleModel
 from kinematics.params_io import params_document
 from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.solver import Cancelled
 from kinematics.threads import limit_blas_threads
 from kinematics.validation import evaluate
 
+from .errors import NotFound, public_message
 from .store import Store
 
-
-class Cancelled(Exception):
-    pass
+log = logging.getLogger("cockpit.jobs")
+DEFAULT_VOLUME_MM = (0.0, 1500.0, 300.0, 4000.0, 3200.0, 2300.0)
+"""The default robot's working volume X0,Y0,Z0,X1,Y1,Z1 [mm] (world frame): the one literal of it."""
+JobBody = Callable[["JobContext", dict], tuple[dict, dict]]
 
 
 class CellAdapter(Protocol):
@@ -79,7 +82,7 @@ class JobContext:
 
     def progress(self, frac: float, message: str = "", force: bool = False, **live: object) -> None:
         if self.cancel.is_set():
-            raise Cancelled()
+            raise Cancelled("cancelled")
         now = time.time()
         if live:
             self.extra.update(live)
@@ -92,96 +95,161 @@ class JobContext:
 
 
 class Jobs:
-    """Runs job bodies in background threads and keeps their cancel flags."""
+    """Runs job bodies in background threads and keeps the cancel flag and live values of each unfinished job.
+
+    A job's entry lives from ``submit`` until its body ends (done, failed or cancelled), then goes: the maps hold
+    only what is queued or running. A failure stores the library's message (``error`` and ``message``), never a
+    traceback; an unexpected exception is logged with its traceback and stored as a fixed sentence.
+    """
 
     def __init__(self, store: Store, workers: int = 2):
         self.store = store
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="cockpit-job",
                                        initializer=limit_blas_threads)
-        self.cancels: dict[str, threading.Event] = {}
-        self.live: dict[str, dict] = {}
+        self._lock = threading.Lock()
+        self._ctx: dict[str, JobContext] = {}
+        self._closing = False
 
-    def submit(self, kind: str, params: dict, body: Callable[[JobContext, dict], tuple[dict, dict]]) -> str:
+    def submit(self, kind: str, params: dict, body: JobBody) -> str:
         job_id = self.store.add_job(kind, params)
-        ev = threading.Event()
-        self.cancels[job_id] = ev
-        ctx = JobContext(self.store, job_id, ev)
-        self.live[job_id] = ctx.extra
+        ctx = JobContext(self.store, job_id, threading.Event())
+        with self._lock:
+            self._ctx[job_id] = ctx
         self.pool.submit(self._run, ctx, params, body)
         return job_id
 
-    def _run(self, ctx: JobContext, params: dict, body) -> None:
-        if ctx.cancel.is_set():
-            self.store.update_job(ctx.job_id, status="cancelled", message="cancelled before it started")
-            return
-        self.store.update_job(ctx.job_id, status="running")
+    def live(self, job_id: str) -> dict:
+        """The live values (iteration, cost, SMR points …) of a queued or running job; {} once it has ended."""
+        with self._lock:
+            ctx = self._ctx.get(job_id)
+        return dict(ctx.extra) if ctx is not None else {}
+
+    def active(self) -> list[str]:
+        with self._lock:
+            return list(self._ctx)
+
+    def _run(self, ctx: JobContext, params: dict, body: JobBody) -> None:
         try:
+            if ctx.cancel.is_set():
+                self.store.update_job(ctx.job_id, status="cancelled", message="cancelled before it started")
+                return
+            self.store.update_job(ctx.job_id, status="running")
             result, artifacts = body(ctx, params)
             if ctx.cancel.is_set():
-                raise Cancelled()
+                raise Cancelled("cancelled")
             self.store.finish_job(ctx.job_id, result, artifacts)
-        except Cancelled:
-            self.store.update_job(ctx.job_id, status="cancelled", message="cancelled")
         except Exception as exc:  # the job's failure is stored, the server goes on
-            if ctx.cancel.is_set():
-                self.store.update_job(ctx.job_id, status="cancelled", message="cancelled")
-            else:
-                msg = str(exc) if isinstance(exc, (CockpitError, ValueError)) else f"{type(exc).__name__}: {exc}"
-                self.store.update_job(ctx.job_id, status="failed", error=msg,
-                                      message=traceback.format_exc(limit=3)[-400:])
+            if not self._closing:  # after shutdown the job is already marked failed
+                self._fail(ctx, exc)
+        finally:
+            with self._lock:
+                self._ctx.pop(ctx.job_id, None)
+
+    def _fail(self, ctx: JobContext, exc: Exception) -> None:
+        if ctx.cancel.is_set() or isinstance(exc, Cancelled):
+            self.store.update_job(ctx.job_id, status="cancelled", message="cancelled")
+            return
+        if isinstance(exc, ValueError) and not isinstance(exc, CockpitError):
+            msg = str(exc)  # the library's plain argument checks (poses, identifiability): a sentence
+        else:
+            msg = public_message(exc)
+        if not isinstance(exc, (CockpitError, ValueError)):
+            log.exception("job %s failed unexpectedly", ctx.job_id)
+        self.store.update_job(ctx.job_id, status="failed", error=msg, message=msg)
 
     def cancel(self, job_id: str) -> bool:
-        ev = self.cancels.get(job_id)
-        if ev is None:
+        with self._lock:
+            ctx = self._ctx.get(job_id)
+        if ctx is None:
             return False
-        ev.set()
+        ctx.cancel.set()
         return True
 
-    def shutdown(self) -> None:
-        for ev in self.cancels.values():
-            ev.set()
+    def shutdown(self, wait_s: float = 3.0) -> None:
+        """Cancel every job, give them ``wait_s`` [s] to stop, mark what still runs failed (the server stops)."""
+        with self._lock:
+            running = list(self._ctx.values())
+            self._closing = True
+        for ctx in running:
+            ctx.cancel.set()
         self.pool.shutdown(wait=False, cancel_futures=True)
+        t_end = time.time() + wait_s
+        while time.time() < t_end and self.active():
+            time.sleep(0.05)
+        for job_id in self.active():
+            self.store.update_job(job_id, status="failed", error="interrupted: the server stopped before the job "
+                                  "finished", message="interrupted: the server stopped")
 
 
 # ------------------------------------------------------------------------------------------------ job bodies
 def load_dataset(store: Store, dataset_id: str, robot: Robot) -> Dataset:
+    """A stored dataset read for ``robot``; a dataset of another robot is refused by name (never parsed)."""
     row = store.dataset(dataset_id, with_csv=True)
     if row is None:
-        raise CockpitError(f"no dataset {dataset_id!r}")
+        raise NotFound(f"no dataset {dataset_id!r}")
+    check_dataset_robot(row, robot.name)
     return read_measurements(f"dataset {dataset_id} ({row['name']})", robot, text=row["csv"])
 
 
-def measure_job(cell_for: Callable[[str], CellAdapter], store: Store) -> Callable[[JobContext, dict], tuple[dict, dict]]:
-    """Measure a pose set on the cell pose by pose; the result is a new dataset."""
+def check_dataset_robot(row: dict, robot: str) -> None:
+    if row["robot"] != robot:
+        raise CockpitError(f"dataset {row['id']} was measured on {row['robot']!r}, not on {robot!r}: choose its robot "
+                           "or another dataset")
+
+
+def train_holdout(data: Dataset, holdout: Dataset | None, fraction: float, seed: int
+                  ) -> tuple[Dataset, Dataset | None, list[str] | None]:
+    """Training and held-out data: the given held-out set, else a seeded ``fraction`` of the poses (their ids
+    recorded), else none (``fraction`` 0). The one place the CLI and the server split."""
+    if holdout is not None:
+        return data, holdout, None
+    if fraction <= 0:
+        return data, None, None
+    return split_holdout(data, fraction, seed)
+
+
+def measure_job(cell_for: Callable[[str], CellAdapter], store: Store,
+                show_live: Callable[[list[list[float]]], None] | None = None) -> JobBody:
+    """Measure a pose set on the cell pose by pose; the result is a new dataset. ``show_live`` (the 3D scene)
+    gets the latest readings [mm] while it runs."""
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         ps = store.poseset(params["poseset"])
         if ps is None:
-            raise CockpitError(f"no pose set {params['poseset']!r}")
+            raise NotFound(f"no pose set {params['poseset']!r}")
         cell = cell_for(ps["robot"])
         robot = cell.robot
         from kinematics.measurements import read_poses
         ids, q, _ = read_poses(f"pose set {ps['id']}", robot, text=ps["csv"])
         rows: list[tuple[int, str, np.ndarray, float, float]] = []
         live: list[list[float]] = []
+        shown = 0.0
         for k in range(len(ids)):
             for name, xyz, t, temp in cell.measure(q[k]):
                 rows.append((k, name, xyz, t, temp))
                 live.append([round(float(v) * 1000, 3) for v in xyz])
             ctx.progress((k + 1) / len(ids), f"pose {k + 1} of {len(ids)}", live_points=live[-300:],
                          measured=k + 1)
+            if show_live is not None and live and (time.time() - shown > 0.3 or k == len(ids) - 1):
+                shown = time.time()
+                show_live(live[-300:])
         if not rows:
             raise CockpitError("no target was visible in any pose of the set")
-        obs_pose = np.array([r[0] for r in rows])
-        temp_pose = np.zeros(len(ids))
-        for r in rows:
-            temp_pose[r[0]] = r[4]
-        text = format_measurements(robot, ids, q, obs_pose, [r[1] for r in rows], np.array([r[2] for r in rows]),
-                                   time_s=np.array([r[3] for r in rows]), temp_c=temp_pose,
-                                   comments=[f"measured on the simulated cell from pose set {ps['id']}"])
-        data = read_measurements("measured", robot, text=text)
-        ds = store.add_dataset(robot.name, f"measured pose set {ps['id']}", data.n_poses, data.n_obs, "cell", text)
-        return {"dataset": ds, "poses": data.n_poses, "readings": data.n_obs}, {}
+        return _store_measured(store, robot, ps["id"], ids, q, rows), {}
     return body
+
+
+def _store_measured(store: Store, robot: Robot, poseset: str, ids: list[str], q: np.ndarray,
+                    rows: list[tuple[int, str, np.ndarray, float, float]]) -> dict:
+    obs_pose = np.array([r[0] for r in rows])
+    temp_pose = np.zeros(len(ids))
+    for r in rows:
+        temp_pose[r[0]] = r[4]
+    text = format_measurements(robot, ids, q, obs_pose, [r[1] for r in rows], np.array([r[2] for r in rows]),
+                               time_s=np.array([r[3] for r in rows]), temp_c=temp_pose,
+                               comments=[f"measured on the simulated cell from pose set {poseset}"])
+    data = read_measurements("measured", robot, text=text)
+    ds = store.add_dataset(robot.name, f"measured pose set {poseset}", data.n_poses, data.n_obs, "cell", text)
+    return {"dataset": ds, "poses": data.n_poses, "readings": data.n_obs}
 
 
 def _residual_table(model: FlexibleModel, nominal: FlexibleModel, data: Dataset) -> dict:
@@ -200,16 +268,12 @@ def _residual_table(model: FlexibleModel, nominal: FlexibleModel, data: Dataset)
     }
 
 
-def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
-                    ) -> Callable[[JobContext, dict], tuple[dict, dict]]:
+def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) -> JobBody:
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         robot = get_robot(params["robot"])
         data = load_dataset(store, params["dataset"], robot)
-        hold_ids = None
-        if params.get("holdout"):
-            train, hold = data, load_dataset(store, params["holdout"], robot)
-        else:
-            train, hold, hold_ids = split_holdout(data, 0.2, int(params.get("seed", 0)))
+        given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
+        train, hold, hold_ids = train_holdout(data, given, 0.2, int(params.get("seed", 0)))
         model = FlexibleModel(robot, params.get("model", "seed"))
         ctx.progress(0.05, "registration and identifiability", force=True)
 
@@ -236,22 +300,20 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
     return body
 
 
-def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
-                  ) -> Callable[[JobContext, dict], tuple[dict, dict]]:
+def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) -> JobBody:
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         from .report_html import render
 
         robot = get_robot(params["robot"])
         data = load_dataset(store, params["dataset"], robot)
-        if params.get("holdout"):
-            train, hold = data, load_dataset(store, params["holdout"], robot)
-        else:
-            train, hold, _ = split_holdout(data, 0.5, int(params.get("seed", 0)))
+        given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
+        train, hold, _ = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
+        assert hold is not None  # a fraction > 0 always holds out
         diag = diagnose(robot, train, hold, params.get("model", "rigid"),
                         DiagnoseOptions(noise_mm=params.get("noise_mm")),
                         progress=lambda f, m: ctx.progress(f, m), should_stop=ctx.should_stop)
         if ctx.should_stop():
-            raise Cancelled()
+            raise Cancelled("cancelled")
         rep = diag.report
         return {"report": rep}, {
             "report.json": ("application/json", json.dumps(rep, indent=1, default=float)),
@@ -262,9 +324,12 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
 
 
 def suggested_volume(robot: Robot, n: int = 2000) -> list[float]:
-    """A working volume [mm] where the robot reaches well: the middle of its random TCP positions, on the side
-    facing the tracker for the default cell."""
+    """A working volume [mm] where the robot reaches well: the default robot's own, else the middle of its random
+    TCP positions."""
     from kinematics.simulate import random_poses
+
+    if robot.name == "kr360-rail":
+        return list(DEFAULT_VOLUME_MM)
 
     q = random_poses(robot, n, np.random.default_rng(0), max_batches=20)
     p = FlexibleModel(robot, []).predict(q, frame="world").points[:, -1] * 1000
@@ -279,3 +344,35 @@ def evaluate_nominal(robot: Robot, data: Dataset) -> dict:
     m = FlexibleModel(robot, "tracker_frame+smr_offset")
     register(m, data)
     return evaluate(m, data)
+
+
+def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: str, orientation_deg: float,
+                 rail_mm: Sequence[float] | None, model: str, seed: int) -> tuple[dict, str, np.ndarray]:
+    """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m])."""
+    from kinematics.poses import optimal_pose_set, random_pose_set
+
+    vol = np.array(volume_mm, dtype=float) / 1000.0
+    if np.any(np.abs(vol[3:] - vol[:3]) < 1e-6):
+        raise CockpitError("volume must span a box: X0,Y0,Z0,X1,Y1,Z1 with every side longer than zero")
+    rng = np.random.default_rng(seed)
+    rail = None if rail_mm is None else (min(rail_mm) / 1000.0, max(rail_mm) / 1000.0)
+    try:
+        if method == "optimal":
+            ps = optimal_pose_set(robot, vol, count, np.radians(orientation_deg), rng, spec=model, rail=rail)
+        else:
+            ps = random_pose_set(robot, vol, count, np.radians(orientation_deg), rng, rail)
+    except ValueError as exc:  # the library's argument checks ("only 0 of 50 poses …")
+        raise CockpitError(str(exc)) from None
+    q_file = robot.to_file(ps.q)
+    lines = [",".join(["pose", *robot.joint_names])] + [
+        ",".join([str(k + 1), *(f"{v:.6f}" for v in q_file[k])]) for k in range(len(q_file))]
+    summary = {"count": len(q_file), "collection_time_s": ps.collection_time_s,
+               "condition_number": ps.condition_number, "visible": int(ps.visible.sum()), "method": ps.method}
+    return summary, "\n".join(lines) + "\n", ps.q
+
+
+def poses_view(robot: Robot, q: np.ndarray) -> list[dict]:
+    """Poses as the API shows them: id and joint values in file units (deg, mm)."""
+    q_file = robot.to_file(q)
+    return [{"pose": str(k + 1), "joints": dict(zip(robot.joint_names, np.round(q_file[k], 4).tolist(), strict=True))}
+            for k in range(len(q_file))]

@@ -15,6 +15,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from .errors import NotFound
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS datasets (
     id TEXT PRIMARY KEY, robot TEXT NOT NULL, name TEXT NOT NULL, created REAL NOT NULL,
@@ -101,6 +103,13 @@ class Store:
         cols = "*" if with_csv else "id, robot, name, created, n_poses, n_readings, source"
         return self._one(f"SELECT {cols} FROM datasets WHERE id=?", (i,))
 
+    def need_dataset(self, i: str, with_csv: bool = False) -> dict:
+        """The dataset ``i``; :class:`NotFound` (404) when there is none."""
+        row = self.dataset(i, with_csv)
+        if row is None:
+            raise NotFound(f"no dataset {i!r}")
+        return row
+
     def datasets(self) -> list[dict]:
         return self._all("SELECT id, robot, name, created, n_poses, n_readings, source FROM datasets ORDER BY created")
 
@@ -123,6 +132,13 @@ class Store:
 
     def poseset(self, i: str) -> dict | None:
         return self._decode(self._one("SELECT * FROM posesets WHERE id=?", (i,)), "params", "summary")
+
+    def need_poseset(self, i: str) -> dict:
+        """The pose set ``i``; :class:`NotFound` (404) when there is none."""
+        row = self.poseset(i)
+        if row is None:
+            raise NotFound(f"no pose set {i!r}")
+        return row
 
     def posesets(self) -> list[dict]:
         rows = self._all("SELECT id, robot, created, params, summary FROM posesets ORDER BY created")

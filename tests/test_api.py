@@ -67,7 +67,7 @@ def test_posesets(client):
     ({"count": 0}, 422, "greater than or equal to 1"),
     ({"count": 5, "method": "clever"}, 422, "pattern"),
     ({"count": 5, "volume": [0, 0, 0, 0, 1, 1]}, 422, "volume must span a box"),
-    ({"count": 5, "robot": "kr999"}, 400, "unknown robot 'kr999'"),
+    ({"count": 5, "robot": "kr999"}, 404, "unknown robot 'kr999'"),
     ({"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]}, 422, "only 0 of 50 poses"),
 ])
 def test_poseset_errors(client, body, status, text):
@@ -130,7 +130,7 @@ def test_calibration_job_and_exports(client, measured):
 @pytest.mark.parametrize("body,status,text", [
     ({"dataset": "nope"}, 404, "no training dataset 'nope'"),
     ({"dataset": "DS", "holdout": "nope"}, 404, "no held-out dataset 'nope'"),
-    ({"dataset": "DS", "model": "rigid+bogus"}, 400, "unknown effect 'bogus'"),
+    ({"dataset": "DS", "model": "rigid+bogus"}, 422, "unknown effect 'bogus'"),
     ({"dataset": "DS", "select": "maybe"}, 422, "pattern"),
 ])
 def test_calibration_errors(client, measured, body, status, text):
@@ -187,8 +187,17 @@ def test_token_is_checked_on_every_api_call(tmp_path):
         assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/api/health", headers={"Authorization": "Bearer s3cret"}).json() == {"status": "ok"}
         assert c.get("/api/robots", headers={"X-Cockpit-Token": "s3cret"}).status_code == 200
-        assert c.get("/api/datasets?token=s3cret").status_code == 200
         assert c.post("/api/posesets", json={"count": 3}).status_code == 401
+        # ?token= is for the page only: it sets an HttpOnly cookie that the page's links carry; never on the API
+        assert c.get("/api/datasets?token=s3cret").status_code == 401
+        assert c.get("/?token=wrong").status_code == 200 and "cockpit_token" not in c.cookies
+        page = c.get("/?token=s3cret")
+        assert "HttpOnly" in page.headers["set-cookie"] and "SameSite=strict" in page.headers["set-cookie"]
+        assert c.get("/api/datasets").status_code == 200  # the cookie the page got
+        c.cookies.clear()
+        assert c.get("/api/datasets").status_code == 401
+        odd = {"X-Cockpit-Token": "s3crét".encode("latin-1")}
+        assert c.get("/api/health", headers=odd).status_code == 401  # a non-ASCII token: 401, not 500
 
 
 def test_restart_loses_nothing_and_interrupted_jobs_fail(tmp_path):
@@ -249,4 +258,44 @@ def test_add_robot_errors(client, cell, urdf, text):
     r = client.post("/api/robots", files=files)
     assert r.status_code == 422 and text in r.json()["detail"], r.text
     assert [x["name"] for x in client.get("/api/robots").json()] == ["kr360-rail", "ur10-tmac", "tiago-hand"]
-    assert client.get("/api/robots/nope/volume").status_code == 400
+    assert client.get("/api/robots/nope/volume").status_code == 404
+
+
+def test_openapi_documents_every_response(client):
+    """Every route has a response schema for its success and documents its errors; 422 is one declared shape."""
+    spec = client.get("/openapi.json").json()
+    assert len(spec["paths"]) >= 20
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            ok = [s for s in op["responses"] if s.startswith("2")]
+            assert ok, (method, path)
+            content = op["responses"][ok[0]]["content"]
+            assert all("schema" in c and c["schema"] for c in content.values()), (method, path, content)
+            assert "401" in op["responses"]
+            if path != "/api/health":
+                assert {"404", "422"} <= set(op["responses"]), (method, path)
+    v = spec["components"]["schemas"]["ValidationBody"]["properties"]["detail"]
+    assert {"array", "string"} == {x.get("type") for x in v["anyOf"]}
+    assert "409" in spec["paths"]["/api/calibrations/{jid}"]["delete"]["responses"]
+    assert "413" in spec["paths"]["/api/datasets"]["post"]["responses"]
+
+
+def test_one_status_per_library_error(client, measured):
+    """The same library error gives the same status on every route: a spec error is 422 with its message."""
+    _, ds = measured
+    for path in ("/api/calibrations", "/api/diagnoses"):
+        r = client.post(path, json={"dataset": ds, "model": "rigid+bogus"})
+        assert r.status_code == 422 and "unknown effect 'bogus'" in r.json()["detail"]
+    r = client.post("/api/posesets", json={"count": "many"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "count"]
+    assert set(r.json()["detail"][0]) == {"loc", "msg", "type"}
+
+
+def test_dataset_of_another_robot_is_refused_up_front(client, measured):
+    _, ds = measured
+    for path in ("/api/calibrations", "/api/diagnoses"):
+        r = client.post(path, json={"dataset": ds, "robot": "ur10-tmac", "model": "rigid"})
+        assert r.status_code == 422, r.text
+        assert r.json()["detail"] == (f"dataset {ds} was measured on 'kr360-rail', not on 'ur10-tmac': choose its "
+                                      "robot or another dataset")
+    assert client.get("/api/calibrations").json() == [] and client.get("/api/diagnoses").json() == []

@@ -1,0 +1,98 @@
+"""The server's settings and the things every request shares (store, jobs, robots, cells, scene).
+
+``Cockpit`` is built once by ``create_app`` and reached by the routes through the ``Annotated`` dependencies of
+``app/routes/deps.py``; nothing here runs at import time.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from kinematics.errors import CockpitError
+from kinematics.robot import Robot
+
+from .errors import Conflict
+from .robots import RobotRegistry
+from .services import Jobs, SimulatedCell
+from .store import Store
+
+if TYPE_CHECKING:
+    from .scene import Scene
+
+MAX_UPLOAD = 32 * 1024 * 1024
+
+
+def _default_data_dir() -> Path:
+    return Path(os.environ.get("COCKPIT_DATA_DIR", Path.home() / ".local/share/cockpit"))
+
+
+@dataclass
+class Settings:
+    data_dir: Path = field(default_factory=_default_data_dir)
+    host: str = "127.0.0.1"
+    port: int = 8000
+    token: str | None = None
+    headless: bool = False
+    viser_port: int = 8080
+    max_upload: int = MAX_UPLOAD
+    workers: int = 2
+    cell_seed: int = 7
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_binding(settings: Settings) -> None:
+    """Refuse to serve anything but loopback without a token (the one place this rule lives)."""
+    if not is_loopback(settings.host) and not settings.token:
+        raise CockpitError(f"binding {settings.host} needs a token (--token or COCKPIT_TOKEN): every API call is "
+                           "then checked against it")
+
+
+class Cockpit:
+    """What the routes share: settings, store, job pool, robot registry, simulated cells and the 3D scene."""
+
+    def __init__(self, settings: Settings):
+        check_binding(settings)
+        self.settings = settings
+        self.store = Store(settings.data_dir)
+        self.jobs = Jobs(self.store, settings.workers)
+        self.registry = RobotRegistry(self.store)
+        self.default_robot = self.registry.get("kr360-rail")
+        self._cells: dict[str, SimulatedCell] = {}
+        self.scene: Scene | None = None
+        if not settings.headless:
+            from .scene import Scene
+
+            self.scene = Scene(self.default_robot, self.cell_for(self.default_robot.name), settings.viser_port,
+                               "127.0.0.1")
+
+    def cell_for(self, name: str) -> SimulatedCell:
+        """The simulated cell of a robot (made on first use, kept for the server's life)."""
+        if name not in self._cells:
+            self._cells[name] = SimulatedCell(self.registry.get(name), self.settings.cell_seed)
+        return self._cells[name]
+
+    def need_scene(self) -> Scene:
+        if self.scene is None:
+            raise Conflict("the server is headless: no 3D scene")
+        return self.scene
+
+    def robot(self, name: str) -> Robot:
+        return self.registry.get(name)
+
+    def close(self) -> None:
+        self.jobs.shutdown()
+        if self.scene is not None:
+            self.scene.stop()
+        self.store.close()

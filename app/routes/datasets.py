@@ -1,0 +1,77 @@
+"""Datasets: measurement files uploaded or measured on the cell; list, read, download, nominal accuracy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, Response, UploadFile
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict
+
+from kinematics.measurements import read_measurements
+
+from ..errors import ERRORS, TOO_LARGE
+from ..services import evaluate_nominal
+from .deps import CockpitDep, StoreDep, upload_text
+from .exports import CSV, csv_response
+
+router = APIRouter(tags=["datasets"], responses=ERRORS)
+
+
+class DatasetCreated(BaseModel):
+    id: str
+    poses: int
+    readings: int
+    warnings: list[str]
+
+
+class DatasetRow(BaseModel):
+    id: str
+    robot: str
+    name: str
+    created: float
+    n_poses: int
+    n_readings: int
+    source: str
+
+
+class Evaluation(BaseModel):
+    """Accuracy statistics (README "REPORT.json"): targets, all_targets, tcp, two_tcp_150mm, orientation …"""
+
+    model_config = ConfigDict(extra="allow")
+    targets: dict
+
+
+@router.post("/datasets", status_code=201, responses=TOO_LARGE)
+async def upload_dataset(cockpit: CockpitDep, file: Annotated[UploadFile, File()],
+                         robot_name: Annotated[str, Form(alias="robot")] = "kr360-rail") -> DatasetCreated:
+    """A measurement CSV; a bad file → 422 with the parser's message (file, line, problem)."""
+    text = await upload_text(file, cockpit.settings)
+    r = cockpit.registry.get(robot_name)
+    name = Path(file.filename or "upload.csv").name  # a name only: no path reaches the file system
+    data = await run_in_threadpool(read_measurements, name, r, text=text)
+    did = cockpit.store.add_dataset(r.name, name, data.n_poses, data.n_obs, "upload", text)
+    return DatasetCreated(id=did, poses=data.n_poses, readings=data.n_obs, warnings=data.warnings)
+
+
+@router.get("/datasets")
+def list_datasets(store: StoreDep) -> list[DatasetRow]:
+    return [DatasetRow.model_validate(d) for d in store.datasets()]
+
+
+@router.get("/datasets/{did}")
+def get_dataset(store: StoreDep, did: str) -> DatasetRow:
+    return DatasetRow.model_validate(store.need_dataset(did))
+
+
+@router.get("/datasets/{did}/csv", response_class=CSV, responses={200: {"content": {"text/csv": {}}}})
+def dataset_csv(store: StoreDep, did: str) -> Response:
+    return csv_response(store.need_dataset(did, with_csv=True)["csv"], f"measurements_{did}.csv")
+
+
+@router.get("/datasets/{did}/nominal")
+def dataset_nominal(cockpit: CockpitDep, did: str) -> Evaluation:
+    d = cockpit.store.need_dataset(did, with_csv=True)
+    r = cockpit.registry.get(d["robot"])
+    return Evaluation.model_validate(evaluate_nominal(r, read_measurements(d["name"], r, text=d["csv"])))

@@ -1,0 +1,19 @@
+"""Health: the one route a load balancer or a poller calls; it touches nothing."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from pydantic import BaseModel
+
+from ..errors import ERRORS
+
+router = APIRouter(tags=["health"], responses={401: ERRORS[401]})
+
+
+class Health(BaseModel):
+    status: str
+
+
+@router.get("/health")
+async def health() -> Health:
+    return Health(status="ok")

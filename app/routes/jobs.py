@@ -1,0 +1,144 @@
+"""Jobs: measurements, calibrations and diagnoses run in the background; list, read (progress, live, result),
+cancel. The exports of a finished job are in ``exports.py``."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from pydantic import BaseModel, Field
+
+from kinematics.spec import parse_spec
+
+from ..errors import CONFLICT, ERRORS, Conflict, NotFound
+from ..services import calibration_job, check_dataset_robot, diagnosis_job, measure_job
+from ..store import Store
+from .deps import CockpitDep, JobsDep, StoreDep
+
+router = APIRouter(tags=["jobs"], responses=ERRORS)
+KINDS = {"measurement": "measurements", "calibration": "calibrations", "diagnosis": "diagnoses"}
+"""Job kind → its path under /api."""
+
+
+class MeasurementCreate(BaseModel):
+    poseset: str
+
+
+class CalibrationCreate(BaseModel):
+    dataset: str
+    robot: str = "kr360-rail"
+    model: str = "seed"
+    holdout: str | None = None
+    select: str = Field(default="none", pattern="^(none|bic)$")
+    holdout_tracker: str = Field(default="same", pattern="^(same|refit)$")
+    seed: int = 0
+
+
+class DiagnosisCreate(BaseModel):
+    dataset: str
+    robot: str = "kr360-rail"
+    model: str = "rigid"
+    holdout: str | None = None
+    noise_mm: float | None = Field(default=None, gt=0)
+    seed: int = 0
+
+
+class JobAccepted(BaseModel):
+    id: str
+    status: str
+
+
+class JobRow(BaseModel):
+    id: str
+    kind: str
+    status: str = Field(description="queued | running | done | failed | cancelled")
+    progress: float
+    message: str
+    params: dict
+    error: str | None
+    created: float
+    updated: float
+
+
+class JobPublic(JobRow):
+    """One job; ``live`` while it runs (iteration, cost, live SMR points), ``result`` once it is done."""
+
+    live: dict | None = None
+    result: dict | None = None
+
+
+def need_job(store: Store, kind: str, jid: str) -> dict:
+    j = store.job(jid)
+    if j is None or j["kind"] != kind:
+        raise NotFound(f"no {kind} {jid!r}")
+    return j
+
+
+def _check_datasets(store: Store, robot: str, dataset: str, holdout: str | None) -> None:
+    """Both datasets exist and belong to the robot: a 404 or 422 now, never a failed job later."""
+    for did, what in ((dataset, "training"), (holdout, "held-out")):
+        if did is None:
+            continue
+        row = store.dataset(did)
+        if row is None:
+            raise NotFound(f"no {what} dataset {did!r}")
+        check_dataset_robot(row, robot)
+
+
+@router.post("/measurements", status_code=202)
+def create_measurement(cockpit: CockpitDep, body: MeasurementCreate) -> JobAccepted:
+    cockpit.store.need_poseset(body.poseset)
+    show = cockpit.scene.show_live if cockpit.scene is not None else None
+    jid = cockpit.jobs.submit("measurement", body.model_dump(), measure_job(cockpit.cell_for, cockpit.store, show))
+    return JobAccepted(id=jid, status="queued")
+
+
+@router.post("/calibrations", status_code=202)
+def create_calibration(cockpit: CockpitDep, body: CalibrationCreate) -> JobAccepted:
+    robot = cockpit.registry.get(body.robot)
+    _check_datasets(cockpit.store, robot.name, body.dataset, body.holdout)
+    parse_spec(robot, body.model)  # a bad spec is refused now, not a failed job later
+    jid = cockpit.jobs.submit("calibration", body.model_dump(), calibration_job(cockpit.store, cockpit.registry.get))
+    return JobAccepted(id=jid, status="queued")
+
+
+@router.post("/diagnoses", status_code=202)
+def create_diagnosis(cockpit: CockpitDep, body: DiagnosisCreate) -> JobAccepted:
+    robot = cockpit.registry.get(body.robot)
+    _check_datasets(cockpit.store, robot.name, body.dataset, body.holdout)
+    parse_spec(robot, body.model)
+    jid = cockpit.jobs.submit("diagnosis", body.model_dump(), diagnosis_job(cockpit.store, cockpit.registry.get))
+    return JobAccepted(id=jid, status="queued")
+
+
+def job_view(jobs: JobsDep, j: dict) -> dict:
+    out = {k: j[k] for k in JobRow.model_fields}
+    if j["status"] == "done":
+        out["result"] = j["result"]
+    live = jobs.live(j["id"])
+    if live and j["status"] in ("running", "queued"):
+        out["live"] = live
+    return out
+
+
+def _add_kind(kind: str, path: str) -> None:
+    def list_jobs(store: StoreDep) -> list[JobRow]:
+        return [JobRow.model_validate(j) for j in store.jobs(kind)]
+
+    def read_job(store: StoreDep, jobs: JobsDep, jid: str) -> JobPublic:
+        return JobPublic.model_validate(job_view(jobs, need_job(store, kind, jid)))
+
+    def cancel_job(store: StoreDep, jobs: JobsDep, jid: str) -> JobAccepted:
+        j = need_job(store, kind, jid)
+        if j["status"] in ("done", "failed", "cancelled"):
+            raise Conflict(f"{kind} {jid} is {j['status']}: nothing to cancel")
+        jobs.cancel(jid)
+        return JobAccepted(id=jid, status="cancelling")
+
+    router.add_api_route(f"/{path}", list_jobs, methods=["GET"], name=f"list_{path}", summary=f"All {path}")
+    router.add_api_route(f"/{path}/{{jid}}", read_job, methods=["GET"], name=f"get_{kind}",
+                         response_model_exclude_unset=True, summary=f"One {kind}")
+    router.add_api_route(f"/{path}/{{jid}}", cancel_job, methods=["DELETE"], name=f"cancel_{kind}",
+                         responses=CONFLICT, summary=f"Cancel a {kind}")
+
+
+for _kind, _path in KINDS.items():
+    _add_kind(_kind, _path)

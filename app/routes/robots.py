@@ -1,0 +1,100 @@
+"""Robots: the built-in ones and those added from a cell file (+ URDF); the demo cell; a working volume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, File, UploadFile
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict
+
+from kinematics.robot import BUILTIN, Robot
+
+from ..errors import ERRORS, TOO_LARGE
+from .deps import CockpitDep, RegistryDep, SettingsDep, upload_text
+
+router = APIRouter(tags=["robots"], responses=ERRORS)
+
+
+class JointPublic(BaseModel):
+    name: str
+    type: str
+    unit: str
+    lower: float
+    upper: float
+
+
+class TargetPublic(BaseModel):
+    name: str
+    position_mm: list[float]
+    known: bool
+
+
+class RobotPublic(BaseModel):
+    """A robot as the API shows it (file names only, never a path on the server)."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+    description: str
+    joints: list[JointPublic]
+    targets: list[TargetPublic]
+    tcp_mm: list[float]
+    payload: dict[str, float | list[float]]
+    base_link: str
+    tool_link: str
+    urdf: str
+    cell: str | None
+    custom: bool
+
+
+class Volume(BaseModel):
+    robot: str
+    volume: list[float]
+    """X0,Y0,Z0,X1,Y1,Z1 [mm], world frame."""
+
+
+class CellInfo(BaseModel):
+    robot: str
+    simulated: bool
+    tracker_mm: list[float]
+    viser_port: int | None
+    headless: bool
+
+
+def robot_public(r: Robot) -> dict:
+    s = r.summary()
+    s["urdf"] = Path(str(s["urdf"])).name
+    s["cell"] = None if s.get("cell") is None else Path(str(s["cell"])).name
+    return {**s, "custom": r.name not in BUILTIN}
+
+
+@router.get("/robots")
+def list_robots(registry: RegistryDep) -> list[RobotPublic]:
+    return [RobotPublic.model_validate(robot_public(registry.get(n))) for n in registry.names()]
+
+
+@router.post("/robots", status_code=201, responses=TOO_LARGE)
+async def add_robot(registry: RegistryDep, settings: SettingsDep, cell: Annotated[UploadFile, File()],
+                    urdf: Annotated[UploadFile | None, File()] = None) -> RobotPublic:
+    """Add a robot from its cell file (TOML) and URDF; a cell that does not load → 422 naming the problem."""
+    cell_text = await upload_text(cell, settings)
+    urdf_text = None if urdf is None else await upload_text(urdf, settings)
+    r = await run_in_threadpool(registry.add, cell_text, urdf_text, Path(cell.filename or "cell.toml").name)
+    return RobotPublic.model_validate(robot_public(r))
+
+
+@router.get("/robots/{name}/volume")
+def robot_volume(registry: RegistryDep, name: str) -> Volume:
+    from ..services import suggested_volume
+
+    r = registry.get(name)
+    return Volume(robot=r.name, volume=suggested_volume(r))
+
+
+@router.get("/cell")
+def cell_info(cockpit: CockpitDep) -> CellInfo:
+    T = cockpit.default_robot.T_world_tracker
+    headless = cockpit.settings.headless
+    return CellInfo(robot=cockpit.default_robot.name, simulated=True, tracker_mm=(T[:3, 3] * 1000).round(3).tolist(),
+                    viser_port=None if headless else cockpit.settings.viser_port, headless=headless)

@@ -1,0 +1,63 @@
+"""The 3D scene: what it shows (a robot, a pose, a pose set, a calibration's error vectors) and the live
+readings of a running measurement. Only POST changes the scene."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from pydantic import BaseModel, Field
+
+from ..errors import CONFLICT, ERRORS, Conflict, NotFound
+from .deps import CockpitDep, JobsDep
+from .jobs import need_job
+
+router = APIRouter(tags=["scene"], responses=ERRORS)
+
+
+class SceneFocus(BaseModel):
+    kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot)$")
+    id: str | None = None
+    joints: dict[str, float] | None = None
+    pose: str | None = None
+    """With a calibration: show the error vectors of this pose only (and the robot in it)."""
+
+
+class Ok(BaseModel):
+    ok: bool
+
+
+class LivePoints(BaseModel):
+    points: list[list[float]]
+    """The latest SMR readings [mm] in the tracker frame of a running measurement (empty once it has ended)."""
+
+
+@router.post("/scene/focus", responses=CONFLICT)
+def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
+    scene = cockpit.need_scene()
+    if body.kind == "robot" and body.id:
+        scene.set_robot(cockpit.registry.get(body.id))
+    elif body.kind == "calibration" and body.id:
+        j = need_job(cockpit.store, "calibration", body.id)
+        if j["status"] != "done":
+            raise Conflict(f"calibration {body.id} is {j['status']}")
+        scene.set_robot(cockpit.registry.get(j["params"]["robot"]))
+        res = j["result"]["residuals"]
+        if body.pose is not None and body.pose not in res["pose"]:
+            raise NotFound(f"pose {body.pose!r} is not among the held-out readings of {body.id}")
+        scene.show_errors(res, body.pose)
+    elif body.kind == "poseset" and body.id:
+        from kinematics.measurements import read_poses
+
+        p = cockpit.store.need_poseset(body.id)
+        r = cockpit.registry.get(p["robot"])
+        _, q, _ = read_poses("poses", r, text=p["csv"])
+        scene.set_robot(r)
+        scene.show_poseset(q, p["params"].get("volume"))
+    elif body.kind == "pose" and body.joints:
+        scene.set_joints(body.joints)
+    return Ok(ok=True)
+
+
+@router.get("/scene/live")
+def scene_live(jobs: JobsDep, job: str) -> LivePoints:
+    """Read only: the measurement job itself draws its readings into the scene as it runs."""
+    return LivePoints(points=jobs.live(job).get("live_points", []))
