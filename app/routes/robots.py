@@ -63,10 +63,7 @@ class CellInfo(BaseModel):
 
 
 def robot_public(r: Robot) -> dict:
-    s = r.summary()
-    s["urdf"] = Path(str(s["urdf"])).name
-    s["cell"] = None if s.get("cell") is None else Path(str(s["cell"])).name
-    return {**s, "custom": r.name not in BUILTIN}
+    return {**r.summary(), "custom": r.name not in BUILTIN}  # the summary names files, never a server path
 
 
 @router.get("/robots")
