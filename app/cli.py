@@ -8,6 +8,8 @@
     cockpit compensate TARGETS.csv ...  joint commands that put the real TCP on target poses
     cockpit diagnose DATA.csv ...       where the sim-to-real gap lies, which unmodelled effect causes it, how far it shrinks
     cockpit export ...                  the calibrated model as a URDF (geometry folded into the joint origins)
+    cockpit study ...                   a Monte-Carlo study: accuracy vs pose count and design, and where it is worst
+    cockpit fleet MANIFEST.toml ...     calibrate and diagnose many (robot, data, model) entries, one summary table
     cockpit serve ...                   the web cockpit (REST API, browser page, 3D scene); --headless: REST only
 """
 
@@ -355,6 +357,81 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _engine_args(args: argparse.Namespace):
+    from kinematics.engine import open_engine
+
+    return open_engine(workers=args.workers, scheduler=args.scheduler)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from kinematics.study import StudyConfig, run_study, validate
+
+    from .study_report import render_study
+
+    try:
+        counts = [int(v) for v in args.count.split(",")]
+    except ValueError:
+        raise CockpitError(f"--count {args.count!r}: expected whole numbers of poses, e.g. 40,60,100") from None
+    noise: float | str = "tracker" if args.noise_mm == "tracker" else _floats(args.noise_mm, 1, "--noise-mm")[0] / 1e3
+    grid = [int(v) for v in _floats(args.grid, 3, "--grid")]
+    cfg = StudyConfig(robot=args.robot, volume=tuple(v / 1e3 for v in _floats(args.volume, 6, "--volume")),
+                      counts=tuple(counts), methods=tuple(m.strip() for m in args.method.split(",")),
+                      model=args.model, truth=args.truth, runs=args.runs, seed=args.seed,
+                      orientation_deg=args.orientation_deg, grid=(grid[0], grid[1], grid[2]), noise=noise,
+                      dropout=args.dropout)
+    validate(cfg)  # before any worker is started
+    step = [0.0]
+
+    def progress(done: int, total: int) -> None:
+        if done == total or done / total >= step[0]:
+            step[0] = done / total + 0.05
+            print(f"[{done:>5} / {total} runs]", file=sys.stderr)
+
+    with _engine_args(args) as engine:
+        print(f"engine: {engine.description}", file=sys.stderr)
+        study = run_study(cfg, engine, progress)
+    doc = study.document
+    atomic_write(args.out, json.dumps(doc, indent=1) + "\n")
+    if args.html:
+        atomic_write(args.html, render_study(doc))
+    print(f"{'design':<14}{'runs':>6}{'failed':>7}{'mean RMS':>10}{'p50 3σ':>9}{'p95 3σ':>9}  [mm, test grid vs truth]")
+    for s in doc["summary"]:
+        vals = "".join(f"{s[k]:>{w}.4f}" if k in s else f"{'-':>{w}}"
+                       for k, w in (("mean_rms_mm", 10), ("p50_three_sigma_mm", 9), ("p95_three_sigma_mm", 9)))
+        print(f"{s['design']:<14}{s['runs']:>6}{s['failed']:>7}{vals}")
+    print(f"{args.out}" + (f", {args.html}" if args.html else "") + f": {doc['done']} runs in {doc['wall_time_s']:.1f} s "
+          f"on {doc['engine']['kind']} ({doc['engine']['workers']} workers)")
+    return 0
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from kinematics.fleet import read_manifest, run_fleet
+
+    from .study_report import render_fleet
+
+    read_manifest(args.manifest)  # every manifest error before any worker is started
+
+    def progress(done: int, total: int, row: dict) -> None:
+        print(f"[{done} / {total}] {row['name']}: {row['status']}" + (f" ({row['error']})" if "error" in row else ""),
+              file=sys.stderr)
+
+    with _engine_args(args) as engine:
+        doc = run_fleet(args.manifest, engine, progress)
+    atomic_write(args.out, json.dumps(doc, indent=1, default=float) + "\n")
+    if args.html:
+        atomic_write(args.html, render_fleet(doc))
+    print(f"{'entry':<22}{'robot':<12}{'model':<10}{'nominal':>9}{'before':>9}{'after':>9}  {'verdict':<17}top effect")
+    for r in doc["entries"]:
+        if r["status"] != "done":
+            print(f"{r['name']:<22}{r['robot']:<12}{r['model']:<10}  failed: {r['error']}")
+            continue
+        print(f"{r['name']:<22}{r['robot']:<12}{r['model']:<10}{r['holdout_nominal_mm']:>9.4f}"
+              f"{r['holdout_before_mm']:>9.4f}{r['holdout_after_mm']:>9.4f}  {r['verdict']:<17}{r['top_effect'] or '-'}")
+    print(f"held-out RMS [mm]: nominal, calibrated --model, after the diagnosis' added effects; {args.out}"
+          + (f", {args.html}" if args.html else "") + f": {doc['done']} entries in {doc['wall_time_s']:.1f} s")
+    return 1 if doc["failed"] else 0
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import os
 
@@ -456,6 +533,35 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
     s.set_defaults(func=cmd_diagnose)
+
+    s = sub.add_parser("study", help="Monte-Carlo study: accuracy vs pose count and design over a volume")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--volume", required=True, help="X0,Y0,Z0,X1,Y1,Z1 in mm, world frame")
+    s.add_argument("--count", required=True, help="pose counts N[,N…]")
+    s.add_argument("--method", default="random", help="random|optimal[,…]")
+    s.add_argument("--model", default="seed", help="the model calibrated in every run (preset or spec)")
+    s.add_argument("--truth", default="seed", help="effects of the hidden robots (preset or spec), realistic sizes")
+    s.add_argument("--runs", type=int, default=20, help="runs per design")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
+    s.add_argument("--grid", default="5,4,3", help="test poses per axis of the volume: NX,NY,NZ")
+    s.add_argument("--noise-mm", default="tracker", help="tracker σ [mm] or 'tracker' (15 µm + 6 µm/m)")
+    s.add_argument("--dropout", type=float, default=0.02, help="chance a visible target is not read")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
+    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers run the study")
+    s.add_argument("--out", required=True, help="STUDY.json")
+    s.add_argument("--html", help="STUDY.html: the curve and the accuracy map (self-contained)")
+    s.set_defaults(func=cmd_study)
+
+    s = sub.add_parser("fleet", help="calibrate and diagnose every entry of a fleet manifest")
+    s.add_argument("manifest", help="MANIFEST.toml: [[entry]] tables with robot, data, model (see the README)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
+    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786)")
+    s.add_argument("--out", required=True, help="FLEET.json")
+    s.add_argument("--html", help="FLEET.html: the summary table")
+    s.set_defaults(func=cmd_fleet)
 
     s = sub.add_parser("serve", help="the web cockpit: REST API, browser page and 3D scene")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (anything but loopback needs a token)")

@@ -1,0 +1,215 @@
+"""Studies and fleets: seeding independent of the engine, the scoring, cancel, manifests, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from kinematics.engine import EngineError, SerialEngine, open_engine
+from kinematics.fleet import ManifestError, read_manifest, run_fleet
+from kinematics.study import StudyConfig, StudyError, grid_poses, run_one, run_seed, run_study, validate
+
+REPO = Path(__file__).resolve().parents[1]
+VOLUME = (0.0, 1.5, 0.3, 4.0, 3.2, 2.3)
+SMALL = StudyConfig("kr360-rail", VOLUME, (12,), ("random", "optimal"), model="rigid", truth="rigid", runs=2,
+                    seed=5, grid=(3, 2, 2))
+
+
+@pytest.fixture(scope="module")
+def serial_study():
+    return run_study(SMALL)
+
+
+@pytest.mark.slow
+def test_two_local_workers_and_serial_give_identical_runs(serial_study):
+    with open_engine(workers=2) as eng:
+        assert eng.description == {"kind": "local", "workers": 2}
+        study = run_study(SMALL, eng)
+    a, b = serial_study.document, study.document
+    assert len(a["runs"]) == 4 and a["done"] == a["total"] == 4
+    assert a["runs"] == b["runs"]  # every float to the last bit
+    assert a["map"] == b["map"] and a["summary"] == b["summary"]
+    assert b["engine"]["kind"] == "local" and a["engine"]["kind"] == "serial"
+
+
+def test_runs_keys_summary_and_map(serial_study):
+    doc = serial_study.document
+    for r in doc["runs"]:
+        assert {"design", "method", "count", "run", "seed", "holdout_rms_mm", "holdout_three_sigma_mm", "max_mm",
+                "iterations"} <= set(r)
+        assert r["status"] == "done" and r["seed"] == run_seed(5, r["run"])
+        assert r["max_mm"] >= r["holdout_rms_mm"] > 0
+        assert r["holdout_three_sigma_mm"] == pytest.approx(np.sqrt(3) * r["holdout_rms_mm"])
+    assert [s["design"] for s in doc["summary"]] == ["random-12", "optimal-12"]
+    for s in doc["summary"]:
+        ts = [r["holdout_three_sigma_mm"] for r in doc["runs"] if r["design"] == s["design"]]
+        assert s["p50_three_sigma_mm"] == pytest.approx(np.median(ts))
+        assert min(ts) <= s["p95_three_sigma_mm"] <= max(ts)
+        assert s["mean_rms_mm"] == pytest.approx(np.mean([r["holdout_rms_mm"] for r in doc["runs"]
+                                                          if r["design"] == s["design"]]))
+    m = doc["map"]
+    assert len(m["points_mm"]) + m["unreachable_grid_points"] == 12
+    assert set(m["p95_mm"]) == {s["design"] for s in doc["summary"]}
+    # the per-point p95 lies within the runs' own range: max over the points ≥ the run's RMS over them
+    assert all(len(v) == len(m["points_mm"]) for v in m["p95_mm"].values())
+    for p in m["points_mm"]:
+        assert all(lo - 1e-6 <= c <= hi + 1e-6 for c, lo, hi in zip(p, [v * 1e3 for v in VOLUME[:3]],
+                                                                  [v * 1e3 for v in VOLUME[3:]], strict=True))
+
+
+def test_run_is_reproduced_from_its_record_and_truth_is_common_across_designs(kr360, serial_study):
+    grid = grid_poses(kr360, SMALL)
+    rec = serial_study.document["runs"][3]
+    other = serial_study.document["runs"][1]
+    assert (rec["design"], rec["run"], other["design"], other["run"]) == ("optimal-12", 1, "random-12", 1)
+    assert rec["seed"] == other["seed"]  # run 1 of every design: the same true robot
+    again = run_one(SMALL, rec["method"], rec["count"], rec["run"], rec["seed"], grid.q)
+    assert again.record == rec
+    # more runs keep the first runs (run k's seed depends on the study seed and k only)
+    assert [run_seed(5, k) for k in range(2)] == [run_seed(5, k) for k in range(5)][:2]
+    assert run_seed(5, 0) != run_seed(6, 0) and run_seed(5, 0) != run_seed(5, 1)
+
+
+def test_more_poses_calibrate_better():
+    cfg = replace(SMALL, counts=(10, 60), methods=("random",), runs=2)
+    doc = run_study(cfg).document
+    by = {s["count"]: s for s in doc["summary"]}
+    assert by[60]["mean_rms_mm"] < 0.7 * by[10]["mean_rms_mm"]
+
+
+def test_cancel_keeps_the_runs_done():
+    calls = []
+    study = run_study(replace(SMALL, counts=(12, 20), methods=("random",)), SerialEngine(),
+                      progress=lambda d, t: calls.append((d, t)), should_stop=lambda: len(calls) >= 1)
+    assert study.cancelled and study.done == 1 and study.total == 4
+    assert calls == [(1, 4)] and len(study.document["runs"]) == 1
+    s = study.document["summary"]
+    assert s[0]["runs"] == 1 and s[1]["runs"] == 0 and study.document["map"]["p95_mm"]["random-20"][0] is None
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"counts": (4,)}, "count 4: a calibration needs at least 8 poses"),
+    ({"methods": ("grid",)}, "method 'grid': valid methods are random, optimal"),
+    ({"runs": 0}, "runs must be at least 1, got 0"),
+    ({"counts": (12, 12)}, "a design (method × count) is listed twice"),
+    ({"volume": (0, 0, 0, 1, 1, 0)}, "volume must be finite and at least 1 mm along x, y and z"),
+])
+def test_bad_config_is_named(change, message):
+    with pytest.raises(StudyError) as exc:
+        validate(replace(SMALL, **change))
+    assert str(exc.value) == message
+
+
+def test_unreachable_volume_is_a_clear_error(kr360):
+    with pytest.raises(StudyError, match="test-grid points of the volume are reachable"):
+        grid_poses(kr360, replace(SMALL, volume=(20.0, 20.0, 20.0, 21.0, 21.0, 21.0)))
+
+
+def test_engine_arguments_are_checked():
+    with pytest.raises(EngineError, match="either a worker count"):
+        with open_engine(workers=2, scheduler="tcp://127.0.0.1:1"):
+            pass
+    with pytest.raises(EngineError, match="workers must be 0"):
+        with open_engine(workers=-1):
+            pass
+
+
+def test_kinematics_does_not_import_dask():
+    code = "import sys, kinematics.study, kinematics.fleet, kinematics.engine; print('distributed' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_cli_study_writes_the_document(tmp_path, capsys):
+    out, html = tmp_path / "s.json", tmp_path / "s.html"
+    rc = main(["study", "--volume", "0,1500,300,4000,3200,2300", "--count", "12", "--method", "random",
+               "--model", "rigid", "--truth", "rigid", "--runs", "2", "--seed", "5", "--grid", "3,2,2",
+               "--workers", "0", "--out", str(out), "--html", str(html)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert {"runs", "summary", "map", "engine"} <= set(doc) and doc["engine"] == {"kind": "serial", "workers": 1}
+    assert doc["config"]["volume_mm"] == [0, 1500, 300, 4000, 3200, 2300]
+    assert "random-12" in capsys.readouterr().out
+    text = html.read_text()
+    assert "Plotly.newPlot" in text and "<script src=" not in text  # plotly.js inline: no network
+
+
+def test_cli_study_bad_input_names_the_flag(tmp_path, capsys):
+    rc = main(["study", "--volume", "0,1,2", "--count", "12", "--workers", "0", "--out", str(tmp_path / "s.json")])
+    assert rc == 2
+    assert "--volume '0,1,2': expected 6 comma-separated numbers" in capsys.readouterr().err
+    rc = main(["study", "--volume", "0,1500,300,4000,3200,2300", "--count", "twelve", "--workers", "0",
+               "--out", str(tmp_path / "s.json")])
+    assert rc == 2 and "--count 'twelve'" in capsys.readouterr().err
+    assert not (tmp_path / "s.json").exists()
+
+
+# ---------------------------------------------------------------------------------------------- fleet
+@pytest.fixture(scope="module")
+def fleet_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fleet")
+    for name, effects, seed in (("a.csv", "rigid+joint_compliance@q2", 1), ("b.csv", "rigid", 2)):
+        assert main(["simulate", "--effects", effects, "--poses", "160", "--seed", str(seed), "--noise-mm", "0.015",
+                     "--out", str(d / name)]) == 0
+    return d
+
+
+def _manifest(d: Path, text: str) -> Path:
+    p = d / "fleet.toml"
+    p.write_text(text)
+    return p
+
+
+def test_fleet_calibrates_and_diagnoses_every_entry(fleet_dir, capsys):
+    m = _manifest(fleet_dir, '[defaults]\nmodel = "rigid"\n\n[[entry]]\nname = "cell A"\nrobot = "kr360-rail"\n'
+                             'data = "a.csv"\n\n[[entry]]\nname = "cell B"\nrobot = "kr360-rail"\ndata = "b.csv"\n')
+    rc = main(["fleet", str(m), "--workers", "0", "--out", str(fleet_dir / "f.json"), "--html",
+               str(fleet_dir / "f.html")])
+    assert rc == 0
+    doc = json.loads((fleet_dir / "f.json").read_text())
+    a, b = doc["entries"]
+    assert (a["name"], b["name"]) == ("cell A", "cell B") and doc["failed"] == 0
+    # cell A's robot bends at q2: the diagnosis finds it and the held-out error falls; cell B is rigid
+    assert a["top_effect"] == "joint_compliance@q2" and a["holdout_after_mm"] < 0.5 * a["holdout_before_mm"]
+    assert a["holdout_nominal_mm"] > a["holdout_before_mm"]
+    assert b["verdict"] == "none" and b["top_effect"] is None
+    out = capsys.readouterr().out
+    assert "joint_compliance@q2" in out and "cell B" in out
+    assert "<td>cell A</td>" in (fleet_dir / "f.html").read_text()
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[[entry]]\nrobot = "kr360-rail"\n', "entry 1: missing 'data' (every entry needs robot and data)"),
+    ('[[entry]]\nname = "x"\nrobot = "kr360-rail"\ndata = "nope.csv"\n', "entry 1 ('x'): data file "),
+    ('[[entry]]\nrobot = "kr360-rail"\ndata = "a.csv"\ncolour = "red"\n', "entry 1: unknown key 'colour': valid keys"),
+    ('[[entry]]\nrobot = "kr360-rail"\ndata = "a.csv"\n[[entry]]\nrobot = "r2d2"\ndata = "a.csv"\n', "entry 2: "),
+    ('[[entry]]\nrobot = "kr360-rail"\ndata = "a.csv"\nmodel = "bogus"\n', "entry 1: unknown effect 'bogus'"),
+    ('[[entry]]\nrobot = "kr360-rail"\ndata = "a.csv"\nmax_steps = "6"\n', "entry 1: max_steps must be a int"),
+    ('robot = "kr360-rail"\n', "unknown table 'robot'"),
+    ('[[entry]\n', "not valid TOML"),
+])
+def test_manifest_errors_name_file_and_entry(fleet_dir, body, message):
+    m = _manifest(fleet_dir, body)
+    with pytest.raises(ManifestError) as exc:
+        read_manifest(m)
+    assert str(exc.value).startswith(f"{m}: ") and message in str(exc.value)
+
+
+def test_fleet_entry_that_fails_is_reported_and_the_rest_run(fleet_dir):
+    # one target only → no independent target pair for the noise floor and no noise_mm: that entry fails
+    one = fleet_dir / "one.csv"
+    lines = [ln for ln in (fleet_dir / "b.csv").read_text().splitlines() if ",S1," in ln or not ln[:1].isdigit()]
+    one.write_text("\n".join(lines) + "\n")
+    m = _manifest(fleet_dir, '[[entry]]\nrobot = "kr360-rail"\ndata = "one.csv"\n'
+                             '[[entry]]\nrobot = "kr360-rail"\ndata = "b.csv"\nmax_steps = 1\n')
+    doc = run_fleet(m)
+    assert doc["failed"] == 1 and doc["entries"][0]["status"] == "failed"
+    assert "noise floor cannot be estimated" in doc["entries"][0]["error"]
+    assert doc["entries"][1]["status"] == "done"
