@@ -444,6 +444,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _engine_flags(s: argparse.ArgumentParser) -> None:
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
+    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers do the work")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -547,18 +553,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grid", default="5,4,3", help="test poses per axis of the volume: NX,NY,NZ")
     s.add_argument("--noise-mm", default="tracker", help="tracker σ [mm] or 'tracker' (15 µm + 6 µm/m)")
     s.add_argument("--dropout", type=float, default=0.02, help="chance a visible target is not read")
-    g = s.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
-    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers run the study")
+    _engine_flags(s)
     s.add_argument("--out", required=True, help="STUDY.json")
     s.add_argument("--html", help="STUDY.html: the curve and the accuracy map (self-contained)")
     s.set_defaults(func=cmd_study)
 
     s = sub.add_parser("fleet", help="calibrate and diagnose every entry of a fleet manifest")
     s.add_argument("manifest", help="MANIFEST.toml: [[entry]] tables with robot, data, model (see the README)")
-    g = s.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
-    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786)")
+    _engine_flags(s)
     s.add_argument("--out", required=True, help="FLEET.json")
     s.add_argument("--html", help="FLEET.html: the summary table")
     s.set_defaults(func=cmd_fleet)

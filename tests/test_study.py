@@ -213,3 +213,15 @@ def test_fleet_entry_that_fails_is_reported_and_the_rest_run(fleet_dir):
     assert doc["failed"] == 1 and doc["entries"][0]["status"] == "failed"
     assert "noise floor cannot be estimated" in doc["entries"][0]["error"]
     assert doc["entries"][1]["status"] == "done"
+
+
+@pytest.mark.slow
+def test_bench_study_quick(capsys, monkeypatch):
+    import re
+    import runpy
+
+    monkeypatch.setattr(sys, "argv", ["bench/study.py", "--quick", "--only", "scaling"])
+    runpy.run_path(str(REPO / "bench" / "study.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert re.search(r"^1 worker: [\d.]+ s", out, re.M) and re.search(r"^2 workers: [\d.]+ s", out, re.M)
+    assert re.search(r"speed-up: [\d.]+× on 2 workers; identical runs: yes", out)
