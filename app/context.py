@@ -74,8 +74,7 @@ class Cockpit:
         if not settings.headless:
             from .scene import Scene
 
-            self.scene = Scene(self.default_robot, self.cell_for(self.default_robot.name), settings.viser_port,
-                               "127.0.0.1")
+            self.scene = Scene(self.default_robot, settings.viser_port, "127.0.0.1")
 
     def cell_for(self, name: str) -> SimulatedCell:
         """The simulated cell of a robot (made on first use, kept for the server's life)."""

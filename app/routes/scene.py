@@ -49,12 +49,20 @@ def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
 
         p = cockpit.store.need_poseset(body.id)
         r = cockpit.registry.get(p["robot"])
-        _, q, _ = read_poses("poses", r, text=p["csv"])
+        ids, q, _ = read_poses("poses", r, text=p["csv"])
         scene.set_robot(r)
-        scene.show_poseset(q, p["params"].get("volume"))
+        scene.show_poseset(q, p["params"].get("volume"), ids)
     elif body.kind == "pose" and body.joints:
         scene.set_joints(body.joints)
     return Ok(ok=True)
+
+
+@router.get("/scene/state", responses=CONFLICT)
+def scene_state(cockpit: CockpitDep) -> dict:
+    """Read only: the robot shown, the pose last clicked in the scene (``selected``: pose id, ``source``
+    ``reading``/``poseset``, ``index``, ``seq`` growing on every click), layers shown, error-vector scale and
+    colour legend [mm], camera framing."""
+    return cockpit.need_scene().state()
 
 
 @router.get("/scene/live")
