@@ -247,3 +247,22 @@ def test_headless_scene_switches_frames_scales_toggles_and_selects(scene, kr360,
     st = scene.state()
     assert st["robot"] == "kr360-rail" and st["selected"] is None and st["vectors"] is None
     assert st["framing"] == kr_frame and not scene.legend_panel.visible
+
+
+def test_scene_state_route_reports_what_the_scene_shows(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    app = create_app(Settings(data_dir=tmp_path, viser_port=_free_port()))
+    with TestClient(app) as c:
+        st = c.get("/api/scene/state").json()
+        assert st["robot"] == "kr360-rail" and st["selected"] is None and st["vectors"] is None
+        assert c.get("/api/scene/state").json() == st  # reading changes nothing
+        vol = c.get("/api/robots/ur10-tmac/volume").json()["volume"]
+        ps = c.post("/api/posesets", json={"robot": "ur10-tmac", "volume": vol, "count": 12, "seed": 1}).json()
+        assert c.post("/api/scene/focus", json={"kind": "poseset", "id": ps["id"]}).status_code == 200
+        st = c.get("/api/scene/state").json()
+        assert st["robot"] == "ur10-tmac" and st["layers"] == {"ghosts": True, "vectors": True, "volume": True}
+        lo, hi = np.array(st["framing"]["lo"]), np.array(st["framing"]["hi"])
+        assert 2.0 < np.linalg.norm(hi - lo) < 5.0
