@@ -1,0 +1,68 @@
+"""The remaining-gap breakdown recovers injected noise, repeatability, time and pose-dependent parts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinematics.breakdown import describe, remaining_breakdown, repeat_groups
+from kinematics.measurements import Dataset
+
+
+def _data(rng: np.random.Generator, n: int = 600, repeats: int = 40, visits: int = 4, time: bool = False):
+    q = rng.uniform(-2.5, 2.5, (n, 3))
+    q[n - repeats * visits:] = np.repeat(q[:repeats], visits, axis=0) + rng.normal(0, 1e-5, (repeats * visits, 3))
+    ids = [str(i) for i in range(n)]
+    obs_pose = np.arange(n)
+    t = np.linspace(0, 7200, n) if time else None
+    d = Dataset("toy", ["a", "b", "c"], ids, q, ["T", "TCP"], obs_pose, np.zeros(n, dtype=int), np.zeros((n, 3)),
+                time_s=t)
+    return d
+
+
+def test_parts_add_up_and_match_what_was_injected():
+    rng = np.random.default_rng(1)
+    d = _data(rng)
+    sigma, rep, amp = 15e-6, 30e-6, 100e-6
+    group = repeat_groups(d, np.ones(3, bool))
+    assert len(np.unique(group)) == d.n_poses - 40 * 4  # 40 configurations measured 5 times in all
+    pose = amp * np.stack([np.sin(3 * d.q[:, 1]), np.cos(2 * d.q[:, 1]), 0 * d.q[:, 1]], -1)
+    # repeatability: a random offset per visit, the same at every reading of that visit (here 1 reading)
+    e = pose + rng.normal(0, sigma, (d.n_obs, 3)) + rng.normal(0, rep / np.sqrt(3), (d.n_obs, 3))
+    b = remaining_breakdown(d, e, sigma, np.ones(3, bool))
+    parts = [b[k] or 0.0 for k in ("noise_mm", "repeatability_mm", "time_temperature_mm", "pose_dependent_mm",
+                                   "other_mm")]
+    assert np.sqrt(np.sum(np.square(parts))) == pytest.approx(b["remaining_rms_mm"], rel=1e-9)
+    assert b["noise_mm"] == pytest.approx(np.sqrt(3) * sigma * 1e3)
+    assert b["repeatability_mm"] == pytest.approx(rep * 1e3, rel=0.35)
+    assert b["pose_dependent_mm"] == pytest.approx(np.sqrt(np.mean(np.sum(pose**2, 1))) * 1e3, rel=0.2)
+    assert b["time_temperature_mm"] < 0.3 * b["pose_dependent_mm"]
+    assert b["pose_dependent_where"][0]["factor"] == "b"
+    assert "mm left" in describe(b) and "near b" in describe(b)
+
+
+def test_no_repeats_gives_null_repeatability_and_a_drift_is_time():
+    rng = np.random.default_rng(2)
+    d = _data(rng, repeats=0, time=True)
+    drift = np.outer(d.time_s / 7200 - 0.5, [120e-6, 0, 0])
+    e = drift + rng.normal(0, 15e-6, (d.n_obs, 3))
+    b = remaining_breakdown(d, e, 15e-6, np.ones(3, bool))
+    assert b["repeatability_mm"] is None and b["repeated_configurations"] == 0
+    # time and pose are independent here: the drift is credited to time, not to the pose
+    assert b["time_temperature_mm"] > 0.6 * np.sqrt(np.mean(np.sum(drift**2, 1))) * 1e3
+    assert b["pose_dependent_mm"] < 0.5 * b["time_temperature_mm"]
+
+
+def test_pure_noise_is_all_noise():
+    rng = np.random.default_rng(3)
+    d = _data(rng, repeats=0)
+    e = rng.normal(0, 15e-6, (d.n_obs, 3))
+    b = remaining_breakdown(d, e, 15e-6, np.ones(3, bool))
+    assert b["pose_dependent_mm"] < 0.4 * b["noise_mm"]
+    assert b["noise_mm"] == pytest.approx(b["remaining_rms_mm"], rel=0.1)
+
+
+def test_shape_is_checked():
+    d = _data(np.random.default_rng(0), n=50, repeats=0)
+    with pytest.raises(ValueError, match=r"residuals must have shape \(50, 3\)"):
+        remaining_breakdown(d, np.zeros((49, 3)), 1e-5, np.ones(3, bool))
