@@ -273,10 +273,11 @@ def _params_model(args: argparse.Namespace):
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
-    from kinematics.compensate import compensated_ik, tracker_placement
+    from kinematics.compensate import compensated_ik, model_for_tcp, tracker_placement
     from kinematics.measurements import read_targets
 
     robot, model = _params_model(args)
+    model = model_for_tcp(model, args.tcp)
     tg = read_targets(args.targets, robot)
     # Targets in the world frame (for seeding the rail and nominal IK).
     T_world = tg.T_tcp if args.frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
@@ -290,18 +291,24 @@ def cmd_compensate(args: argparse.Namespace) -> int:
     ctx = Context(payload_kg=tg.payload_kg)
     res = compensated_ik(model, tg.T_tcp, seed, hold, ctx, frame=args.frame)
     q_file = robot.to_file(res.q)
-    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits"]
-    lines = [f"# cockpit compensate: params {args.params}; targets in the {args.frame} frame; joints in deg / mm; "
-             "residual TCP error of the calibrated model", ",".join(header)]
+    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason"]
+    tcp = args.tcp or (robot.tcps[0].name if robot.tcps else "TCP")
+    lines = [f"# cockpit compensate: params {args.params}; TCP {tcp}; targets in the {args.frame} frame; joints in "
+             "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached",
+             ",".join(header)]
     for k, pid in enumerate(tg.pose_ids):
         lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
                                f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
-                               str(bool(res.within_limits[k])).lower()]))
+                               str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";")]))
     atomic_write(args.out, "\n".join(lines) + "\n")
-    bad = int(np.sum(~(res.converged & res.within_limits)))
-    print(f"{args.out}: {len(tg.pose_ids)} targets, max residual {res.pos_err.max() * 1e6:.3f} µm / "
-          f"{res.rot_err.max() * 1e6:.3f} µrad" + (f"; {bad} not reached within tolerance and limits" if bad else ""))
-    return 0 if bad == 0 else 1
+    bad = np.flatnonzero(~res.reached)
+    ok = res.reached
+    print(f"{args.out}: {len(tg.pose_ids)} targets (TCP {tcp}), max residual "
+          f"{res.pos_err[ok].max(initial=0) * 1e6:.3f} µm / {res.rot_err[ok].max(initial=0) * 1e6:.3f} µrad"
+          + (f"; {len(bad)} not reached:" if len(bad) else ""))
+    for k in bad[:20]:
+        print(f"  {tg.pose_ids[k]}: {res.reason[k]}")
+    return 0 if len(bad) == 0 else 1
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -524,6 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frame", choices=("tracker", "world"), default="tracker",
                    help="frame of the targets: the tracker (cell measurement) frame the calibration is tied to, "
                         "or the calibrated model's world frame")
+    s.add_argument("--tcp", help="the named TCP of the cell file to put on the targets (default: the first, TCP)")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)
 

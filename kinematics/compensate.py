@@ -11,7 +11,7 @@ Errors: position ``p_target − p``; orientation ``log(R_target Rᵀ)`` (world a
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,11 @@ import numpy as np
 from .model import Context, FlexibleModel
 from .robot import Robot
 from .transforms import Array, make_T, rot_axis
+
+REASONS = ("out of reach", "joint limit", "singularity", "not converged")
+"""Why a target is not reached (``IKResult.reason`` starts with one of these; '' when it is reached)."""
+L_ROT = 1.0
+"""Length [m] that weighs orientation against position in the Newton steps (1 rad ~ 1 m)."""
 
 
 @dataclass
@@ -32,6 +37,16 @@ class IKResult:
     within_limits: np.ndarray
     converged: np.ndarray
     iterations: int
+    reason: list[str] = field(default_factory=list)
+    """Per target: '' when reached, else why not (one of :data:`REASONS`, then details)."""
+    branch: np.ndarray | None = None
+    """(N,) index into :data:`kinematics.analytic_ik.BRANCHES` of the solution (−1: numerical or none)."""
+    evaluations: int = 0
+    """Model evaluations (batched calls of ``predict``) spent."""
+
+    @property
+    def reached(self) -> np.ndarray:
+        return self.converged & self.within_limits
 
 
 def _log_rot(R: Array) -> Array:
@@ -53,45 +68,76 @@ def tcp_error(model: FlexibleModel, q: Array, T_target: Array, ctx: Context | No
     return e, pred.Jq
 
 
+def _held_mask(robot: Robot, hold: list[str] | None) -> np.ndarray:
+    names = set(hold or [])
+    unknown = names - set(robot.joint_names)
+    if unknown:
+        raise ValueError(f"hold: {sorted(unknown)} are not joints of {robot.name} ({', '.join(robot.joint_names)})")
+    return np.array([j.name in names for j in robot.joints])
+
+
+def _within(robot: Robot, q: Array) -> np.ndarray:
+    return np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1)
+
+
 def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
-             ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 60,
-             damping: float = 1e-6, frame: str = "world") -> IKResult:
-    """Newton / damped least squares on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4)
-    given in ``frame``."""
+             ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
+             damping: float = 1e-12, frame: str = "world") -> IKResult:
+    """Damped Gauss–Newton on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4) in ``frame``.
+
+    Each evaluation returns the error and the joint Jacobian together; a step that does not lower the error is
+    retried with ×100 damping (Levenberg–Marquardt, up to 10⁴: the pose is then stuck); a step is at most 0.3
+    rad or m. Only the poses still open are evaluated again; the loop is batched
+    over poses (no per-pose Python).
+    """
     robot = model.robot
     q = np.array(q_seed, dtype=float, copy=True)
-    held = np.array([j.name in (hold or []) for j in robot.joints])
-    free = np.flatnonzero(~held)
+    free = np.flatnonzero(~_held_mask(robot, hold))
     n = len(q)
-    e = np.zeros((n, 6))
-    todo = np.arange(n)  # poses still iterating: only those are evaluated again
+    w = np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])
+    e, Jq = tcp_error(model, q, T_target, ctx, joint_jacobian=True, frame=frame)
+    assert Jq is not None
+    J = Jq[:, :, free] * w[None, :, None]
+    evals = 1
+    cost = np.sum((e * w) ** 2, axis=1)
+    lam = np.full(n, damping)
     it = 0
+    tol_ok = lambda err: (np.linalg.norm(err[:, :3], axis=1) <= tol_pos) & (  # noqa: E731
+        np.linalg.norm(err[:, 3:], axis=1) <= tol_rot)
+    done = tol_ok(e)
+    stuck = np.zeros(n, dtype=bool)
+    eye = np.eye(len(free))
     while it < max_iter:
-        it += 1
-        sub_ctx = _sub_context(ctx, todo)
-        e_t, Jq = tcp_error(model, q[todo], T_target[todo], sub_ctx, joint_jacobian=True, frame=frame)
-        e[todo] = e_t
-        open_ = (np.linalg.norm(e_t[:, :3], axis=1) > tol_pos) | (np.linalg.norm(e_t[:, 3:], axis=1) > tol_rot)
-        todo, e_t = todo[open_], e_t[open_]
+        todo = np.flatnonzero(~done & ~stuck)
         if not len(todo):
             break
-        assert Jq is not None
-        J = Jq[open_][:, :, free]
-        JT = np.swapaxes(J, -1, -2)
-        # Levenberg–Marquardt damping that fades as the error does (robust near singular poses)
-        mu = damping + np.sum(e_t**2, axis=1)
-        A = JT @ J + mu[:, None, None] * np.eye(len(free))
-        step = np.linalg.solve(A, (JT @ e_t[..., None]))[..., 0]
-        # keep steps moderate far from the solution
+        it += 1
+        Jt = J[todo]
+        JT = np.swapaxes(Jt, -1, -2)
+        # Levenberg–Marquardt: damping that grows where a step failed and fades where steps succeed
+        mu = lam[todo]
+        step = np.linalg.solve(JT @ Jt + mu[:, None, None] * eye, (JT @ (e[todo] * w)[..., None]))[..., 0]
         big = np.abs(step).max(axis=1, keepdims=True)
-        step = step * np.minimum(1.0, 0.5 / np.maximum(big, 1e-300))
-        q[np.ix_(todo, free)] += step
-    if len(todo):
-        e[todo], _ = tcp_error(model, q[todo], T_target[todo], _sub_context(ctx, todo), frame=frame)
+        step *= np.minimum(1.0, 0.3 / np.maximum(big, 1e-300))  # at most 0.3 rad / 0.3 m a step
+        q_try = q[todo].copy()
+        q_try[:, free] += step
+        e_t, Jq_t = tcp_error(model, q_try, T_target[todo], _sub_context(ctx, todo), joint_jacobian=True, frame=frame)
+        evals += 1
+        assert Jq_t is not None
+        c_t = np.sum((e_t * w) ** 2, axis=1)
+        better = np.isfinite(c_t) & (c_t < cost[todo])
+        acc = todo[better]
+        q[acc], e[acc], cost[acc] = q_try[better], e_t[better], c_t[better]
+        lam[acc] = np.maximum(lam[acc] * 0.1, damping)
+        J[acc] = Jq_t[better][:, :, free] * w[None, :, None]
+        rej = todo[~better]
+        lam[rej] = np.maximum(lam[rej], 1e-8) * 100.0
+        stuck[rej[lam[rej] > 1e4]] = True
+        done[acc] = tol_ok(e[acc])
     pe = np.linalg.norm(e[:, :3], axis=1)
     re = np.linalg.norm(e[:, 3:], axis=1)
-    lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=1)
-    return IKResult(q, pe, re, lim, (pe <= tol_pos) & (re <= tol_rot), it)
+    conv = (pe <= tol_pos) & (re <= tol_rot)
+    return IKResult(q, pe, re, _within(robot, q), conv, it, [""] * n, None, evals)
 
 
 def _sub_context(ctx: Context | None, idx: np.ndarray) -> Context | None:
@@ -161,9 +207,9 @@ def nominal_ik(robot: Robot, T_target: Array, q_seed: Array | None = None, hold:
             idx = np.flatnonzero(~(best.converged & best.within_limits))
             if not len(idx):
                 break
-        res = solve_ik(nominal, T_target[idx], s[idx], hold, tol_pos=1e-7, tol_rot=1e-7, max_iter=80, damping=1e-6)
+        res = solve_ik(nominal, T_target[idx], s[idx], hold, tol_pos=1e-7, tol_rot=1e-7, max_iter=80)
         res.q[:] = wrap_to_limits(robot, res.q)
-        res.within_limits[:] = np.all((res.q >= robot.lower - 1e-9) & (res.q <= robot.upper + 1e-9), axis=1)
+        res.within_limits[:] = _within(robot, res.q)
         if best is None:
             best = res
             continue
@@ -176,16 +222,147 @@ def nominal_ik(robot: Robot, T_target: Array, q_seed: Array | None = None, hold:
     return best
 
 
+def _limit_reason(robot: Robot, q: Array) -> str:
+    """'joint limit: q5 at 131.2 deg outside [-125, 125]' for the joints of ``q`` (dof,) outside their limits."""
+    parts = []
+    for k, j in enumerate(robot.joints):
+        if not (j.lower - 1e-9 <= q[k] <= j.upper + 1e-9):
+            f = j.file_scale
+            parts.append(f"{j.name} at {q[k] * f:.3f} {j.unit} outside [{j.lower * f:.3f}, {j.upper * f:.3f}]")
+    return "joint limit: " + ", ".join(parts)
+
+
+SINGULAR_SIGMA = 0.01
+"""Smallest singular value [m/rad] of the weighted joint Jacobian below which a failure is put down to a
+singularity (the branches meet there and the calibrated robot may not reach the target on either)."""
+
+
+def _failure(model: FlexibleModel, qs: list[Array], T: Array, ctx: Context | None, frame: str,
+             hold: list[str] | None, pe: Array, re: Array) -> list[str]:
+    """Reasons for targets whose Newton iteration stopped short: singularity (σ_min at the start or the end of
+    the iteration) or not converged."""
+    free = np.flatnonzero(~_held_mask(model.robot, hold))
+    smin = np.full(len(T), np.inf)
+    for q in qs:
+        _, Jq = tcp_error(model, q, T, ctx, joint_jacobian=True, frame=frame)
+        assert Jq is not None
+        J = Jq[:, :, free] * np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])[None, :, None]
+        smin = np.minimum(smin, np.linalg.svd(J, compute_uv=False)[:, -1])
+    left = [f"{p * 1e3:.4f} mm / {np.degrees(r):.4f} deg left" for p, r in zip(pe, re, strict=True)]
+    return [f"singularity: the joint Jacobian's smallest singular value is {s:.2g} m/rad; {lf}"
+            if s < SINGULAR_SIGMA else f"not converged: {lf}" for s, lf in zip(smin, left, strict=True)]
+
+
 def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None = None, hold: list[str] | None = None,
                    ctx: Context | None = None, tol: float = 1e-7, frame: str = "world") -> IKResult:
     """Joint commands putting the calibrated model's TCP at ``T_target`` (N, 4, 4): nominal IK, then Newton.
 
+    Robots with a spherical wrist (KR360 class): every closed-form branch of the nominal robot is a start,
+    nearest ``q_seed`` first (inside the limits, away from singularities); Newton on the calibrated model from
+    that branch's solution; a target not reached there is tried on the next branch. Other robots: numerical
+    nominal IK, then random restarts. Joints in ``hold`` (a rail) keep the seed's values. A target not reached
+    says why in ``reason``: out of reach, joint limit (which joint), singularity, not converged.
+
     ``frame="tracker"``: targets in the tracker (cell measurement) frame, the frame the calibration is tied to;
-    the nominal IK seed then works in the world frame the calibrated tracker frame implies.
+    the nominal IK then works in the world frame the calibrated tracker frame implies.
     """
-    T_seed = tracker_placement(model)[None] @ T_target if frame == "tracker" else T_target
-    nom = nominal_ik(model.robot, T_seed, q_seed, hold)
-    return solve_ik(model, T_target, nom.q, hold, ctx, tol_pos=tol, tol_rot=tol, frame=frame)
+    from .analytic_ik import BRANCHES, arm_of, solve_branches
+
+    robot = model.robot
+    T_target = np.asarray(T_target, dtype=float)
+    n = len(T_target)
+    T_world = tracker_placement(model)[None] @ T_target if frame == "tracker" else T_target
+    ref = np.zeros((n, robot.dof)) if q_seed is None else np.asarray(q_seed, dtype=float)
+    held = _held_mask(robot, hold)
+    arm = arm_of(robot)
+    if arm is not None and not held[:arm.n_pre].all():
+        arm = None  # a free rail makes the arm redundant: numerical IK
+    q_out = ref.copy()
+    pe, re = np.full(n, np.inf), np.full(n, np.inf)
+    conv, lim = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    branch = np.full(n, -1)
+    reason = [""] * n
+    iters = evals = 0
+
+    def attempt(idx: np.ndarray, q0: Array, b: np.ndarray | int) -> None:
+        nonlocal iters, evals
+        if not len(idx):
+            return
+        res = solve_ik(model, T_target[idx], q0, hold, _sub_context(ctx, idx), tol_pos=tol, tol_rot=tol, frame=frame)
+        iters, evals = iters + res.iterations, evals + res.evaluations
+        ok = res.converged & res.within_limits
+        # keep the best attempt so far for targets never reached (its error is reported)
+        better = ok | (~conv[idx] & (res.pos_err < pe[idx]))
+        t = idx[better]
+        q_out[t], pe[t], re[t] = res.q[better], res.pos_err[better], res.rot_err[better]
+        conv[t], lim[t] = res.converged[better], res.within_limits[better]
+        branch[t] = np.broadcast_to(b, idx.shape)[better]
+
+    if arm is not None:
+        T_wf = T_world @ np.linalg.inv(robot.T_flange_tcp)
+        br = solve_branches(robot, arm, T_wf, ref[:, :arm.n_pre], ref)
+        d = np.abs(np.nan_to_num(br.q, nan=1e9) - ref[:, None, :]).sum(axis=-1)
+        key = d + 1e6 * ~br.within_limits + 1e3 * br.singular + 1e12 * ~br.exists
+        order = np.argsort(key, axis=1)
+        rows = np.arange(n)
+        for rank in range(len(BRANCHES)):
+            b_r = order[:, rank]
+            idx = np.flatnonzero(~(conv & lim) & br.exists[rows, b_r] & (br.within_limits[rows, b_r] | (rank == 0)))
+            attempt(idx, br.q[idx, b_r[idx]], b_r[idx])
+        for k in np.flatnonzero(~(conv & lim)):
+            if not br.exists[k].any():
+                reason[k] = "out of reach: the wrist centre is beyond the arm's reach on every branch"
+            elif not br.within_limits[k].any():
+                reason[k] = _limit_reason(robot, br.q[k, int(order[k, 0])])
+        q_start = br.q[np.arange(n), order[:, 0]]
+    else:
+        nom = nominal_ik(robot, T_world, q_seed, hold)
+        attempt(np.arange(n), nom.q, -1)
+        rng = np.random.default_rng(0)
+        for s in seed_configurations(robot, T_world, rng, 8):
+            idx = np.flatnonzero(~(conv & lim))
+            if not len(idx):
+                break
+            s[:, held] = ref[:, held]
+            attempt(idx, s[idx], -1)
+        for k in np.flatnonzero(~(conv & lim)):
+            if conv[k]:
+                reason[k] = _limit_reason(robot, q_out[k])
+            elif not nom.converged[k]:
+                reason[k] = f"out of reach: no nominal solution from 13 starts ({nom.pos_err[k] * 1e3:.3f} mm left)"
+        q_start = nom.q
+    rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason]))
+    if len(rest):
+        whys = _failure(model, [q_start[rest], q_out[rest]], T_target[rest], _sub_context(ctx, rest), frame, hold,
+                        pe[rest], re[rest])
+        for k, why in zip(rest, whys, strict=True):
+            reason[k] = why if not (conv[k] and why.startswith("not converged")) else _limit_reason(robot, q_out[k])
+    return IKResult(q_out, pe, re, lim, conv, iters, reason, branch, evals)
+
+
+def model_for_tcp(model: FlexibleModel, name: str | None) -> FlexibleModel:
+    """The calibrated model whose last point (and orientation) is the TCP called ``name`` (None: the default).
+
+    A TCP that sits at a target (``target`` in the cell file, a direct TCP measurement) takes that target's
+    calibrated position: nominal plus its ``smr_offset``.
+    """
+    from dataclasses import replace
+
+    from .tcps import find_tcp
+
+    robot = model.robot
+    tcp = find_tcp(robot, name)
+    T = np.array(tcp.T_flange_tcp, dtype=float)
+    if tcp.target is not None and model.has("smr_offset", tcp.target):
+        reg = model.registry
+        T[:3, 3] += reg.values[reg.select("smr_offset", tcp.target)]
+    if np.array_equal(T, robot.T_flange_tcp):
+        return model
+    out = FlexibleModel(replace(robot, T_flange_tcp=T), model.effects)
+    out.registry.values[:] = model.registry.values
+    out.registry.active[:] = model.registry.active
+    out.registry.sigma[:] = model.registry.sigma
+    return out
 
 
 def tracker_placement(model: FlexibleModel) -> Array:

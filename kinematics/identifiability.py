@@ -84,7 +84,7 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     for pos, col in enumerate(order):
         if zero[col]:
             continue
-        if d[pos] > tol:
+        if pos < len(d) and d[pos] > tol:  # more columns than rows: the rest are dependent
             kept.append(col)
             continue
         # coefficients of the column on the kept ones, from the triangular factor (kept rows and columns of R)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RobotError
+from .tcps import Tcp, parse_tcps
 from .transforms import Array, pose_to_T
 
 ROBOTS_DIR = Path(__file__).parent / "robots"
@@ -119,6 +120,10 @@ class Robot:
     base_link: str
     tool_link: str
     meta: dict = field(default_factory=dict, compare=False)
+    tcps: tuple[Tcp, ...] = ()
+    """Named TCPs (:mod:`kinematics.tcps`); the first is ``T_flange_tcp``."""
+    nest_sigma: tuple[float, ...] = ()
+    """Per target: σ per axis [m] of its nest position relative to the TCPs (NaN: not stated)."""
     urdf_text: str = field(default="", repr=False, compare=False)
     """The URDF itself (read once; a robot loaded from text has no ``urdf_path``)."""
     urdf_spec: str = ""
@@ -172,6 +177,8 @@ class Robot:
             "targets": [{"name": t.name, "position_mm": (t.p_flange * 1000).round(4).tolist(), "known": t.known}
                         for t in self.targets],
             "tcp_mm": (self.T_flange_tcp[:3, 3] * 1000).round(4).tolist(),
+            "tcps": [t.summary() for t in self.tcps],
+            "nest_tolerance_mm": [None if not np.isfinite(s) else round(s * 1000, 6) for s in self.nest_sigma],
             "payload": {"mass_kg": self.payload_mass, "com_mm": (self.payload_com * 1000).round(4).tolist()},
             "base_link": self.base_link,
             "tool_link": self.tool_link,
@@ -430,9 +437,7 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
         ax = _vec(t, "axis", [0, 0, 1], tw)
         ax = ax / np.linalg.norm(ax)
         targets.append(Target(nm, R_lt @ p + t_lt, R_lt @ ax, bool(t.get("known", True))))
-    tcp = cell.get("tcp", {})
-    T_ft = T_last_tool @ pose_to_T(_vec(tcp, "position_mm", [0, 0, 0], f"{where}: tcp") / 1000.0,
-                                   np.radians(_vec(tcp, "rpy_deg", [0, 0, 0], f"{where}: tcp")))
+    tcps, nest_sigma = parse_tcps(cell, where, T_last_tool, [(t.name, t.p_flange) for t in targets])
     pl = cell.get("payload", {})
     tr = cell.get("tracker", {})
     T_wt = pose_to_T(_vec(tr, "position_mm", [0, 0, 0], f"{where}: tracker") / 1000.0,
@@ -441,7 +446,7 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
         name=str(cell["name"]), description=str(cell.get("description", "")),
         joints=tuple(joints), targets=tuple(targets),
         T_world_base=np.array(oM_base.homogeneous),
-        T_flange_tcp=T_ft, payload_mass=float(pl.get("mass_kg", 0.0)),
+        T_flange_tcp=tcps[0].T_flange_tcp, payload_mass=float(pl.get("mass_kg", 0.0)),
         payload_com=R_lt @ (_vec(pl, "com_mm", [0, 0, 0], f"{where}: payload") / 1000.0) + t_lt,
         T_world_tracker=T_wt, tracker_known=bool(tr.get("known", True)),
         gravity=_vec(cell, "gravity", [0, 0, -9.80665], where),
@@ -449,6 +454,7 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
         urdf_path=urdf_path, cell_path=cell_path,
         base_link=str(cell["base_link"]), tool_link=str(cell["tool_link"]),
         urdf_text=urdf_text, urdf_spec=urdf_name,
+        tcps=tcps, nest_sigma=nest_sigma,
     )
 
 

@@ -124,3 +124,200 @@ def test_cli_round_trip_poses_simulate_calibrate_predict_compensate(tmp_path, ca
     assert np.linalg.norm(e[:, :3], axis=1).max() < 0.1e-3  # the real robot lands within 0.1 mm
     assert main(["export", "--params", str(d / "params.json"), "--urdf", str(d / "cal.urdf")]) == 0
     assert "not in a URDF: encoder_eccentricity, joint_compliance, link_compliance" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ branches, reasons, named TCPs
+def _nominal_targets(robot, q):
+    nominal = FlexibleModel(robot, []).predict(q, frame="world")
+    return make_T(nominal.R_tcp, nominal.points[:, -1])
+
+
+def test_closed_form_branches_reproduce_the_nominal_pose_and_contain_the_configuration(kr360):
+    from kinematics.analytic_ik import arm_of, solve_branches
+
+    rng = np.random.default_rng(4)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(400, kr360.dof))
+    T = _nominal_targets(kr360, q)
+    br = solve_branches(kr360, arm_of(kr360), T @ np.linalg.inv(kr360.T_flange_tcp), q[:, :1], q)
+    n, nb, dof = br.q.shape
+    back = FlexibleModel(kr360, []).predict(np.nan_to_num(br.q.reshape(-1, dof)), frame="world")
+    pos = np.linalg.norm(back.points[:, -1].reshape(n, nb, 3) - T[:, None, :3, 3], axis=-1)
+    rot = np.linalg.norm(back.R_tcp.reshape(n, nb, 3, 3) - T[:, None, :3, :3], axis=(-1, -2))
+    assert pos[br.exists].max() < 1e-9 and rot[br.exists].max() < 1e-9
+    d = np.abs(np.angle(np.exp(1j * (np.nan_to_num(br.q, nan=1e3) - q[:, None])))).max(axis=-1)
+    assert (d.min(axis=1) < 1e-9).all()  # the configuration the target came from is one of the branches
+    assert arm_of(load_robot_ur10()) is None  # no spherical wrist: numerical IK
+
+
+def load_robot_ur10():
+    from kinematics.robot import load_robot
+
+    return load_robot("ur10-tmac")
+
+
+def _regular_branch_targets(robot, model, n, rng):
+    """Targets in the volume with every branch the robot allows there (inside limits, well away from
+    singularities): (targets, the branch configurations as seeds)."""
+    from kinematics.analytic_ik import arm_of, solve_branches
+
+    q0 = np.concatenate([random_pose_set(robot, VOLUME, n, np.radians(40), rng).q,  # the work volume
+                         rng.uniform(robot.lower, robot.upper, size=(n // 2, robot.dof))])  # the whole workspace
+    T = _nominal_targets(robot, q0)
+    br = solve_branches(robot, arm_of(robot), T @ np.linalg.inv(robot.T_flange_tcp), q0[:, :1], q0)
+    k, b = np.nonzero(br.within_limits & ~br.singular)
+    q = br.q[k, b]
+    _, J = tcp_error(model, q, T[k], joint_jacobian=True)
+    smin = np.linalg.svd(J[:, :, 1:], compute_uv=False)[:, -1]
+    keep = smin > 0.05
+    return T[k[keep]], q[keep], b[keep]
+
+
+def test_compensation_reaches_every_target_on_every_branch(kr360):
+    rng = np.random.default_rng(8)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)  # stands for a calibrated model
+    T, q_branch, b = _regular_branch_targets(kr360, truth, 50, rng)
+    assert len(np.unique(b)) == 8 and len(T) >= 150  # elbow up/down, wrist flipped, front/back
+    ctx = Context(payload_kg=np.full(len(T), 200.0))
+    res = compensated_ik(truth, T, q_branch, ["e1"], ctx)
+    assert res.reached.all(), [r for r in res.reason if r]
+    assert res.reason == [""] * len(T)
+    assert (res.branch == b).all()  # seeded by a branch's joints, it stays on that branch
+    e, _ = tcp_error(truth, res.q, T, ctx)
+    assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7 and np.linalg.norm(e[:, 3:], axis=1).max() <= 1e-7
+    # without joint seeds (rail only) every target is reached too, on the branch nearest the zero pose
+    seed = np.zeros_like(q_branch)
+    seed[:, 0] = q_branch[:, 0]
+    res0 = compensated_ik(truth, T, seed, ["e1"], ctx)
+    assert res0.reached.all()
+
+
+def test_the_issue_case_near_the_elbow_singularity_is_reached_on_its_branch(kr360):
+    q = kr360.to_si(np.array([[292, 55, 51, -91, -103, -89, -8]]))
+    T = _nominal_targets(kr360, q)
+    for s in range(4):
+        truth = draw_truth(kr360, effects_for(kr360, "seed"), np.random.default_rng(100 + s))
+        res = compensated_ik(truth, T, q, ["e1"], Context(payload_kg=np.full(1, 200.0)))
+        assert res.reached.all() and res.pos_err[0] <= 1e-7, res.reason
+        assert abs(np.degrees(res.q[0, 3]) + 91) < 2  # the elbow stays on the seed's side of the singularity
+
+
+def test_unreached_targets_say_why(kr360):
+    from kinematics.analytic_ik import arm_of, solve_branches
+
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    q = rng.uniform(kr360.lower - 0.6, kr360.upper + 0.6, size=(3000, kr360.dof))
+    q[:, 0] = np.clip(q[:, 0], 0.0, 4.0)
+    T = _nominal_targets(kr360, q)
+    br = solve_branches(kr360, arm_of(kr360), T @ np.linalg.inv(kr360.T_flange_tcp), q[:, :1], q)
+    k = int(np.flatnonzero(~br.within_limits.any(axis=1) & br.exists.any(axis=1))[0])
+    far = T[:1].copy()
+    far[0, :3, 3] += [0.0, 9.0, 0.0]  # 9 m away from the base
+    res = compensated_ik(truth, np.concatenate([T[k:k + 1], far]), q[[k, 0]], ["e1"])
+    assert not res.reached.any()
+    assert res.reason[0].startswith("joint limit: ") and " outside [" in res.reason[0]
+    assert res.reason[1] == "out of reach: the wrist centre is beyond the arm's reach on every branch"
+
+
+CELL = """
+name = "kr360-test"
+urdf = "{urdf}"
+base_link = "world"
+tool_link = "flange"
+nest_tolerance_mm = 0.02
+[tcp]
+position_mm = [450.0, 0.0, 0.0]
+[[tcps]]
+name = "side"
+position_mm = [450.0, 150.0, 0.0]
+rpy_deg = [0.0, 0.0, 90.0]
+[[tcps]]
+name = "probe"
+target = "S4"
+[[targets]]
+name = "S1"
+position_mm = [350.0, 0.0, 150.0]
+[[targets]]
+name = "S2"
+position_mm = [350.0, 129.9, -75.0]
+tolerance_mm = 0.2
+[[targets]]
+name = "S4"
+position_mm = [450.0, -150.0, 0.0]
+"""
+
+
+def _cell(tmp_path, text):
+    from kinematics.robot import ROBOTS_DIR, load_robot
+
+    path = tmp_path / "cell.toml"
+    path.write_text(text.replace("{urdf}", str(ROBOTS_DIR / "kr360_rail.urdf")))
+    return load_robot(path)
+
+
+def test_cell_file_named_tcps_and_nest_tolerance(tmp_path):
+    from kinematics.compensate import model_for_tcp
+    from kinematics.tcps import find_tcp
+
+    r = _cell(tmp_path, CELL)
+    assert [t.name for t in r.tcps] == ["TCP", "side", "probe"]
+    assert np.allclose(r.T_flange_tcp[:3, 3], [0.45, 0, 0])
+    side = find_tcp(r, "side")
+    assert np.allclose(side.T_flange_tcp[:3, 3], [0.45, 0.15, 0]) and np.allclose(side.T_flange_tcp[:3, 0], [0, 1, 0])
+    assert np.allclose(find_tcp(r, "probe").T_flange_tcp[:3, 3], [0.45, -0.15, 0])
+    assert np.allclose(r.nest_sigma, [2e-5, 2e-4, 2e-5])
+    assert r.summary()["tcps"][1] == {"name": "side", "position_mm": [450.0, 150.0, 0.0], "rpy_deg": [0.0, 0.0, 90.0],
+                                      "target": None}
+    # the TCP at a target takes the target's calibrated position; the others keep theirs
+    model = FlexibleModel(r, "tracker_frame+smr_offset")
+    reg = model.registry
+    reg.values[reg.select("smr_offset", "S4")] = [1e-4, -2e-4, 3e-4]
+    q = np.zeros((1, r.dof))
+    probe = model_for_tcp(model, "probe").predict(q, frame="world")
+    assert np.allclose(probe.points[0, -1], probe.points[0, r.target_names.index("S4")], atol=1e-12)
+    assert model_for_tcp(model, None) is model
+    with pytest.raises(Exception, match="kr360-test has no TCP 'nope'; its TCPs: TCP, side, probe"):
+        model_for_tcp(model, "nope")
+
+
+@pytest.mark.parametrize("edit, message", [
+    ('name = "side"', "TCP name 'S1' is used twice"),
+    ('target = "S4"', "'target' 'S9' is not a target of the cell"),
+    ("nest_tolerance_mm = 0.02", "'nest_tolerance_mm' must be a positive number of mm, got -1"),
+])
+def test_cell_file_tcp_errors(tmp_path, edit, message):
+    from kinematics.errors import RobotError
+
+    bad = {'name = "side"': 'name = "S1"', 'target = "S4"': 'target = "S9"',
+           "nest_tolerance_mm = 0.02": "nest_tolerance_mm = -1"}[edit]
+    with pytest.raises(RobotError, match=message):
+        _cell(tmp_path, CELL.replace(edit, bad))
+
+
+def test_compensate_cli_chooses_the_tcp_by_name(tmp_path, capsys):
+    from kinematics.params_io import save_params
+    from kinematics.robot import load_robot
+
+    r = load_robot("kr360-rail")
+    truth = draw_truth(r, effects_for(r, "seed"), np.random.default_rng(5))
+    save_params(truth, tmp_path / "params.json")
+    q = r.to_si(np.array([[2000, 90, 30, 30, 0, -60, 0], [1500, 95, 20, 40, 15, -70, -5]]))
+    from kinematics.compensate import model_for_tcp
+    from kinematics.transforms import rot_to_wxyz
+
+    nom2 = model_for_tcp(FlexibleModel(r, []), "TCP2").predict(q, frame="world")
+    rows = [f"{k},{','.join(f'{v * 1000:.6f}' for v in nom2.points[k, -1])},"
+            f"{','.join(f'{v:.12f}' for v in rot_to_wxyz(nom2.R_tcp)[k])},{q[k, 0] * 1000:.3f}" for k in range(2)]
+    (tmp_path / "t.csv").write_text("pose,x,y,z,qw,qx,qy,qz,e1\n" + "\n".join(rows) + "\n")
+    assert main(["compensate", str(tmp_path / "t.csv"), "--params", str(tmp_path / "params.json"), "--frame", "world",
+                 "--tcp", "TCP2", "--out", str(tmp_path / "j.csv")]) == 0
+    assert "2 targets (TCP TCP2)" in capsys.readouterr().out
+    lines = [ln.split(",") for ln in (tmp_path / "j.csv").read_text().splitlines() if not ln.startswith("#")]
+    assert lines[0][-1] == "reason" and all(row[-1] == "" for row in lines[1:])
+    qj = r.to_si(np.array([[float(v) for v in row[1:8]] for row in lines[1:]]))
+    tg = read_targets(tmp_path / "t.csv", r)
+    e, _ = tcp_error(model_for_tcp(truth, "TCP2"), qj, tg.T_tcp)
+    assert np.linalg.norm(e[:, :3], axis=1).max() < 1e-6
+    assert main(["compensate", str(tmp_path / "t.csv"), "--params", str(tmp_path / "params.json"),
+                 "--tcp", "drill", "--out", str(tmp_path / "j2.csv")]) != 0
+    assert "kr360-rail has no TCP 'drill'; its TCPs: TCP, TCP2" in capsys.readouterr().err

@@ -1,0 +1,183 @@
+"""Closed-form nominal IK of a six-axis arm with a spherical wrist (KR360 class), on an optional held rail.
+
+Joints (all nominal placements unrotated): any leading prismatic joints (held at given values), then
+``a1 ∥ z`` (base), ``a2 ∥ a3 ∥ y`` (shoulder, elbow), ``a4 ∥ x``, ``a5 ∥ y``, ``a6 ∥ x`` whose axes meet at
+the wrist centre (the q5 origin), every link offset in the x–z plane of its frame. Then::
+
+    c = p_flange − R_flange · t6                              wrist centre (t6 lies on the q6 axis)
+    c_b = Rz(q1) · (t2 + Ry(q2) · (t3 + Ry(q3) · s)),  s = t4 + t5    (in the q1 frame, y = 0)
+    R_flange = R_b · Rz(q1) · Ry(q2 + q3) · Rx(q4) · Ry(q5) · Rx(q6)
+
+Eight branches: ``shoulder`` front/back (q1 or q1 + π), ``elbow`` (the two q3 of the triangle), ``wrist``
+(q5 > 0 or < 0). Revolute joints whose range exceeds a turn get the representative nearest a reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .robot import Robot
+from .transforms import Array
+
+BRANCHES = [(s, e, w) for s in (1, -1) for e in (1, -1) for w in (1, -1)]
+"""(shoulder, elbow, wrist) signs of the eight branches, in the order of the branch axis."""
+SINGULAR_TOL = 1e-3
+"""|sin| (wrist q5, elbow triangle) or radius [m] (shoulder) below which a configuration counts as singular."""
+
+
+@dataclass(frozen=True)
+class WristArm:
+    """The geometry the closed form needs, read from a robot (None from :func:`arm_of` if it does not fit)."""
+
+    n_pre: int
+    """Number of leading prismatic joints."""
+    t2: Array
+    t3: Array
+    s: Array
+    """t4 + t5: elbow to wrist centre in the q3 frame."""
+    t6: Array
+
+
+@dataclass
+class Branches:
+    """Every branch's nominal solution for N targets."""
+
+    q: Array
+    """(N, 8, dof) joint values [rad, m] (NaN where the branch does not exist)."""
+    exists: np.ndarray
+    """(N, 8) the arm reaches the wrist centre on this branch."""
+    singular: np.ndarray
+    """(N, 8) near a shoulder, elbow or wrist singularity."""
+    within_limits: np.ndarray
+    """(N, 8)"""
+
+
+def _is(v: Array, axis: int) -> bool:
+    return bool(np.allclose(v, np.eye(3)[axis], atol=1e-12))
+
+
+_ARMS: dict[int, tuple[tuple, WristArm | None]] = {}
+
+
+def arm_of(robot: Robot) -> WristArm | None:
+    """The spherical-wrist geometry of ``robot``, or None when the closed form does not apply (cached)."""
+    hit = _ARMS.get(id(robot.joints))
+    if hit is not None and hit[0] is robot.joints:
+        return hit[1]
+    arm = _arm_of(robot)
+    _ARMS[id(robot.joints)] = (robot.joints, arm)
+    return arm
+
+
+def _arm_of(robot: Robot) -> WristArm | None:
+    js = robot.joints
+    n_pre = 0
+    while n_pre < len(js) and js[n_pre].kind == "prismatic":
+        n_pre += 1
+    arm = js[n_pre:]
+    if len(arm) != 6 or any(j.kind != "revolute" for j in arm):
+        return None
+    if any(not np.allclose(j.R_prev_joint, np.eye(3), atol=1e-12) for j in js):
+        return None
+    if [next(i for i in range(3) if _is(j.axis, i)) if any(_is(j.axis, i) for i in range(3)) else -1
+            for j in arm] != [2, 1, 1, 0, 1, 0]:
+        return None
+    t = [j.t_prev_joint for j in arm]
+    if any(abs(v[1]) > 1e-12 for v in t[1:]) or abs(t[4][2]) > 1e-12 or abs(t[5][2]) > 1e-12:
+        return None
+    return WristArm(n_pre, t[1].copy(), t[2].copy(), t[3] + t[4], t[5].copy())
+
+
+def _rz(a: Array) -> Array:
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
+    return out
+
+
+def _ry(a: Array) -> Array:
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 2], out[..., 2, 0], out[..., 2, 2], out[..., 1, 1] = c, s, -s, c, 1.0
+    return out
+
+
+def nearest_turn(robot: Robot, q: Array, ref: Array) -> Array:
+    """Revolute joints shifted by whole turns to the representative inside the limits nearest ``ref``."""
+    out = q.copy()
+    lo, hi = robot.lower, robot.upper
+    for k, j in enumerate(robot.joints):
+        if j.kind != "revolute":
+            continue
+        base = q[..., k] + 2 * np.pi * np.round((ref[..., k] - q[..., k]) / (2 * np.pi))
+        best = base
+        for shift in (-2 * np.pi, 2 * np.pi):
+            cand = base + shift
+            inside_c = (cand >= lo[k]) & (cand <= hi[k])
+            inside_b = (best >= lo[k]) & (best <= hi[k])
+            best = np.where(inside_c & ~inside_b, cand, best)
+        out[..., k] = best
+    return out
+
+
+def solve_branches(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Array,
+                   ref: Array | None = None) -> Branches:
+    """All eight nominal solutions for flange poses (N, 4, 4) [world], the leading prismatic joints at
+    ``q_pre`` (N, n_pre) [m]; whole turns chosen near ``ref`` (N, dof) (default: zero)."""
+    n = len(T_world_flange)
+    dof = robot.dof
+    # origin and orientation of the q1 frame in the world
+    T_b = np.broadcast_to(robot.T_world_base, (n, 4, 4)).copy()
+    o = T_b[:, :3, 3].copy()
+    Rb = T_b[:, :3, :3]
+    local = np.broadcast_to(robot.joints[arm.n_pre].t_prev_joint, (n, 3)).copy()
+    for k in range(arm.n_pre):
+        j = robot.joints[k]
+        local += j.t_prev_joint + j.axis * q_pre[:, k, None]
+    o = o + np.einsum("nij,nj->ni", Rb, local)
+    Rf = T_world_flange[:, :3, :3]
+    c = T_world_flange[:, :3, 3] - Rf @ arm.t6
+    cb = np.einsum("nji,nj->ni", Rb, c - o)
+    r = np.hypot(cb[:, 0], cb[:, 1])
+    phi = np.arctan2(cb[:, 1], cb[:, 0])
+    t2, t3, s = arm.t2, arm.t3, arm.s
+    A = t3[0] * s[0] + t3[2] * s[2]
+    B = t3[0] * s[2] - t3[2] * s[0]
+    hyp = np.hypot(A, B)
+    q = np.full((n, 8, dof), np.nan)
+    exists = np.zeros((n, 8), dtype=bool)
+    singular = np.zeros((n, 8), dtype=bool)
+    for b, (sh, el, wr) in enumerate(BRANCHES):
+        q1 = phi if sh > 0 else phi + np.pi
+        rho = sh * r
+        wx, wz = rho - t2[0], cb[:, 2] - t2[2]
+        K = (wx**2 + wz**2 - t3 @ t3 - s @ s) / 2
+        cosd = K / hyp
+        ok = np.abs(cosd) <= 1.0
+        d = np.arccos(np.clip(cosd, -1.0, 1.0))
+        q3 = np.arctan2(B, A) + el * d
+        ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
+        uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
+        q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
+        R3 = Rb @ _rz(q1) @ _ry(q2 + q3)
+        W = np.swapaxes(R3, -1, -2) @ Rf
+        c5 = np.clip(W[:, 0, 0], -1.0, 1.0)
+        q5 = wr * np.arccos(c5)
+        sg = np.where(wr > 0, 1.0, -1.0)
+        exact = np.hypot(W[:, 1, 0], W[:, 2, 0]) < 1e-12  # q5 = 0 or π: only q4 ± q6 is fixed
+        q4_ref = np.zeros(n) if ref is None else ref[:, arm.n_pre + 3]
+        theta = np.arctan2(W[:, 2, 1], W[:, 1, 1])
+        q4 = np.where(exact, q4_ref, np.arctan2(sg * W[:, 1, 0], -sg * W[:, 2, 0]))
+        q6 = np.where(exact, np.where(c5 > 0, theta - q4, q4 - theta), np.arctan2(sg * W[:, 0, 1], sg * W[:, 0, 2]))
+        sing_w = np.abs(np.sin(q5)) < SINGULAR_TOL
+        qa = np.stack([q1, q2, q3, q4, q5, q6], axis=1)
+        q[:, b, arm.n_pre:] = qa
+        q[:, b, :arm.n_pre] = q_pre
+        exists[:, b] = ok
+        singular[:, b] = sing_w | (np.sqrt(np.clip(1 - cosd**2, 0, None)) < SINGULAR_TOL) | (r < SINGULAR_TOL)
+    ref_b = np.zeros((n, 8, dof)) if ref is None else np.broadcast_to(ref[:, None, :], (n, 8, dof))
+    q = np.where(exists[..., None], nearest_turn(robot, np.nan_to_num(q), ref_b), np.nan)
+    lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1) & exists
+    return Branches(q, exists, singular, lim)
