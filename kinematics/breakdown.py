@@ -108,7 +108,7 @@ def _where(data: Dataset, rev: np.ndarray, q_obs: Array, pred: Array, fold: np.n
     total = float(np.sum(pred**2))
     if total <= 0 or len(np.unique(fold)) < 2:
         return []
-    out = []
+    out: list[dict] = []
     for j, name in enumerate(data.joint_names):
         x = q_obs[:, j]
         if np.ptp(x) <= 0:
@@ -131,8 +131,8 @@ def _where(data: Dataset, rev: np.ndarray, q_obs: Array, pred: Array, fold: np.n
         out.append({"factor": name, "share": share, "unit": "deg" if rev[j] else "mm",
                     "range": [float(edges[worst] * scale), float(edges[worst + 1] * scale)],
                     "range_rms_mm": float(mag[worst] * 1e3)})
-    out.sort(key=lambda d: -d["share"])
-    return [d for d in out[:top] if d["share"] >= 0.05]
+    out.sort(key=lambda d: -float(d["share"]))
+    return [d for d in out[:top] if float(d["share"]) >= 0.05]
 
 
 def remaining_breakdown(data: Dataset, e: Array, noise_sigma: float, rev: np.ndarray, *, folds: int = 5,
