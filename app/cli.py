@@ -26,8 +26,9 @@ from kinematics.errors import CockpitError
 from kinematics.measurements import atomic_write, format_measurements, read_poses
 from kinematics.model import Context, FlexibleModel
 from kinematics.params_io import load_params, save_params
-from kinematics.robot import BUILTIN, load_robot
+from kinematics.robot import BUILTIN, Robot, load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, random_poses, simulate
+from kinematics.spec import EffectInstance
 from kinematics.threads import limit_blas_threads
 
 
@@ -82,7 +83,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         apply_given(truth, opts.given)
     except KeyError as exc:
-        raise CockpitError(str(exc.args[0])) from None
+        raise CockpitError(f"--set: {exc.args[0]}") from None
     if args.poses.isdigit():
         n = int(args.poses)
         if n < 1:
@@ -194,17 +195,26 @@ def _load_data(path: str, robot):
     return data
 
 
+def _spec(robot: Robot, text: str) -> list[EffectInstance]:
+    """``--model``: a spec, or the path of a JSON spec file (the CLI's choice; the library never reads a spec
+    string as a path)."""
+    from kinematics.spec import parse_spec, parse_spec_file
+
+    if text.strip().endswith(".json") and Path(text.strip()).is_file():
+        return parse_spec_file(robot, text.strip())
+    return parse_spec(robot, text)
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from kinematics.calibrate import calibrate
     from kinematics.registration import register
-    from kinematics.spec import parse_spec
     from kinematics.validation import table
 
     from .services import train_holdout
 
     robot = load_robot(args.robot)
     data = _load_data(args.data, robot)
-    spec = parse_spec(robot, args.model)
+    spec = _spec(robot, args.model)
     if args.from_params:
         model, _ = load_params(args.from_params, robot)
         model = model.with_effects(spec)
@@ -322,7 +332,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    from kinematics.diagnosis import DiagnoseOptions, diagnose
+    from kinematics.diagnosis import DiagnoseOptions, NoNoiseFloor, diagnose
 
     from .report_html import render
     from .services import train_holdout
@@ -339,6 +349,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     try:
         diag = diagnose(robot, train, hold, args.model,
                         DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps), progress)
+    except NoNoiseFloor as exc:
+        raise CockpitError(str(exc).replace("the noise sigma", "--noise-mm")) from None
     except ValueError as exc:
         raise CockpitError(str(exc)) from None
     rep = diag.report

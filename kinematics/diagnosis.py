@@ -3,19 +3,22 @@
 1. **Gap** — calibrate the current model (what the "sim" believes) and compare its held-out RMS with the noise
    floor. The floor comes from the data where it can: the targets on one rigid end effector keep their mutual
    distances whatever the robot does, so the scatter of each distance about its mean is pure measurement noise
-   (σ_axis = σ_distance / √2); the 3D floor is √3 σ_axis. Otherwise ``noise_mm`` (σ per axis) is used.
-2. **Where** — structure in the held-out residuals: by axis, by target, against each joint angle (harmonics
-   1–8 and a quadratic), the rail position, the gravity torque of each joint, time, temperature and the octant of
-   the volume. Each finding is a least-squares fit of the residuals on that factor's basis; its strength is the
-   share of the residual sum of squares it explains, its significance the χ² of the explained sum against the
-   noise floor.
+   (σ_axis = σ_distance / √2); the 3D floor is √3 σ_axis. Otherwise the given noise sigma (σ per axis) is used.
+2. **Where** — structure in the held-out residuals. Joint, link and rail factors are read in the directions
+   they move the targets: each effect's ``where`` probe (eccentricity, harmonics 2–8 and a 9-knot map of each
+   revolute joint, the gravity torque and link load of every joint, the rail's straightness and local
+   anomalies) is a score test of its Jacobian columns, made orthogonal to the model's, against the residuals.
+   Axes, targets, the rail position, time, temperature and the octant of the volume are read by regressing
+   the residual vectors on the factor. A finding's strength is the share of the residual sum of squares it
+   explains, its significance the χ² of the explained sum against the noise floor.
 3. **Which** — every effect of the vocabulary not in the model, at every location, with its size searched
    (harmonic orders 2…60 one by one, error-map knots 5/9/17, each compliance entry, rail maps of 11/21/41 knots)
-   is a candidate. A score (Lagrange-multiplier) test ranks them cheaply: the drop of the training residual
-   sum of squares that a linearised refit on the candidate's Jacobian columns, made orthogonal to the model's,
-   would give, as a χ² against the floor. The best few are refitted for real; one is kept when its
-   likelihood-ratio χ² beats a Bonferroni-corrected threshold *and* it lowers the held-out RMS, so noise never
-   "finds" an effect. Repeat until the residual sits at the floor or nothing significant helps.
+   is a candidate (each effect says which sizes to try). A score (Lagrange-multiplier) test ranks them
+   cheaply: the drop of the training residual sum of squares that a linearised refit on the candidate's
+   Jacobian columns, made orthogonal to the model's, would give, as a χ² against the floor. The best few are
+   refitted for real; one is kept when its likelihood-ratio χ² beats a Bonferroni-corrected threshold *and* it
+   lowers the held-out RMS, so noise never "finds" an effect. Repeat until the residual sits at the floor or
+   nothing significant helps.
 4. **How far** — held-out RMS before and after each added effect, the share of the gap it closes, and what
    remains against the floor; a significant gap nothing explains is reported ``unexplained`` with where it lies.
 """
@@ -30,23 +33,13 @@ import scipy.special
 import scipy.stats
 
 from .calibrate import calibrate
+from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
 from .model import FlexibleModel
 from .residuals import residuals
 from .robot import Robot
 from .solver import SolveOptions, solve
-from .spec import (
-    DEFLECTIONS,
-    EFFECTS,
-    WRENCH,
-    EffectInstance,
-    compliance_entries,
-    locations,
-    make_instance,
-    parse_int_list,
-    parse_spec,
-    sort_instances,
-)
+from .spec import EFFECTS, EffectInstance, locations, make_instance, parse_spec, sort_instances
 from .transforms import Array
 from .validation import gross_errors
 
@@ -54,6 +47,11 @@ AT_FLOOR = 1.15
 """Held-out RMS within this factor of the noise floor counts as at the floor."""
 
 Progress = Callable[[float, str], None]
+
+
+class NoNoiseFloor(ValueError):
+    """The data cannot give the noise floor (fewer than two independently measured targets per pose) and no
+    noise sigma was given."""
 
 
 @dataclass
@@ -192,23 +190,10 @@ def where(model: FlexibleModel, data: Dataset, sigma: float, exclude: np.ndarray
     probes: list[tuple[str, str, Candidate]] = []
     have = {(ef.effect, ef.location) for ef in model.effects}
     for j in r.joints:
-        nm = j.name
-        if j.kind == "revolute":
-            for eff, opt, what in (("encoder_eccentricity", {}, f"{nm} angle, once per turn (eccentricity)"),
-                                   ("joint_harmonic", {"orders": "2-8"}, f"{nm} angle, 2–8 cycles per turn"),
-                                   ("joint_error_map", {"knots": "9"}, f"{nm} angle, local (9-knot map)")):
-                if (eff, nm) not in have:
-                    probes.append((nm, what, Candidate(eff, nm, opt)))
-        if ("joint_compliance", nm) not in have:
-            probes.append((nm, f"gravity torque at {nm}", Candidate("joint_compliance", nm)))
-        if ("link_compliance", nm) not in have:
-            probes.append((nm, f"gravity load on link {nm} (any direction)", Candidate("link_compliance", nm,
-                                                                                    {"entries": "all"})))
-        if j.kind == "prismatic":
-            if ("rail_straightness", nm) not in have:
-                probes.append((nm, f"{nm} position, smooth (rail straightness)", Candidate("rail_straightness", nm)))
-            if ("rail_local_anomaly", nm) not in have:
-                probes.append((nm, f"{nm} position, local (rail anomaly)", Candidate("rail_local_anomaly", nm)))
+        for eff in REGISTRY:
+            probe = None if eff.hidden or (eff.name, j.name) in have else eff.probe(j)
+            if probe is not None:
+                probes.append((j.name, probe[0], Candidate(eff.name, j.name, probe[1])))
     if probes:
         rss = float(np.sum(e**2))
         by_label = {s["candidate"].label: s for s in score_candidates(model, data, [c for _, _, c in probes], sigma)}
@@ -249,100 +234,54 @@ def candidates(model: FlexibleModel, opts: DiagnoseOptions) -> list[Candidate]:
     r = model.robot
     have = {(e.effect, e.location) for e in model.effects}
     out: list[Candidate] = []
-    h0, h1 = opts.harmonic_orders
     for effect in EFFECTS:
         for loc in locations(r, effect):
-            if (effect, loc) in have:
-                continue
-            if effect == "joint_harmonic":
-                out += [Candidate(effect, loc, {"orders": str(k)}) for k in range(h0, h1 + 1)]
-            elif effect == "joint_error_map":
-                out += [Candidate(effect, loc, {"knots": str(k)}) for k in opts.map_knots]
-            elif effect == "link_compliance":
-                out += [Candidate(effect, loc, {"entries": f"{d}_{w}"}) for d in ("tx", "ty", "tz", "rx", "ry", "rz")
-                        for w in ("fx", "fy", "fz", "mx", "my", "mz")]
-            elif effect == "rail_straightness":
-                out += [Candidate(effect, loc, {"order": str(k)}) for k in (1, 2, 3)]
-            elif effect == "rail_local_anomaly":
-                out += [Candidate(effect, loc, {"knots": str(k)}) for k in opts.anomaly_knots]
-            else:
-                out.append(Candidate(effect, loc))
-    # robot-wide: thermal growth of every link at once
-    free = tuple(loc for loc in locations(r, "thermal_expansion") if ("thermal_expansion", loc) not in have)
-    if len(free) > 1:
-        out.append(Candidate("thermal_expansion", "*", {}, free))
+            if (effect, loc) not in have:
+                out += [Candidate(effect, loc, o) for o in BY_NAME[effect].candidates(r, loc, opts)]
+    # robot-wide: an effect at every location at once (thermal growth of every link)
+    for effect in (e.name for e in REGISTRY if e.robot_wide and not e.hidden):
+        free = tuple(loc for loc in locations(r, effect) if (effect, loc) not in have)
+        if len(free) > 1:
+            out.append(Candidate(effect, "*", {}, free))
     return out
 
 
 def _super_models(model: FlexibleModel, cands: list[Candidate]) -> list[tuple[FlexibleModel, list[Candidate]]]:
     """Group candidates into a few large models whose Jacobian columns hold every candidate's columns."""
-    groups: list[dict[tuple[str, str], dict[str, set[str]]]] = []
+    groups: list[dict[tuple[str, str], list[dict[str, str]]]] = []
     members: list[list[Candidate]] = []
-
-    def place(c: Candidate) -> None:
+    for c in (c for c in cands if c.location != "*"):
         key = (c.effect, c.location)
-        for gi, g in enumerate(groups):
-            if key not in g:
-                g[key] = {k: {v} for k, v in c.options.items()}
-                members[gi].append(c)
-                return
-            cur = g[key]
-            if c.effect in ("joint_harmonic", "link_compliance"):  # options that merge into one instance
-                for k, v in c.options.items():
-                    cur.setdefault(k, set()).add(v)
-                members[gi].append(c)
-                return
-            if c.effect == "rail_straightness":
-                cur.setdefault("order", set()).add(c.options.get("order", "3"))
-                members[gi].append(c)
-                return
-        groups.append({key: {k: {v} for k, v in c.options.items()}})
-        members.append([c])
-
-    groups_star: list[Candidate] = []
-    for c in cands:
-        if c.location == "*":
-            groups_star.append(c)
-        else:
-            place(c)
-    for c in groups_star:
+        merges = BY_NAME[c.effect].merge([c.options]) is not None
+        gi = next((gi for gi, g in enumerate(groups) if key not in g or merges), None)
+        if gi is None:
+            groups.append({})
+            members.append([])
+            gi = len(groups) - 1
+        groups[gi].setdefault(key, []).append(c.options)
+        members[gi].append(c)
+    for c in (c for c in cands if c.location == "*"):
         # its own super model: the effect at every location it covers
-        groups.append({(c.effect, loc): {} for loc in c.spread})
+        groups.append({(c.effect, loc): [{}] for loc in c.spread})
         members.append([c])
     out = []
     for g, mem in zip(groups, members, strict=True):
         insts = []
-        for (effect, loc), o in g.items():
-            if effect == "rail_straightness" and "order" in o:
-                o = {"order": {str(max(int(v) for v in o["order"]))}}
-            opts = {k: ",".join(sorted(v, key=lambda s: (len(s), s))) for k, v in o.items()}
-            if effect == "link_compliance" and "entries" in opts and "all" in opts["entries"].split(","):
-                opts["entries"] = "all"
-            if effect == "link_compliance" and opts.get("entries", "").count(",") >= 35:
-                opts["entries"] = "all"
-            insts.append(make_instance(effect, loc, opts))
-        sm = model.with_effects(insts)
-        out.append((sm, mem))
+        for (effect, loc), opts in g.items():
+            merged = BY_NAME[effect].merge(opts)
+            insts.append(make_instance(effect, loc, merged if merged is not None else opts[0]))
+        out.append((model.with_effects(insts), mem))
     return out
 
 
 def _candidate_columns(sm: FlexibleModel, c: Candidate) -> np.ndarray:
-    """Indices (into ``sm``'s registry) of a candidate's parameters."""
+    """Indices (into ``sm``'s registry) of a candidate's parameters: those its own instance declares."""
     reg = sm.registry
-    if c.location == "*":
-        return np.concatenate([reg.select(c.effect, loc) for loc in c.spread])
-    idx = reg.select(c.effect, c.location)
-    inst = c.instance
-    if c.effect == "joint_harmonic":
-        comps = {f"{f}{k}" for k in parse_int_list(inst.opt("orders"), c.label) for f in ("sin", "cos")}
-        return np.array([i for i in idx if reg.params[i].component in comps], dtype=int)
-    if c.effect == "link_compliance":
-        comps = {f"{DEFLECTIONS[a]}_{WRENCH[b]}" for a, b in compliance_entries(inst.opt("entries"), c.label)}
-        return np.array([i for i in idx if reg.params[i].component in comps], dtype=int)
-    if c.effect == "rail_straightness":
-        order = parse_int_list(inst.opt("order"), c.label)[0]
-        return np.array([i for i in idx if int(reg.params[i].component[-1]) <= order], dtype=int)
-    return idx
+    out = []
+    for inst in c.instances:
+        own = {d.component for d in inst.kind.declare(sm.robot, inst)}
+        out += [i for i in reg.select(c.effect, inst.location) if reg.params[i].component in own]
+    return np.array(out, dtype=int)
 
 
 def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float) -> list[dict]:
@@ -427,10 +366,10 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     sigma, n_pairs = noise_floor(train)
     floor_source = f"target distances ({n_pairs} pairs)"
     if opts.noise_mm is not None:
-        sigma, floor_source = opts.noise_mm / 1000.0, "--noise-mm"
+        sigma, floor_source = opts.noise_mm / 1000.0, "given noise sigma"
     if sigma is None:
-        raise ValueError("the noise floor cannot be estimated from these data (fewer than two independently "
-                         "measured targets per pose): give noise_mm (σ per axis of a reading, mm)")
+        raise NoNoiseFloor("the noise floor cannot be estimated from these data (fewer than two independently "
+                           "measured targets per pose): give the noise sigma (σ per axis of a reading, mm)")
     floor = float(np.sqrt(3) * sigma)
     insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
     say(0.02, "calibrating the current model")

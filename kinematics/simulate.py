@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .effects import T_world_tracker, World
 from .gravity import gravity_wrench, nominal_chain
 from .measurements import Dataset, dataset_from_arrays
 from .model import FlexibleModel
 from .robot import Robot
-from .spec import DEFLECTIONS, EffectInstance, parse_spec
+from .spec import EffectInstance, parse_spec
 from .transforms import Array
 
 TRACKER_SIGMA0 = 15e-6
@@ -57,73 +58,18 @@ def typical_wrench(robot: Robot, rng: np.random.Generator, n: int = 400) -> Arra
 
 def draw_truth(robot: Robot, effects: list[EffectInstance], rng: np.random.Generator,
                magnitude: float = 1.0) -> FlexibleModel:
-    """A hidden robot: ``effects`` with random values of realistic size [SI]."""
+    """A hidden robot: ``effects`` with random values of realistic size [SI] (each effect's ``draw``)."""
     truth = FlexibleModel(robot, effects)
     reg = truth.registry
-    joints = {j.name: j for j in robot.joints}
-    wr = typical_wrench(robot, rng) if any(e.effect.endswith("compliance") for e in effects) else None
-    jidx = {j.name: k for k, j in enumerate(robot.joints)}
-    mm, deg = 1e-3, np.radians(1.0)
-    for i, p in enumerate(reg.params):
-        rot = p.unit.startswith("deg")
-        e, c = p.effect, p.component
-        j = joints.get(p.location)
-        s: float
-        if e == "tracker_frame":
-            big = not robot.tracker_known
-            s = (10 * deg if big else 0.5 * deg) if rot else (200 * mm if big else 20 * mm)
-        elif e == "smr_offset":
-            known = next(t.known for t in robot.targets if t.name == p.location)
-            s = 0.05 * mm if known else 5 * mm
-        elif e in ("link_geometry", "rail_geometry"):
-            s = 0.02 * deg if rot else 0.3 * mm
-        elif e == "joint_offset":
-            s = 0.02 * deg if j is not None and j.kind == "revolute" else 0.2 * mm
-        elif e == "encoder_eccentricity":
-            s = 0.004 * deg
-        elif e == "joint_harmonic":
-            s = 0.0015 * deg
-        elif e == "joint_error_map":
-            s = 0.002 * deg if j is not None and j.kind == "revolute" else 0.02 * mm
-        elif e == "joint_compliance":
-            assert j is not None and wr is not None
-            tau = float(wr[jidx[j.name], 3:] @ j.axis if j.kind == "revolute" else wr[jidx[j.name], :3] @ j.axis)
-            target = 0.6e-3 if j.kind == "revolute" else 0.05 * mm  # deflection at typical load
-            reg.values[i] = magnitude * rng.uniform(0.5, 1.5) * target / max(abs(tau), 1e-6)
-            continue
-        elif e == "link_compliance":
-            assert j is not None and wr is not None
-            d_name, w_name = c.split("_")
-            d = DEFLECTIONS.index(d_name)
-            w = ("fx", "fy", "fz", "mx", "my", "mz").index(w_name)
-            target = 0.1e-3 if d >= 3 else 0.05 * mm
-            s = target / max(wr[jidx[j.name], w], 1e-6)
-        elif e == "payload":
-            if c == "mass":
-                reg.values[i] = p.nominal * (1 + magnitude * rng.normal(0, 0.02))
-                continue
-            s = 5 * mm
-            reg.values[i] = p.nominal + magnitude * rng.normal(0, s)
-            continue
-        elif e == "thermal_expansion":
-            reg.values[i] = (11.5 + magnitude * rng.normal(0, 1.0)) * 1e-6
-            continue
-        elif e == "tracker_drift":
-            s = (0.0005 * deg if rot else 0.03 * mm) / 3600.0
-        elif e == "rail_straightness":
-            s = 0.005 * deg if rot else 0.1 * mm
-        elif e == "rail_local_anomaly":
-            s = 0.001 * deg if rot else 0.015 * mm
-        elif e == "axis_wobble":
-            s = 0.004 * deg
-        else:  # pragma: no cover
-            s = 0.0
-        reg.values[i] = p.nominal + magnitude * rng.normal(0.0, s)
-    if any(e.effect == "rail_local_anomaly" for e in effects):
-        # One local bump (a rail joint) on top of the small random map.
-        idx = [i for i, p in enumerate(reg.params) if p.effect == "rail_local_anomaly" and p.component.startswith("z.")]
-        if idx:
-            reg.values[idx[len(idx) // 2 + 1]] += magnitude * 0.08 * mm
+    wr = typical_wrench(robot, rng) if any(e.kind.needs_wrench for e in effects) else None
+    world = World(robot, magnitude, wr)
+    for e in truth.effects:
+        idx = truth.indices(e)
+        for i in idx:
+            reg.values[i] = e.kind.draw(world, e, truth.decls[i], rng)
+        vals = reg.values[idx]
+        e.kind.finish_truth(world, e, vals)
+        reg.values[idx] = vals
     return truth
 
 
@@ -193,12 +139,7 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     from .model import Context
     # Visibility from the hidden robot's pose and the true tracker position.
     truth_world = truth.predict(q, Context(time_s=pose_start, temp_c=temp), frame="world")
-    T_wt = robot.T_world_tracker.copy()
-    if truth.has("tracker_frame"):
-        from .transforms import pose_to_T
-        it = truth.registry.select("tracker_frame", "-")
-        dT = pose_to_T(truth.registry.values[it[:3]], truth.registry.values[it[3:]])
-        T_wt = np.asarray(np.linalg.inv(np.linalg.inv(robot.T_world_tracker) @ dT), dtype=float)
+    T_wt = T_world_tracker(truth)
     R_wf = truth_world.R_tcp @ robot.T_flange_tcp[:3, :3].T
     vis = visible(robot, truth_world.points[:, :-1], R_wf, T_wt[:3, 3])
     vis &= rng.random(vis.shape) >= opts.dropout
@@ -239,6 +180,6 @@ def apply_given(truth: FlexibleModel, given: dict[str, float]) -> None:
     reg = truth.registry
     for name, v in given.items():
         if name not in reg:
-            raise KeyError(f"--set {name}: no such parameter in the simulated model (e.g. {reg.names[0]})")
+            raise KeyError(f"parameter {name!r} is not in the simulated model (e.g. {reg.names[0]})")
         i = reg.index(name)
         reg.values[i] = v / reg.params[i].scale

@@ -107,5 +107,5 @@ def test_cli_diagnose_needs_noise_when_the_data_cannot_give_it(tmp_path, capsys)
     keep = [ln for ln in text if ln.startswith("#") or ln.startswith("pose") or ",T," in ln]
     meas.write_text("\n".join(keep) + "\n")
     assert main(["diagnose", str(meas), "--robot", "ur10-tmac", "--out", str(tmp_path / "r.json")]) == 2
-    assert "give noise_mm" in capsys.readouterr().err
+    assert "give --noise-mm (σ per axis of a reading, mm)" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()

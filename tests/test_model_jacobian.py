@@ -1,36 +1,32 @@
-"""Every effect's analytic Jacobian against central finite differences, on random poses and values."""
+"""Every effect's analytic Jacobian against central finite differences, on random poses and values.
+
+The effects come from the registry: an effect added there is checked here without a line of this file changing
+(its options for the test: ``Effect.test_options``; its step: ``Effect.fd_step``).
+"""
 
 import numpy as np
 import pytest
 
+from kinematics.effects import REGISTRY
 from kinematics.model import Context, FlexibleModel
-from kinematics.spec import EFFECTS
 
-SPEC_OPTIONS = {
-    "joint_harmonic": "joint_harmonic(orders=2,3,31)",
-    "joint_error_map": "joint_error_map(knots=7)",
-    "link_compliance": "link_compliance(entries=all)",
-    "rail_straightness": "rail_straightness(order=3)",
-    "rail_local_anomaly": "rail_local_anomaly(knots=9)",
-}
+ALL = [e.name for e in REGISTRY]
 
 
-def _step(p) -> float:
-    """A step that moves points by ~1 µm–0.1 mm for each kind of parameter [SI]."""
-    if p.effect in ("joint_compliance", "link_compliance"):
-        return 1e-3 / p.scale  # 0.001 display units (deg/(kN·m), mm/kN …)
-    if p.effect == "thermal_expansion":
-        return 1e-6
-    if p.effect == "tracker_drift":
-        return 1e-8
-    if p.effect == "payload":
-        return 1e-3
-    return 1e-6
+def _spec(names) -> str:
+    """A spec of the effects ``names``, each with its test options."""
+    by = {e.name: e for e in REGISTRY}
+    return "+".join(n + (f"({by[n].test_options})" if by[n].test_options else "") for n in names)
+
+
+def _steps(model: FlexibleModel) -> np.ndarray:
+    return np.array([e.kind.fd_step(model.decls[i]) for e in model.effects for i in model.indices(e)])
 
 
 def _fd_check(model: FlexibleModel, q, ctx, rng, effect: str):
     reg = model.registry
-    reg.values = reg.values + rng.normal(0, 1, len(reg)) * np.array([_step(p) for p in reg.params]) * 50
+    steps = _steps(model)
+    reg.values = reg.values + rng.normal(0, 1, len(reg)) * steps * 50
     sel = reg.select(effect)
     assert len(sel) > 0
     reg.active[:] = False
@@ -40,7 +36,7 @@ def _fd_check(model: FlexibleModel, q, ctx, rng, effect: str):
     assert np.abs(pred.J).max() > 0, f"{effect}: the Jacobian is identically zero"
     v0 = reg.values.copy()
     for c, i in enumerate(sel):
-        h = _step(reg.params[i])
+        h = steps[i]
         vp, vm = v0.copy(), v0.copy()
         vp[i] += h
         vm[i] -= h
@@ -58,11 +54,10 @@ def _fd_check(model: FlexibleModel, q, ctx, rng, effect: str):
         assert np.abs(fd_w - pred.J_rot[..., c]).max() <= 2e-5 * max(np.abs(fd_w).max(), 1e-9) + 1e-12
 
 
-@pytest.mark.parametrize("effect", EFFECTS)
+@pytest.mark.parametrize("effect", ALL)
 def test_jacobian_every_effect_kr360(kr360, effect):
-    rng = np.random.default_rng(abs(hash(effect)) % 2**32)
-    spec = "+".join([SPEC_OPTIONS.get(e, e) for e in EFFECTS])
-    model = FlexibleModel(kr360, spec)
+    rng = np.random.default_rng(sum(map(ord, effect)))
+    model = FlexibleModel(kr360, _spec(ALL))
     q = rng.uniform(kr360.lower, kr360.upper, size=(12, kr360.dof))
     ctx = Context(time_s=np.linspace(0, 7200, 12), temp_c=np.linspace(19, 24, 12))
     _fd_check(model, q, ctx, rng, effect)

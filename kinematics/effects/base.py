@@ -1,0 +1,265 @@
+"""The face every effect shows: where it sits, its options, its parameters, what it adds to the chain, how the
+simulator draws it and how the diagnosis proposes it.
+
+An effect is to the model what a task is to mink's solver: :class:`Effect` subclasses in their own modules, one
+instance of each in :data:`kinematics.effects.REGISTRY`. The model never branches on an effect's name; it asks
+the effect.
+
+Chain stages (in the order of the chain, see :mod:`kinematics.model`)::
+
+    tracker     T_tracker_world(t)                       before the robot's base (frame "tracker" only)
+    placement   along the joint's nominal origin offset  between A_i's translation and its rotation
+    geometry    ΔA_i                                     after the joint placement, before the motion
+    motion      terms of Θ_i(θ)'s value                  added to θ about / along the joint axis
+    after       factors after the motion                 (rail shape, axis tilt)
+    deflection  D_i(F_i)                                 after everything else of link i
+    target      offsets of the target points             in the flange frame
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from ..errors import SpecError
+from ..transforms import AXES, Array
+
+if TYPE_CHECKING:
+    from ..gravity import Wrench
+    from ..robot import Joint, Robot
+    from ..spec import EffectInstance
+
+DEG = float(np.degrees(1.0))
+MM = 1e-3
+COMPONENTS = ("x", "y", "z", "rx", "ry", "rz")
+"""The six components of a small rigid offset, applied ``Tx Ty Tz Rx Ry Rz``."""
+DEFLECTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
+"""The six components of a link deflection (a compliance row)."""
+WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
+"""The six components of the gravity wrench (a compliance column)."""
+STAGES = ("tracker", "placement", "geometry", "motion", "after", "deflection", "target")
+
+
+def axis_of(c: int) -> Array:
+    """Unit axis (3,) of component ``c`` of :data:`COMPONENTS` (or :data:`DEFLECTIONS`)."""
+    return AXES["xyz"[c % 3]]
+
+
+@dataclass(frozen=True)
+class Decl:
+    """One parameter an effect declares (the model turns it into a :class:`~kinematics.params.Parameter`)."""
+
+    component: str
+    unit: str
+    """Display unit."""
+    scale: float
+    """Display units per SI unit."""
+    rotation: bool = False
+    """Whether the parameter is an angle (or an angle rate or angular compliance)."""
+    nominal: float = 0.0
+    """[SI]"""
+    lower: float = -np.inf
+    upper: float = np.inf
+
+
+def length_or_angle(component: str, rotation: bool) -> Decl:
+    """A parameter in mm, or in deg when ``rotation``."""
+    return Decl(component, "deg", DEG, True) if rotation else Decl(component, "mm", 1000.0)
+
+
+def offset_decls(prefix: str = "", components: tuple[str, ...] = COMPONENTS, suffix: str = "") -> list[Decl]:
+    """Decls of small offsets ``{prefix}{c}{suffix}``: mm for x, y, z and deg for rx, ry, rz."""
+    return [length_or_angle(f"{prefix}{c}{suffix}", c.startswith("r")) for c in components]
+
+
+# ---------------------------------------------------------------------------------------------- option parsing
+def parse_int_list(text: str, what: str) -> list[int]:
+    """``2,3,5-8`` → [2, 3, 5, 6, 7, 8]."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise SpecError(f"{what}: {part!r} is not a whole number or a range a-b")
+        a, b = int(m.group(1)), int(m.group(2) or m.group(1))
+        if b < a:
+            raise SpecError(f"{what}: range {part!r} runs backwards")
+        out.extend(range(a, b + 1))
+    return sorted(set(out))
+
+
+def parse_count(text: str, what: str, key: str, least: int) -> int:
+    """One whole number ≥ ``least`` (``knots=9``, ``order=3``)."""
+    n = parse_int_list(text, what)
+    if len(n) != 1 or n[0] < least:
+        raise SpecError(f"{what}: {key} must be one whole number ≥ {least}")
+    return n[0]
+
+
+def parse_components(text: str, what: str) -> tuple[str, ...]:
+    """``y,z`` → ('y', 'z'), each one of :data:`COMPONENTS`."""
+    out = []
+    for c in text.split(","):
+        if c.strip() not in COMPONENTS:
+            raise SpecError(f"{what}: component {c!r} is not one of x, y, z, rx, ry, rz")
+        out.append(c.strip())
+    return tuple(out)
+
+
+def compliance_entries(text: str, what: str) -> list[tuple[int, int]]:
+    """``diag`` | ``all`` | ``ry_my,rx_mx`` → (deflection index, wrench index) pairs."""
+    if text == "diag":
+        return [(i, i) for i in range(6)]
+    if text == "all":
+        return [(i, j) for i in range(6) for j in range(6)]
+    pairs = []
+    for e in text.split(","):
+        d, _, w = e.strip().partition("_")
+        if d not in DEFLECTIONS or w not in WRENCH:
+            raise SpecError(f"{what}: entry {e!r} is not DEFLECTION_WRENCH with deflection in "
+                            f"{', '.join(DEFLECTIONS)} and wrench in {', '.join(WRENCH)} (or use diag / all)")
+        pairs.append((DEFLECTIONS.index(d), WRENCH.index(w)))
+    return pairs
+
+
+def hat_basis(x: Array, lo: float, hi: float, k: int) -> Array:
+    """Piecewise-linear hat basis (N, k) over k evenly spaced knots of [lo, hi]; constant outside."""
+    u = (np.clip(x, lo, hi) - lo) / (hi - lo) * (k - 1)
+    i = np.clip(np.floor(u).astype(int), 0, k - 2)
+    f = u - i
+    out = np.zeros((len(x), k))
+    rows = np.arange(len(x))
+    out[rows, i] = 1.0 - f
+    out[rows, i + 1] += f
+    return out
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """An effect without options."""
+
+
+# ---------------------------------------------------------------------------------------------- simulator
+@dataclass
+class World:
+    """What the simulator knows when it draws a hidden robot's true values."""
+
+    robot: Robot
+    magnitude: float
+    """Scale of every random effect size."""
+    typical_wrench: Array | None
+    """(dof, 6) RMS gravity wrench per link over random poses [N, N·m] (when a compliance is drawn)."""
+
+
+# ---------------------------------------------------------------------------------------------- the effect
+class Effect:
+    """One effect of the vocabulary. Subclasses set the class attributes and override what applies."""
+
+    name: ClassVar[str]
+    stage: ClassVar[str]
+    """Where in the chain it acts: one of :data:`STAGES` (or ``load`` for the payload, which acts through the
+    gravity wrench only)."""
+    defaults: ClassVar[dict[str, str]] = {}
+    """Its options and their default text (the spec grammar's ``key=value``)."""
+    hidden: ClassVar[bool] = False
+    """Simulator only: never a preset, never a diagnosis candidate."""
+    rigid: ClassVar[bool] = False
+    """Part of the ``rigid`` preset (and never dropped by term selection)."""
+    urdf: ClassVar[str] = "no"
+    """``folded`` into the URDF's joint origins, ``cell`` (named in the export note: not the robot's), or ``no``."""
+    needs_wrench: ClassVar[bool] = False
+    """Its contribution depends on the gravity wrench."""
+    robot_wide: ClassVar[bool] = False
+    """The diagnosis also proposes it at every location at once."""
+    per_parameter_terms: ClassVar[bool] = False
+    """Term selection may drop each of its parameters on its own (else the instance as a whole)."""
+    test_options: ClassVar[str] = ""
+    """Options used by the generic finite-difference test (``orders=2,3,31``)."""
+    locations_doc: ClassVar[str]
+    params_doc: ClassVar[str]
+    """One line each for the README's effects table."""
+
+    # -- where and with what ------------------------------------------------------------------
+    def locations(self, robot: Robot) -> list[str]:
+        """Every location where the effect may sit on ``robot``."""
+        raise NotImplementedError
+
+    def parse(self, opts: dict[str, str], where: str) -> Any:
+        """The typed options from their text (``opts`` holds every key of :attr:`defaults`)."""
+        return NoOptions()
+
+    def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
+        """The parameters of one instance, in their order."""
+        raise NotImplementedError
+
+    # -- the chain ------------------------------------------------------------------------------
+    def emit(self, chain: Any, inst: EffectInstance) -> None:
+        """Add this instance's elementary factors or terms to the chain at :attr:`stage` (see
+        :class:`kinematics.model.Stage`)."""
+
+    def payload(self, inst: EffectInstance) -> tuple[str, tuple[str, str, str]] | None:
+        """For the effect that carries the payload: its mass and centre-of-mass component names."""
+        return None
+
+    def urdf_transform(self, robot: Robot, inst: EffectInstance, values: Array) -> Array | None:
+        """For ``folded`` effects: the 4×4 correction of the joint's origin, from the instance's values [SI]."""
+        return None
+
+    # -- the simulator --------------------------------------------------------------------------
+    def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
+        """σ of a realistic true value [SI] about the nominal."""
+        raise NotImplementedError
+
+    def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
+        """A realistic true value [SI] of one parameter."""
+        return d.nominal + world.magnitude * rng.normal(0.0, self.truth_scale(world, inst, d))
+
+    def finish_truth(self, world: World, inst: EffectInstance, values: Array) -> None:
+        """Adjust the drawn values (in declare order) of one instance in place, e.g. add a local bump."""
+
+    # -- the diagnosis --------------------------------------------------------------------------
+    def candidates(self, robot: Robot, location: str, opts: Any) -> list[dict[str, str]]:
+        """The options (sizes) the diagnosis tries at ``location``; ``opts`` are its DiagnoseOptions."""
+        return [{}]
+
+    def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
+        """The diagnosis' "where" probe at a joint: (what it looks for, the options probed), or None."""
+        return None
+
+    def merge(self, options: list[dict[str, str]]) -> dict[str, str] | None:
+        """One instance's options that hold every candidate of ``options`` at one location, or None when
+        candidates do not merge (each needs an instance of its own)."""
+        return None
+
+    # -- tests ----------------------------------------------------------------------------------
+    def fd_step(self, d: Decl) -> float:
+        """A finite-difference step [SI] that moves points by ~1 µm–0.1 mm."""
+        return 1e-6
+
+
+def joint_of(robot: Robot, location: str) -> Joint:
+    """The joint named ``location``."""
+    return robot.joints[robot.joint_names.index(location)]
+
+
+def joint_unit(robot: Robot, location: str, component: str) -> Decl:
+    """A parameter in deg on a revolute joint, in mm on a prismatic one."""
+    return length_or_angle(component, joint_of(robot, location).kind == "revolute")
+
+
+def revolute(robot: Robot) -> list[str]:
+    return [j.name for j in robot.joints if j.kind == "revolute"]
+
+
+def prismatic(robot: Robot) -> list[str]:
+    return [j.name for j in robot.joints if j.kind == "prismatic"]
+
+
+def load_wrench(w: Wrench, k: int) -> Wrench:
+    """The wrench of link ``k`` alone: F (N, 6), dF_dmass (N, 6), dF_dcom (N, 6, 3)."""
+    from ..gravity import Wrench
+
+    return Wrench(w.F[:, k], w.dF_dmass[:, k], w.dF_dcom[:, k])

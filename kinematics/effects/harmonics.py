@@ -1,0 +1,96 @@
+"""Periodic errors of a revolute joint's transmission: Θ(θ) turns by θ + Σ_k (a_k sin kθ + b_k cos kθ).
+
+Order 1 is the encoder's eccentricity (its own effect, in the ``seed``); orders ≥ 2 the gear's harmonics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import SpecError
+from .base import Decl, Effect, World, joint_unit, parse_int_list, revolute
+
+if TYPE_CHECKING:
+    from ..robot import Joint, Robot
+    from ..spec import EffectInstance
+
+
+class _Harmonics(Effect):
+    stage = "motion"
+    locations_doc = "revolute joints"
+
+    def locations(self, robot: Robot) -> list[str]:
+        return revolute(robot)
+
+    def orders(self, inst: EffectInstance) -> tuple[int, ...]:
+        raise NotImplementedError
+
+    def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
+        return [joint_unit(robot, inst.location, f"{f}{k}") for k in self.orders(inst) for f in ("sin", "cos")]
+
+    def emit(self, chain, inst: EffectInstance) -> None:
+        idx = chain.index(inst)
+        for n, k in enumerate(self.orders(inst)):
+            chain.motion_term(idx[2 * n], np.sin(k * chain.th))
+            chain.motion_term(idx[2 * n + 1], np.cos(k * chain.th))
+
+
+class EncoderEccentricity(_Harmonics):
+    """a₁ sin θ + b₁ cos θ: the encoder disc off its axis."""
+
+    name = "encoder_eccentricity"
+    params_doc = "`sin1 cos1` (deg): a₁ sin θ + b₁ cos θ"
+
+    def orders(self, inst: EffectInstance) -> tuple[int, ...]:
+        return (1,)
+
+    def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
+        return 0.004 * np.radians(1.0)
+
+    def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
+        if joint.kind != "revolute":
+            return None
+        return f"{joint.name} angle, once per turn (eccentricity)", {}
+
+
+@dataclass(frozen=True)
+class HarmonicOptions:
+    orders: tuple[int, ...]
+    """Harmonic orders k ≥ 2 (cycles per turn)."""
+
+
+class JointHarmonic(_Harmonics):
+    """a_k sin kθ + b_k cos kθ for the chosen orders."""
+
+    name = "joint_harmonic"
+    defaults = {"orders": "2,3"}
+    test_options = "orders=2,3,31"
+    params_doc = "`sin{k} cos{k}` (deg) for `orders` (default `2,3`; any order, e.g. `2-5,30`)"
+
+    def parse(self, opts: dict[str, str], where: str) -> HarmonicOptions:
+        orders = parse_int_list(opts["orders"], where)
+        if not orders or min(orders) < 2:
+            raise SpecError(f"{where}: harmonic orders start at 2 (order 1 is encoder_eccentricity)")
+        return HarmonicOptions(tuple(orders))
+
+    def orders(self, inst: EffectInstance) -> tuple[int, ...]:
+        return inst.config.orders
+
+    def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
+        return 0.0015 * np.radians(1.0)
+
+    def candidates(self, robot: Robot, location: str, opts: Any) -> list[dict[str, str]]:
+        h0, h1 = opts.harmonic_orders
+        return [{"orders": str(k)} for k in range(h0, h1 + 1)]
+
+    def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
+        if joint.kind != "revolute":
+            return None
+        return f"{joint.name} angle, 2–8 cycles per turn", {"orders": "2-8"}
+
+    def merge(self, options: list[dict[str, str]]) -> dict[str, str]:
+        orders = {v for o in options for v in o.get("orders", self.defaults["orders"]).split(",")}
+        return {"orders": ",".join(sorted(orders, key=lambda s: (len(s), s)))}

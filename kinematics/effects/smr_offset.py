@@ -1,0 +1,37 @@
+"""The offset of a target (SMR in its nest) from its nominal point in the flange frame."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from .base import MM, Decl, Effect, World, length_or_angle
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..spec import EffectInstance
+
+
+class SmrOffset(Effect):
+    """δp_s: the target point ``p_s + δp_s`` in the flange frame."""
+
+    name = "smr_offset"
+    stage = "target"
+    rigid = True
+    urdf = "cell"
+    locations_doc = "each target"
+    params_doc = "`x y z` (mm) in the flange frame"
+
+    def locations(self, robot: Robot) -> list[str]:
+        return robot.target_names
+
+    def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
+        return [length_or_angle(c, False) for c in "xyz"]
+
+    def emit(self, chain, inst: EffectInstance) -> None:
+        m = chain.robot.target_names.index(inst.location)
+        for k, i in enumerate(chain.index(inst)):
+            chain.local(m, k, i)
+
+    def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
+        known = next(t.known for t in world.robot.targets if t.name == inst.location)
+        return 0.05 * MM if known else 5 * MM

@@ -1,0 +1,44 @@
+"""Thermal growth of a link: the joint's nominal origin offset t_i grows by α_i (T − 20 °C)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .base import Decl, Effect, World
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..spec import EffectInstance
+
+T_REF_C = 20.0
+"""Temperature of the nominal geometry [°C]."""
+
+
+class ThermalExpansion(Effect):
+    """α_i: the linear expansion coefficient of link i, read with the pose's ``temp_c``."""
+
+    name = "thermal_expansion"
+    stage = "placement"
+    robot_wide = True
+    locations_doc = "every joint"
+    params_doc = "`alpha` (ppm/K): the joint origin offset grows by α (T − 20 °C), `temp_c` of the pose"
+
+    def locations(self, robot: Robot) -> list[str]:
+        return robot.joint_names
+
+    def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
+        return [Decl("alpha", "ppm/K", 1e6)]
+
+    def emit(self, chain, inst: EffectInstance) -> None:
+        t = chain.joint.t_prev_joint
+        L = float(np.linalg.norm(t))
+        if L > 0:
+            chain.term((0, 0), False, t / L, chain.index(inst)[0], L * (chain.temp - T_REF_C))
+
+    def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
+        return (11.5 + world.magnitude * rng.normal(0, 1.0)) * 1e-6  # steel
+
+    def fd_step(self, d: Decl) -> float:
+        return 1e-6
