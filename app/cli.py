@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError
 from kinematics.measurements import atomic_write, format_measurements, read_poses
 from kinematics.model import Context, FlexibleModel
@@ -221,7 +222,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         names = {(e.effect, e.location) for e in spec}
         reg = model.registry
         reg.active[:] = [(p.effect, p.location) in names for p in reg.params]
-        if model.has("tracker_frame") and ("tracker_frame", "-") in names:
+        if model.has(TrackerFrame.name) and (TrackerFrame.name, "-") in names:
             register(model, data, solve_targets=False)
     else:
         model = FlexibleModel(robot, spec)

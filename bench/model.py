@@ -3,6 +3,10 @@
 Prints the time of one evaluation with the ``seed`` and ``full`` specs on the default robot, and the same
 computed with a naive Python loop over poses (one pose per model call). Aim: ≤ 20 ms for ``seed``.
 
+Then the two parts of it: building the chain's tape for the poses (the effects emit their factors; once per
+set of poses) and evaluating the kept tape with new parameter values (what a solver's every iteration costs).
+Aim (issue 8): one ``seed`` evaluation ≤ 1 ms, ``full`` ≤ 3 ms.
+
     python bench/model.py
 """
 
@@ -81,6 +85,23 @@ def main(argv: list[str] | None = None) -> None:
         t_l = best_of(loop, max(1, args.repeat // 8))
         print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
     print("aim: seed ≤ 20 ms")
+    print(f"{'spec':<6} {'params':>7} {'build tape [ms]':>16} {'evaluate kept tape [ms]':>24}")
+    for spec in ("seed", "full"):
+        model = FlexibleModel(robot, spec)
+        residuals(model, data)  # compile / warm up
+        x = model.registry.values.copy()
+
+        def build(m: FlexibleModel = model) -> None:
+            m.clear_cache()
+            m.tape(data.q, data.context(), m.registry.values)
+
+        def warm(m: FlexibleModel = model, x0: np.ndarray = x) -> None:
+            m.registry.values = x0 + 1e-9  # new values, same poses: the tape is kept
+            residuals(m, data)
+
+        t_build, t_eval = best_of(build, args.repeat), best_of(warm, args.repeat)
+        print(f"{spec:<6} {len(model.registry):>7} {t_build * 1e3:>16.2f} {t_eval * 1e3:>24.2f}")
+    print("aim: evaluation seed ≤ 1 ms, full ≤ 3 ms")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .effects import REGISTRY
+from .effects.tracker import TrackerFrame
 from .measurements import Dataset
 from .model import FlexibleModel
 from .registration import register
@@ -18,7 +20,7 @@ from .residuals import residuals
 from .solver import Progress, SolveOptions, SolveResult, solve
 from .validation import evaluate
 
-RIGID_EFFECTS = ("tracker_frame", "smr_offset", "rail_geometry", "link_geometry", "joint_offset")
+RIGID_EFFECTS = tuple(e.name for e in REGISTRY if e.rigid)
 
 
 @dataclass
@@ -46,13 +48,13 @@ def _terms(model: FlexibleModel) -> list[tuple[str, np.ndarray]]:
     reg = model.registry
     terms: list[tuple[str, np.ndarray]] = []
     for e in model.effects:
-        if e.effect in RIGID_EFFECTS or e.effect == "payload":
+        if e.kind.selection == "no":
             continue
         idx = reg.select(e.effect, e.location)
         idx = idx[reg.active[idx]]
         if not len(idx):
             continue
-        if e.effect == "link_compliance":
+        if e.kind.selection == "parameter":
             for i in idx:
                 terms.append((reg.params[i].name, np.array([i])))
         else:
@@ -115,7 +117,7 @@ def refit_tracker(model: FlexibleModel, data: Dataset) -> FlexibleModel:
     reg = out.registry
     reg.values[:] = model.registry.values
     reg.active[:] = False
-    reg.active[reg.select("tracker_frame", "-")] = True
+    reg.active[reg.select(TrackerFrame.name, "-")] = True
     register(out, data, solve_targets=False)
     solve(out, data, SolveOptions(identifiability=False))
     return out
@@ -135,7 +137,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
     robot = model.robot
     nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
     register(nominal, train)
-    if register_first and model.has("tracker_frame"):
+    if register_first and model.has(TrackerFrame.name):
         # Start from the registration: tracker frame and roughly known targets.
         for i, p in enumerate(nominal.registry.params):
             if p.name in model.registry:

@@ -16,8 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .effects import BY_NAME, REGISTRY, T_world_tracker
 from .model import Context, FlexibleModel
 from .robot import Robot
+from .spec import sort_instances
 from .transforms import Array, make_T, rot_axis
 
 REASONS = ("out of reach", "joint limit", "singularity", "not converged")
@@ -367,21 +369,11 @@ def model_for_tcp(model: FlexibleModel, name: str | None) -> FlexibleModel:
 
 def tracker_placement(model: FlexibleModel) -> Array:
     """``T_world_tracker`` (4, 4) of the model's tracker frame (drift at t = 0)."""
-    from .transforms import pose_to_T
-
-    r = model.robot
-    T_tw = np.linalg.inv(r.T_world_tracker)
-    if model.has("tracker_frame"):
-        reg = model.registry
-        it = reg.select("tracker_frame", "-")
-        T_tw = T_tw @ pose_to_T(reg.values[it[:3]], reg.values[it[3:]])
-    return np.asarray(np.linalg.inv(T_tw), dtype=float)
+    return T_world_tracker(model)
 
 
 # ---------------------------------------------------------------------------------------------- URDF export
-NOT_IN_URDF = ("tracker_frame", "tracker_drift", "smr_offset", "encoder_eccentricity", "joint_harmonic",
-               "joint_error_map", "joint_compliance", "link_compliance", "payload", "thermal_expansion",
-               "rail_straightness", "rail_local_anomaly")
+NOT_IN_URDF = tuple(e.name for e in REGISTRY if e.urdf != "folded" and not e.hidden)
 
 
 def _urdf_rpy(R: Array) -> tuple[float, float, float]:
@@ -401,22 +393,12 @@ def _rpy_matrix(rpy: Array) -> Array:
 def correction(model: FlexibleModel, k: int) -> Array:
     """The geometric correction C (4, 4) of chain joint ``k`` in its own frame: ΔA · joint offset."""
     j = model.robot.joints[k]
-    reg = model.registry
-    geo = "rail_geometry" if j.kind == "prismatic" else "link_geometry"
     C = np.eye(4)
-    if model.has(geo, j.name):
-        v = reg.values[reg.select(geo, j.name)]
-        ax = np.eye(3)
-        for c in range(3):
-            C[:3, 3] += C[:3, :3] @ ax[c] * v[c]
-        for c in range(3):
-            C[:3, :3] = C[:3, :3] @ rot_axis(ax[c], np.array(v[3 + c]))
-    if model.has("joint_offset", j.name):
-        off = float(reg.values[reg.index(f"joint_offset.{j.name}.offset")])
-        if j.kind == "revolute":
-            C = C @ make_T(rot_axis(j.axis, np.array(off)), np.zeros(3))
-        else:
-            C = C @ make_T(np.eye(3), j.axis * off)
+    for e in sort_instances(model.robot, model.effects):  # ΔA, then the joint offset
+        if e.location == j.name and e.kind.urdf == "folded":
+            T = e.kind.urdf_transform(model.robot, e, model.registry.values[model.indices(e)])
+            assert T is not None
+            C = C @ T
     return C
 
 
@@ -441,7 +423,7 @@ def export_urdf(model: FlexibleModel, path: str | Path) -> list[str]:
         org.set("rpy", " ".join(f"{v:.12g}" for v in _urdf_rpy(T[:3, :3])))
     reg = model.registry
     missing = sorted({p.effect for i, p in enumerate(reg.params)
-                      if p.effect in NOT_IN_URDF and p.effect not in ("tracker_frame", "smr_offset", "payload")
+                      if p.effect in NOT_IN_URDF and BY_NAME[p.effect].urdf == "no"
                       and abs(reg.values[i]) > 0})
     note = ("Calibrated by the accurate-robot cockpit: link/rail geometry and joint offsets are folded into the "
             "joint origins. A URDF cannot carry: the tracker frame, target (SMR) and TCP offsets, the payload, "

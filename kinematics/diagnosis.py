@@ -353,6 +353,69 @@ class Diagnosis:
     """The current model as calibrated at the start."""
 
 
+def _sigma(train: Dataset, opts: DiagnoseOptions) -> tuple[float, str]:
+    """σ per axis [m] of a reading and where it comes from."""
+    sigma, n_pairs = noise_floor(train)
+    source = f"target distances ({n_pairs} pairs)"
+    if opts.noise_mm is not None:
+        sigma, source = opts.noise_mm / 1000.0, "given noise sigma"
+    if sigma is None:
+        raise NoNoiseFloor("the noise floor cannot be estimated from these data (fewer than two independently "
+                           "measured targets per pose): give the noise sigma (σ per axis of a reading, mm)")
+    return sigma, source
+
+
+def _refit_best(model: FlexibleModel, train: Dataset, hold: Dataset, scored: list[dict], sigma: float,
+                opts: DiagnoseOptions, should_stop: Callable[[], bool] | None) -> list[dict]:
+    """Refit the best-scored candidates (one per effect and location, at most ``refit_top``) for real."""
+    tried: list[dict] = []
+    rss0 = _rss(model, train)
+    seen: set[tuple[str, str]] = set()
+    for s in scored:
+        c = s["candidate"]
+        if (c.effect, c.location) in seen:
+            continue
+        seen.add((c.effect, c.location))
+        m2 = model.with_effects(c.instances)
+        reg = m2.registry
+        solve(m2, train, SolveOptions(), should_stop=should_stop)
+        rss1 = _rss(m2, train)
+        k = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
+        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(k, 1))
+        n_res = 3 * train.n_obs
+        bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
+        tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
+                      "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
+                      "p_value": float(10 ** -mlogp), "holdout_rms_mm": _rms(m2, hold) * 1e3, "n_parameters": k,
+                      "_model": m2, "_candidate": c})
+        if len(tried) >= opts.refit_top:
+            break
+    return tried
+
+
+def _choose(ok: list[dict]) -> dict:
+    """Of the candidates within 2 % of the best held-out RMS, the lowest BIC on the training data (fit against
+    parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the earlier effect of the
+    vocabulary wins (offsets and geometry before flexibility and maps)."""
+    lowest = min(t["holdout_rms_mm"] for t in ok)
+    near = [t for t in ok if t["holdout_rms_mm"] <= lowest * 1.02]
+    min_bic = min(t["bic"] for t in near)
+    near = [t for t in near if t["bic"] <= min_bic + 2.0]
+    return min(near, key=lambda t: (EFFECTS.index(t["effect"]), t["n_parameters"], t["bic"]))
+
+
+def _verdict(steps: list[dict], base_hold: float, current_hold: float, floor: float, where_after: list[dict]) -> dict:
+    if not steps:
+        status = "none" if base_hold <= AT_FLOOR * floor else "unexplained"
+    else:
+        status = "explained" if current_hold <= AT_FLOOR * floor else "partly_explained"
+    verdict = {"status": status, "remaining_rms_mm": current_hold * 1e3, "remaining_vs_floor": current_hold / floor,
+               "baseline_vs_floor": base_hold / floor}
+    if status in ("unexplained", "partly_explained"):
+        verdict["unexplained_where"] = [f for f in where_after if f["log10_p"] < -6 and f["strength"] > 0.02][:5]
+    return verdict
+
+
 def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[EffectInstance],
              opts: DiagnoseOptions | None = None, progress: Progress | None = None,
              should_stop: Callable[[], bool] | None = None) -> Diagnosis:
@@ -363,19 +426,12 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
         if progress:
             progress(frac, msg)
 
-    sigma, n_pairs = noise_floor(train)
-    floor_source = f"target distances ({n_pairs} pairs)"
-    if opts.noise_mm is not None:
-        sigma, floor_source = opts.noise_mm / 1000.0, "given noise sigma"
-    if sigma is None:
-        raise NoNoiseFloor("the noise floor cannot be estimated from these data (fewer than two independently "
-                           "measured targets per pose): give the noise sigma (σ per axis of a reading, mm)")
+    sigma, floor_source = _sigma(train, opts)
     floor = float(np.sqrt(3) * sigma)
     insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
     say(0.02, "calibrating the current model")
     cal = calibrate(FlexibleModel(robot, insts), train, None, should_stop=should_stop)
     model = cal.model
-    base_label = spec if isinstance(spec, str) else "+".join(e.label for e in insts)
     base_train, base_hold = cal.result.rms, _rms(model, hold)
     say(0.15, "looking for structure in the held-out residuals")
     where_before = where(model, hold, sigma)
@@ -383,52 +439,19 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     steps: list[dict] = []
     ranked_first: list[dict] = []
     current_hold = base_hold
-    n_c = max(len(cands), 1)
+    threshold = np.log10(opts.alpha / max(len(cands), 1))
     for step in range(opts.max_steps):
         if should_stop and should_stop():
             break
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
-        scored = score_candidates(model, train, cands, sigma)
-        tried = []
-        rss0 = _rss(model, train)
-        seen_effects: set[tuple[str, str]] = set()
-        for s in scored:
-            c = s["candidate"]
-            if (c.effect, c.location) in seen_effects:
-                continue
-            seen_effects.add((c.effect, c.location))
-            m2 = model.with_effects(c.instances)
-            reg = m2.registry
-            solve(m2, train, SolveOptions(), should_stop=should_stop)
-            rss1 = _rss(m2, train)
-            k = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
-            lr = max(rss0 - rss1, 0.0) / sigma**2
-            mlogp = -log10_chi2_sf(lr, max(k, 1))
-            h = _rms(m2, hold)
-            n_res = 3 * train.n_obs
-            bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
-            tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
-                          "label": c.label,
-                          "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
-                          "p_value": float(10 ** -mlogp), "holdout_rms_mm": h * 1e3, "n_parameters": k,
-                          "_model": m2, "_candidate": c})
-            if len(tried) >= opts.refit_top:
-                break
-        threshold = np.log10(opts.alpha / n_c)
+        tried = _refit_best(model, train, hold, score_candidates(model, train, cands, sigma), sigma, opts,
+                            should_stop)
+        ranked_first = tried if step == 0 else ranked_first
         ok = [t for t in tried
               if t["log10_p"] < threshold and t["holdout_rms_mm"] / 1e3 < current_hold * (1 - opts.min_gain)]
-        if step == 0:
-            ranked_first = tried
         if not ok:
             break
-        # of the candidates within 2 % of the best held-out RMS, the lowest BIC on the training data (fit
-        # against parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the earlier
-        # effect of the vocabulary wins (offsets and geometry before flexibility and maps)
-        lowest = min(t["holdout_rms_mm"] for t in ok)
-        near = [t for t in ok if t["holdout_rms_mm"] <= lowest * 1.02]
-        min_bic = min(t["bic"] for t in near)
-        near = [t for t in near if t["bic"] <= min_bic + 2.0]
-        best = min(near, key=lambda t: (EFFECTS.index(t["effect"]), t["n_parameters"], t["bic"]))
+        best = _choose(ok)
         steps.append({"effect": best["effect"], "location": best["location"], "options": best["options"],
                       "holdout_rms_mm_before": current_hold * 1e3, "holdout_rms_mm_after": best["holdout_rms_mm"],
                       "p_value": best["p_value"], "log10_p": best["log10_p"],
@@ -442,22 +465,12 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
             break
     say(0.95, "final residual structure")
     where_after = where(model, hold, sigma)
-    base_at_floor = base_hold <= AT_FLOOR * floor
-    final_at_floor = current_hold <= AT_FLOOR * floor
-    if not steps:
-        status = "none" if base_at_floor else "unexplained"
-    else:
-        status = "explained" if final_at_floor else "partly_explained"
-    sig_left = [f for f in where_after if f["log10_p"] < -6 and f["strength"] > 0.02]
-    verdict = {"status": status, "remaining_rms_mm": current_hold * 1e3, "remaining_vs_floor": current_hold / floor,
-               "baseline_vs_floor": base_hold / floor}
-    if status in ("unexplained", "partly_explained"):
-        verdict["unexplained_where"] = sig_left[:5]
     report = {
         "noise_floor_mm": floor * 1e3,
         "noise_sigma_axis_mm": sigma * 1e3,
         "noise_floor_source": floor_source,
-        "baseline": {"model": base_label, "calibration_rms_mm": base_train * 1e3, "holdout_rms_mm": base_hold * 1e3,
+        "baseline": {"model": spec if isinstance(spec, str) else "+".join(e.label for e in insts),
+                     "calibration_rms_mm": base_train * 1e3, "holdout_rms_mm": base_hold * 1e3,
                      "n_parameters": int(cal.model.registry.active.sum())},
         "data": {"training_poses": train.n_poses, "training_readings": train.n_obs, "holdout_poses": hold.n_poses,
                  "holdout_readings": hold.n_obs},
@@ -466,7 +479,7 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
         "candidates": [{k: v for k, v in t.items() if not k.startswith("_")} for t in ranked_first],
         "n_candidates": len(candidates(cal.model, opts)),
         "steps": steps,
-        "verdict": verdict,
+        "verdict": _verdict(steps, base_hold, current_hold, floor, where_after),
         "final_model": [e.label for e in sort_instances(robot, model.effects)],
     }
     say(1.0, "done")

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from .effects import REGISTRY
 from .params import Registry
 from .transforms import Array
 
@@ -52,7 +53,8 @@ class Identifiability:
                 "dependent": [d.to_json() for d in self.dependent], "unobservable": self.unobservable}
 
 
-PRIORITY = ("tracker_frame", "joint_offset", "rail_geometry", "link_geometry", "smr_offset")
+PRIORITY = tuple(e.name for e in sorted((e for e in REGISTRY if e.keep_first is not None),
+                                         key=lambda e: e.keep_first or 0))
 """Effects kept first when parameters cannot be told apart (the rest — flexibility, maps — come after).
 
 Link geometry comes before the target offsets: a shift common to every SMR is read as an error of the last

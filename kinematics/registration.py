@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .effects.smr_offset import SmrOffset
+from .effects.tracker import TrackerFrame
 from .measurements import Dataset
 from .model import FlexibleModel
 from .transforms import kabsch, xyz_from_rot
@@ -20,11 +22,11 @@ def register(model: FlexibleModel, data: Dataset, iterations: int = 50, solve_ta
     """Set the tracker frame (and unknown targets) of ``model`` from ``data``; returns the RMS residual [m]."""
     r = model.robot
     reg = model.registry
-    if not model.has("tracker_frame"):
+    if not model.has(TrackerFrame.name):
         raise ValueError("registration needs the tracker_frame effect in the model")
     unknown = [m for m, t in enumerate(r.targets) if (not t.known if solve_targets is None else solve_targets)
-               and model.has("smr_offset", t.name)]
-    it = reg.select("tracker_frame", "-")
+               and model.has(SmrOffset.name, t.name)]
+    it = reg.select(TrackerFrame.name, "-")
     base = reg.values.copy()
     base[it] = 0.0
     ctx = data.context()

@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
+from _oracle_model import FlexibleModel as Oracle
 
 from kinematics.model import Context, FlexibleModel
-
-from _oracle_model import FlexibleModel as Oracle
 
 CASES = [("kr360", "full+joint_harmonic(orders=2,3,31)+link_compliance(entries=all)+axis_wobble@q3", None),
          ("kr360", "payload+joint_compliance+link_compliance+encoder_eccentricity", "payload"),

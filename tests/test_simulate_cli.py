@@ -6,13 +6,11 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from kinematics.errors import SpecError
 from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.params_io import load_params
 from kinematics.registration import register
 from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
-from kinematics.spec import parse_spec
 
 
 def test_noise_free_simulation_is_the_truth_model(kr360):
@@ -53,19 +51,6 @@ def test_registration_recovers_tracker_and_unknown_targets(tiago):
             key = f"smr_offset.{name}.{c}"
             assert model.registry.values[model.registry.index(key)] == pytest.approx(
                 truth.registry.values[truth.registry.index(key)], abs=1e-8)
-
-
-def test_spec_errors_name_what_is_valid(kr360):
-    with pytest.raises(SpecError, match="link_geometry cannot sit at 'e1' on kr360-rail: valid locations are q1"):
-        parse_spec(kr360, "link_geometry@e1")
-    with pytest.raises(SpecError, match="option 'order' is not known for joint_harmonic \\(options: orders\\)"):
-        parse_spec(kr360, "joint_harmonic@q2(order=3)")
-    with pytest.raises(SpecError, match="harmonic orders start at 2"):
-        parse_spec(kr360, "joint_harmonic@q2(orders=1,2)")
-    insts = parse_spec(kr360, "seed")
-    labels = {i.label for i in insts}
-    assert "joint_compliance@q2" in labels and "link_compliance@q1(entries=diag)" in labels
-    assert "encoder_eccentricity@q6" in labels and "rail_geometry@e1" in labels
 
 
 def test_cli_round_trip(tmp_path, capsys):

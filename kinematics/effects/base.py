@@ -174,8 +174,12 @@ class Effect:
     """Its contribution depends on the gravity wrench."""
     robot_wide: ClassVar[bool] = False
     """The diagnosis also proposes it at every location at once."""
-    per_parameter_terms: ClassVar[bool] = False
-    """Term selection may drop each of its parameters on its own (else the instance as a whole)."""
+    selection: ClassVar[str] = "instance"
+    """What term selection (BIC) may drop: the ``instance`` as a whole, each ``parameter`` on its own, or ``no``
+    (rigid effects and the payload stay)."""
+    keep_first: ClassVar[int | None] = None
+    """Rank among the effects whose parameters the identifiability analysis keeps first when parameters
+    cannot be told apart (None: after those)."""
     test_options: ClassVar[str] = ""
     """Options used by the generic finite-difference test (``orders=2,3,31``)."""
     locations_doc: ClassVar[str]

@@ -85,7 +85,7 @@ class LinkCompliance(Effect):
     stage = "deflection"
     defaults = {"entries": "diag"}
     needs_wrench = True
-    per_parameter_terms = True
+    selection = "parameter"
     test_options = "entries=all"
     locations_doc = "every joint"
     params_doc = ("`{tx..rz}_{fx..mz}` entries of the 6×6 compliance: `entries=diag` (default), `all`, or a list "

@@ -18,6 +18,7 @@ class _Geometry(Effect):
     stage = "geometry"
     rigid = True
     urdf = "folded"
+    selection = "no"
 
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return offset_decls()
@@ -42,6 +43,7 @@ class LinkGeometry(_Geometry):
     """ΔA of a revolute joint's link."""
 
     name = "link_geometry"
+    keep_first = 3
     locations_doc = "revolute joints"
     params_doc = "`x y z` (mm), `rx ry rz` (deg): ΔA, applied `Tx Ty Tz Rx Ry Rz`"
 
@@ -53,6 +55,7 @@ class RailGeometry(_Geometry):
     """ΔA of a prismatic joint (the rail's placement)."""
 
     name = "rail_geometry"
+    keep_first = 2
     locations_doc = "prismatic joints (`e1`)"
     params_doc = "`x y z` (mm), `rx ry rz` (deg): ΔA of the rail"
 

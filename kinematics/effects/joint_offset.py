@@ -21,6 +21,8 @@ class JointOffset(Effect):
     stage = "motion"
     rigid = True
     urdf = "folded"
+    selection = "no"
+    keep_first = 1
     locations_doc = "every joint"
     params_doc = "`offset` (deg or mm)"
 

@@ -19,6 +19,7 @@ class Payload(Effect):
     name = "payload"
     stage = "load"
     urdf = "cell"
+    selection = "no"
     locations_doc = "`-`"
     params_doc = "`mass` (kg), `x y z` centre of mass (mm) in the flange frame"
 

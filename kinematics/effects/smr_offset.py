@@ -18,6 +18,8 @@ class SmrOffset(Effect):
     stage = "target"
     rigid = True
     urdf = "cell"
+    selection = "no"
+    keep_first = 4
     locations_doc = "each target"
     params_doc = "`x y z` (mm) in the flange frame"
 

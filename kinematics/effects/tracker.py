@@ -25,6 +25,8 @@ class TrackerFrame(Effect):
     stage = "tracker"
     rigid = True
     urdf = "cell"
+    selection = "no"
+    keep_first = 0
     locations_doc = "`-`"
     params_doc = "`x y z` (mm), `rx ry rz` (deg): offset of T_tracker_world from the cell's placement"
 
