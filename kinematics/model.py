@@ -148,9 +148,19 @@ class FlexibleModel:
         x = reg.values if values is None else np.asarray(values, dtype=float)
         if x.shape != (len(reg),):
             raise ValueError(f"values must have shape ({len(reg)},), got {x.shape}")
+        if len(q) == 0:
+            return self._empty(jacobian, joint_jacobian)
         tape = self.tape(q, ctx or Context(), x, frame)
         ev = evaluate(tape, x, reg.active, jacobian=jacobian, joint_jacobian=joint_jacobian)
         return Prediction(ev.points, tape.names, ev.R_tcp, ev.J, ev.J_rot, ev.Jq)
+
+    def _empty(self, jacobian: bool, joint_jacobian: bool) -> Prediction:
+        """The prediction of no poses."""
+        r, a = self.robot, int(self.registry.active.sum())
+        m = len(r.targets) + 1
+        return Prediction(np.zeros((0, m, 3)), r.target_names + ["TCP"], np.zeros((0, 3, 3)),
+                          np.zeros((0, m, 3, a)) if jacobian else None, np.zeros((0, 3, a)) if jacobian else None,
+                          np.zeros((0, 6, r.dof)) if joint_jacobian else None)
 
     def tape(self, q: Array, ctx: Context, x: Array, frame: str = "tracker") -> Tape:
         """The chain of poses ``q`` as a tape (kept for the next call with the same poses and conditions: a

@@ -122,3 +122,10 @@ def test_dense_and_sparse_jacobian_assembly_agree(kr360):
         assert np.allclose(part.J, full.J[..., sel], rtol=1e-10, atol=1e-14)
         assert np.allclose(part.J_rot, full.J_rot[..., sel], rtol=1e-10, atol=1e-14)
         model.registry.active[:] = True
+
+
+def test_no_poses_predict_empty_arrays(kr360):
+    model = FlexibleModel(kr360, "seed")
+    pred = model.predict(np.zeros((0, kr360.dof)), jacobian=True, joint_jacobian=True)
+    assert pred.points.shape == (0, 4, 3) and pred.R_tcp.shape == (0, 3, 3)
+    assert pred.J.shape == (0, 4, 3, len(model.registry)) and pred.Jq.shape == (0, 6, kr360.dof)
