@@ -70,6 +70,12 @@ def length_or_angle(component: str, rotation: bool) -> Decl:
     return Decl(component, "deg", DEG, True) if rotation else Decl(component, "mm", 1000.0)
 
 
+def emit_offset(chain: Any, inst: EffectInstance, rank: int = 0) -> None:
+    """Emit the six factors ``Tx Ty Tz Rx Ry Rz`` of a small rigid offset (keys ``(rank, 0…5)``)."""
+    for c, i in enumerate(chain.index(inst)):
+        chain.term((rank, c), c >= 3, axis_of(c), i, 1.0)
+
+
 def offset_decls(prefix: str = "", components: tuple[str, ...] = COMPONENTS, suffix: str = "") -> list[Decl]:
     """Decls of small offsets ``{prefix}{c}{suffix}``: mm for x, y, z and deg for rx, ry, rz."""
     return [length_or_angle(f"{prefix}{c}{suffix}", c.startswith("r")) for c in components]

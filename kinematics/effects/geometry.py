@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..transforms import Array, make_T, rot_axis
-from .base import COMPONENTS, MM, Decl, Effect, World, axis_of, offset_decls, prismatic, revolute
+from .base import COMPONENTS, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls, prismatic, revolute
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -24,8 +24,7 @@ class _Geometry(Effect):
         return offset_decls()
 
     def emit(self, chain, inst: EffectInstance) -> None:
-        for c, i in enumerate(chain.index(inst)):
-            chain.term((0, c), c >= 3, axis_of(c), i, 1.0)
+        emit_offset(chain, inst)
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
         return 0.02 * np.radians(1.0) if d.rotation else 0.3 * MM

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..transforms import Array, pose_to_T
-from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, offset_decls
+from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls
 
 if TYPE_CHECKING:
     from ..model import FlexibleModel
@@ -37,8 +37,7 @@ class TrackerFrame(Effect):
         return offset_decls()
 
     def emit(self, chain, inst: EffectInstance) -> None:
-        for c, i in enumerate(chain.index(inst)):
-            chain.term((0, c), c >= 3, axis_of(c), i, 1.0)
+        emit_offset(chain, inst)
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
         big = not world.robot.tracker_known  # a tracker set up anywhere, found by registration
