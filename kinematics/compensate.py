@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .effects import BY_NAME, REGISTRY, T_world_tracker
+from .effects.smr_offset import SmrOffset
 from .model import Context, FlexibleModel
 from .robot import Robot
 from .spec import sort_instances
@@ -355,9 +356,9 @@ def model_for_tcp(model: FlexibleModel, name: str | None) -> FlexibleModel:
     robot = model.robot
     tcp = find_tcp(robot, name)
     T = np.array(tcp.T_flange_tcp, dtype=float)
-    if tcp.target is not None and model.has("smr_offset", tcp.target):
+    if tcp.target is not None and model.has(SmrOffset.name, tcp.target):
         reg = model.registry
-        T[:3, 3] += reg.values[reg.select("smr_offset", tcp.target)]
+        T[:3, 3] += reg.values[reg.select(SmrOffset.name, tcp.target)]
     if np.array_equal(T, robot.T_flange_tcp):
         return model
     out = FlexibleModel(replace(robot, T_flange_tcp=T), model.effects)
