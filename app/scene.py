@@ -505,7 +505,7 @@ class Scene:
             R, p = ch.R[0], ch.p[0]
             pts = np.vstack([self.robot.T_world_base[:3, 3][None], p])
             s.add_line_segments("/robot/skeleton", np.stack([pts[:-1], pts[1:]], axis=1),
-                                colors=(60, 60, 60), thickness=0.01 * max(self.diagonal, 1.0))
+                                colors=(60, 60, 60), thickness=3.0, thickness_units="screen")
             pred = FlexibleModel(self.robot, []).predict(self.q[None], frame="world")
             r = 0.006 * max(self.diagonal, 1.0)
             for m, name in enumerate(pred.names):
@@ -558,8 +558,8 @@ class Scene:
             if volume_mm:
                 v = np.array(volume_mm, dtype=float) / 1000.0
                 lo, hi = np.minimum(v[:3], v[3:]), np.maximum(v[:3], v[3:])
-                self._layer("volume", s.add_box("/volume", color=(0, 160, 0), dimensions=tuple(hi - lo),
-                                                wireframe=True, position=tuple((lo + hi) / 2)))
+                self._layer("volume", s.add_line_segments("/volume", box_edges(lo, hi), colors=(0, 160, 0),
+                                                          thickness=2.0, thickness_units="screen"))
             if len(q):
                 self._set_q(q[0])
 
@@ -657,8 +657,9 @@ class Scene:
                 raise ValueError("nothing to select: no pose set or error vectors shown")
             self.selections += 1
             self.selected = {"pose": pose, "source": source, "index": int(index), "seq": self.selections}
-            self.server.scene.add_icosphere("/selected", radius=0.012 * max(self.diagonal, 1.0), color=(255, 0, 255),
-                                            opacity=0.6, position=tuple(at))
+            self.server.scene.add_icosphere("/selected", radius=0.03 * max(self.diagonal, 1.0), color=(255, 0, 255),
+                                            opacity=0.3, position=tuple(at))
+            self.server.scene.add_label("/selected/label", f"pose {pose}", position=(0.0, 0.0, 0.0))
             return dict(self.selected)
 
     def state(self) -> dict:
@@ -674,6 +675,13 @@ class Scene:
 
     def stop(self) -> None:
         self.server.stop()
+
+
+def box_edges(lo: Array, hi: Array) -> Array:
+    """The 12 edges (12, 2, 3) of an axis-aligned box."""
+    c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    pairs = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+    return np.array([[c[i], c[j]] for i, j in pairs])
 
 
 def _frame_x(a: Array) -> Array:

@@ -13,6 +13,7 @@ from app.scene import (
     LinkKinematics,
     MeshRefused,
     Scene,
+    box_edges,
     box_primitives,
     camera_basis,
     camera_for_box,
@@ -168,6 +169,13 @@ def test_pick_nearest_pose_to_a_click_ray():
     assert pick(pts, o, np.array([0.0, 0.0, 1.0])) is None  # nothing near the ray
     assert pick(pts[:1], o, np.array([-1.0, 0.0, 0.0])) is None  # behind the camera
     assert pick(np.zeros((0, 3)), o, np.array([1.0, 0, 0])) is None
+
+
+def test_volume_drawn_as_its_twelve_edges():
+    e = box_edges(np.zeros(3), np.array([1.0, 2.0, 3.0]))
+    assert e.shape == (12, 2, 3)
+    lengths = sorted(np.linalg.norm(e[:, 1] - e[:, 0], axis=1).round(9))
+    assert lengths == [1.0] * 4 + [2.0] * 4 + [3.0] * 4
 
 
 def test_home_pose_has_no_hard_coded_joint(kr360, ur10):
