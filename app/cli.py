@@ -145,7 +145,7 @@ def _floats(text: str, n: int, flag: str) -> list[float]:
 
 
 def cmd_poses(args: argparse.Namespace) -> int:
-    from kinematics.poses import optimal_pose_set, random_pose_set
+    from kinematics.poses import add_repeats, optimal_pose_set, pose_ids, random_pose_set
 
     robot = load_robot(args.robot)
     volume = np.array(_floats(args.volume, 6, "--volume")) / 1000.0
@@ -168,9 +168,10 @@ def cmd_poses(args: argparse.Namespace) -> int:
                                   criterion=args.criterion)
         else:
             ps = random_pose_set(robot, volume, args.count, orient, rng, rail)
+        ps = add_repeats(robot, ps, args.repeats, args.repeat_visits)
     except ValueError as exc:
         raise CockpitError(str(exc)) from None
-    ids = [str(i + 1) for i in range(len(ps.q))]
+    ids = pose_ids(ps)
     q_file = robot.to_file(ps.q)
     lines = [f"# cockpit poses: robot {robot.name}, volume {args.volume} mm, ±{args.orientation_deg:g} deg, "
              f"method {args.method}, seed {args.seed}",
@@ -180,7 +181,10 @@ def cmd_poses(args: argparse.Namespace) -> int:
         vis = ";".join(t.name for t, v in zip(robot.targets, ps.visible[k], strict=True) if v)
         lines.append(",".join([ids[k], *(f"{v:.6f}" for v in q_file[k]), vis]))
     atomic_write(args.out, "\n".join(lines) + "\n")
-    msg = f"{args.out}: {len(ids)} poses ({args.method}), {int(ps.visible.sum())} targets visible, " \
+    n_rev = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
+    msg = f"{args.out}: {len(ids) - n_rev} poses ({args.method})" \
+          + (f" + {n_rev} revisits of {args.repeats} configurations (repeatability)" if n_rev else "") \
+          + f", {int(ps.visible.sum())} targets visible, " \
           f"estimated collection time {ps.collection_time_s / 3600:.2f} h"
     if ps.condition_number is not None:
         msg += f", condition number {ps.condition_number:.1f} ({args.model} model)"
@@ -514,6 +518,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", default="seed", help="model spec the optimal set is chosen for")
     s.add_argument("--criterion", choices=("d", "i"), default="d",
                    help="optimal design: d = D-optimal (log det), i = I-optimal (prediction variance over the volume)")
+    s.add_argument("--repeats", type=int, default=3,
+                   help="configurations visited several times, spread over the collection (ISO 9283 repeatability; "
+                        "0: none)")
+    s.add_argument("--repeat-visits", type=int, default=3, help="visits of each repeated configuration in all")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_poses)

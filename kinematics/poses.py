@@ -41,6 +41,68 @@ class PoseSet:
     condition_number: float | None = None
     log_det: float | None = None
     method: str = "random"
+    repeat_of: np.ndarray | None = None
+    """(N,) for a revisit the index of the pose it repeats, else -1 (None: no repeats)."""
+
+
+def add_repeats(robot: Robot, ps: PoseSet, configs: int = 3, visits: int = 3) -> PoseSet:
+    """The pose set with ``configs`` of its poses visited ``visits`` times in all (ISO 9283 repeatability).
+
+    The configurations are spread over joint space (farthest-point choice, joints scaled by their ranges); their
+    revisits are spread evenly over the collection, so the scatter of their readings measures the robot's
+    repeatability over the session (and its drift, if any), apart from the tracker's noise.
+    """
+    n = len(ps.q)
+    if configs < 0 or visits < 1:
+        raise ValueError("repeats: the number of configurations must be ≥ 0 and of visits ≥ 1")
+    configs = min(configs, n)
+    if configs == 0 or visits == 1:
+        return ps
+    span = np.array([max(j.upper - j.lower, 1e-9) for j in robot.joints])
+    z = ps.q / span
+    chosen = [int(np.argmin(np.abs(z - z.mean(axis=0)).sum(axis=1)))]
+    dist = np.abs(z - z[chosen[0]]).max(axis=1)
+    while len(chosen) < configs:
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.abs(z - z[chosen[-1]]).max(axis=1))
+    # slot of each revisit in the new order: evenly over the collection, staggered per configuration
+    inserts: list[tuple[float, int]] = []
+    for c, i in enumerate(chosen):
+        for v in range(1, visits):
+            inserts.append(((v + c / configs) / visits * n, i))
+    order: list[int] = []
+    rep: list[int] = []
+    slots = sorted(inserts)
+    k = 0
+    for pos in range(n + 1):
+        while k < len(slots) and slots[k][0] <= pos:
+            order.append(slots[k][1])
+            rep.append(slots[k][1])
+            k += 1
+        if pos < n:
+            order.append(pos)
+            rep.append(-1)
+    idx = np.array(order)
+    new_pos = {int(i): p for p, (i, r) in enumerate(zip(idx, rep, strict=True)) if r < 0}
+    repeat_of = np.array([-1 if r < 0 else new_pos[r] for r in rep])
+    q, vis = ps.q[idx], ps.visible[idx]
+    return PoseSet(q, vis, collection_time(robot, q, vis.sum(axis=1)), ps.condition_number, ps.log_det, ps.method,
+                   repeat_of)
+
+
+def pose_ids(ps: PoseSet) -> list[str]:
+    """Pose ids: 1, 2, … over the distinct poses in order; a revisit is named after its pose (``7r1``, ``7r2``)."""
+    rep = ps.repeat_of if ps.repeat_of is not None else np.full(len(ps.q), -1)
+    number = {int(k): i + 1 for i, k in enumerate(np.flatnonzero(rep < 0))}
+    visits: dict[int, int] = {}
+    out = []
+    for k, r in enumerate(rep):
+        if r < 0:
+            out.append(str(number[k]))
+        else:
+            visits[int(r)] = visits.get(int(r), 0) + 1
+            out.append(f"{number[int(r)]}r{visits[int(r)]}")
+    return out
 
 
 def move_time(robot: Robot, qa: Array, qb: Array) -> Array:

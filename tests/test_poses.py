@@ -1,0 +1,56 @@
+"""Pose sets: repeated configurations spread over the collection (ISO 9283 repeatability)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from kinematics.poses import PoseSet, add_repeats, pose_ids
+
+
+def _set(n: int, dof: int = 7, seed: int = 0) -> PoseSet:
+    rng = np.random.default_rng(seed)
+    return PoseSet(rng.uniform(-1, 1, (n, dof)), np.ones((n, 3), bool), 0.0)
+
+
+def test_repeats_are_spread_and_named(kr360):
+    ps = add_repeats(kr360, _set(60), configs=3, visits=3)
+    assert len(ps.q) == 66
+    rep = ps.repeat_of
+    assert rep is not None and int(np.sum(rep >= 0)) == 6
+    assert int(np.sum(rep < 0)) == 60
+    for k in np.flatnonzero(rep >= 0):  # a revisit is the very configuration of the pose it repeats
+        assert rep[rep[k]] == -1
+        np.testing.assert_array_equal(ps.q[k], ps.q[rep[k]])
+    ids = pose_ids(ps)
+    assert len(set(ids)) == len(ids)
+    revisits = [i for i in ids if "r" in i]
+    assert len(revisits) == 6 and {i.split("r")[0] for i in revisits}.__len__() == 3
+    # each revisit has the joint values of the pose it is named after
+    by_id = dict(zip(ids, ps.q, strict=True))
+    for i in revisits:
+        np.testing.assert_array_equal(by_id[i], by_id[i.split("r")[0]])
+    # spread over the collection: revisits are not bunched at one end
+    pos = np.flatnonzero(rep >= 0)
+    assert pos.min() < 30 < pos.max()
+
+
+def test_no_repeats_and_bad_counts(kr360):
+    ps = _set(10)
+    assert add_repeats(kr360, ps, configs=0) is ps
+    assert pose_ids(ps) == [str(i) for i in range(1, 11)]
+    with pytest.raises(ValueError, match="configurations must be ≥ 0"):
+        add_repeats(kr360, ps, configs=-1)
+
+
+def test_cli_poses_adds_repeats_by_default(tmp_path, capsys):
+    out = tmp_path / "p.csv"
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "20", "--seed", "3",
+                 "--out", str(out)]) == 0
+    assert "+ 6 revisits of 3 configurations" in capsys.readouterr().out
+    rows = [r for r in out.read_text().splitlines() if r and not r.startswith("#")][1:]
+    assert len(rows) == 26 and sum("r" in r.split(",")[0] for r in rows) == 6
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "20", "--seed", "3", "--repeats", "0",
+                 "--out", str(out)]) == 0
+    assert len([r for r in out.read_text().splitlines() if r and not r.startswith("#")]) == 21
