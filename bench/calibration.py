@@ -1,6 +1,6 @@
 """Calibration benchmarks on the default robot: accuracy, poses needed, solver speed, compensated IK.
 
-    python bench/calibration.py [--quick] [--only accuracy,poses,speed,ik]
+    python bench/calibration.py [--quick] [--only accuracy,poses,speed,refit,ik]
 
 - accuracy: truth = rigid errors + encoder eccentricity + joint compliance at q2, q3, σ = 15 µm, 200 poses,
   ``seed`` model → held-out 3σ beside the noise-only limit (the same pipeline fed data of a robot that the
@@ -9,7 +9,11 @@
   random-200 accuracy with ≤ 70 poses). Held-out accuracy is shown against the measurements and against the
   true (noise-free) positions, which is what the calibration itself is worth.
 - speed: the full ``seed`` solve against scipy.optimize.least_squares on the same residuals with its 2-point
-  finite-difference Jacobian, in one run, as a ratio (aim ≥ 20×).
+  finite-difference Jacobian, in one run, as a ratio (aim ≥ 20×); iterations, evaluations and the time of the
+  identifiability analysis.
+- refit: iterations per refit of a converged model with one candidate effect added, as the diagnosis does it
+  (aim ≤ 8): a simulated cell of the default robot, and the real UR10 (series C, seeded half, rigid baseline)
+  when ../shared/data is there.
 - IK: compensated IK poses per second in batch and single-call latency, beside one nominal pinocchio FK call.
 """
 
@@ -29,6 +33,7 @@ from kinematics.registration import register
 from kinematics.residuals import residuals
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.solver import SolveOptions, solve
 from kinematics.threads import limit_blas_threads
 from kinematics.transforms import make_T
 
@@ -106,7 +111,6 @@ def bench_speed(robot) -> None:
     truth = draw_truth(robot, effects_for(robot, ACCURACY_TRUTH), rng)
     q = random_pose_set(robot, VOLUME, 200, ORIENT, rng).q
     data = simulate(robot, q, truth, rng, SimOptions(noise=SIGMA, dropout=0.0)).data
-    from kinematics.solver import SolveOptions, solve
 
     def start():
         m = FlexibleModel(robot, "seed")
@@ -140,10 +144,75 @@ def bench_speed(robot) -> None:
         sol = scipy.optimize.least_squares(fun, x0, jac="2-point", method="trf", x_scale="jac")
         t_ref = min(t_ref, time.perf_counter() - t0)
     rms_ref = float(np.sqrt(np.mean(np.sum(sol.fun.reshape(-1, 3) ** 2, axis=1))))
-    print(f"{int(act.sum())} parameters, {data.n_obs} readings")
-    print(f"ours: {t_ours * 1e3:.0f} ms ({r1.iterations} iterations, RMS {r1.rms * 1e3:.4f} mm)")
+    m3 = start()
+    t_id = np.inf
+    from kinematics.identifiability import analyse
+    J0 = residuals(m3, data).J
+    assert J0 is not None
+    for _ in range(5):
+        t0 = time.perf_counter()
+        analyse(J0, m3.registry.names)
+        t_id = min(t_id, time.perf_counter() - t0)
+    t_ev = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        residuals(m3, data)
+        t_ev = min(t_ev, time.perf_counter() - t0)
+    print(f"{int(act.sum())} parameters fitted of {len(m3.registry)}, {data.n_obs} readings")
+    print(f"ours: {t_ours * 1e3:.0f} ms ({r1.iterations} iterations, {r1.passes} pass(es), RMS {r1.rms * 1e3:.4f} mm; "
+          f"one residual + Jacobian evaluation {t_ev * 1e3:.1f} ms, identifiability QR {t_id * 1e3:.1f} ms)")
     print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms ({sol.nfev} evaluations, RMS {rms_ref * 1e3:.4f} mm)")
     print(f"speed ratio: {t_ref / t_ours:.1f}× (aim ≥ 20×)")
+
+
+def _refits(base, data, cands: list[str]) -> list[int]:
+    """Iterations of each refit: the converged ``base`` with one candidate added, solved as the diagnosis does."""
+    its = []
+    for c in cands:
+        m = base.with_effects(c)
+        t0 = time.perf_counter()
+        r = solve(m, data, SolveOptions())
+        its.append(r.iterations)
+        print(f"  {c:<44}{r.iterations:>4} iterations{'' if r.converged else ' (not converged)'}"
+              f"{(time.perf_counter() - t0) * 1e3:>8.0f} ms")
+    a = np.array(its)
+    print(f"  iterations per refit: mean {a.mean():.1f}, median {np.median(a):.0f}, max {a.max()} over {len(a)} "
+          f"(aim ≤ 8)")
+    return its
+
+
+def bench_refit(robot, quick: bool) -> None:
+    from pathlib import Path
+
+    from kinematics.measurements import read_measurements
+    print("== refit: iterations per refit of a converged model with one candidate effect (as the diagnosis)")
+    rng = np.random.default_rng(17)
+    truth = draw_truth(robot, effects_for(robot, "rigid+joint_compliance@q2"), rng)
+    q = random_pose_set(robot, VOLUME, 200, ORIENT, rng).q
+    data = simulate(robot, q, truth, rng, SimOptions(noise=SIGMA, dropout=0.0)).data
+    cal = calibrate(FlexibleModel(robot, "rigid"), data, None)
+    print(f"simulated kr360-rail, truth rigid + joint_compliance@q2, 200 poses: rigid calibration "
+          f"{cal.result.iterations} iterations")
+    joints = ["q2", "q3"] if quick else ["q1", "q2", "q3", "q5"]
+    cands = ([f"joint_compliance@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
+             + [f"joint_error_map@{j}" for j in joints] + [f"joint_harmonic@{j}(orders=2,3)" for j in joints[:2]])
+    _refits(cal.model, data, cands)
+    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "ur10-ipa" / "series_C.csv"
+    if quick or not path.is_file():
+        print("UR10: skipped" + ("" if quick else f" ({path} is not present)"))
+        return
+    ur = load_robot("ur10-tmac")
+    full = read_measurements(path, ur)
+    idx = np.random.default_rng(0).permutation(full.n_poses)
+    train = full.subset(np.sort(idx[:full.n_poses // 2]))
+    t0 = time.perf_counter()
+    cal = calibrate(FlexibleModel(ur, "rigid"), train, None)
+    print(f"UR10 series C, {train.n_poses} training poses (seeded half): rigid calibration {cal.result.iterations} "
+          f"iterations, {time.perf_counter() - t0:.1f} s")
+    joints = [j.name for j in ur.joints]
+    cands = ([f"joint_error_map@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
+             + [f"joint_harmonic@{j}(orders=2,3)" for j in joints] + [f"joint_compliance@{j}" for j in joints[1:4]])
+    _refits(cal.model, train, cands)
 
 
 def bench_ik(robot, n: int) -> None:
@@ -187,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
-    ap.add_argument("--only", default="accuracy,poses,speed,ik")
+    ap.add_argument("--only", default="accuracy,poses,speed,refit,ik")
     args = ap.parse_args(argv)
     robot = load_robot("kr360-rail")
     parts = args.only.split(",")
@@ -197,6 +266,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_poses(robot, [30, 60] if args.quick else [30, 50, 70, 100, 150, 200], 1 if args.quick else 2)
     if "speed" in parts:
         bench_speed(robot)
+    if "refit" in parts:
+        bench_refit(robot, args.quick)
     if "ik" in parts:
         bench_ik(robot, 300 if args.quick else 10000)
 

@@ -81,22 +81,25 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
         return Identifiability(np.array([], dtype=int), [], 1.0, [])
     R = scipy.linalg.qr(Js[:, order], mode="r", check_finite=False)[0]
     d = np.abs(np.diag(R))
-    kept: list[int] = []
+    # a column beyond the number of rows (more columns than rows) is dependent
+    kept = [col for pos, col in enumerate(order) if not zero[col] and pos < len(d) and d[pos] > tol]
+    dep = [(pos, col) for pos, col in enumerate(order) if not zero[col] and not (pos < len(d) and d[pos] > tol)]
+    # Js[:, order] = Q R: a column is Q R[:, pos], so its combination of the kept columns comes from R alone (one
+    # small least-squares problem for all dependent columns at once, no second pass over the rows)
+    kpos = np.array([order.index(k) for k in kept], dtype=int)
+    Rk = R[:, kpos]
     dependent: list[Dependency] = []
-    for pos, col in enumerate(order):
-        if zero[col]:
-            continue
-        if pos < len(d) and d[pos] > tol:  # more columns than rows: the rest are dependent
-            kept.append(col)
-            continue
-        # coefficients of the column on the kept ones, from the triangular factor (kept rows and columns of R)
-        kpos = [order.index(k) for k in kept]
-        coef = np.linalg.lstsq(R[np.ix_(kpos, kpos)], R[kpos, pos], rcond=None)[0]
-        top = np.argsort(-np.abs(coef))[:4]
-        dependent.append(Dependency(names[col], [(names[kept[i]], float(coef[i])) for i in top
-                                                 if abs(coef[i]) > 1e-3]))
+    if dep and len(kept):
+        coefs = np.linalg.lstsq(Rk, R[:, [pos for pos, _ in dep]], rcond=None)[0]
+        for j, (_, col) in enumerate(dep):
+            coef = coefs[:, j]
+            top = np.argsort(-np.abs(coef))[:4]
+            dependent.append(Dependency(names[col], [(names[kept[i]], float(coef[i])) for i in top
+                                                     if abs(coef[i]) > 1e-3]))
+    elif dep:
+        dependent = [Dependency(names[col], []) for _, col in dep]
     keep = np.array(sorted(kept), dtype=int)
-    s = np.linalg.svd(Js[:, keep], compute_uv=False) if len(keep) else np.array([1.0])
+    s = np.linalg.svd(Rk, compute_uv=False) if len(kept) else np.array([1.0])  # the singular values of Js[:, kept]
     return Identifiability(keep, dependent, float(s[0] / s[-1]), [names[i] for i in np.flatnonzero(zero)])
 
 

@@ -61,8 +61,9 @@ class SolveOptions:
     """Cap on the iterations of one solve (all passes together)."""
     tol: float = 1e-10
     """A pass stops when the relative cost decrease (achieved, or promised by the linear model) falls below this."""
-    step_tol: float = 1e-3
-    """A pass stops when a step moves the parameters by less than this many of their own σ."""
+    step_tol: float = 0.02
+    """A pass stops when a step moves the parameters by less than this many of their own σ (the step's length in
+    the metric of the normal matrix over σ̂²: it changes χ² by ~step_tol², far below anything a test can see)."""
     robust: bool = True
     huber_k: float = 3.0
     outlier_k: float = 6.0
@@ -99,6 +100,8 @@ class SolveResult:
     """σ per axis [m] the priors were weighed with (given or estimated); nan without priors."""
     passes: int = 0
     """Passes run (each: a fit with frozen weights' threshold, outlier set and σ_ref)."""
+    evaluations: int = 0
+    """Residual + Jacobian evaluations (the start point's included)."""
 
 
 def _robust_scale(e3: Array) -> float:
@@ -148,6 +151,18 @@ def posterior(J: Array, G: Array, sigma_n: float) -> tuple[Array, float]:
     return cov, float(np.trace(cov @ D))
 
 
+def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float) -> tuple[Array, Array]:
+    """Gauss–Newton normal matrix and gradient of the pass objective: (JᵀWJ + σ_ref²GᵀG, JᵀWr + σ_ref²Gᵀp)."""
+    sw = np.sqrt(np.repeat(w, 3))
+    Jw = J * sw[:, None]
+    A = Jw.T @ Jw
+    g = Jw.T @ (r * sw)
+    if len(pr):
+        A += s_ref**2 * (G.T @ G)
+        g += s_ref**2 * (G.T @ pr)
+    return A, g
+
+
 def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
           progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> SolveResult:
     """Fit the model's active parameters to ``data`` in place; σ of each fitted parameter goes to the registry."""
@@ -172,6 +187,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     mask = np.zeros(n_obs, dtype=bool)
     lam = 1e-6
     it_total = 0
+    evaluations = 1
     passes = 0
     converged = False
     s_ref_used = float("nan")
@@ -195,23 +211,17 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
             cost = obj.cost(e3, pr)
             converged = False
             nu = 2.0
+            A, g = _normal(J, r, w, G, pr, s_ref)
             while it_total < opts.max_iterations:
                 if should_stop is not None and should_stop():
                     raise Cancelled("calibration cancelled")
                 it_total += 1
-                sw = np.sqrt(np.repeat(w, 3))
-                Jw = J * sw[:, None]
-                A = Jw.T @ Jw
-                g = Jw.T @ (r * sw)
-                if len(pr):
-                    A += s_ref**2 * (G.T @ G)
-                    g += s_ref**2 * (G.T @ pr)
                 dA = np.diag(A).copy()
                 dA[dA <= 0] = 1.0
                 improved = False
                 step = np.zeros_like(g)
                 mahal = 0.0
-                predicted = 0.0
+                sigma_now = max(_robust_scale(e3[~mask]), 1e-9)
                 for _inner in range(20):
                     try:
                         c, low = scipy.linalg.cho_factor(A + lam * np.diag(dA), check_finite=False)
@@ -219,27 +229,30 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                     except (np.linalg.LinAlgError, ValueError):
                         lam = max(lam * 10, 1e-8)
                         continue
-                    Astep = A @ step
-                    # the decrease the linear model promises; below tol the pass has converged
-                    predicted = -(g @ step + 0.5 * step @ Astep)
+                    As = A @ step
+                    # the decrease the quadratic model promises; below tol the pass has converged
+                    predicted = -(g @ step + 0.5 * step @ As)
                     # the step's length in units of the parameters' σ (σ per axis: the errors' robust scale now)
-                    mahal = float(np.sqrt(max(step @ Astep, 0.0))) / max(_robust_scale(e3[~mask]), 1e-9)
+                    mahal = float(np.sqrt(max(step @ As, 0.0))) / sigma_now
                     if predicted <= opts.tol * cost or mahal < 1e-3 * opts.step_tol:
                         break
                     x_old = reg.get_active()
                     reg.set_active(x_old + step)
+                    evaluations += 1
                     new = residuals(model, data)
                     assert new.J is not None
                     e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
                     prn = reg.prior_rows()[0] if len(pr) else pr
                     new_cost = obj.cost(e3n, prn)
                     if np.isfinite(new_cost) and new_cost < cost:
-                        rho = (cost - new_cost) / max(predicted, 1e-300)
+                        actual = cost - new_cost
+                        rho = actual / max(predicted, 1e-300)
                         lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
                         nu = 2.0
-                        rel = (cost - new_cost) / max(cost, 1e-300)
+                        rel = actual / max(cost, 1e-300)
                         r, J, e3, pr, cost = new.r, new.J, e3n, prn, new_cost
                         w = obj.weights(e3)
+                        A, g = _normal(J, r, w, G, pr, s_ref)
                         improved = True
                         break
                     reg.set_active(x_old)
@@ -302,4 +315,4 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(e3[k]))
                 for k in np.flatnonzero(mask)]
     return SolveResult(cost, rms, it_total, converged, sig, outliers, ident, fixed, corr, history,
-                       n_effective=n_eff, sigma_ref=s_ref_used, passes=passes)
+                       n_effective=n_eff, sigma_ref=s_ref_used, passes=passes, evaluations=evaluations)
