@@ -225,3 +225,74 @@ def test_bench_study_quick(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert re.search(r"^1 worker: [\d.]+ s", out, re.M) and re.search(r"^2 workers: [\d.]+ s", out, re.M)
     assert re.search(r"speed-up: [\d.]+× on 2 workers; identical runs: yes", out)
+
+
+# ---------------------------------------------------------------------------------------------- REST
+@pytest.fixture()
+def api(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+        yield c
+
+
+def _wait(c, jid, timeout=120):
+    import time
+
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        j = c.get(f"/api/studies/{jid}").json()
+        if j["status"] in ("done", "failed", "cancelled"):
+            return j
+        time.sleep(0.1)
+    raise AssertionError(f"study {jid} did not finish")
+
+
+STUDY_BODY = {"volume": [0, 1500, 300, 4000, 3200, 2300], "counts": [12], "methods": ["random", "optimal"],
+              "model": "rigid", "truth": "rigid", "runs": 2, "seed": 5, "grid": [3, 2, 2]}
+
+
+def test_rest_study_runs_like_the_library(api, serial_study):
+    r = api.post("/api/studies", json=STUDY_BODY)
+    assert r.status_code == 202, r.text
+    j = _wait(api, r.json()["id"])
+    assert j["status"] == "done" and j["progress"] == 1.0 and j["message"] == "4 / 4 runs"
+    assert j["result"]["runs"] == serial_study.document["runs"]  # the same study as SMALL
+    assert [s["id"] for s in api.get("/api/studies").json()] == [j["id"]]
+    rep = api.get(f"/api/studies/{j['id']}/report")
+    assert rep.status_code == 200 and rep.json()["summary"] == serial_study.document["summary"]
+    assert api.delete(f"/api/studies/{j['id']}").status_code == 409  # nothing left to cancel
+    assert api.post(f"/api/studies/{j['id']}/scene", json={}).status_code == 409  # headless: no scene
+
+
+def test_rest_study_cancel(api):
+    r = api.post("/api/studies", json={**STUDY_BODY, "counts": [12, 16, 20], "runs": 30})
+    jid = r.json()["id"]
+    assert api.delete(f"/api/studies/{jid}").json()["status"] == "cancelling"
+    j = _wait(api, jid)
+    assert j["status"] == "cancelled"
+
+
+@pytest.mark.parametrize("change, status, detail", [
+    ({"counts": [4]}, 422, "count 4: a calibration needs at least 8 poses"),
+    ({"methods": ["grid"]}, 422, "method 'grid': valid methods are random, optimal"),
+    ({"robot": "my-robot"}, 404, None),
+    ({"model": "bogus"}, 422, "unknown effect 'bogus'"),
+    ({"volume": [0, 1, 2]}, 422, None),
+    ({"workers": 99}, 422, "workers 99: this machine has"),
+])
+def test_rest_study_refuses_bad_input(api, change, status, detail):
+    r = api.post("/api/studies", json={**STUDY_BODY, **change})
+    assert r.status_code in (status, 422), r.text
+    if detail:
+        assert detail in r.json()["detail"]
+    assert api.get("/api/studies").json() == []
+
+
+def test_turbo_colours_run_from_blue_to_red():
+    from app.routes.studies import turbo
+
+    c = turbo(np.array([0.0, 0.5, 1.0, 2.0]))
+    assert c.dtype == np.uint8 and c[0, 2] > c[0, 0] and c[2, 0] > c[2, 2] and (c[3] == c[2]).all()

@@ -14,7 +14,8 @@ from ..store import Store
 from .deps import CockpitDep, JobsDep, StoreDep
 
 router = APIRouter(tags=["jobs"], responses=ERRORS)
-KINDS = {"measurement": "measurements", "calibration": "calibrations", "diagnosis": "diagnoses"}
+KINDS = {"measurement": "measurements", "calibration": "calibrations", "diagnosis": "diagnoses",
+         "study": "studies"}  # study: POST in studies.py
 """Job kind → its path under /api."""
 
 

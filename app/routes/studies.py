@@ -1,0 +1,133 @@
+"""Studies: a Monte-Carlo study as a background job (progress = runs done / total, cancel), and its accuracy map
+drawn in the 3D scene. Listing, reading and cancelling a study are the jobs routes (``/api/studies[/{id}]``,
+``kind = study``); its STUDY.json is the export ``/api/studies/{id}/report``.
+
+The runs go to a LocalCluster of ``workers`` dask processes for the job's duration (``workers = 0``: in the job's
+own thread). A scheduler address is never taken from a request (a request names no machine for the server to
+reach); the CLI's ``--scheduler`` is the way onto a cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+from fastapi import APIRouter
+from pydantic import BaseModel, Field
+
+from kinematics.errors import CockpitError
+from kinematics.robot import BUILTIN
+from kinematics.study import METHODS, StudyConfig, run_study, validate
+
+from ..errors import CONFLICT, ERRORS, Conflict
+from ..services import JobContext
+from .deps import CockpitDep
+from .jobs import JobAccepted, need_job
+
+router = APIRouter(tags=["studies"], responses=ERRORS)
+
+
+class StudyCreate(BaseModel):
+    robot: str = "kr360-rail"
+    volume: list[float] = Field(min_length=6, max_length=6, description="X0,Y0,Z0,X1,Y1,Z1 [mm], world frame")
+    counts: list[int] = Field(min_length=1, max_length=12)
+    methods: list[str] = Field(default=["random"], min_length=1, max_length=len(METHODS))
+    model: str = "seed"
+    truth: str = "seed"
+    runs: int = Field(default=20, ge=1, le=5000)
+    seed: int = 0
+    orientation_deg: float = Field(default=30.0, ge=0, le=180)
+    grid: list[int] = Field(default=[5, 4, 3], min_length=3, max_length=3)
+    workers: int = Field(default=0, ge=0, description="local dask worker processes (0: in the job's thread)")
+
+
+class StudyMap(BaseModel):
+    design: str | None = Field(default=None, description="default: the design with the lowest p95 3σ")
+
+
+class MapShown(BaseModel):
+    design: str
+    points: int
+    min_mm: float
+    max_mm: float
+
+
+def config_of(body: StudyCreate) -> StudyConfig:
+    if body.robot not in BUILTIN:
+        raise CockpitError(f"studies run on the built-in robots ({', '.join(BUILTIN)}): every worker loads the robot "
+                           "by name")
+    g = body.grid
+    cfg = StudyConfig(robot=body.robot, volume=tuple(v / 1e3 for v in body.volume), counts=tuple(body.counts),
+                      methods=tuple(body.methods), model=body.model, truth=body.truth, runs=body.runs,
+                      seed=body.seed, orientation_deg=body.orientation_deg, grid=(g[0], g[1], g[2]))
+    validate(cfg)
+    if body.workers > (os.cpu_count() or 1):
+        raise CockpitError(f"workers {body.workers}: this machine has {os.cpu_count()} CPUs")
+    return cfg
+
+
+def study_job(cfg: StudyConfig, workers: int):
+    def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
+        from kinematics.engine import open_engine
+
+        def progress(done: int, total: int) -> None:
+            ctx.progress(done / total, f"{done} / {total} runs", force=done == total, runs_done=done,
+                         runs_total=total)
+
+        with open_engine(workers=workers) as engine:
+            doc = run_study(cfg, engine, progress, ctx.should_stop).document
+        return doc, {"report.json": ("application/json", json.dumps(doc, indent=1))}
+    return body
+
+
+@router.post("/studies", status_code=202)
+def create_study(cockpit: CockpitDep, body: StudyCreate) -> JobAccepted:
+    """A study job: every (method × count) design, ``runs`` simulated calibrations each (see ``cockpit study``)."""
+    cfg = config_of(body)  # a bad study is refused now (422), not a failed job later
+    jid = cockpit.jobs.submit("study", body.model_dump(), study_job(cfg, body.workers))
+    return JobAccepted(id=jid, status="queued")
+
+
+def turbo(t: np.ndarray) -> np.ndarray:
+    """Colours (N, 3) uint8 from blue (0) through green and yellow to red (1)."""
+    stops = np.array([[48, 18, 59], [40, 150, 240], [60, 220, 120], [240, 220, 40], [200, 30, 20]], dtype=float)
+    x = np.clip(t, 0.0, 1.0) * (len(stops) - 1)
+    k = np.minimum(x.astype(int), len(stops) - 2)
+    f = (x - k)[:, None]
+    return np.asarray((stops[k] * (1 - f) + stops[k + 1] * f).round(), dtype=np.uint8)
+
+
+def show_map(scene, points_mm: np.ndarray, values_mm: np.ndarray, design: str) -> tuple[float, float]:
+    """Draw the accuracy map through the scene's viser server: coloured points over the volume, labels at the best
+    and worst test poses (the page shows the colour legend in mm)."""
+    lo, hi = float(np.min(values_mm)), float(np.max(values_mm))
+    colors = turbo((values_mm - lo) / max(hi - lo, 1e-12))
+    p = np.asarray(points_mm, dtype=float) / 1e3
+    with scene.lock:
+        s = scene.server.scene
+        s.add_point_cloud("/study/map", p, colors=colors, point_size=0.06, point_shape="circle")
+        s.add_label("/study/worst", f"{design}: worst {hi:.3f} mm", position=tuple(p[int(np.argmax(values_mm))]))
+        s.add_label("/study/best", f"best {lo:.3f} mm", position=tuple(p[int(np.argmin(values_mm))]))
+    return lo, hi
+
+
+@router.post("/studies/{jid}/scene", responses=CONFLICT)
+def study_scene(cockpit: CockpitDep, jid: str, body: StudyMap) -> MapShown:
+    """Show a finished study's accuracy map (p95 over the runs at each test pose) in the 3D scene."""
+    scene = cockpit.need_scene()
+    j = need_job(cockpit.store, "study", jid)
+    if j["status"] != "done":
+        raise Conflict(f"study {jid} is {j['status']}")
+    doc = j["result"]
+    maps = doc["map"]["p95_mm"]
+    done = [s for s in doc["summary"] if s.get("runs")]
+    design = body.design or (min(done, key=lambda s: s["p95_three_sigma_mm"])["design"] if done else None)
+    if design not in maps or not done:
+        raise CockpitError(f"design {design!r}: the study's designs are {', '.join(maps)}")
+    vals = np.array([np.nan if v is None else v for v in maps[design]], dtype=float)
+    ok = np.isfinite(vals)
+    if not ok.any():
+        raise Conflict(f"design {design} has no finished run")
+    lo, hi = show_map(scene, np.asarray(doc["map"]["points_mm"], dtype=float)[ok], vals[ok], design)
+    return MapShown(design=design, points=int(ok.sum()), min_mm=lo, max_mm=hi)
