@@ -238,16 +238,10 @@ def api(tmp_path):
         yield c
 
 
-def _wait(c, jid, timeout=120):
-    import time
+def _wait(c, jid):
+    from test_api import _wait as wait_job
 
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        j = c.get(f"/api/studies/{jid}").json()
-        if j["status"] in ("done", "failed", "cancelled"):
-            return j
-        time.sleep(0.1)
-    raise AssertionError(f"study {jid} did not finish")
+    return wait_job(c, "studies", jid)
 
 
 STUDY_BODY = {"volume": [0, 1500, 300, 4000, 3200, 2300], "counts": [12], "methods": ["random", "optimal"],

@@ -122,8 +122,10 @@ def study_scene(cockpit: CockpitDep, jid: str, body: StudyMap) -> MapShown:
     doc = j["result"]
     maps = doc["map"]["p95_mm"]
     done = [s for s in doc["summary"] if s.get("runs")]
-    design = body.design or (min(done, key=lambda s: s["p95_three_sigma_mm"])["design"] if done else None)
-    if design not in maps or not done:
+    if not done:
+        raise Conflict(f"study {jid} has no finished run")
+    design = body.design or str(min(done, key=lambda s: s["p95_three_sigma_mm"])["design"])
+    if design not in maps:
         raise CockpitError(f"design {design!r}: the study's designs are {', '.join(maps)}")
     vals = np.array([np.nan if v is None else v for v in maps[design]], dtype=float)
     ok = np.isfinite(vals)
