@@ -21,7 +21,7 @@ import numpy as np
 
 from .effects.base import load_wrench
 from .gravity import Wrench, gravity_wrench, nominal_chain
-from .tape import Tape, TapeBuilder
+from .tape import CONST, ROT, TRANS, Tape
 from .transforms import Array
 
 if TYPE_CHECKING:
@@ -91,7 +91,7 @@ class Stage:
 
     def load(self) -> Wrench:
         """The gravity wrench link ``k`` carries: F (N, 6) [N, N·m] and its payload derivatives."""
-        return load_wrench(self._c.wrench(), self.k)
+        return self._c.load(self.k)
 
     def load_terms(self, key: Key, pairs: list[tuple[int, Array]], is_rot: bool | None = None,
                    axis: Array | None = None) -> None:
@@ -117,7 +117,7 @@ class Stage:
         """Add ``x[param]`` to coordinate ``axis`` of target point ``point`` (flange frame)."""
         self.locals.append((int(param), int(point), int(axis)))
 
-    def flush(self, tb: TapeBuilder, motion_base: Array | None = None) -> int:
+    def flush(self, tb: _Recorder, motion_base: Array | None = None) -> int:
         """Record the stage's factors in key order; returns the index of the motion factor (or -1)."""
         out = -1
         for key in sorted(self.ops):
@@ -132,6 +132,68 @@ class Stage:
         return out
 
 
+class _Recorder:
+    """Records factors as :class:`~kinematics.tape.TapeBuilder` does, without per-term array copies (the chain's
+    build is on the path of every new set of poses, e.g. each step of an inverse kinematics)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.kind: list[int] = []
+        self.axis: list[Array] = []
+        self.const: list[tuple[int, Array | None, Array | None]] = []
+        self.base: list[Array | float] = []
+        self.ptr = [0]
+        self.param: list[int] = []
+        self.basis: list[Array | float] = []
+
+    def fixed(self, R: Array | None = None, t: Array | None = None) -> None:
+        """A fixed placement: ``p += R_cur · t`` then ``R_cur = R_cur · R``."""
+        self.const.append((len(self.kind), R, t))
+        self._push(CONST, _ZERO3, 0.0, [])
+
+    def rot(self, axis: Array, base: Array | float, terms: list[tuple[int, Array | float]]) -> int:
+        return self._push(ROT, axis, base, terms)
+
+    def trans(self, axis: Array, base: Array | float, terms: list[tuple[int, Array | float]]) -> int:
+        return self._push(TRANS, axis, base, terms)
+
+    def _push(self, kind: int, axis: Array, base: Array | float, terms: list[tuple[int, Array | float]]) -> int:
+        self.kind.append(kind)
+        self.axis.append(axis)
+        self.base.append(base)
+        for i, b in terms:
+            self.param.append(i)
+            self.basis.append(b)
+        self.ptr.append(len(self.param))
+        return len(self.kind) - 1
+
+    def finish(self, local: Array, local_terms: list[tuple[int, int, int]], R_tool: Array, joint_op: list[int],
+               joint_is_rot: list[bool], names: list[str]) -> Tape:
+        K, T, n = len(self.kind), len(self.param), self.n
+        const_R = np.tile(np.eye(3), (K, 1, 1))
+        const_t = np.zeros((K, 3))
+        for k, R, t in self.const:
+            if R is not None:
+                const_R[k] = R
+            if t is not None:
+                const_t[k] = t
+        base, basis = np.empty((K, n)), np.empty((T, n))
+        for k, b in enumerate(self.base):
+            base[k] = b
+        for t_, b in enumerate(self.basis):
+            basis[t_] = b
+        lt = np.array(local_terms, dtype=np.int64).reshape(-1, 3)
+        return Tape(kind=np.array(self.kind, dtype=np.int8), axis=np.array(self.axis, float).reshape(K, 3),
+                    const_R=const_R, const_t=const_t, base=base, ptr=np.array(self.ptr, dtype=np.int64),
+                    param=np.array(self.param, dtype=np.int64), basis=basis, local=np.asarray(local, float),
+                    local_param=lt[:, 0].copy(), local_point=lt[:, 1].copy(), local_axis=lt[:, 2].copy(),
+                    R_tool=np.asarray(R_tool, float), joint_op=np.array(joint_op, dtype=np.int64),
+                    joint_is_rot=np.array(joint_is_rot, dtype=bool), names=list(names))
+
+
+_ZERO3 = np.zeros(3)
+
+
 class _Chain:
     """One build: the model, the poses and their conditions, the parameter values."""
 
@@ -143,6 +205,7 @@ class _Chain:
         self.depends: set[int] = set()
         self.locals: list[tuple[int, int, int]] = []
         self._wrench: Wrench | None = None
+        self._loads: dict[int, Wrench] = {}
         r = model.robot
         self.mass = np.full(n, r.payload_mass, dtype=float)
         self.com = np.asarray(r.payload_com, dtype=float)
@@ -159,6 +222,12 @@ class _Chain:
         if carrier is not None:
             self.payload = _Payload(carrier[0], list(carrier[1]), free)
 
+    def load(self, k: int) -> Wrench:
+        """The wrench of link ``k`` alone (kept: several effects read it)."""
+        if k not in self._loads:
+            self._loads[k] = load_wrench(self.wrench(), k)
+        return self._loads[k]
+
     def wrench(self) -> Wrench:
         if self._wrench is None:
             r = self.model.robot
@@ -166,7 +235,7 @@ class _Chain:
                                           derivatives=self.payload is not None)
         return self._wrench
 
-    def stage(self, tb: TapeBuilder, name: str, location: str, joint: Joint | None = None, k: int = -1,
+    def stage(self, tb: _Recorder, name: str, location: str, joint: Joint | None = None, k: int = -1,
               motion_base: Array | None = None) -> tuple[Stage, int]:
         st = Stage(self, joint, k)
         if motion_base is not None and joint is not None:
@@ -180,23 +249,23 @@ def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) ->
     """The tape of ``model`` for poses ``q`` (N, dof) at parameter values ``x`` [SI] (see the module docstring)."""
     r = model.robot
     ch = _Chain(model, q, ctx, x)
-    tb = TapeBuilder(ch.n)
+    tb = _Recorder(ch.n)
     if frame == "tracker":
         T: Array = np.asarray(np.linalg.inv(r.T_world_tracker), dtype=float)
-        tb.const(T[:3, :3], T[:3, 3])
+        tb.fixed(T[:3, :3], T[:3, 3])
         ch.stage(tb, "tracker", "-")
-    tb.const(r.T_world_base[:3, :3], r.T_world_base[:3, 3])
+    tb.fixed(r.T_world_base[:3, :3], r.T_world_base[:3, 3])
     joint_op = []
     for k, j in enumerate(r.joints):
         st = Stage(ch, j, k)
         for inst in model.instances_at("placement", j.name):
             inst.kind.emit(st, inst)
         if st.ops:
-            tb.const(None, j.t_prev_joint)
+            tb.fixed(None, j.t_prev_joint)
             st.flush(tb)
-            tb.const(j.R_prev_joint, None)
+            tb.fixed(j.R_prev_joint, None)
         else:
-            tb.const(j.R_prev_joint, j.t_prev_joint)
+            tb.fixed(j.R_prev_joint, j.t_prev_joint)
         ch.stage(tb, "geometry", j.name, j, k)
         joint_op.append(ch.stage(tb, "motion", j.name, j, k, motion_base=q[:, k])[1])
         ch.stage(tb, "after", j.name, j, k)

@@ -66,6 +66,10 @@ class JointCompliance(Effect):
         return f"gravity torque at {joint.name}", {}
 
 
+_UNIT = tuple(np.eye(6))
+"""The unit wrench components (fx … mz)."""
+
+
 def _compliance_unit(d: int, w: int) -> tuple[str, float]:
     num, s_num = ("mm", 1000.0) if d < 3 else ("deg", DEG)
     den, s_den = ("kN", 1e-3) if w < 3 else ("kN·m", 1e-3)
@@ -107,7 +111,7 @@ class LinkCompliance(Effect):
     def emit(self, chain, inst: EffectInstance) -> None:
         idx = chain.index(inst)
         for d_i in range(6):
-            pairs = [(idx[n], np.eye(6)[w]) for n, (d, w) in enumerate(inst.config.entries) if d == d_i]
+            pairs = [(idx[n], _UNIT[w]) for n, (d, w) in enumerate(inst.config.entries) if d == d_i]
             if pairs:
                 chain.load_terms((0, d_i), pairs, d_i >= 3, axis_of(d_i))
 
