@@ -18,6 +18,8 @@ from .model import FlexibleModel
 from .registration import register
 from .residuals import residuals
 from .solver import Progress, SolveOptions, SolveResult, solve
+from .tcp_uncertainty import tcp_uncertainty
+from .tcps import apply_nest_priors
 from .validation import evaluate
 
 RIGID_EFFECTS = tuple(e.name for e in REGISTRY if e.rigid)
@@ -144,6 +146,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
                 model.registry.values[model.registry.index(p.name)] = nominal.registry.values[i]
     # The nominal robot with its tracker registration refined by least squares.
     solve(nominal, train, SolveOptions(identifiability=True), should_stop=should_stop)
+    apply_nest_priors(model)  # the cell file's nest tolerance: a prior on smr_offset (issue 14)
     result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     selection: list[dict] = []
     if select == "bic":
@@ -177,4 +180,5 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
                              "pose_ids": holdout_ids, "calibrated": evaluate(m_h, holdout),
                              "nominal": evaluate(n_h, holdout)}
     report["training"]["calibrated"] = evaluate(model, train)
+    report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
     return Calibration(model, nominal, result, report, selection)
