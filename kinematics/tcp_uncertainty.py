@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .compensate import model_for_tcp
+from .effects.smr_offset import SmrOffset
 from .measurements import Dataset
 from .model import FlexibleModel
 from .transforms import Array
@@ -33,7 +34,7 @@ NULL_TOL = 1e-12
 """Relative eigenvalue of the scaled information below which a parameter direction is unseen by the data."""
 
 
-def _tcp_jacobian(model: FlexibleModel, data: Dataset, tcp: str) -> tuple[Array, Array]:
+def _tcp_jacobian(model: FlexibleModel, data: Dataset, tcp: str | None) -> tuple[Array, Array]:
     """(K, 6, P) tool-frame TCP Jacobian over the active parameters [m, rad per SI], and R_tcp (K, 3, 3)."""
     m = model_for_tcp(model, tcp)
     pred = m.predict(data.q, data.context(), frame="tracker", jacobian=True)
@@ -43,12 +44,12 @@ def _tcp_jacobian(model: FlexibleModel, data: Dataset, tcp: str) -> tuple[Array,
 
     t = find_tcp(model.robot, tcp)
     reg = model.registry
-    if t.target is not None and model.has("smr_offset", t.target):
+    if t.target is not None and model.has(SmrOffset.name, t.target):
         # the TCP at a target moves with that target's offset
         col = np.full(len(reg), -1)
         col[reg.active] = np.arange(int(reg.active.sum()))
         R_flange = pred.R_tcp @ m.robot.T_flange_tcp[:3, :3].T
-        for c, i in enumerate(reg.select("smr_offset", t.target)):
+        for c, i in enumerate(reg.select(SmrOffset.name, t.target)):
             if col[i] >= 0:
                 Jp[:, :, col[i]] += R_flange[:, :, c]
     RT = np.swapaxes(pred.R_tcp, -1, -2)
@@ -93,7 +94,7 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
 
         def estimable(a: Array) -> bool:
             """A TCP functional a·x (scaled) is bounded when it does not touch the unbounded directions."""
-            return bool(np.linalg.norm(N_H.T @ a) <= REL_TOL * max(np.linalg.norm(a), 1e-300))
+            return bool(np.linalg.norm(N_H.T @ a) <= REL_TOL * max(float(np.linalg.norm(a)), 1e-300))
 
         any_unbounded = False
         tcps = [t.name for t in model.robot.tcps] or ["TCP"]
@@ -104,7 +105,7 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
             Abar = As.mean(axis=0)  # (6, P)
             A_perp = Abar - (Abar @ Vr) @ Vr.T  # rows: metres and radians (1 rad ~ 1 m)
             U, s, _ = np.linalg.svd(A_perp, full_matrices=False)
-            und = U[:, s > REL_TOL * max(np.linalg.norm(Abar), 1e-300)]
+            und = U[:, s > REL_TOL * max(float(np.linalg.norm(Abar)), 1e-300)]
             cov = np.einsum("kip,pq,kjq->ij", As, Sig_s, As) / len(As)  # (6, 6) [m², rad²]
             directions = []
             if und.shape[1]:
@@ -116,7 +117,7 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
                 for u, kind in basis:
                     if kind == "translation":
                         u = u / np.linalg.norm(u[:3])
-                        t_dir, r_ax = u[:3], None
+                        t_dir, r_ax = u[:3], np.zeros(3)
                         var = float(t_dir @ cov[:3, :3] @ t_dir)
                         bounded = estimable(t_dir @ Abar[:3])
                     else:
@@ -124,7 +125,7 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
                         t_dir, r_ax = u[:3], u[3:]
                         var = float(r_ax @ cov[3:, 3:] @ r_ax)
                         bounded = estimable(r_ax @ Abar[3:])
-                    any_unbounded |= not bounded
+                    any_unbounded = any_unbounded or not bounded
                     # the parameter combination: unseen by the data, it moves the TCP by u
                     coef = np.linalg.lstsq(A_perp, u, rcond=None)[0]
                     v = (coef - Vr @ (Vr.T @ coef)) / D
@@ -174,8 +175,9 @@ def _what(rec: dict, model: FlexibleModel) -> str:
         drag = np.linalg.norm(rec["translation_mm_per_deg"])
         if drag > 1e-6:
             txt += f" (moving this TCP {drag:.4f} mm per degree)"
-    nests = sorted({p["parameter"].split(".")[1] for p in rec["parameters"] if p["parameter"].startswith("smr_offset")})
-    other = [p["parameter"] for p in rec["parameters"] if not p["parameter"].startswith("smr_offset")]
+    smr = SmrOffset.name + "."
+    nests = sorted({p["parameter"].split(".")[1] for p in rec["parameters"] if p["parameter"].startswith(smr)})
+    other = [p["parameter"] for p in rec["parameters"] if not p["parameter"].startswith(smr)]
     if nests and other:
         how = "shifted together along" if rec["kind"] == "translation" else "turned together about"
         txt += f": the nests {', '.join(nests)} {how} it cannot be told from {' / '.join(other[:2])}"

@@ -132,13 +132,15 @@ def find_tcp(robot, name: str | None) -> Tcp:  # noqa: ANN001
 def apply_nest_priors(model) -> list[str]:  # noqa: ANN001 - a FlexibleModel (model.py imports robot.py)
     """Priors N(nominal, σ²) on every ``smr_offset`` component whose nest σ the cell file states (a prior
     already set is kept). Returns the parameters given a prior."""
+    from .effects.smr_offset import SmrOffset
+
     reg = model.registry
     out = []
     for t, s in zip(model.robot.targets, model.robot.nest_sigma, strict=False):
-        if not np.isfinite(s) or not model.has("smr_offset", t.name):
+        if not np.isfinite(s) or not model.has(SmrOffset.name, t.name):
             continue
         for c in "xyz":
-            nm = f"smr_offset.{t.name}.{c}"
+            nm = f"{SmrOffset.name}.{t.name}.{c}"
             if not np.isfinite(reg.prior_sigma[reg.index(nm)]):
                 reg.set_prior(nm, float(s))
                 out.append(nm)
