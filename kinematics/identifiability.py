@@ -75,11 +75,13 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     """
     norms = np.linalg.norm(J, axis=0)
     zero = norms <= 1e-300
-    Js = J / np.where(zero, 1.0, norms)
     order = sorted(range(len(names)), key=lambda i: (_priority(names[i]), i))
     if not order:
         return Identifiability(np.array([], dtype=int), [], 1.0, [])
-    R = scipy.linalg.qr(Js[:, order], mode="r", check_finite=False)[0]
+    # the unit-norm columns in priority order, one copy in the layout LAPACK works in
+    Js = np.asfortranarray(J[:, order])
+    Js /= np.where(zero, 1.0, norms)[order]
+    R = scipy.linalg.qr(Js, mode="r", check_finite=False, overwrite_a=True)[0]
     d = np.abs(np.diag(R))
     # a column beyond the number of rows (more columns than rows) is dependent
     kept = [col for pos, col in enumerate(order) if not zero[col] and pos < len(d) and d[pos] > tol]
