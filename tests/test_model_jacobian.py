@@ -129,3 +129,32 @@ def test_no_poses_predict_empty_arrays(kr360):
     pred = model.predict(np.zeros((0, kr360.dof)), jacobian=True, joint_jacobian=True)
     assert pred.points.shape == (0, 4, 3) and pred.R_tcp.shape == (0, 3, 3)
     assert pred.J.shape == (0, 4, 3, len(model.registry)) and pred.Jq.shape == (0, 6, kr360.dof)
+
+
+def test_kept_tape_follows_values_poses_and_conditions(kr360):
+    # the tape of a set of poses is kept while the values change (linear), but rebuilt for new poses, new
+    # conditions, and new payload or compliance values when both are in the model (their product is linearised)
+    rng = np.random.default_rng(9)
+    spec = "payload+joint_compliance+link_compliance+thermal_expansion"
+    model, fresh = FlexibleModel(kr360, spec), FlexibleModel(kr360, spec)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(6, kr360.dof))
+    ctx = Context(temp_c=np.full(6, 25.0))
+    x0 = model.registry.values + rng.normal(0, 1e-7, len(model.registry))
+    for change in ("mass", "compliance", "alpha", "poses", "temperature"):
+        kept = model.tape(q, ctx, x0)
+        x, q2, c2 = x0.copy(), q.copy(), ctx
+        if change == "mass":
+            x[model.registry.index("payload.-.mass")] += 50.0
+        elif change == "compliance":
+            x[model.registry.index("joint_compliance.q2.c")] *= 3
+        elif change == "alpha":
+            x[model.registry.index("thermal_expansion.q3.alpha")] = 2e-5
+        elif change == "poses":
+            q2[0, 1] += 0.1
+        else:
+            c2 = Context(temp_c=np.full(6, 30.0))
+        got = model.predict(q2, c2, values=x, jacobian=True)
+        fresh.clear_cache()
+        want = fresh.predict(q2, c2, values=x, jacobian=True)
+        assert np.array_equal(got.points, want.points) and np.array_equal(got.J, want.J), change
+        assert (model.tape(q2, c2, x) is kept) == (change == "alpha"), change
