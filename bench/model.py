@@ -51,6 +51,13 @@ def check_loop_agrees(model: FlexibleModel, data: Dataset, J: np.ndarray) -> Non
     assert np.allclose(rows, one.J[0, data.obs_target[data.obs_pose == 0]], atol=1e-12)
 
 
+def m_dep(model: FlexibleModel, data: Dataset) -> np.ndarray:
+    """Parameters the tape of ``data``'s poses was built with (payload × compliance)."""
+    from kinematics.chain import build
+
+    return build(model, data.q, data.context(), model.registry.values, "tracker").depends
+
+
 def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -85,22 +92,28 @@ def main(argv: list[str] | None = None) -> None:
         t_l = best_of(loop, max(1, args.repeat // 8))
         print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
     print("aim: seed ≤ 20 ms")
-    print(f"{'spec':<6} {'params':>7} {'build tape [ms]':>16} {'evaluate kept tape [ms]':>24}")
+    print(f"{'spec':<6} {'params':>7} {'build tape [ms]':>16} {'evaluate kept tape [ms]':>24} "
+          f"{'+ residual rows [ms]':>21}")
+    ctx = data.context()
     for spec in ("seed", "full"):
         model = FlexibleModel(robot, spec)
         residuals(model, data)  # compile / warm up
         x = model.registry.values.copy()
+        step = np.full(len(x), 1e-9)
+        step[m_dep(model, data)] = 0.0  # a payload × compliance product is linearised: changing it rebuilds
 
         def build(m: FlexibleModel = model) -> None:
             m.clear_cache()
-            m.tape(data.q, data.context(), m.registry.values)
+            m.tape(data.q, ctx, m.registry.values)
 
-        def warm(m: FlexibleModel = model, x0: np.ndarray = x) -> None:
-            m.registry.values = x0 + 1e-9  # new values, same poses: the tape is kept
-            residuals(m, data)
+        def warm(m: FlexibleModel = model, x0: np.ndarray = x, dx: np.ndarray = step) -> None:
+            m.predict(data.q, ctx, values=x0 + dx, jacobian=True)  # new values, same poses: the tape is kept
 
-        t_build, t_eval = best_of(build, args.repeat), best_of(warm, args.repeat)
-        print(f"{spec:<6} {len(model.registry):>7} {t_build * 1e3:>16.2f} {t_eval * 1e3:>24.2f}")
+        def rows(m: FlexibleModel = model, x0: np.ndarray = x, dx: np.ndarray = step) -> None:
+            residuals(m, data, values=x0 + dx)  # and the (K·3, P) residual Jacobian the solver gets
+
+        t_build, t_eval, t_rows = best_of(build, args.repeat), best_of(warm, args.repeat), best_of(rows, args.repeat)
+        print(f"{spec:<6} {len(model.registry):>7} {t_build * 1e3:>16.2f} {t_eval * 1e3:>24.2f} {t_rows * 1e3:>21.2f}")
     print("aim: evaluation seed ≤ 1 ms, full ≤ 3 ms")
 
 
