@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics.effects.tracker import TrackerFrame
-from kinematics.errors import CockpitError
+from kinematics.errors import CockpitError, FitFailed
 from kinematics.measurements import atomic_write, format_measurements, read_poses
 from kinematics.model import Context, FlexibleModel
 from kinematics.params_io import load_params, save_params
@@ -237,8 +237,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         if args.verbose:
             print(f"  iteration {it:3d}  cost {cost:.6e} m²  step {step:.3e}", file=sys.stderr)
 
-    cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
-                    progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
+    try:
+        cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
+                        progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
+    except FitFailed as exc:  # keep the failed fit's report for a look; no parameter file
+        if args.report and exc.report is not None:
+            atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
+        raise
     rep = cal.report
     rep["data"] = args.data
     rep["holdout_file"] = args.holdout
@@ -622,6 +627,9 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{attr} {val} is a directory")
     try:
         return int(args.func(args))
+    except FitFailed as exc:  # an absurd or non-converged fit: exit 3
+        print(f"cockpit {args.command}: error: {exc}", file=sys.stderr)
+        return 3
     except CockpitError as exc:
         print(f"cockpit {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ from .measurements import Dataset
 from .model import FlexibleModel
 from .registration import register
 from .residuals import residuals
+from .sanity import check_enough_data, check_fit
 from .solver import Progress, SolveOptions, SolveResult, solve
 from .tcp_uncertainty import tcp_uncertainty
 from .tcps import apply_nest_priors
@@ -136,6 +137,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
     """
     if holdout_tracker not in ("same", "refit"):
         raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {holdout_tracker!r}")
+    check_enough_data(model, train)  # too few poses: a clean error saying how many (kinematics/sanity.py)
     robot = model.robot
     nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
     register(nominal, train)
@@ -180,5 +182,6 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
                              "pose_ids": holdout_ids, "calibrated": evaluate(m_h, holdout),
                              "nominal": evaluate(n_h, holdout)}
     report["training"]["calibrated"] = evaluate(model, train)
+    check_fit(robot, train, result.rms, result.converged, result.iterations, report)  # absurd fit: FitFailed
     report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
     return Calibration(model, nominal, result, report, selection)

@@ -28,3 +28,19 @@ class DataFileError(CockpitError):
 
 class ParamsFileError(CockpitError):
     """A parameter file that does not fit the robot or model."""
+
+
+class NotEnoughData(CockpitError):
+    """Too few poses or readings (or all alike) for what is asked: the message says how many are needed and why."""
+
+
+class FitFailed(CockpitError):
+    """A fit whose result is absurd for the robot or that did not converge; the message carries the likely causes.
+
+    ``report`` is the calibration report (``status: failed``) for a look, ``hints`` the causes found in the data.
+    """
+
+    def __init__(self, message: str, report: dict | None = None, hints: list[str] | None = None):
+        super().__init__(message)
+        self.report = report
+        self.hints = hints or []

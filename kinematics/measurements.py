@@ -249,8 +249,8 @@ def _joint_checks(robot: Robot, q_file: Array, ids: list[str], lines: list[int],
     if rev and len(ids) >= 3:
         vals = np.abs(q_file[:, rev])
         spread = np.ptp(q_file[:, rev], axis=0)
-        if vals.max() <= np.pi * 1.01 and spread.max() > 0.05:
-            warns.append(f"{path}: every revolute joint value is within ±π and they vary: the joint columns "
+        if vals.max() <= 2 * np.pi * 1.01 and spread.max() > 0.05:
+            warns.append(f"{path}: every revolute joint value is within ±2π and they vary: the joint columns "
                          "look like radians, but the file must be in degrees")
     lo, hi = robot.to_file(robot.lower[None])[0], robot.to_file(robot.upper[None])[0]
     out = (q_file < lo - 1e-9) | (q_file > hi + 1e-9)

@@ -13,6 +13,7 @@ import numpy as np
 
 from .effects.smr_offset import SmrOffset
 from .effects.tracker import TrackerFrame
+from .errors import NotEnoughData
 from .measurements import Dataset
 from .model import FlexibleModel
 from .transforms import kabsch, xyz_from_rot
@@ -24,6 +25,9 @@ def register(model: FlexibleModel, data: Dataset, iterations: int = 50, solve_ta
     reg = model.registry
     if not model.has(TrackerFrame.name):
         raise ValueError("registration needs the tracker_frame effect in the model")
+    if data.n_obs < 3:
+        raise NotEnoughData(f"{data.source}: registration of the tracker frame needs at least 3 readings (three "
+                            f"points fix a frame); the data has {data.n_obs}")
     unknown = [m for m, t in enumerate(r.targets) if (not t.known if solve_targets is None else solve_targets)
                and model.has(SmrOffset.name, t.name)]
     it = reg.select(TrackerFrame.name, "-")

@@ -1,0 +1,118 @@
+"""Sanity checks around a fit (issue 11 #8, #10; issue 12 #2): too little data is refused before the solve with
+how many poses the model needs and why; an absurd or non-converged fit is a failure with a hint, in the library,
+the CLI (exit 3) and the server (a failed job)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from kinematics.calibrate import calibrate
+from kinematics.errors import FitFailed, NotEnoughData
+from kinematics.identifiability import analyse
+from kinematics.measurements import Dataset, format_measurements, read_measurements
+from kinematics.model import FlexibleModel
+from kinematics.registration import register
+from kinematics.sanity import ABSURD_RMS_MM, check_enough_data, hints
+from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
+
+
+@pytest.fixture(scope="module")
+def sim(kr360) -> Dataset:
+    rng = np.random.default_rng(3)
+    truth = draw_truth(kr360, effects_for(kr360, "rigid"), rng)
+    q = random_poses(kr360, 40, rng)
+    return simulate(kr360, q, truth, rng, SimOptions(noise=2e-5)).data
+
+
+def _text(kr360, d: Dataset, q_file: np.ndarray | None = None, xyz_scale: float = 1.0) -> str:
+    q = d.q if q_file is None else kr360.to_si(q_file)
+    return format_measurements(kr360, d.pose_ids, q, d.obs_pose, [d.target_names[t] for t in d.obs_target],
+                               d.xyz * xyz_scale)
+
+
+def test_identifiability_with_fewer_residuals_than_parameters():
+    J = np.random.default_rng(0).normal(size=(6, 10))
+    ident = analyse(J, [f"link_geometry.l{i}.x" for i in range(10)])
+    assert len(ident.keep) == 6 and len(ident.dependent) == 4
+
+
+def test_too_few_poses_says_how_many(kr360, sim):
+    few = sim.subset(np.arange(3))
+    with pytest.raises(NotEnoughData) as exc:
+        calibrate(FlexibleModel(kr360, "seed"), few, None)
+    msg = str(exc.value)
+    n_par = int(msg.split(" identifiable parameters")[0].split()[-1])
+    need = int(msg.split("needs at least ")[1].split()[0])
+    per_pose = few.n_obs / few.n_poses
+    assert need == int(np.ceil((n_par + 1) / (3 * per_pose)))
+    assert f"the model has {n_par} identifiable parameters" in msg and "has 3 poses" in msg
+    # with as many poses as it asks for, the same model fits
+    check_enough_data(FlexibleModel(kr360, "seed"), sim.subset(np.arange(min(need + 2, sim.n_poses))))
+
+
+def test_one_reading_is_a_clean_error(kr360, sim):
+    one = sim.subset(np.arange(1)).without_readings(np.arange(sim.subset(np.arange(1)).n_obs) > 0)
+    with pytest.raises(NotEnoughData, match=r"registration of the tracker frame needs at least 3 readings"):
+        register(FlexibleModel(kr360, "tracker_frame+smr_offset"), one)
+    with pytest.raises(NotEnoughData):
+        calibrate(FlexibleModel(kr360, "rigid"), one, None)
+
+
+def test_identical_poses_are_refused(kr360, sim):
+    same = read_measurements("zero.csv", kr360, text=_text(kr360, sim, np.zeros((sim.n_poses, kr360.dof))))
+    with pytest.raises(NotEnoughData, match=r"zero.csv: every pose has the same joint values \(all zero\)"):
+        calibrate(FlexibleModel(kr360, "rigid"), same, None)
+
+
+def test_radians_fit_fails_with_the_unit_hint(kr360, sim):
+    q_file = kr360.to_file(sim.q)
+    q_file[:, 1:] = np.radians(q_file[:, 1:])  # revolute columns written in radians
+    data = read_measurements("rad.csv", kr360, text=_text(kr360, sim, q_file))
+    assert any("radians" in w for w in data.warnings)  # the reader warns; the fit must fail
+    with pytest.raises(FitFailed) as exc:
+        calibrate(FlexibleModel(kr360, "rigid"), data, None)
+    assert "joint values look like radians: the file's columns are degrees" in str(exc.value)
+    assert exc.value.report["status"] == "failed"
+    assert exc.value.report["training"]["rms_mm"] > ABSURD_RMS_MM
+
+
+def test_metres_fit_fails_with_the_unit_hint(kr360, sim):
+    data = read_measurements("m.csv", kr360, text=_text(kr360, sim, xyz_scale=1e-3))
+    assert any("x, y, z look like metres: the file's columns are mm" in h for h in hints(kr360, data))
+    with pytest.raises(FitFailed, match=r"x, y, z look like metres: the file's columns are mm"):
+        calibrate(FlexibleModel(kr360, "rigid"), data, None)
+
+
+def test_good_data_has_no_hint_and_passes(kr360, sim):
+    assert hints(kr360, sim) == []
+    cal = calibrate(FlexibleModel(kr360, "rigid"), sim, None)
+    assert cal.report["status"] == "ok" and cal.report["training"]["rms_mm"] < 0.1
+
+
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_cli_exit_codes(kr360, sim, tmp_path, capsys):
+    q_file = kr360.to_file(sim.q)
+    q_file[:, 1:] = np.radians(q_file[:, 1:])
+    rad = _write(tmp_path, "rad.csv", _text(kr360, sim, q_file))
+    rep = tmp_path / "rep.json"
+    code = main(["calibrate", rad, "--model", "rigid", "--out", str(tmp_path / "p.json"), "--report", str(rep)])
+    err = capsys.readouterr().err
+    assert code == 3 and "cockpit calibrate: error: the fit failed" in err and "radians" in err
+    assert "Traceback" not in err
+    assert json.loads(rep.read_text())["status"] == "failed"  # the report is kept for a look
+    assert not (tmp_path / "p.json").exists()  # no parameter file from a failed fit
+    few = _write(tmp_path, "few.csv", _text(kr360, sim.subset(np.arange(2))))
+    assert main(["calibrate", few, "--model", "seed", "--out", str(tmp_path / "p.json")]) == 2
+    assert "identifiable parameters" in capsys.readouterr().err
+    assert main(["diagnose", few, "--noise-mm", "0.02", "--out", str(tmp_path / "d.json")]) == 2
+    err = capsys.readouterr().err
+    assert "needs at least" in err and "Traceback" not in err
