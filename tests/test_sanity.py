@@ -5,6 +5,7 @@ the CLI (exit 3) and the server (a failed job)."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -116,3 +117,27 @@ def test_cli_exit_codes(kr360, sim, tmp_path, capsys):
     assert main(["diagnose", few, "--noise-mm", "0.02", "--out", str(tmp_path / "d.json")]) == 2
     err = capsys.readouterr().err
     assert "needs at least" in err and "Traceback" not in err
+
+
+def test_server_marks_a_radians_fit_failed(kr360, sim, tmp_path):
+    """Issue 12 #2: a radians file uploads (201, with the warning) and its calibration ends failed with the hint."""
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    q_file = kr360.to_file(sim.q)
+    q_file[:, 1:] = np.radians(q_file[:, 1:])
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+        up = c.post("/api/datasets", files={"file": ("rad.csv", _text(kr360, sim, q_file).encode())},
+                    data={"robot": "kr360-rail"})
+        assert up.status_code == 201 and any("radians" in w for w in up.json()["warnings"])
+        jid = c.post("/api/calibrations", json={"dataset": up.json()["id"], "robot": "kr360-rail",
+                                                "model": "rigid"}).json()["id"]
+        for _ in range(600):
+            j = c.get(f"/api/calibrations/{jid}").json()
+            if j["status"] in ("done", "failed", "cancelled"):
+                break
+            time.sleep(0.1)
+        assert j["status"] == "failed", j
+        assert "joint values look like radians: the file's columns are degrees" in j["error"]
+        assert "Traceback" not in j["error"]
