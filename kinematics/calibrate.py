@@ -182,6 +182,6 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
                              "pose_ids": holdout_ids, "calibrated": evaluate(m_h, holdout),
                              "nominal": evaluate(n_h, holdout)}
     report["training"]["calibrated"] = evaluate(model, train)
-    check_fit(robot, train, result.rms, result.converged, result.iterations, report)  # absurd fit: FitFailed
+    check_fit(robot, train, result, report)  # absurd fit: FitFailed (kinematics/sanity.py)
     report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
     return Calibration(model, nominal, result, report, selection)

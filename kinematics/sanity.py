@@ -6,10 +6,11 @@ model: fewer than 3 readings (a tracker frame needs three points), every pose al
 on a rich set of random poses inside the limits (the data's targets and conditions): what any data set has to
 pin down, whatever its poses. Parameters with a prior or in a penalty are not counted (the prior determines them).
 
-After the solve, :func:`check_fit` makes a fit whose training RMS is not finite or above :data:`ABSURD_RMS_MM`, or
-that did not converge, a failure (:class:`FitFailed`) whose message carries the causes :func:`hints` finds in the
-data: joint columns in radians, x, y, z in metres (or another unit), every pose alike, joint values outside
-their limits. The CLI exits 3 on it, the server marks the job failed with the message.
+After the solve, :func:`check_fit` makes a fit whose training RMS is not finite or above :data:`ABSURD_RMS_MM`,
+or that stopped at its iteration limit while still improving, a failure (:class:`FitFailed`) whose message
+carries the causes :func:`hints` finds in the data: joint columns in radians, x, y, z in metres (or another
+unit), every pose alike, joint values outside their limits. The CLI exits 3 on it, the server marks the job
+failed with the message.
 """
 
 from __future__ import annotations
@@ -21,10 +22,15 @@ from .identifiability import analyse
 from .measurements import Dataset
 from .model import FlexibleModel
 from .robot import Robot
+from .solver import SolveResult
 
 ABSURD_RMS_MM = 10.0
 """A calibrated fit's training RMS [mm] above this is absurd for any robot the cockpit knows (tracker noise is
 ~0.02 mm, an uncalibrated industrial robot is off by ~1–5 mm, a fit leaves ≲ 1 mm)."""
+STALL_WINDOW = 10
+STALL_FRACTION = 0.01
+"""A fit that stops at its iteration limit fails when its cost still fell by more than this fraction over its
+last :data:`STALL_WINDOW` iterations (one that has levelled off is kept, with a warning)."""
 STRUCTURE_POSES = 60
 """Random poses (at least) for the identifiable-parameter count."""
 
@@ -121,27 +127,40 @@ def hints(robot: Robot, data: Dataset) -> list[str]:
     return out
 
 
-def check_fit(robot: Robot, data: Dataset, rms_m: float, converged: bool, iterations: int,
-              report: dict | None = None) -> None:
-    """Raise :class:`FitFailed` (with the hints) when a fit's training RMS is absurd or it did not converge;
-    ``report`` gets ``status`` (``ok`` / ``failed``) and, when failed, ``failure`` and ``hints``."""
-    rms_mm = rms_m * 1e3
-    problems = []
+def check_fit(robot: Robot, data: Dataset, result: SolveResult, report: dict | None = None) -> None:
+    """Raise :class:`FitFailed` (with the hints) when a fit's training RMS is absurd, or it stopped at its
+    iteration limit with the cost still falling by more than :data:`STALL_FRACTION` over its last
+    :data:`STALL_WINDOW` iterations (a fit that stops there having levelled off is kept, with a warning).
+    ``report`` gets ``status`` (``ok`` / ``failed``) and ``warnings``; when failed, ``failure`` and ``hints``."""
+    rms_mm = result.rms * 1e3
+    problems: list[str] = []
+    warnings: list[str] = []
     if not np.isfinite(rms_mm):
         problems.append("the training RMS is not finite")
     elif rms_mm > ABSURD_RMS_MM:
         problems.append(f"training RMS {rms_mm:.4g} mm is absurd for {robot.name} (a fit leaves ≲ 1 mm; the "
                         f"limit is {ABSURD_RMS_MM:g} mm)")
-    if not converged:
-        problems.append(f"the solver did not converge in {iterations} iterations")
+    if not result.converged:
+        costs = [c for _, c, _ in result.history]
+        falling = (costs[-STALL_WINDOW - 1] - costs[-1]) / max(costs[-1], 1e-300) if len(costs) > STALL_WINDOW \
+            else np.inf
+        what = f"the solver stopped after {result.iterations} iterations without converging"
+        if falling > STALL_FRACTION:
+            problems.append(what + (f" (the cost still fell {falling * 100:.2g} % over its last {STALL_WINDOW} "
+                                    "iterations)" if np.isfinite(falling) else ""))
+        else:
+            warnings.append(what + f"; the cost had levelled off (< {STALL_FRACTION * 100:g} % over its last "
+                            f"{STALL_WINDOW} iterations), so the fit is kept")
     if report is not None:
         report["status"] = "failed" if problems else "ok"
+        report["warnings"] = warnings
     if not problems:
         return
     found = hints(robot, data)
     msg = f"the fit failed: {_where(data)}{'; '.join(problems)}. " + (
         "Likely cause: " + "; ".join(found) if found else
-        "Check that the file is of this robot, its joint columns in order and in deg / mm, x, y, z in mm")
+        "Check that the file is of this robot, its joint columns in order and in deg / mm, x, y, z in mm; or fit "
+        "a smaller model")
     if report is not None:
         report["failure"] = msg
         report["hints"] = found

@@ -141,3 +141,20 @@ def test_server_marks_a_radians_fit_failed(kr360, sim, tmp_path):
         assert j["status"] == "failed", j
         assert "joint values look like radians: the file's columns are degrees" in j["error"]
         assert "Traceback" not in j["error"]
+
+
+def test_non_converged_fit_fails_while_still_improving(kr360, sim):
+    from types import SimpleNamespace
+
+    from kinematics.sanity import check_fit
+
+    falling = SimpleNamespace(rms=0.5e-3, converged=False, iterations=100,
+                              history=[(i, 2.0 - 0.01 * i, 0.0) for i in range(1, 101)])
+    with pytest.raises(FitFailed, match=r"the solver stopped after 100 iterations without converging \(the cost "
+                                        r"still fell 10 % over its last 10 iterations\)"):
+        check_fit(kr360, sim, falling, {})  # type: ignore[arg-type]
+    flat = SimpleNamespace(rms=0.5e-3, converged=False, iterations=100,
+                           history=[(i, 1.0 - 1e-5 * i, 0.0) for i in range(1, 101)])
+    rep: dict = {}
+    check_fit(kr360, sim, flat, rep)  # type: ignore[arg-type]
+    assert rep["status"] == "ok" and "levelled off" in rep["warnings"][0]
