@@ -14,7 +14,8 @@
 - refit: iterations per refit of a converged model with one candidate effect added, as the diagnosis does it
   (aim ≤ 8): a simulated cell of the default robot, and the real UR10 (series C, seeded half, rigid baseline)
   when ../shared/data is there.
-- IK: compensated IK poses per second in batch and single-call latency, beside one nominal pinocchio FK call.
+- IK: compensated IK (closed-form nominal branch + Newton on the calibrated model) poses per second in batch,
+  model evaluations, single-call latency, beside one nominal pinocchio FK call.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 import scipy.optimize
 
 from kinematics.calibrate import calibrate
-from kinematics.compensate import compensated_ik, nominal_ik, solve_ik
+from kinematics.compensate import compensated_ik
 from kinematics.model import FlexibleModel
 from kinematics.poses import optimal_pose_set, random_pose_set
 from kinematics.registration import register
@@ -218,38 +219,49 @@ def bench_refit(robot, quick: bool) -> None:
 def bench_ik(robot, n: int) -> None:
     import pinocchio as pin
 
+    from kinematics.compensate import tcp_error
+
     print(f"== compensated IK: {n} targets across the volume, seed-calibrated robot, tolerance 0.1 µm / 0.1 µrad")
     rng = np.random.default_rng(11)
     truth = draw_truth(robot, effects_for(robot, "seed"), rng)
     ps = random_pose_set(robot, VOLUME, n, ORIENT, rng)
     nom = FlexibleModel(robot, []).predict(ps.q, frame="world")
     T = make_T(nom.R_tcp, nom.points[:, -1])
-    q_nom = nominal_ik(robot, T, ps.q * np.eye(robot.dof)[0], ["e1"]).q  # nominal IK (the run-time seed)
+    seed = ps.q * np.eye(robot.dof)[0]  # the rail position given, nothing else
     t0 = time.perf_counter()
-    res = solve_ik(truth, T, q_nom, ["e1"], tol_pos=1e-7, tol_rot=1e-7)
+    res = compensated_ik(truth, T, seed, ["e1"])
     dt = time.perf_counter() - t0
-    ok = res.converged
-    print(f"batch (Newton on the calibrated model from nominal IK): {n / dt:,.0f} poses/s, "
-          f"{ok.mean() * 100:.2f} % within tolerance, max error {res.pos_err[ok].max() * 1e6:.4f} µm / "
-          f"{res.rot_err[ok].max() * 1e6:.4f} µrad (aim ≥ 20 000 poses/s)")
-    lat = []
+    ok = res.reached
+    e, _ = tcp_error(truth, res.q, T)  # independent check of the returned joints
+    print(f"batch (closed-form nominal IK on the nearest branch, then Newton on the calibrated model): "
+          f"{n / dt:,.0f} poses/s, {ok.mean() * 100:.2f} % within tolerance and limits, max error "
+          f"{np.linalg.norm(e[ok, :3], axis=1).max() * 1e6:.4f} µm / {np.linalg.norm(e[ok, 3:], axis=1).max() * 1e6:.4f}"
+          f" µrad; {res.evaluations} batched model evaluations (aim ≥ 100 000 poses/s)")
+    t0 = time.perf_counter()
+    truth.predict(ps.q, frame="world", joint_jacobian=True)
+    t_eval = time.perf_counter() - t0
+    print(f"  one batched evaluation of the calibrated model with its joint Jacobian: {t_eval * 1e3:.1f} ms "
+          f"({n / t_eval:,.0f} poses/s): the IK loop is {dt / t_eval:.1f} evaluations' worth")
+    lat, evals = [], []
     for k in range(50):
         t0 = time.perf_counter()
-        compensated_ik(truth, T[k:k + 1], q_nom[k:k + 1], ["e1"])
+        r1 = compensated_ik(truth, T[k:k + 1], ps.q[k:k + 1], ["e1"])
         lat.append(time.perf_counter() - t0)
-    lat_newton = []
+        evals.append(r1.evaluations)
+    t1 = []
     for k in range(50):
         t0 = time.perf_counter()
-        solve_ik(truth, T[k:k + 1], q_nom[k:k + 1], ["e1"], tol_pos=1e-7, tol_rot=1e-7)
-        lat_newton.append(time.perf_counter() - t0)
+        truth.predict(ps.q[k:k + 1], frame="world", joint_jacobian=True)
+        t1.append(time.perf_counter() - t0)
     m = pin.buildModelFromUrdf(robot.urdf_path)
     d = m.createData()
     t0 = time.perf_counter()
     for k in range(2000):
         pin.forwardKinematics(m, d, ps.q[k % n])
     fk = (time.perf_counter() - t0) / 2000
-    print(f"single call: {np.median(lat) * 1e3:.2f} ms with nominal IK, {np.median(lat_newton) * 1e3:.2f} ms "
-          f"Newton from the nominal solution; one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
+    print(f"single call: {np.median(lat) * 1e3:.2f} ms (median; {np.mean(evals):.1f} model evaluations, one "
+          f"evaluation of one pose {np.median(t1) * 1e3:.2f} ms; aim ≤ 1 ms); one nominal pinocchio FK call: "
+          f"{fk * 1e6:.1f} µs")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -321,3 +321,16 @@ def test_compensate_cli_chooses_the_tcp_by_name(tmp_path, capsys):
     assert main(["compensate", str(tmp_path / "t.csv"), "--params", str(tmp_path / "params.json"),
                  "--tcp", "drill", "--out", str(tmp_path / "j2.csv")]) != 0
     assert "kr360-rail has no TCP 'drill'; its TCPs: TCP, TCP2" in capsys.readouterr().err
+
+
+def test_bench_compensation_quick(capsys, monkeypatch):
+    import runpy
+    import sys
+    from pathlib import Path
+
+    monkeypatch.setattr(sys, "argv", ["bench/compensation.py", "--quick"])
+    runpy.run_path(str(Path(__file__).resolve().parents[1] / "bench" / "compensation.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert out.count("undetermined translation along the tool x axis") == 6  # 3 cases × 2 TCPs
+    assert "σ unbounded" in out and "σ 0.11" in out  # free nests: unbounded; 0.2 mm tolerance: 0.2/√3
+    assert "not reached" not in out
