@@ -96,6 +96,9 @@ class FlexibleModel:
         self.decls: tuple[Decl, ...] = tuple(decls)
         """What each effect declared, aligned with the registry (e.g. whether a parameter is a rotation)."""
         self.registry = Registry(params)
+        for e in self.effects:
+            for pen in e.kind.penalties(robot, e, self._index[(e.effect, e.location)]):
+                self.registry.add_penalty(pen)
         self._tape: tuple[tuple, Built] | None = None
 
     def has(self, effect: str, location: str = "-") -> bool:

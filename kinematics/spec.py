@@ -119,7 +119,7 @@ def preset(robot: Robot, name: str) -> list[EffectInstance]:
         if flex_l:
             text += "+link_compliance@" + ",".join(flex_l)
     elif name == "full":
-        text = "+".join(EFFECTS)
+        text = "+".join(e.name for e in effects.REGISTRY if not e.hidden and e.in_full)
     else:
         raise SpecError(f"unknown preset {name!r}: presets are {', '.join(PRESETS)}")
     return parse_spec(robot, text)

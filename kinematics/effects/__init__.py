@@ -18,6 +18,7 @@ from .rail import RailLocalAnomaly, RailStraightness
 from .smr_offset import SmrOffset
 from .thermal import ThermalExpansion
 from .tracker import T_world_tracker, TrackerDrift, TrackerFrame
+from .transmission import TransmissionError
 from .wobble import AxisWobble
 
 REGISTRY: tuple[Effect, ...] = (
@@ -36,6 +37,7 @@ REGISTRY: tuple[Effect, ...] = (
     TrackerDrift(),
     RailStraightness(),
     RailLocalAnomaly(),
+    TransmissionError(),
     AxisWobble(),
 )
 """Every effect, in the vocabulary's order (the order of instances in a model and of ties in the diagnosis)."""

@@ -29,6 +29,7 @@ from ..transforms import AXES, Array
 
 if TYPE_CHECKING:
     from ..gravity import Wrench
+    from ..params import Penalty
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
 
@@ -171,6 +172,8 @@ class Effect:
     defaults: ClassVar[dict[str, str]] = {}
     """Its options and their default text (the spec grammar's ``key=value``)."""
     hidden: ClassVar[bool] = False
+    in_full: ClassVar[bool] = True
+    """Part of the ``full`` preset (False for effects sized from the data, like the fine transmission table)."""
     """Simulator only: never a preset, never a diagnosis candidate."""
     rigid: ClassVar[bool] = False
     """Part of the ``rigid`` preset (and never dropped by term selection)."""
@@ -209,6 +212,11 @@ class Effect:
     def emit(self, chain: Any, inst: EffectInstance) -> None:
         """Add this instance's elementary factors or terms to the chain at :attr:`stage` (see
         :class:`kinematics.model.Stage`)."""
+
+    def penalties(self, robot: Robot, inst: EffectInstance, idx: np.ndarray) -> list[Penalty]:
+        """Priors on combinations of the instance's parameters (registry indices ``idx``), e.g. a smoothness
+        prior on a table; the model adds them to its registry."""
+        return []
 
     def payload(self, inst: EffectInstance) -> tuple[str, tuple[str, str, str]] | None:
         """For the effect that carries the payload: its mass and centre-of-mass component names."""

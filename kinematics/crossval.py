@@ -1,0 +1,126 @@
+"""Cross-validation over training poses: the error a fitted model would make on poses it was not fitted to.
+
+The diagnosis chooses effects and prior weights with it, so that the held-out set only reports. k-fold by pose
+(every reading of a pose, and every revisit of one configuration, in one fold), linearised at the fitted model:
+with the normal matrix ``A = JᵀWJ + σ_ref² GᵀG`` and gradient ``g = JᵀWr + σ_ref² Gᵀp`` of the whole training
+set (W the reading weights, G and p the registry's prior rows), the fit without fold f is one Gauss–Newton step
+from the fitted parameters,
+
+    δ_f = −(A − J_fᵀ W_f J_f)⁻¹ (g − J_fᵀ W_f r_f),
+
+and the fold's predicted residuals are ``r_f + J_f δ_f``. Near a converged fit (the diagnosis' case: a few new
+parameters on a calibrated model) this is the refit of every fold to first order, at the cost of one Jacobian
+and k small solves — and the same Jacobian serves every prior weight tried (:func:`cv_rms_weights`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .measurements import Dataset
+from .model import FlexibleModel
+from .residuals import residuals
+from .transforms import Array
+from .validation import gross_errors
+
+
+def pose_folds(data: Dataset, k: int = 5, seed: int = 0) -> np.ndarray:
+    """(P,) fold of each pose: configurations (poses with the same joint values, to 1e-9) dealt at random."""
+    _, group = np.unique(np.round(data.q, 9), axis=0, return_inverse=True)
+    group = np.asarray(group).reshape(-1)
+    n_groups = int(group.max()) + 1 if len(group) else 0
+    k = max(2, min(k, n_groups))
+    return (np.random.default_rng(seed).permutation(n_groups) % k)[group]
+
+
+@dataclass
+class _System:
+    J: Array
+    """(R, P) weighted measurement Jacobian of the kept readings."""
+    r: Array
+    """(R,) weighted residuals."""
+    fold: np.ndarray
+    """(R,) fold of each row."""
+    A: Array
+    g: Array
+
+
+def _system(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float) -> _System:
+    res = residuals(model, data)
+    assert res.J is not None
+    e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
+    keep = np.repeat(~gross_errors(e3), 3)
+    J, r = res.J[keep], res.r[keep]
+    fold = np.repeat(folds[data.obs_pose], 3)[keep]
+    A = J.T @ J
+    g = J.T @ r
+    pr, G = model.registry.prior_rows()
+    if len(pr):
+        A = A + sigma_ref**2 * (G.T @ G)
+        g = g + sigma_ref**2 * (G.T @ pr)
+    return _System(J, r, fold, A, g)
+
+
+def _solve(A: Array, b: Array) -> Array:
+    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    As = A / scale[:, None] / scale[None, :]
+    As[np.diag_indices_from(As)] += 1e-10
+    try:
+        return np.asarray(scipy.linalg.solve(As, b / scale, assume_a="pos"), dtype=float) / scale
+    except (np.linalg.LinAlgError, ValueError):
+        return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
+
+
+def _cv_ms(s: _System, A: Array, g: Array) -> float:
+    """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows)."""
+    sq = 0.0
+    for f in np.unique(s.fold):
+        m = s.fold == f
+        Jf, rf = s.J[m], s.r[m]
+        d = -_solve(A - Jf.T @ Jf, g - Jf.T @ rf)
+        sq += float(np.sum((rf + Jf @ d) ** 2))
+    return 3.0 * sq / max(len(s.r), 1)
+
+
+def cv_rms(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float) -> float:
+    """Cross-validated RMS 3D error [m] of ``model``, fitted to ``data``, over the pose folds ``folds`` (P,).
+
+    ``sigma_ref`` [m] weighs the registry's priors as the solver did. Gross errors (beyond 6 robust σ) are left
+    out, as in the held-out statistics."""
+    s = _system(model, data, folds, sigma_ref)
+    if not s.J.shape[1]:
+        return float(np.sqrt(3.0 * np.mean(s.r**2))) if len(s.r) else float("nan")
+    return float(np.sqrt(_cv_ms(s, s.A, s.g)))
+
+
+def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
+                   penalty_names: list[str], weights: list[float]) -> list[float]:
+    """Cross-validated RMS [m] of ``model`` for each weight of the named penalties (all set to that weight).
+
+    One Jacobian at the fitted values serves every weight: the problem being linear there, each fold's fit at
+    another weight is one Gauss–Newton step from the same point, with that weight in A and g.
+    """
+    s = _system(model, data, folds, sigma_ref)
+    return [float(np.sqrt(_cv_ms(s, *_with_weight(model, s, sigma_ref, penalty_names, w)))) for w in weights]
+
+
+def _with_weight(model: FlexibleModel, s: _System, sigma_ref: float, names: list[str], w: float) -> tuple[Array, Array]:
+    """A and g of the system with the named penalties at weight ``w`` instead of their own."""
+    reg = model.registry
+    A, g = s.A.copy(), s.g.copy()
+    col = np.full(len(reg), -1)
+    col[reg.active] = np.arange(int(reg.active.sum()))
+    for pen in reg.penalties:
+        a = reg.active[pen.indices]
+        if pen.name not in names or not a.any():
+            continue
+        c = col[pen.indices[a]]
+        L = pen.L[:, a]
+        res = pen.L @ reg.values[pen.indices] - pen.target
+        dw = (w - pen.weight) * sigma_ref**2
+        A[np.ix_(c, c)] += dw * (L.T @ L)
+        g[c] += dw * (L.T @ res)
+    return A, g

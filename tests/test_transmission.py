@@ -1,0 +1,100 @@
+"""The fine transmission-error table (smoothness prior) and the linearised cross-validation that tunes it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinematics.calibrate import calibrate
+from kinematics.crossval import cv_rms, cv_rms_weights, pose_folds
+from kinematics.effects import BY_NAME
+from kinematics.errors import SpecError
+from kinematics.model import FlexibleModel
+from kinematics.residuals import residuals
+from kinematics.simulate import SimOptions, draw_truth, random_poses, simulate
+from kinematics.solver import SolveOptions, solve
+from kinematics.spec import make_instance, parse_spec
+
+TABLE = "transmission_error@q3(step=5;range=-120:40;smooth=0.002)"
+
+
+def _cell(kr360, n: int, seed: int, spec: str, magnitude: float = 1.0):
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(kr360, parse_spec(kr360, spec), rng, magnitude)
+    q = random_poses(kr360, n, rng)
+    q[:, 3] = np.radians(rng.uniform(-124, 44, n))  # the table's range, evenly
+    return truth, simulate(kr360, q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+
+
+def test_table_declares_knots_over_its_range_and_a_smoothness_prior(kr360):
+    m = FlexibleModel(kr360, "rigid+" + TABLE)
+    idx = m.registry.select("transmission_error", "q3")
+    assert len(idx) == 33  # −120 … 40 every 5°
+    (pen,) = [p for p in m.registry.penalties if p.name == "smooth.transmission_error.q3"]
+    assert pen.L.shape == (31, 33) and pen.weight == pytest.approx(1 / np.radians(0.002) ** 2)
+    with pytest.raises(SpecError, match="range must be LO:HI"):
+        parse_spec(kr360, "transmission_error@q3(range=5)")
+    with pytest.raises(SpecError, match="more than 400"):
+        FlexibleModel(kr360, "transmission_error@q3(step=0.1)")
+    with pytest.raises(SpecError, match="cannot sit at 'e1'"):
+        parse_spec(kr360, "transmission_error@e1")
+    assert "transmission_error" not in {e.effect for e in parse_spec(kr360, "full")}
+
+
+def test_data_candidates_cover_what_the_data_exercise(kr360):
+    j = kr360.joints[3]
+    vals = np.radians(np.linspace(-100.2, 20.7, 400))
+    cands = BY_NAME["transmission_error"].data_candidates(j, vals)
+    assert [c["step"] for c in cands] == ["5", "2.5"]  # 1.5° would leave fewer than 6 poses per knot
+    assert all(c["range"] == "-101:21" for c in cands)
+
+
+def test_a_gear_error_table_is_recovered(kr360):
+    # a weak smoothness prior: the drawn gear error has components up to ~40 cycles per turn
+    weak = TABLE.replace("smooth=0.002", "smooth=0.05")
+    truth, data = _cell(kr360, 450, 3, "rigid+" + weak)
+    model = FlexibleModel(kr360, "rigid+" + weak)
+    calibrate(model, data, None, opts=SolveOptions(sigma_ref=15e-6))
+    idx = model.registry.select("transmission_error", "q3")
+    true_vals = truth.registry.values[truth.registry.select("transmission_error", "q3")]
+    got = model.registry.values[idx]
+    # the table's mean and slope are shared with the joint offset and link geometry: compare the rest
+    k = np.arange(len(idx))
+    detrend = lambda v: v - np.polyval(np.polyfit(k, v, 1), k)  # noqa: E731
+    err = np.sqrt(np.mean((detrend(got) - detrend(true_vals)) ** 2))
+    assert err < 0.4 * np.sqrt(np.mean(detrend(true_vals) ** 2))  # noise-limited: 216 poses for 33 knots
+
+
+def test_linearised_cv_equals_refitting_each_fold(kr360):
+    _, data = _cell(kr360, 120, 5, "rigid+" + TABLE)
+    model = FlexibleModel(kr360, "rigid+" + TABLE)
+    opts = SolveOptions(sigma_ref=15e-6, robust=False)
+    calibrate(model, data, None, opts=opts)
+    folds = pose_folds(data, 4, seed=1)
+    lin = cv_rms(model, data, folds, 15e-6)
+    sq, n = 0.0, 0
+    for f in range(4):
+        m = FlexibleModel(kr360, model.effects)
+        m.registry.take(model.registry)
+        solve(m, data.subset(np.flatnonzero(folds != f)), SolveOptions(sigma_ref=15e-6, robust=False,
+                                                                         identifiability=False))
+        e = residuals(m, data.subset(np.flatnonzero(folds == f)), jacobian=False).r
+        sq, n = sq + float(np.sum(e**2)), n + len(e) // 3
+    assert lin == pytest.approx(np.sqrt(sq / n), rel=0.03)
+    # the weight of the model itself gives the same figure; a far weaker prior fits noise and CV says so
+    name = ["smooth.transmission_error.q3"]
+    w0 = model.registry.penalties[0].weight
+    same, weak = cv_rms_weights(model, data, folds, 15e-6, name, [w0, w0 * 1e-8])
+    assert same == pytest.approx(lin, rel=1e-9)
+    assert weak > lin
+
+
+def test_without_the_table_cv_sees_the_gap(kr360):
+    _, data = _cell(kr360, 300, 7, "rigid+" + TABLE, magnitude=3.0)
+    rigid = FlexibleModel(kr360, "rigid")
+    calibrate(rigid, data, None)
+    with_table = rigid.with_effects([make_instance("transmission_error", "q3",
+                                                   {"step": "5", "range": "-120:40"})])
+    solve(with_table, data, SolveOptions(sigma_ref=15e-6))
+    folds = pose_folds(data, 5)
+    assert cv_rms(with_table, data, folds, 15e-6) < 0.8 * cv_rms(rigid, data, folds, 15e-6)
