@@ -62,13 +62,19 @@ class Stage:
         self.robot = chain.model.robot
         self.n = chain.n
         self.time, self.temp, self.x = chain.time, chain.temp, chain.x
-        self.joint = joint
-        """The joint of a per-joint stage (None for the tracker and targets)."""
+        self._joint = joint
         self.k = k
+        """Index of the joint of a per-joint stage."""
         self.th: Array = chain.q[:, k] if joint is not None else np.zeros(0)
         """(N,) the joint's value at each pose [rad | m]."""
         self.ops: dict[Key, list] = {}
         self.locals: list[tuple[int, int, int]] = []
+
+    @property
+    def joint(self) -> Joint:
+        """The joint of a per-joint stage (placement … deflection)."""
+        assert self._joint is not None, "only a per-joint stage has a joint"
+        return self._joint
 
     def index(self, inst: EffectInstance) -> np.ndarray:
         """Indices of the instance's parameters (in its declare order) in the full parameter vector."""

@@ -5,7 +5,7 @@ An effect is to the model what a task is to mink's solver: :class:`Effect` subcl
 instance of each in :data:`kinematics.effects.REGISTRY`. The model never branches on an effect's name; it asks
 the effect.
 
-Chain stages (in the order of the chain, see :mod:`kinematics.model`)::
+Chain stages (in the order of the chain, see :mod:`kinematics.chain`)::
 
     tracker     T_tracker_world(t)                       before the robot's base (frame "tracker" only)
     placement   along the joint's nominal origin offset  between A_i's translation and its rotation
@@ -28,6 +28,7 @@ from ..errors import SpecError
 from ..transforms import AXES, Array
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..gravity import Wrench
     from ..params import Penalty
     from ..robot import Joint, Robot
@@ -71,7 +72,7 @@ def length_or_angle(component: str, rotation: bool) -> Decl:
     return Decl(component, "deg", DEG, True) if rotation else Decl(component, "mm", 1000.0)
 
 
-def emit_offset(chain: Any, inst: EffectInstance, rank: int = 0) -> None:
+def emit_offset(chain: Stage, inst: EffectInstance, rank: int = 0) -> None:
     """Emit the six factors ``Tx Ty Tz Rx Ry Rz`` of a small rigid offset (keys ``(rank, 0…5)``)."""
     for c, i in enumerate(chain.index(inst)):
         chain.term((rank, c), c >= 3, axis_of(c), i, 1.0)
@@ -209,7 +210,7 @@ class Effect:
         raise NotImplementedError
 
     # -- the chain ------------------------------------------------------------------------------
-    def emit(self, chain: Any, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         """Add this instance's elementary factors or terms to the chain at :attr:`stage` (see
         :class:`kinematics.model.Stage`)."""
 

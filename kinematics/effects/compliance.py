@@ -17,6 +17,7 @@ import numpy as np
 from .base import DEFLECTIONS, DEG, MM, WRENCH, Decl, Effect, World, axis_of, compliance_entries, joint_of
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
 
@@ -49,7 +50,7 @@ class JointCompliance(Effect):
             return [Decl("c", "deg/(kN·m)", DEG * 1e3, True, lower=0.0)]
         return [Decl("c", "mm/kN", 1e6, lower=0.0)]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         chain.load_terms(chain.MOTION, [(chain.index(inst)[0], _load_axis(chain.joint))])
 
     def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
@@ -108,7 +109,7 @@ class LinkCompliance(Effect):
             out.append(Decl(f"{DEFLECTIONS[d]}_{WRENCH[w]}", unit, scale, d >= 3))
         return out
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         idx = chain.index(inst)
         for d_i in range(6):
             pairs = [(idx[n], _UNIT[w]) for n, (d, w) in enumerate(inst.config.entries) if d == d_i]

@@ -10,6 +10,7 @@ from ..transforms import Array, make_T, rot_axis
 from .base import COMPONENTS, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls, prismatic, revolute
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -23,7 +24,7 @@ class _Geometry(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return offset_decls()
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         emit_offset(chain, inst)
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:

@@ -14,6 +14,7 @@ from ..errors import SpecError
 from .base import Decl, Effect, World, joint_unit, parse_int_list, revolute
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
 
@@ -31,7 +32,7 @@ class _Harmonics(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [joint_unit(robot, inst.location, f"{f}{k}") for k in self.orders(inst) for f in ("sin", "cos")]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         idx = chain.index(inst)
         for n, k in enumerate(self.orders(inst)):
             chain.motion_term(idx[2 * n], np.sin(k * chain.th))

@@ -11,6 +11,7 @@ import numpy as np
 from .base import MM, Decl, Effect, World, hat_basis, joint_unit, parse_count
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
 
@@ -41,7 +42,7 @@ class JointErrorMap(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [joint_unit(robot, inst.location, f"k{k:02d}") for k in range(inst.config.knots)]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         j = chain.joint
         H = hat_basis(chain.th, j.lower, j.upper, inst.config.knots)
         for m, i in enumerate(chain.index(inst)):

@@ -10,6 +10,7 @@ from ..transforms import Array, make_T, rot_axis
 from .base import MM, Decl, Effect, World, joint_of, joint_unit
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -32,7 +33,7 @@ class JointOffset(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [joint_unit(robot, inst.location, "offset")]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         chain.motion_term(chain.index(inst)[0], 1.0)
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:

@@ -26,6 +26,7 @@ from .base import (
 )
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -37,11 +38,11 @@ class _RailShape(Effect):
     def locations(self, robot: Robot) -> list[str]:
         return prismatic(robot)
 
-    def basis(self, chain, inst: EffectInstance) -> np.ndarray:
+    def basis(self, chain: Stage, inst: EffectInstance) -> np.ndarray:
         """(N, b) the shape's basis per component at the poses."""
         raise NotImplementedError
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         B = self.basis(chain, inst)
         idx = chain.index(inst).reshape(len(inst.config.components), B.shape[1])
         for c, row in zip(inst.config.components, idx, strict=True):
@@ -76,7 +77,7 @@ class RailStraightness(_RailShape):
         return [d for c in o.components for p in range(1, o.order + 1)
                 for d in offset_decls(components=(c,), suffix=str(p))]
 
-    def basis(self, chain, inst: EffectInstance) -> np.ndarray:
+    def basis(self, chain: Stage, inst: EffectInstance) -> np.ndarray:
         j = chain.joint
         s = 2.0 * (chain.th - j.lower) / (j.upper - j.lower) - 1.0
         return np.stack([s**p for p in range(1, inst.config.order + 1)], axis=1)
@@ -119,7 +120,7 @@ class RailLocalAnomaly(_RailShape):
         return [d for c in o.components for k in range(o.knots)
                 for d in offset_decls(components=(c,), suffix=f".k{k:02d}")]
 
-    def basis(self, chain, inst: EffectInstance) -> np.ndarray:
+    def basis(self, chain: Stage, inst: EffectInstance) -> np.ndarray:
         j = chain.joint
         return hat_basis(chain.th, j.lower, j.upper, inst.config.knots)
 

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 from .base import MM, Decl, Effect, World, length_or_angle
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -29,7 +30,7 @@ class SmrOffset(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [length_or_angle(c, False) for c in "xyz"]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         m = chain.robot.target_names.index(inst.location)
         for k, i in enumerate(chain.index(inst)):
             chain.local(m, k, i)

@@ -9,6 +9,7 @@ import numpy as np
 from .base import Decl, Effect, World
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -31,7 +32,7 @@ class ThermalExpansion(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [Decl("alpha", "ppm/K", 1e6)]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         t = chain.joint.t_prev_joint
         L = float(np.linalg.norm(t))
         if L > 0:

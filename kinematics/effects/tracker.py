@@ -13,6 +13,7 @@ from ..transforms import Array, pose_to_T
 from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..model import FlexibleModel
     from ..robot import Robot
     from ..spec import EffectInstance
@@ -36,7 +37,7 @@ class TrackerFrame(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return offset_decls()
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         emit_offset(chain, inst)
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
@@ -61,7 +62,7 @@ class TrackerDrift(Effect):
         return ([Decl(c, "mm/h", 1000.0 * 3600.0) for c in ("vx", "vy", "vz")]
                 + [Decl(c, "deg/h", DEG * 3600.0, True) for c in ("wx", "wy", "wz")])
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         for c, i in enumerate(chain.index(inst)):
             chain.term((1, c), c >= 3, axis_of(c), i, chain.time)
 

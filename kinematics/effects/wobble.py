@@ -15,6 +15,7 @@ import numpy as np
 from .base import Decl, Effect, World, parse_count, revolute
 
 if TYPE_CHECKING:
+    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -42,7 +43,7 @@ class AxisWobble(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [Decl("a", "deg", float(np.degrees(1.0)), True), Decl("b", "deg", float(np.degrees(1.0)), True)]
 
-    def emit(self, chain, inst: EffectInstance) -> None:
+    def emit(self, chain: Stage, inst: EffectInstance) -> None:
         axis = chain.joint.axis
         u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
         u /= np.linalg.norm(u)
