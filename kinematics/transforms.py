@@ -18,6 +18,8 @@ AXES: dict[str, Array] = {
     "y": np.array([0.0, 1.0, 0.0]),
     "z": np.array([0.0, 0.0, 1.0]),
 }
+for _a in AXES.values():
+    _a.flags.writeable = False  # shared: nobody may edit them in place
 
 
 def skew(v: Array) -> Array:

@@ -67,8 +67,10 @@ class JointCompliance(Effect):
         return f"gravity torque at {joint.name}", {}
 
 
-_UNIT = tuple(np.eye(6))
-"""The unit wrench components (fx … mz)."""
+_EYE6 = np.eye(6)
+_EYE6.flags.writeable = False
+_UNIT = tuple(_EYE6)
+"""The unit wrench components (fx … mz), read-only."""
 
 
 def _compliance_unit(d: int, w: int) -> tuple[str, float]:
