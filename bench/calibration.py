@@ -259,9 +259,9 @@ def bench_ik(robot, n: int) -> None:
     for k in range(2000):
         pin.forwardKinematics(m, d, ps.q[k % n])
     fk = (time.perf_counter() - t0) / 2000
-    print(f"single call: {np.median(lat) * 1e3:.2f} ms (median; {np.mean(evals):.1f} model evaluations, one "
-          f"evaluation of one pose {np.median(t1) * 1e3:.2f} ms; aim ≤ 1 ms); one nominal pinocchio FK call: "
-          f"{fk * 1e6:.1f} µs")
+    print(f"single call: {np.median(lat) * 1e3:.2f} ms median, {np.min(lat) * 1e3:.2f} ms best of 50 (a loaded "
+          f"machine preempts a call now and then); {np.mean(evals):.1f} model evaluations a call, one evaluation of "
+          f"one pose {np.median(t1) * 1e3:.2f} ms median; aim ≤ 1 ms); one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
 
 
 def main(argv: list[str] | None = None) -> None:
