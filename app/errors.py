@@ -10,6 +10,8 @@ error                  status  body
 ``NotFound``           404     ``{"detail": "no dataset 'x'"}``
 ``Conflict``           409     ``{"detail": "calibration x is done: nothing to cancel"}``
 ``TooLarge``           413     ``{"detail": "big.csv: upload larger than 32 MiB"}``
+``DiskFull``           507     ``{"detail": "…: the disk holding the store is full: …"}``
+``StoreError``         503     ``{"detail": "…: the store is damaged / read-only: …"}``
 any ``CockpitError``   422     ``{"detail": "meas.csv:14: …"}`` (the library's message: file, line, problem)
 request validation     422     ``{"detail": [{"loc": [...], "msg": "...", "type": "..."}]}``
 =====================  ======  =====================================================================
@@ -42,8 +44,16 @@ class TooLarge(CockpitError):
     """An upload over the server's size limit."""
 
 
+class StoreError(CockpitError):
+    """The store cannot be used: damaged, read-only (app/store.py says which, and what to do)."""
+
+
+class DiskFull(StoreError):
+    """The disk holding the store is full."""
+
+
 STATUS: tuple[tuple[type[Exception], int], ...] = ((NotFound, 404), (Conflict, 409), (TooLarge, 413),
-                                                   (CockpitError, 422))
+                                                   (DiskFull, 507), (StoreError, 503), (CockpitError, 422))
 
 
 def status_of(exc: Exception) -> int:

@@ -7,15 +7,18 @@ an interrupted job never shows as a half result.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sqlite3
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .errors import NotFound
+from .errors import DiskFull, NotFound, StoreError
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS datasets (
@@ -35,6 +38,70 @@ CREATE TABLE IF NOT EXISTS artifacts (
 STATUSES = ("queued", "running", "done", "failed", "cancelled")
 
 
+SQLITE_HEADER = b"SQLite format 3\x00"
+_MOVE_AWAY = ("The cockpit does not start on it, so that nothing in it is replaced: move it away (or restore a "
+              "backup) to start with a new store")
+
+
+def store_error(exc: sqlite3.Error, path: Path) -> StoreError:
+    """What an SQLite error means for the user: disk full, read-only, damaged, or the error itself."""
+    msg = str(exc)
+    low = msg.lower()
+    if "full" in low:
+        return DiskFull(f"{path}: the disk holding the store is full ({msg}): free some space; nothing was "
+                        "half-written")
+    if "readonly" in low or "read-only" in low or "unable to open" in low or "permission" in low:
+        return StoreError(f"{path}: the store is read-only or cannot be opened for writing ({msg}): the "
+                          "data directory must be writable (--data-dir)")
+    if "malformed" in low or "not a database" in low or "corrupt" in low:
+        return StoreError(f"{path}: the store is damaged ({msg}). {_MOVE_AWAY}")
+    return StoreError(f"{path}: the store failed: {msg}")
+
+
+@contextlib.contextmanager
+def sqlite_errors(path: Path) -> Iterator[None]:
+    """SQLite errors raised inside as :class:`StoreError` (disk full, read-only, damaged)."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise store_error(exc, path) from None
+
+
+def open_checked(path: Path) -> sqlite3.Connection:
+    """A connection to the store at ``path`` after checking it: an existing file must be a whole SQLite database
+    that passes ``PRAGMA quick_check``; a 0-byte, foreign or damaged file is refused (:class:`StoreError`), never
+    replaced. A new store is created when there is no file."""
+    if path.exists():
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(len(SQLITE_HEADER))
+        except OSError as exc:
+            raise StoreError(f"{path}: the store cannot be read ({exc.strerror})") from None
+        if not head:
+            raise StoreError(f"{path}: the store file is empty (0 bytes): its data is gone (a disk problem or an "
+                             f"interrupted copy?). {_MOVE_AWAY}")
+        if head != SQLITE_HEADER:
+            raise StoreError(f"{path}: is not a SQLite database (damaged or overwritten). {_MOVE_AWAY}")
+    if not os.access(path.parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise StoreError(f"{path}: the data directory or the store is read-only: the cockpit must write there "
+                         "(--data-dir)")
+    db = None
+    try:
+        db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+        problems = [r[0] for r in db.execute("PRAGMA quick_check").fetchall()]
+        if problems != ["ok"]:
+            db.close()
+            raise StoreError(f"{path}: the store is damaged (SQLite's quick check: {'; '.join(problems[:3])}). "
+                             f"{_MOVE_AWAY}")
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=FULL")
+    except sqlite3.Error as exc:
+        if db is not None:
+            db.close()
+        raise store_error(exc, path) from None
+    return db
+
+
 def new_id() -> str:
     return uuid.uuid4().hex[:12]
 
@@ -47,10 +114,8 @@ class Store:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.path = self.dir / "cockpit.sqlite"
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        with self._lock:
+        self._db = open_checked(self.path)
+        with self._lock, sqlite_errors(self.path):
             self._db.executescript(SCHEMA)
             self._tx("UPDATE jobs SET status='failed', error=?, updated=? WHERE status IN ('queued', 'running')",
                      ("interrupted: the server stopped before the job finished", time.time()))
@@ -61,14 +126,15 @@ class Store:
 
     def _tx(self, sql: str, args: tuple = (), *more: tuple[str, tuple]) -> None:
         """One transaction: ``sql`` with ``args``, then any further (sql, args) pairs; all or nothing."""
-        with self._lock:
+        with self._lock, sqlite_errors(self.path):
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 for q, a in ((sql, args), *more):
                     self._db.execute(q, a)
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                if self._db.in_transaction:  # SQLite has already rolled back on a full disk
+                    self._db.execute("ROLLBACK")
                 raise
 
     @staticmethod
@@ -80,14 +146,14 @@ class Store:
         return row
 
     def _one(self, sql: str, args: tuple = ()) -> dict[str, Any] | None:
-        with self._lock:
+        with self._lock, sqlite_errors(self.path):
             cur = self._db.execute(sql, args)
             cols = [c[0] for c in cur.description]
             row = cur.fetchone()
             return None if row is None else dict(zip(cols, row, strict=True))
 
     def _all(self, sql: str, args: tuple = ()) -> list[dict[str, Any]]:
-        with self._lock:
+        with self._lock, sqlite_errors(self.path):
             cur = self._db.execute(sql, args)
             cols = [c[0] for c in cur.description]
             return [dict(zip(cols, r, strict=True)) for r in cur.fetchall()]
