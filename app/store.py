@@ -60,11 +60,15 @@ def store_error(exc: sqlite3.Error, path: Path) -> StoreError:
 
 @contextlib.contextmanager
 def sqlite_errors(path: Path) -> Iterator[None]:
-    """SQLite errors raised inside as :class:`StoreError` (disk full, read-only, damaged)."""
+    """SQLite errors about the store raised inside as :class:`StoreError` (disk full, read-only, damaged)."""
     try:
         yield
     except sqlite3.Error as exc:
-        raise store_error(exc, path) from None
+        # the store's condition (full, read-only, damaged) is the user's business; a constraint or a programming
+        # error is the program's and stays as it is
+        if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
+            raise store_error(exc, path) from None
+        raise
 
 
 def open_checked(path: Path) -> sqlite3.Connection:
