@@ -469,6 +469,7 @@ class Scene:
 
                 sl.on_update(moved)
                 self.sliders.append(sl)
+        self._build_tool()
         self.draw_robot()
         for client in self.server.get_clients().values():
             client.camera.position, client.camera.look_at = self.camera
@@ -494,29 +495,35 @@ class Scene:
             sl.value = float(self.q[k] * self.robot.joints[k].file_scale)  # type: ignore[misc]
         self.draw_robot()
 
+    def _build_tool(self) -> None:
+        """The flange frame with the targets, the TCP and the end effector (a cylinder flange → TCP) in it."""
+        s = self.server.scene
+        self.tool_frame = s.add_frame("/robot/tool", show_axes=False)
+        r = 0.006 * max(self.diagonal, 1.0)
+        for t in self.robot.targets:
+            s.add_icosphere(f"/robot/tool/{t.name}", radius=r, color=(220, 20, 60), position=tuple(t.p_flange))
+        tcp = self.robot.T_flange_tcp[:3, 3]
+        s.add_icosphere("/robot/tool/TCP", radius=r, color=(30, 144, 255), position=tuple(tcp))
+        length = float(np.linalg.norm(tcp))
+        if length > 1e-3:
+            radius = float(np.clip(0.35 * length, 0.015, 0.16))
+            s.add_cylinder("/robot/tool/effector", radius=radius, height=length, color=(120, 120, 120), opacity=0.7,
+                           wxyz=tuple(rot_to_wxyz(_frame_z(tcp / length))), position=tuple(tcp / 2))
+        self.skeleton = s.add_line_segments("/robot/skeleton", np.zeros((self.robot.dof, 2, 3)),
+                                            colors=(60, 60, 60), thickness=3.0, thickness_units="screen")
+
     def draw_robot(self) -> None:
+        """Move the robot to ``self.q``: only node poses and the skeleton's points change (no node is re-added)."""
         with self.lock:
-            s = self.server.scene
             poses = self.kin.link_poses(self.q)
             for link, f in self.link_frames.items():
                 T = poses[link]
                 f.wxyz, f.position = tuple(rot_to_wxyz(T[:3, :3])), tuple(T[:3, 3])
             ch = nominal_chain(self.robot, self.q[None])
-            R, p = ch.R[0], ch.p[0]
+            p = ch.p[0]  # the model's flange is the last joint's link frame (a tool-link offset is in the targets)
+            self.tool_frame.wxyz, self.tool_frame.position = tuple(rot_to_wxyz(ch.R[0, -1])), tuple(p[-1])
             pts = np.vstack([self.robot.T_world_base[:3, 3][None], p])
-            s.add_line_segments("/robot/skeleton", np.stack([pts[:-1], pts[1:]], axis=1),
-                                colors=(60, 60, 60), thickness=3.0, thickness_units="screen")
-            pred = FlexibleModel(self.robot, []).predict(self.q[None], frame="world")
-            r = 0.006 * max(self.diagonal, 1.0)
-            for m, name in enumerate(pred.names):
-                color = (220, 20, 60) if name != "TCP" else (30, 144, 255)
-                s.add_icosphere(f"/robot/targets/{name}", radius=r, color=color, position=tuple(pred.points[0, m]))
-            tcp = R[-1] @ self.robot.T_flange_tcp[:3, 3]
-            length = float(np.linalg.norm(tcp))
-            if length > 1e-3:
-                radius = float(np.clip(0.35 * length, 0.015, 0.16))
-                s.add_cylinder("/robot/effector", radius=radius, height=length, color=(120, 120, 120), opacity=0.7,
-                               wxyz=tuple(rot_to_wxyz(_frame_z(tcp / length))), position=tuple(p[-1] + tcp / 2))
+            self.skeleton.points = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
 
     # ------------------------------------------------------------------ layers
     def set_layers(self, **shown: bool) -> None:
@@ -601,10 +608,16 @@ class Scene:
             s = self.server.scene
             tip = p + e * mag
             w = 0.0015 * max(self.diagonal, 1.0)
-            self._layer("vectors", s.add_arrows("/errors/vectors", np.stack([p, tip], axis=1), colors=colors,
-                                                shaft_radius=w, head_radius=2.5 * w, head_length=6 * w))
-            self._layer("vectors", s.add_point_cloud("/errors/at", p, colors=colors, point_size=3 * w,
-                                                     point_shape="circle"))
+            seg = np.stack([p, tip], axis=1).astype(np.float32)
+            shown = {h.name: h for h in self.layer_handles["vectors"]}
+            if "/errors/vectors" in shown and "/errors/at" in shown:  # redraw in place (a re-added node can lag)
+                shown["/errors/vectors"].points, shown["/errors/vectors"].colors = seg, colors
+                shown["/errors/at"].points, shown["/errors/at"].colors = p.astype(np.float32), colors
+            else:
+                self._layer("vectors", s.add_arrows("/errors/vectors", seg, colors=colors, shaft_radius=w,
+                                                    head_radius=2.5 * w, head_length=6 * w))
+                self._layer("vectors", s.add_point_cloud("/errors/at", p, colors=colors, point_size=3 * w,
+                                                         point_shape="circle"))
             self.mag_text.content = (f"{len(norm)} readings, {self.which.value} model: 95th percentile "
                                      f"{p95 * 1e3:.3f} mm drawn ×{mag:.0f}")
             self._update_legend()

@@ -114,6 +114,10 @@ def test_link_placements_agree_with_the_chain(name, request):
         for k, link in enumerate(child):
             assert np.allclose(poses[link][:3, :3], ch.R[0, k], atol=1e-9)
             assert np.allclose(poses[link][:3, 3], ch.p[0, k], atol=1e-9)
+        # the targets drawn in the flange frame (the last chain frame) land where the nominal model predicts them
+        R, p = ch.R[0, -1], ch.p[0, -1]
+        drawn = np.array([R @ t.p_flange + p for t in robot.targets] + [R @ robot.T_flange_tcp[:3, 3] + p])
+        assert np.allclose(drawn, FlexibleModel(robot, []).predict(q[None], frame="world").points[0], atol=1e-9)
 
 
 def _corners(lo, hi):
@@ -244,6 +248,18 @@ def test_headless_scene_switches_frames_scales_toggles_and_selects(scene, kr360,
     assert sel is not None and sel["pose"] == res["pose"][7] and sel["source"] == "reading"
     seq = scene.state()["selected"]["seq"]
     assert np.allclose(scene.q, q[int(sel["pose"][1:])])
+    ch = nominal_chain(ur10, scene.q[None])  # the drawn robot follows: flange frame, skeleton, link meshes
+    assert np.allclose(scene.tool_frame.position, ch.p[0, -1], atol=1e-6)
+    assert np.allclose(scene.skeleton.points[-1, 1], ch.p[0, -1], atol=1e-6)
+    assert np.allclose(scene.link_frames["wrist_3_link"].position, ch.p[0, -1], atol=1e-6)
+    # a longer vector setting redraws the same nodes in place, the 95th percentile twice as long
+    before = np.array(scene.layer_handles["vectors"][0].points)
+    scene.length.value = 8.0
+    scene._draw_errors()
+    after = np.array(scene.layer_handles["vectors"][0].points)
+    assert len(scene.layer_handles["vectors"]) == 2 and scene.state()["vectors"]["magnification"] == pytest.approx(
+        2 * v["magnification"])
+    assert np.allclose(after[:, 1] - after[:, 0], 2 * (before[:, 1] - before[:, 0]), atol=1e-6)
     # with the vectors hidden, the ghosts answer: a ray through the TCP ghost of pose P4
     scene.set_layers(vectors=False)
     tcp = FlexibleModel(ur10, []).predict(q, frame="world").points[4, -1]
