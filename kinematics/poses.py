@@ -164,7 +164,9 @@ def random_pose_set(robot: Robot, volume: Array, count: int, orientation: float,
     got_q: list[Array] = []
     got_vis: list[np.ndarray] = []
     total = 0
-    for _ in range(max_rounds):
+    for rnd in range(max_rounds):
+        if rnd >= 3 and total == 0:
+            break  # three rounds without one valid pose: the volume is out of reach, say so now
         m = max(2 * (count - total), 50)
         p = lo + (hi - lo) * rng.random((m, 3))
         R = _facing(p, T_wt[:3, 3]) @ _random_rotations(rng, m, orientation)
