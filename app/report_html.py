@@ -211,20 +211,36 @@ def _breakdown(v: dict) -> list[str]:
     if not isinstance(br, dict):
         return []
     parts = [("noise_mm", "measurement noise"), ("repeatability_mm", "repeatability"),
-             ("time_temperature_mm", "time / temperature"), ("pose_dependent_mm", "pose-dependent"),
+             ("time_temperature_mm", "time / temperature (upper bound)"), ("pose_dependent_mm", "pose-dependent"),
              ("other_mm", "other")]
     known = [(lab, float(br[k])) for k, lab in parts if isinstance(br.get(k), int | float)]
     out = ["<section><h2>What the remaining gap is made of</h2>"]
+    total = br.get("remaining_rms_mm", v.get("remaining_rms_mm"))
+    if isinstance(total, int | float):
+        out.append(f"<p>{float(total):.4f} mm held-out RMS left, split into parts that add up in quadrature"
+                   + (f" ({_esc(br['method'])})" if br.get("method") else "") + ".</p>")
     if known:
-        out.append(bars("Remaining held-out RMS by source", [lab for lab, _ in known], [x for _, x in known]))
-        out.append(_table(["source", "RMS [mm]"], [[lab, f"{x:.4f}"] for lab, x in known], {1}))
+        out.append("<figure>" + bars("Remaining held-out RMS by source [mm]", [lab for lab, _ in known],
+                                     [x for _, x in known]) + "</figure>")
+        rows = [[lab, f"{float(br[k]):.4f}" if isinstance(br.get(k), int | float) else "– (no repeated poses)"]
+                for k, lab in parts if k in br]
+        out.append(_table(["source", "RMS [mm]"], rows, {1}))
     where = br.get("pose_dependent_where") or v.get("pose_dependent_where")
     if isinstance(where, list) and where:
         out.append("<h3>Where the pose-dependent part lies</h3>")
-        if all(isinstance(w, dict) and {"factor", "what", "strength"} <= set(w) for w in where):
-            out.append(_where_table(where))
-        else:
-            out.append("<ul>" + "".join(f"<li>{_esc(w)}</li>" for w in where) + "</ul>")
+        rows = []
+        for w in where:
+            if not isinstance(w, dict):
+                rows.append([str(w), "", "", ""])
+                continue
+            rng, unit = w.get("range"), w.get("unit", "")
+            span = f"{rng[0]:.0f} … {rng[1]:.0f} {unit}" if isinstance(rng, list) and len(rng) == 2 else ""
+            share = w.get("share", w.get("strength"))
+            rows.append([w.get("factor", ""), f"{100 * float(share):.0f}" if isinstance(share, int | float) else "",
+                         span, f"{float(w['range_rms_mm']):.4f}" if isinstance(w.get("range_rms_mm"), int | float)
+                         else ""])
+        out.append(_table(["joint", "share of the predicted part [%]", "largest in", "RMS there [mm]"], rows,
+                          {1, 3}))
     out.append("</section>")
     return out
 

@@ -176,21 +176,34 @@ def test_joint_axes_in_deg_for_revolute_and_mm_for_prismatic(kr360, tiago):
 
 
 def test_remaining_breakdown_shown_when_the_report_has_it(diag_hold, page):
+    from kinematics.breakdown import remaining_breakdown
+    from kinematics.residuals import residuals
+
     diag, hold = diag_hold
     assert "What the remaining gap is made of" not in page
+    robot = diag.model.robot
+    e = residuals(diag.model, hold, jacobian=False).r.reshape(-1, 3)
+    br = remaining_breakdown(hold, e, diag.report["noise_sigma_axis_mm"] / 1000,
+                             np.array([j.kind == "revolute" for j in robot.joints]))
+    br["pose_dependent_where"] = br["pose_dependent_where"] or [
+        {"factor": "q2", "share": 0.4, "unit": "deg", "range": [10.0, 25.0], "range_rms_mm": 0.05}]
     d2 = copy.copy(diag)
     d2.report = copy.deepcopy(diag.report)
-    d2.report["verdict"]["remaining_breakdown"] = {
-        "noise_mm": 0.021, "repeatability_mm": 0.013, "time_temperature_mm": 0.008, "pose_dependent_mm": 0.042,
-        "other_mm": 0.005,
-        "pose_dependent_where": [{"factor": "q2", "what": "q2 angle, 2–8 cycles per turn", "strength": 0.3,
-                                  "p_value": 1e-5, "log10_p": -5.0}]}
+    d2.report["verdict"]["remaining_breakdown"] = br
     out = render(d2, hold, "with breakdown")
     tables = parse(out).tables
-    br = next(t for t in tables if t[0] == ["source", "RMS [mm]"])
-    assert br[1:] == [["measurement noise", "0.0210"], ["repeatability", "0.0130"], ["time / temperature", "0.0080"],
-                      ["pose-dependent", "0.0420"], ["other", "0.0050"]]
-    assert any(t[1][:2] == ["q2", "q2 angle, 2–8 cycles per turn"] for t in tables if len(t) > 1)
+    table = next(t for t in tables if t[0] == ["source", "RMS [mm]"])
+    expect = {"measurement noise": "noise_mm", "repeatability": "repeatability_mm",
+              "time / temperature (upper bound)": "time_temperature_mm", "pose-dependent": "pose_dependent_mm",
+              "other": "other_mm"}
+    assert [r[0] for r in table[1:]] == list(expect)
+    for lab, val in table[1:]:
+        x = br[expect[lab]]
+        assert val == ("– (no repeated poses)" if x is None else f"{x:.4f}")
+    w = br["pose_dependent_where"][0]
+    where = next(t for t in tables if t[0][0] == "joint")
+    assert where[1][0] == w["factor"] and where[1][2] == f"{w['range'][0]:.0f} … {w['range'][1]:.0f} {w['unit']}"
+    assert f"{br['remaining_rms_mm']:.4f} mm held-out RMS left" in out
     for s in svgs(out):
         assert_no_clipped_text(s)
 
