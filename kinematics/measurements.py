@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 import re
 import tempfile
@@ -132,7 +133,7 @@ def _num(text: str, path: str, line: int, column: str,
         raise DataFileError(path, line, f"column '{column}': {text!r} is not a number "
                             "(give an ASCII decimal number such as -12.5 or 1e3)")
     v = float(text)
-    if not np.isfinite(v):
+    if not math.isfinite(v):
         raise DataFileError(path, line, f"column '{column}': value {text!r} is not finite (NaN or inf)")
     rng = (ranges or RANGES).get(column)
     if rng is not None and not rng[0] <= v <= rng[1]:
@@ -184,8 +185,8 @@ def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, 
         if rows > MAX_ROWS + 1:  # the header is not a data row
             raise DataFileError(path, n, f"more than {MAX_ROWS} data rows: the reader's limit (split the "
                                 "collection into several files)")
-        try:
-            cells = next(csv.reader([text], strict=True))
+        try:  # without a quote the csv module's answer is the plain split, at a fraction of the cost
+            cells = text.split(",") if '"' not in text else next(csv.reader([text], strict=True))
         except csv.Error as exc:
             if "unexpected end of data" in str(exc):
                 raise DataFileError(path, n, "a quoted field does not end on its line (an unbalanced quote? "
