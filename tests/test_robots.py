@@ -260,3 +260,33 @@ def test_cached_robot_is_read_only(kr360):
         kr360.T_flange_tcp[0, 3] = 1.0
     with pytest.raises(ValueError, match="read-only"):
         kr360.targets[0].p_flange[:] = 0.0
+
+
+def test_api_refuses_hostile_robots_and_serves_a_reuploaded_one(tmp_path):
+    """Through POST /api/robots: a 5,000-joint chain is a 422 naming the limit (the server lives on), an
+    example-robot-data path out of the package is one answer without a path, and a robot uploaded again under its
+    name is served as uploaded (issue 11 #1, #3, #12)."""
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    def post(c, cell, urdf=None):
+        files = {"cell": ("mine.toml", cell.encode())}
+        if urdf is not None:
+            files["urdf"] = ("chain.urdf", urdf.encode())
+        return c.post("/api/robots", files=files)
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+        r = post(c, _cell(tool="l5000"), _chain_urdf(5000))
+        assert r.status_code == 422 and r.json()["detail"] == ("chain.urdf: 5000 joints, more than the limit of "
+                                                               "1000 joints in a URDF")
+        answers = {post(c, _cell(urdf=f"example-robot-data:../../../../../../../../etc/{f}")).json()["detail"]
+                   .replace(f, "F") for f in ("passwd", "no-such-file")}
+        assert answers == {"mine.toml: urdf = 'example-robot-data:../../../../../../../../etc/F': not a URDF of the "
+                           "example-robot-data package"}
+        assert post(c, _cell(), _chain_urdf(3)).status_code == 201
+        again = post(c, _cell().replace("[100, 0, 0]", "[250, 0, 0]"), _chain_urdf(3))
+        assert again.status_code == 201
+        mine = [x for x in c.get("/api/robots").json() if x["name"] == "chain"][0]
+        assert mine["targets"][0]["position_mm"] == [250.0, 0.0, 0.0]
+        assert c.get("/api/health").status_code == 200
