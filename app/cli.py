@@ -468,8 +468,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     token = args.token or os.environ.get("COCKPIT_TOKEN")
     data_dir = Path(args.data_dir) if args.data_dir else Settings().data_dir
+    hosts = [*args.allowed_host, *filter(None, os.environ.get("COCKPIT_ALLOWED_HOSTS", "").split(","))]
     run(Settings(data_dir=data_dir, host=args.host, port=args.port, token=token, headless=args.headless,
-                 viser_port=args.viser_port))  # refuses a non-loopback host without a token (context.check_binding)
+                 viser_port=args.viser_port, allowed_hosts=tuple(h.strip() for h in hosts)))
+    # (create_app refuses a non-loopback host without a token: context.check_binding)
     return 0
 
 
@@ -607,6 +609,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--data-dir", help="where the SQLite store lives (default ~/.local/share/cockpit or "
                                       "$COCKPIT_DATA_DIR)")
     s.add_argument("--token", help="API token (or $COCKPIT_TOKEN); required off loopback")
+    s.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                   help="a further name the server answers to in the Host header (repeatable; or $COCKPIT_ALLOWED_HOSTS, "
+                        "comma-separated); loopback names and --host always")
     s.set_defaults(func=cmd_serve)
 
     s = sub.add_parser("export", help="export the calibrated model as a URDF")

@@ -41,6 +41,9 @@ class Settings:
     max_upload: int = MAX_UPLOAD
     workers: int = 2
     cell_seed: int = 7
+    allowed_hosts: tuple[str, ...] = ()
+    """Further names the server answers to (Host header), besides loopback and ``host``; with a wildcard ``host``
+    (0.0.0.0) and none given, any name (the token is the guard)."""
 
 
 def is_loopback(host: str) -> bool:

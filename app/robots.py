@@ -6,6 +6,7 @@ file name from the cell, reduced to a plain base name), then loaded like any cel
 
 from __future__ import annotations
 
+import hashlib
 import re
 import threading
 import tomllib
@@ -38,17 +39,20 @@ class RobotRegistry:
         return load_robot(self._materialize(row["name"], row["cell"], row["urdf"], row["urdf_name"]))
 
     def _materialize(self, name: str, cell: str, urdf: str | None, urdf_name: str | None) -> Path:
+        """The stored texts as files under ``robots/<name>/<content hash>/`` (the URDF exports read the file): a
+        re-uploaded robot gets a new place, so nothing can serve the old model, and a file is never rewritten
+        while another thread reads it."""
+        digest = hashlib.sha256(f"{cell}\0{urdf_name}\0{urdf}".encode()).hexdigest()[:16]
+        d = self.dir / name / digest
         with self.lock:
-            d = self.dir / name
             d.mkdir(parents=True, exist_ok=True)
-            cell_path = d / "cell.toml"
-            if not cell_path.exists() or cell_path.read_text() != cell:
-                cell_path.write_text(cell)
-            if urdf is not None and urdf_name:
-                p = d / urdf_name
-                if not p.exists() or p.read_text() != urdf:
-                    p.write_text(urdf)
-            return cell_path
+            files = {"cell.toml": cell, **({urdf_name: urdf} if urdf is not None and urdf_name else {})}
+            for fname, text in files.items():
+                if not (d / fname).exists():
+                    tmp = d / f".{fname}.tmp"
+                    tmp.write_text(text, encoding="utf-8")
+                    tmp.replace(d / fname)
+            return d / "cell.toml"
 
     def add(self, cell_text: str, urdf_text: str | None, cell_filename: str = "cell.toml") -> Robot:
         """Validate and store a robot; the error names what is wrong."""

@@ -15,10 +15,11 @@ from fastapi import Depends, FastAPI, Query
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
-from . import errors
+from . import errors, scene_proxy
 from .context import MAX_UPLOAD, Cockpit, Settings, check_binding, is_loopback
 from .routes import ROUTERS
 from .routes.deps import TOKEN_COOKIE, check_token, token_ok
+from .security import Guard, allowed_names, inline_script_hashes
 
 __all__ = ["MAX_UPLOAD", "Settings", "create_app", "is_loopback", "run"]
 STATIC = Path(__file__).resolve().parents[1] / "static"
@@ -38,9 +39,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   docs_url=None, redoc_url=None,  # Swagger/ReDoc load from a CDN: /docs is our own page
                   description="Pose sets, measurements, calibrations and diagnoses of large serial robots.")
     app.state.cockpit = cockpit  # read by the dependencies of app/routes/deps.py
+    app.add_middleware(Guard, names=allowed_names(settings.host, settings.allowed_hosts),
+                       docs_script_hashes=inline_script_hashes(STATIC / "docs.html"))
     errors.install(app)
     for router in ROUTERS:
         app.include_router(router, prefix="/api", dependencies=[Depends(check_token)])
+    app.include_router(scene_proxy.router)
     _page(app, settings)
     return app
 
@@ -64,10 +68,18 @@ def _page(app: FastAPI, settings: Settings) -> None:
 
 
 def run(settings: Settings) -> None:
+    """Serve until SIGTERM/SIGINT: then requests get 2 s to finish, running jobs 3 s to stop (those that do not are
+    marked failed, "interrupted"), and the process ends — a computation still running in a thread cannot hold it."""
+    import os
+    import sys
+
     import uvicorn
 
     app = create_app(settings)
     url = f"http://{settings.host}:{settings.port}"
-    print(f"cockpit: {url}" + ("" if settings.headless else f"  (3D scene on port {settings.viser_port})")
+    print(f"cockpit: {url}" + ("" if settings.headless else f"  (3D scene at {url}/scene/)")
           + f"; data in {settings.data_dir}", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", timeout_graceful_shutdown=2)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)  # the store is closed; worker threads (job pool, request threads) are not waited for

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sqlite3
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -139,7 +140,9 @@ class Jobs:
                 raise Cancelled("cancelled")
             self.store.finish_job(ctx.job_id, result, artifacts)
         except Exception as exc:  # the job's failure is stored, the server goes on
-            if not self._closing:  # after shutdown the job is already marked failed
+            if self._closing:
+                self._interrupted(ctx.job_id)
+            else:
                 self._fail(ctx, exc)
         finally:
             with self._lock:
@@ -177,8 +180,14 @@ class Jobs:
         while time.time() < t_end and self.active():
             time.sleep(0.05)
         for job_id in self.active():
+            self._interrupted(job_id)
+
+    def _interrupted(self, job_id: str) -> None:
+        try:
             self.store.update_job(job_id, status="failed", error="interrupted: the server stopped before the job "
                                   "finished", message="interrupted: the server stopped")
+        except sqlite3.ProgrammingError:  # the store is already closed: the next start marks it
+            pass
 
 
 # ------------------------------------------------------------------------------------------------ job bodies
@@ -346,8 +355,36 @@ def evaluate_nominal(robot: Robot, data: Dataset) -> dict:
     return evaluate(m, data)
 
 
+MAX_RANDOM_POSES = 2000
+"""Most poses of a random pose set (the travel ordering grows with the square of the count)."""
+POSESET_WORK = {"request": 4e8, "job": 2e10}
+"""Most work of an optimal pose set, count × pool × parameters² (the greedy D-optimal choice), answered in the
+request (about 10 s on a loaded 2-core machine: e.g. 99 poses of ``seed``, 23 of ``full``) and as a job (e.g. 702
+of ``seed``, 169 of ``full``)."""
+POOL_FACTOR = 5
+
+
+def poseset_limits(robot: Robot, count: int, method: str, model: str, form: str) -> None:
+    """Refuse a pose set too large to compute in the request (``form`` "request") or at all ("job"), saying the
+    largest count that fits; the job form is the way to a larger one."""
+    if method != "optimal":
+        if count > MAX_RANDOM_POSES:
+            raise CockpitError(f"a random pose set has at most {MAX_RANDOM_POSES} poses, got {count}")
+        return
+    n = len(FlexibleModel(robot, model).registry.names)
+    work = count * POOL_FACTOR * count * n * n
+    if work > POSESET_WORK[form]:
+        most = int((POSESET_WORK[form] / (POOL_FACTOR * n * n)) ** 0.5)
+        hint = (": ask for it as a job (POST /api/poseset-jobs, with progress and cancel) or use fewer poses"
+                if form == "request" and count <= int((POSESET_WORK["job"] / (POOL_FACTOR * n * n)) ** 0.5) else "")
+        raise CockpitError(f"an optimal pose set of {count} poses for model {model!r} ({n} parameters) is too large "
+                           f"{'to compute in one request' if form == 'request' else 'to compute'}: at most {most} "
+                           f"poses{hint}")
+
+
 def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: str, orientation_deg: float,
-                 rail_mm: Sequence[float] | None, model: str, seed: int) -> tuple[dict, str, np.ndarray]:
+                 rail_mm: Sequence[float] | None, model: str, seed: int,
+                 progress: Callable[[float], None] | None = None) -> tuple[dict, str, np.ndarray]:
     """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m])."""
     from kinematics.poses import optimal_pose_set, random_pose_set
 
@@ -358,7 +395,8 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
     rail = None if rail_mm is None else (min(rail_mm) / 1000.0, max(rail_mm) / 1000.0)
     try:
         if method == "optimal":
-            ps = optimal_pose_set(robot, vol, count, np.radians(orientation_deg), rng, spec=model, rail=rail)
+            ps = optimal_pose_set(robot, vol, count, np.radians(orientation_deg), rng, spec=model, rail=rail,
+                                  pool_factor=POOL_FACTOR, progress=progress)
         else:
             ps = random_pose_set(robot, vol, count, np.radians(orientation_deg), rng, rail)
     except ValueError as exc:  # the library's argument checks ("only 0 of 50 poses …")
@@ -376,3 +414,16 @@ def poses_view(robot: Robot, q: np.ndarray) -> list[dict]:
     q_file = robot.to_file(q)
     return [{"pose": str(k + 1), "joints": dict(zip(robot.joint_names, np.round(q_file[k], 4).tolist(), strict=True))}
             for k in range(len(q_file))]
+
+
+def poseset_job(store: Store, get_robot: Callable[[str], Robot]) -> JobBody:
+    """A pose set as a job (progress, cancel); the result names the stored pose set."""
+    def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
+        robot = get_robot(params["robot"])
+        ctx.progress(0.02, "random pool of poses", force=True)
+        summary, csv, _ = make_poseset(robot, params["volume"], params["count"], params["method"],
+                                       params["orientation_deg"], params.get("rail"), params["model"], params["seed"],
+                                       progress=lambda f: ctx.progress(0.05 + 0.9 * f, f"choosing poses: {f:.0%}"))
+        pid = store.add_poseset(robot.name, params, summary, csv)
+        return {"poseset": pid, "robot": robot.name, **summary}, {}
+    return body

@@ -14,6 +14,7 @@ and 2-opt on the joint-move time to cut collection time.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -214,8 +215,10 @@ def identification_rows(model: FlexibleModel, q: Array, vis: np.ndarray) -> Arra
     return J.reshape(len(q), -1, J.shape[-1])
 
 
-def d_optimal(rows: Array, count: int, ridge: float = 1e-9) -> tuple[np.ndarray, float]:
-    """Greedy D-optimal choice of ``count`` poses from candidate rows (C, r, P); returns (indices, log det)."""
+def d_optimal(rows: Array, count: int, ridge: float = 1e-9, progress: Callable[[float], None] | None = None
+              ) -> tuple[np.ndarray, float]:
+    """Greedy D-optimal choice of ``count`` poses from candidate rows (C, r, P); returns (indices, log det).
+    ``progress(fraction)`` is called after each pose (it may raise to stop the choice)."""
     C, r, P = rows.shape
     scale = np.linalg.norm(rows.reshape(-1, P), axis=0)
     scale[scale == 0] = 1.0
@@ -234,6 +237,8 @@ def d_optimal(rows: Array, count: int, ridge: float = 1e-9) -> tuple[np.ndarray,
         chosen.append(best)
         free[best] = False
         M = M + X[best].T @ X[best]
+        if progress is not None:
+            progress(len(chosen) / count)
     return np.array(chosen), float(np.linalg.slogdet(M)[1])
 
 
@@ -308,16 +313,17 @@ def order_for_travel(robot: Robot, q: Array, passes: int = 4) -> np.ndarray:
 
 def optimal_pose_set(robot: Robot, volume: Array, count: int, orientation: float, rng: np.random.Generator,
                      spec: str = "seed", rail: tuple[float, float] | None = None, pool_factor: int = 5,
-                     criterion: str = "d") -> PoseSet:
+                     criterion: str = "d", progress: Callable[[float], None] | None = None) -> PoseSet:
     """Optimal ``count`` poses from a random pool (criterion ``d``: D-optimal; ``i``: I-optimal, the prediction
-    variance over the volume), ordered for travel time."""
+    variance over the volume), ordered for travel time. ``progress(fraction)`` is called as the D-optimal choice
+    goes (it may raise to stop it)."""
     pool = random_pose_set(robot, volume, pool_factor * count, orientation, rng, rail)
     model = FlexibleModel(robot, parse_spec(robot, spec))
     rows = identification_rows(model, pool.q, pool.visible)
     ident = analyse(rows.reshape(-1, rows.shape[-1]), model.registry.names)
     rows = rows[:, :, ident.keep]
     if criterion == "d":
-        idx, _ = d_optimal(rows, count)
+        idx, _ = d_optimal(rows, count, progress=progress)
     elif criterion == "i":
         idx, _ = i_optimal(rows, count, rows)
     else:

@@ -211,7 +211,7 @@ function diagnosed(j) {
     const h = await api("/health"); $("health").textContent = h.status;
     const c = await api("/cell");
     if (c.headless) { $("scene").hidden = true; $("scene-off").hidden = false; }
-    else $("scene").src = `http://${location.hostname}:${c.viser_port}/`;
+    else $("scene").src = c.scene_url;  // the 3D scene through this server (behind the token)
     await refreshRobots();
     await refreshDatasets();
   } catch (e) { $("health").textContent = e.message; $("health").style.background = "#b00020"; }

@@ -10,6 +10,8 @@ from app.server import Settings, create_app
 from app.store import Store
 from kinematics.errors import CockpitError
 
+LOOPBACK = "http://127.0.0.1:8000"  # a Host the server answers to (app/security.py)
+
 
 def _wait(c, kind, jid, timeout=120):
     t0 = time.time()
@@ -24,7 +26,7 @@ def _wait(c, kind, jid, timeout=120):
 @pytest.fixture()
 def client(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, headless=True))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=LOOPBACK) as c:
         yield c
 
 
@@ -103,7 +105,7 @@ def test_datasets_upload_and_errors(client, measured):
 
 def test_upload_size_limit(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, headless=True, max_upload=1000))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=LOOPBACK) as c:
         r = c.post("/api/datasets", files={"file": ("big.csv", b"x" * 2000)}, data={"robot": "kr360-rail"})
         assert r.status_code == 413 and "larger than" in r.text
 
@@ -182,7 +184,7 @@ def test_token_is_checked_on_every_api_call(tmp_path):
     with pytest.raises(CockpitError, match="binding 0.0.0.0 needs a token"):
         create_app(Settings(data_dir=tmp_path, headless=True, host="0.0.0.0"))
     app = create_app(Settings(data_dir=tmp_path, headless=True, host="0.0.0.0", token="s3cret"))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=LOOPBACK) as c:
         assert c.get("/api/health").status_code == 401
         assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/api/health", headers={"Authorization": "Bearer s3cret"}).json() == {"status": "ok"}
@@ -202,7 +204,7 @@ def test_token_is_checked_on_every_api_call(tmp_path):
 
 def test_restart_loses_nothing_and_interrupted_jobs_fail(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, headless=True))
-    with TestClient(app) as c:
+    with TestClient(app, base_url=LOOPBACK) as c:
         ps = c.post("/api/posesets", json={"count": 30, "seed": 1}).json()
         j = _wait(c, "measurements", c.post("/api/measurements", json={"poseset": ps["id"]}).json()["id"])
         ds = j["result"]["dataset"]
@@ -213,7 +215,7 @@ def test_restart_loses_nothing_and_interrupted_jobs_fail(tmp_path):
     store.update_job(ghost, status="running", progress=0.4)
     store.close()
     app2 = create_app(Settings(data_dir=tmp_path, headless=True))
-    with TestClient(app2) as c:
+    with TestClient(app2, base_url=LOOPBACK) as c:
         assert c.get(f"/api/posesets/{ps['id']}").json()["summary"]["count"] == 30
         assert c.get(f"/api/datasets/{ds}").json()["n_poses"] == j["result"]["poses"]
         again = c.get(f"/api/calibrations/{cal['id']}").json()
@@ -299,3 +301,75 @@ def test_dataset_of_another_robot_is_refused_up_front(client, measured):
         assert r.json()["detail"] == (f"dataset {ds} was measured on 'kr360-rail', not on 'ur10-tmac': choose its "
                                       "robot or another dataset")
     assert client.get("/api/calibrations").json() == [] and client.get("/api/diagnoses").json() == []
+
+
+def test_a_re_uploaded_robot_serves_the_new_model(client):
+    """Issue 11 #12: the same name uploaded again with another TCP → the server uses the new file at once."""
+    from kinematics.robot import ROBOTS_DIR
+
+    urdf = (ROBOTS_DIR / "kr360_rail.urdf").read_bytes()
+    cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('name = "kr360-rail"', 'name = "my-kr360"')
+    tcp = {r["name"]: r["tcp_mm"] for r in client.get("/api/robots").json()}["kr360-rail"]
+    head, _, tail = cell.partition("[tcp]")
+    moved = head + "[tcp]\nposition_mm = [500, 0, 10]\n" + tail.split("\n", 2)[2]
+    assert moved != cell
+    for text, want in ((cell, tcp), (moved, [500.0, 0.0, 10.0])):
+        r = client.post("/api/robots", files={"cell": ("c.toml", text.encode()), "urdf": ("kr360_rail.urdf", urdf)})
+        assert r.status_code == 201 and r.json()["tcp_mm"] == want
+        listed = {x["name"]: x for x in client.get("/api/robots").json()}["my-kr360"]
+        assert listed["tcp_mm"] == want
+        assert client.app.state.cockpit.registry.get("my-kr360").T_flange_tcp[:3, 3].tolist() == [v / 1000 for v in want]
+
+
+def test_pose_sets_are_bounded_and_large_ones_are_jobs(client):
+    """Issue 11 #7: a request within limits is answered (201); past them a 422 says how many fit; the job form
+    computes a larger set with progress and can be cancelled."""
+    r = client.post("/api/posesets", json={"count": 5000, "method": "optimal", "model": "full"})
+    assert r.status_code == 422
+    assert r.json()["detail"] == ("an optimal pose set of 5000 poses for model 'full' (373 parameters) is too large to "
+                                  "compute in one request: at most 23 poses")
+    r = client.post("/api/posesets", json={"count": 150, "method": "optimal"})
+    assert r.status_code == 422 and r.json()["detail"].endswith(
+        "at most 99 poses: ask for it as a job (POST /api/poseset-jobs, with progress and cancel) or use fewer poses")
+    assert client.post("/api/posesets", json={"count": 2001}).json()["detail"] == (
+        "a random pose set has at most 2000 poses, got 2001")
+    assert client.post("/api/poseset-jobs", json={"count": 5000, "method": "optimal", "model": "full"}
+                       ).status_code == 422
+    job = client.post("/api/poseset-jobs", json={"count": 12, "method": "optimal", "seed": 4})
+    assert job.status_code == 202
+    j = _wait(client, "poseset-jobs", job.json()["id"])
+    assert j["status"] == "done" and j["result"]["count"] == 12, j
+    ps = client.get(f"/api/posesets/{j['result']['poseset']}").json()
+    assert ps["summary"]["method"] == "optimal" and len(ps["csv"].splitlines()) == 13
+    big = client.post("/api/poseset-jobs", json={"count": 400, "method": "optimal"}).json()["id"]
+    for _ in range(400):
+        if client.get(f"/api/poseset-jobs/{big}").json()["status"] == "running":
+            break
+        time.sleep(0.05)
+    assert client.delete(f"/api/poseset-jobs/{big}").json()["status"] == "cancelling"
+    assert _wait(client, "poseset-jobs", big)["status"] == "cancelled"
+    assert [p["id"] for p in client.get("/api/posesets").json()] == [ps["id"]]
+
+
+def test_no_job_message_carries_a_traceback(client, measured):
+    """Issue 12 #4: every job kind fed a failing input ends `failed` with a sentence, never a traceback or repr."""
+    ps, ds = measured
+    store = client.app.state.cockpit.store
+    broken = store.add_poseset("kr360-rail", {}, {"count": 1}, "pose,e1,q1,q2,q3,q4,q5,q6\n1,abc,0,0,0,0,0,0\n")
+    csv = client.get(f"/api/datasets/{ds}/csv").text
+    keep = [ln for ln in csv.splitlines() if ln.startswith(("#", "pose")) or ln.split(",")[0] in ("1", "2")]
+    tiny = client.post("/api/datasets", files={"file": ("tiny.csv", ("\n".join(keep) + "\n").encode())},
+                       data={"robot": "kr360-rail"})
+    assert tiny.status_code == 201, tiny.text
+    runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": tiny.json()["id"], "model": "seed"}),
+            ("diagnoses", {"dataset": tiny.json()["id"]}),
+            ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
+    for path, body in runs:
+        r = client.post(f"/api/{path}", json=body)
+        assert r.status_code == 202, (path, r.text)
+        j = _wait(client, path, r.json()["id"])
+        assert j["status"] == "failed", (path, j)
+        for text in (j["error"], j["message"]):
+            assert text and "Traceback" not in text and 'File "' not in text
+            assert not any(f"{e}(" in text or f"{e}:" in text for e in (
+                "IndexError", "KeyError", "ValueError", "TypeError", "LinAlgError", "AttributeError")), (path, text)

@@ -22,6 +22,16 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         "--enable-unsafe-swiftshader"]
 
 
+def _wait_for_function(page, expr: str, timeout: float = 30000) -> None:
+    """``page.wait_for_function`` without eval inside the page: the page's Content-Security-Policy forbids it
+    (script-src 'self'), so poll ``page.evaluate`` (run by the browser's debugger, outside the policy)."""
+    t_end = time.time() + timeout / 1000
+    while not page.evaluate(expr):
+        if time.time() > t_end:
+            raise TimeoutError(f"waited {timeout / 1000:.0f} s for {expr}")
+        time.sleep(0.1)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -62,16 +72,16 @@ def test_operator_path_in_a_real_browser(server):
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(server + "/")
-        page.wait_for_function("document.getElementById('health').textContent === 'ok'", timeout=30000)
+        _wait_for_function(page, "document.getElementById('health').textContent === 'ok'", timeout=30000)
         page.fill("#count", "60")
         page.click("#btn-poses")
-        page.wait_for_function("document.getElementById('poses-out').textContent.startsWith('pose set')", timeout=60000)
+        _wait_for_function(page, "document.getElementById('poses-out').textContent.startsWith('pose set')", timeout=60000)
         page.screenshot(path=str(shots / "1_poseset.png"))
         page.click("#btn-measure")
-        page.wait_for_function("document.getElementById('measure-out').textContent.startsWith('dataset')",
+        _wait_for_function(page, "document.getElementById('measure-out').textContent.startsWith('dataset')",
                                timeout=120000)
         page.click("#btn-cal")
-        page.wait_for_function("document.getElementById('cal-out').textContent.startsWith('calibration')",
+        _wait_for_function(page, "document.getElementById('cal-out').textContent.startsWith('calibration')",
                                timeout=180000)
         # the residual plot has been drawn: coloured pixels on the canvas
         drawn = page.evaluate("""() => { const c = document.getElementById('plot-res');
@@ -87,7 +97,7 @@ def test_operator_path_in_a_real_browser(server):
         page.screenshot(path=str(shots / "2_calibrated.png"), full_page=True)
         page.fill("#diag-model", "rigid")
         page.click("#btn-diag")
-        page.wait_for_function("/where|failed/.test(document.getElementById('diag-out').innerHTML)", timeout=240000)
+        _wait_for_function(page, "/where|failed/.test(document.getElementById('diag-out').innerHTML)", timeout=240000)
         assert "where" in page.inner_html("#diag-out"), page.inner_text("#diag-out")
         page.screenshot(path=str(shots / "3_diagnosis.png"), full_page=True)
         assert "PARAMS.json" in page.inner_text("#exports")
@@ -98,7 +108,7 @@ def test_operator_path_in_a_real_browser(server):
         page.screenshot(path=str(shots / "4_pose_vectors.png"), full_page=True)
         # the API reference renders offline
         page.goto(server + "/docs")
-        page.wait_for_function("document.querySelectorAll('.op').length > 20", timeout=30000)
+        _wait_for_function(page, "document.querySelectorAll('.op').length > 20", timeout=30000)
         page.screenshot(path=str(shots / "5_api_docs.png"))
         browser.close()
         assert errors == []

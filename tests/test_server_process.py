@@ -70,3 +70,37 @@ def test_kill_mid_run_and_restart(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path):
+    """Issue 11 #7: SIGTERM with a long calibration running: the process ends in a few seconds and the job is
+    stored failed by the stopping server itself (read from the database before any restart)."""
+    import sqlite3
+
+    port = _free_port()
+    proc = _start(tmp_path, port)
+    try:
+        ps = _call(port, "/posesets", {"count": 40, "seed": 2})
+        job = _call(port, "/measurements", {"poseset": ps["id"]})
+        for _ in range(200):
+            m = _call(port, f"/measurements/{job['id']}")
+            if m["status"] == "done":
+                break
+            time.sleep(0.1)
+        long = _call(port, "/calibrations", {"dataset": m["result"]["dataset"], "model": "full", "select": "bic"})
+        for _ in range(100):
+            if _call(port, f"/calibrations/{long['id']}")["status"] == "running":
+                break
+            time.sleep(0.05)
+        t0 = time.time()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=15)
+        assert time.time() - t0 < 8
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    db = sqlite3.connect(tmp_path / "cockpit.sqlite")
+    status, error = db.execute("SELECT status, error FROM jobs WHERE id=?", (long["id"],)).fetchone()
+    db.close()
+    assert status == "failed" and error == "interrupted: the server stopped before the job finished", (status, error)

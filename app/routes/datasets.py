@@ -48,7 +48,7 @@ async def upload_dataset(cockpit: CockpitDep, file: Annotated[UploadFile, File()
                          robot_name: Annotated[str, Form(alias="robot")] = "kr360-rail") -> DatasetCreated:
     """A measurement CSV; a bad file → 422 with the parser's message (file, line, problem)."""
     text = await upload_text(file, cockpit.settings)
-    r = cockpit.registry.get(robot_name)
+    r = await run_in_threadpool(cockpit.registry.get, robot_name)  # an added robot may load its URDF
     name = Path(file.filename or "upload.csv").name  # a name only: no path reaches the file system
     data = await run_in_threadpool(read_measurements, name, r, text=text)
     did = cockpit.store.add_dataset(r.name, name, data.n_poses, data.n_obs, "upload", text)

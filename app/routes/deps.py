@@ -18,26 +18,26 @@ from ..services import Jobs
 from ..store import Store
 
 
-def get_cockpit(request: Request) -> Cockpit:
+async def get_cockpit(request: Request) -> Cockpit:
     return request.app.state.cockpit
 
 
 CockpitDep = Annotated[Cockpit, Depends(get_cockpit)]
 
 
-def _store(c: CockpitDep) -> Store:
+async def _store(c: CockpitDep) -> Store:
     return c.store
 
 
-def _jobs(c: CockpitDep) -> Jobs:
+async def _jobs(c: CockpitDep) -> Jobs:
     return c.jobs
 
 
-def _registry(c: CockpitDep) -> RobotRegistry:
+async def _registry(c: CockpitDep) -> RobotRegistry:
     return c.registry
 
 
-def _settings(c: CockpitDep) -> Settings:
+async def _settings(c: CockpitDep) -> Settings:
     return c.settings
 
 
@@ -58,7 +58,7 @@ TOKEN_COOKIE = "cockpit_token"
 """Set by the page (``GET /?token=…``, HttpOnly, SameSite=Strict) so its links and the 3D scene's frame carry it."""
 
 
-def check_token(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None,
+async def check_token(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None,
                 x_cockpit_token: Annotated[str | None, Header()] = None,
                 cockpit_token: Annotated[str | None, Cookie(include_in_schema=False)] = None) -> None:
     """Every API call: the token from a header (scripts) or the page's cookie; ``?token=`` is for the page only."""

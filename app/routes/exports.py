@@ -38,6 +38,8 @@ def export(store: StoreDep, kind: str, jid: str, artifact: str) -> Response:
 
 
 for _kind, _path in KINDS.items():
+    if _kind == "poseset":
+        continue  # its result is a pose set (GET /api/posesets/{id}/csv), no export
     def _make(kind: str = _kind, path: str = _path) -> None:
         def export_kind(store: StoreDep, jid: str, artifact: str) -> Response:
             return export(store, kind, jid, artifact)

@@ -7,7 +7,7 @@ from pydantic import BaseModel
 
 from ..errors import ERRORS
 
-router = APIRouter(tags=["health"], responses={401: ERRORS[401]})
+router = APIRouter(tags=["health"], responses={k: ERRORS[k] for k in (400, 401)})
 
 
 class Health(BaseModel):

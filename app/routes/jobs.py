@@ -15,7 +15,7 @@ from .deps import CockpitDep, JobsDep, StoreDep
 
 router = APIRouter(tags=["jobs"], responses=ERRORS)
 KINDS = {"measurement": "measurements", "calibration": "calibrations", "diagnosis": "diagnoses",
-         "study": "studies"}  # study: POST in studies.py
+         "study": "studies", "poseset": "poseset-jobs"}  # study: POST in studies.py; poseset: in posesets.py
 """Job kind → its path under /api."""
 
 

@@ -7,9 +7,10 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
 from ..errors import ERRORS
-from ..services import DEFAULT_VOLUME_MM, make_poseset, poses_view
+from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_job, poseset_limits
 from .deps import CockpitDep, StoreDep
 from .exports import CSV, csv_response
+from .jobs import JobAccepted
 
 router = APIRouter(tags=["pose sets"], responses=ERRORS)
 
@@ -18,7 +19,8 @@ class PoseSetCreate(BaseModel):
     robot: str = "kr360-rail"
     volume: list[float] = Field(default=list(DEFAULT_VOLUME_MM), min_length=6, max_length=6,
                                 description="X0,Y0,Z0,X1,Y1,Z1 [mm], world frame")
-    count: int = Field(default=60, ge=1, le=5000)
+    count: int = Field(default=60, ge=1, le=5000, description=f"random: at most {MAX_RANDOM_POSES}; optimal: as many as "
+                       "the model's parameters allow (the 422 says how many)")
     method: str = Field(default="random", pattern="^(random|optimal)$")
     orientation_deg: float = Field(default=30.0, ge=0, le=180)
     rail: list[float] | None = Field(default=None, min_length=2, max_length=2)
@@ -62,7 +64,10 @@ class PoseSetStored(PoseSetRow):
 
 @router.post("/posesets", status_code=201)
 async def create_poseset(cockpit: CockpitDep, body: PoseSetCreate) -> PoseSetPublic:
-    r = cockpit.registry.get(body.robot)
+    """A pose set computed in the request (within limits: a larger one → 422 saying how many fit; ask for it as a
+    job at /api/poseset-jobs)."""
+    r = await run_in_threadpool(cockpit.registry.get, body.robot)
+    await run_in_threadpool(poseset_limits, r, body.count, body.method, body.model, "request")
     summary, csv, q = await run_in_threadpool(make_poseset, r, body.volume, body.count, body.method,
                                               body.orientation_deg, body.rail, body.model, body.seed)
     pid = cockpit.store.add_poseset(r.name, body.model_dump(), summary, csv)
@@ -85,3 +90,14 @@ def get_poseset(store: StoreDep, pid: str) -> PoseSetStored:
 @router.get("/posesets/{pid}/csv", response_class=CSV, responses={200: {"content": {"text/csv": {}}}})
 def poseset_csv(store: StoreDep, pid: str) -> Response:
     return csv_response(store.need_poseset(pid)["csv"], f"poses_{pid}.csv")
+
+
+@router.post("/poseset-jobs", status_code=202)
+def create_poseset_job(cockpit: CockpitDep, body: PoseSetCreate) -> JobAccepted:
+    """The same pose set as a background job (progress, cancel; larger limits); its result names the pose set.
+    Poll it at GET /api/poseset-jobs/{id}, cancel with DELETE."""
+    r = cockpit.registry.get(body.robot)
+    poseset_limits(r, body.count, body.method, body.model, "job")
+    params = {**body.model_dump(), "robot": r.name}
+    jid = cockpit.jobs.submit("poseset", params, poseset_job(cockpit.store, cockpit.registry.get))
+    return JobAccepted(id=jid, status="queued")

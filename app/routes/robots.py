@@ -59,6 +59,9 @@ class CellInfo(BaseModel):
     simulated: bool
     tracker_mm: list[float]
     viser_port: int | None
+    """viser's own port: it listens on 127.0.0.1 only; browsers reach the scene at ``scene_url``."""
+    scene_url: str | None
+    """The 3D scene's page on this server (behind the token), for the page's frame: ``/scene/``."""
     headless: bool
 
 
@@ -94,4 +97,5 @@ def cell_info(cockpit: CockpitDep) -> CellInfo:
     T = cockpit.default_robot.T_world_tracker
     headless = cockpit.settings.headless
     return CellInfo(robot=cockpit.default_robot.name, simulated=True, tracker_mm=(T[:3, 3] * 1000).round(3).tolist(),
-                    viser_port=None if headless else cockpit.settings.viser_port, headless=headless)
+                    viser_port=None if headless else cockpit.settings.viser_port,
+                    scene_url=None if headless else "/scene/", headless=headless)
