@@ -351,19 +351,13 @@ def test_pose_sets_are_bounded_and_large_ones_are_jobs(client):
     assert [p["id"] for p in client.get("/api/posesets").json()] == [ps["id"]]
 
 
-def test_no_job_message_carries_a_traceback(client, measured):
+def test_no_job_message_carries_a_traceback(client):
     """Issue 12 #4: every job kind fed a failing input ends `failed` with a sentence, never a traceback or repr."""
-    ps, ds = measured
-    store = client.app.state.cockpit.store
+    store = client.app.state.cockpit.store  # inputs that pass the checks up front but fail in the job
     broken = store.add_poseset("kr360-rail", {}, {"count": 1}, "pose,e1,q1,q2,q3,q4,q5,q6\n1,abc,0,0,0,0,0,0\n")
-    csv = client.get(f"/api/datasets/{ds}/csv").text
-    keep = [ln for ln in csv.splitlines() if ln.startswith(("#", "pose")) or ln.split(",")[0] in ("1", "2")]
-    tiny = client.post("/api/datasets", files={"file": ("tiny.csv", ("\n".join(keep) + "\n").encode())},
-                       data={"robot": "kr360-rail"})
-    assert tiny.status_code == 201, tiny.text
-    runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": tiny.json()["id"], "model": "seed"}),
-            ("diagnoses", {"dataset": tiny.json()["id"]}),
-            ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
+    bad = store.add_dataset("kr360-rail", "bad.csv", 1, 1, "upload", "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n1,0,0\n")
+    runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": bad, "model": "seed"}),
+            ("diagnoses", {"dataset": bad}), ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
     for path, body in runs:
         r = client.post(f"/api/{path}", json=body)
         assert r.status_code == 202, (path, r.text)
