@@ -30,10 +30,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     check_binding(settings)
     cockpit = Cockpit(settings)
 
+    serving = [0]  # lifespans entered and not left: several test clients may share one app
+
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI):  # noqa: ANN202
-        yield
-        cockpit.close()
+        serving[0] += 1
+        try:
+            yield
+        finally:
+            serving[0] -= 1
+            if serving[0] == 0:
+                cockpit.close()
 
     app = FastAPI(title="Accurate-robot calibration cockpit", version="0.1.0", lifespan=lifespan,
                   docs_url=None, redoc_url=None,  # Swagger/ReDoc load from a CDN: /docs is our own page
@@ -76,6 +83,7 @@ def run(settings: Settings) -> None:
     import uvicorn
 
     app = create_app(settings)
+    sys.setswitchinterval(0.001)  # the event loop waits at most ~1 ms for the GIL while jobs compute (default 5)
     url = f"http://{settings.host}:{settings.port}"
     print(f"cockpit: {url}" + ("" if settings.headless else f"  (3D scene at {url}/scene/)")
           + f"; data in {settings.data_dir}", flush=True)

@@ -14,7 +14,7 @@ from kinematics.measurements import read_measurements
 from ..errors import ERRORS, TOO_LARGE
 from ..services import evaluate_nominal
 from .deps import CockpitDep, StoreDep, upload_text
-from .exports import CSV, csv_response
+from .exports import CSV_OK, csv_response
 
 router = APIRouter(tags=["datasets"], responses=ERRORS)
 
@@ -65,7 +65,7 @@ def get_dataset(store: StoreDep, did: str) -> DatasetRow:
     return DatasetRow.model_validate(store.need_dataset(did))
 
 
-@router.get("/datasets/{did}/csv", response_class=CSV, responses={200: {"content": {"text/csv": {}}}})
+@router.get("/datasets/{did}/csv", response_model=None, responses=CSV_OK)
 def dataset_csv(store: StoreDep, did: str) -> Response:
     return csv_response(store.need_dataset(did, with_csv=True)["csv"], f"measurements_{did}.csv")
 

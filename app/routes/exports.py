@@ -21,6 +21,10 @@ class CSV(PlainTextResponse):
     media_type = "text/csv"
 
 
+CSV_OK: Responses = {200: {"description": "the file", "content": {"text/csv": {"schema": {"type": "string"}}}}}
+"""A CSV download's success (its errors stay JSON: the route keeps the default response class)."""
+
+
 def csv_response(text: str, filename: str) -> Response:
     return CSV(text, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 

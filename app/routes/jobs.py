@@ -3,7 +3,8 @@ cancel. The exports of a finished job are in ``exports.py``."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
 from kinematics.spec import parse_spec
@@ -124,8 +125,11 @@ def _add_kind(kind: str, path: str) -> None:
     def list_jobs(store: StoreDep) -> list[JobRow]:
         return [JobRow.model_validate(j) for j in store.jobs(kind)]
 
-    def read_job(store: StoreDep, jobs: JobsDep, jid: str) -> JobPublic:
-        return JobPublic.model_validate(job_view(jobs, need_job(store, kind, jid)))
+    def read_job(store: StoreDep, jobs: JobsDep, jid: str) -> Response:
+        # validated and rendered here, in the worker thread: a finished job's result (residuals, report) is
+        # large, and FastAPI would encode it on the event loop
+        view = JobPublic.model_validate(job_view(jobs, need_job(store, kind, jid)))
+        return JSONResponse(view.model_dump(mode="json", exclude_unset=True))
 
     def cancel_job(store: StoreDep, jobs: JobsDep, jid: str) -> JobAccepted:
         j = need_job(store, kind, jid)
@@ -136,7 +140,7 @@ def _add_kind(kind: str, path: str) -> None:
 
     router.add_api_route(f"/{path}", list_jobs, methods=["GET"], name=f"list_{path}", summary=f"All {path}")
     router.add_api_route(f"/{path}/{{jid}}", read_job, methods=["GET"], name=f"get_{kind}",
-                         response_model_exclude_unset=True, summary=f"One {kind}")
+                         response_model=JobPublic, summary=f"One {kind}")
     router.add_api_route(f"/{path}/{{jid}}", cancel_job, methods=["DELETE"], name=f"cancel_{kind}",
                          responses=CONFLICT, summary=f"Cancel a {kind}")
 

@@ -9,7 +9,7 @@ from pydantic import BaseModel, Field
 from ..errors import ERRORS
 from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_job, poseset_limits
 from .deps import CockpitDep, StoreDep
-from .exports import CSV, csv_response
+from .exports import CSV_OK, csv_response
 from .jobs import JobAccepted
 
 router = APIRouter(tags=["pose sets"], responses=ERRORS)
@@ -87,7 +87,7 @@ def get_poseset(store: StoreDep, pid: str) -> PoseSetStored:
     return PoseSetStored.model_validate(store.need_poseset(pid))
 
 
-@router.get("/posesets/{pid}/csv", response_class=CSV, responses={200: {"content": {"text/csv": {}}}})
+@router.get("/posesets/{pid}/csv", response_model=None, responses=CSV_OK)
 def poseset_csv(store: StoreDep, pid: str) -> Response:
     return csv_response(store.need_poseset(pid)["csv"], f"poses_{pid}.csv")
 
