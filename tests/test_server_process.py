@@ -52,9 +52,9 @@ def test_kill_mid_run_and_restart(tmp_path):
                 break
             time.sleep(0.1)
         ds = m["result"]["dataset"]
-        long = _call(port, "/calibrations", {"dataset": ds, "model": "full", "select": "bic"})
-        for _ in range(100):
-            if _call(port, f"/calibrations/{long['id']}")["status"] == "running":
+        long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
+        for _ in range(200):
+            if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
                 break
             time.sleep(0.05)
     finally:
@@ -65,7 +65,7 @@ def test_kill_mid_run_and_restart(tmp_path):
     try:
         assert _call(port2, f"/posesets/{ps['id']}")["summary"]["count"] == 40
         assert _call(port2, f"/datasets/{ds}")["n_poses"] == m["result"]["poses"]
-        j = _call(port2, f"/calibrations/{long['id']}")
+        j = _call(port2, f"/poseset-jobs/{long['id']}")
         assert j["status"] == "failed" and "interrupted" in j["error"] and "result" not in j
     finally:
         proc.terminate()
@@ -73,7 +73,7 @@ def test_kill_mid_run_and_restart(tmp_path):
 
 
 def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path):
-    """Issue 11 #7: SIGTERM with a long calibration running: the process ends in a few seconds and the job is
+    """Issue 11 #7: SIGTERM with a long job running: the process ends in a few seconds and the job is
     stored failed by the stopping server itself (read from the database before any restart)."""
     import sqlite3
 
@@ -87,9 +87,10 @@ def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path
             if m["status"] == "done":
                 break
             time.sleep(0.1)
-        long = _call(port, "/calibrations", {"dataset": m["result"]["dataset"], "model": "full", "select": "bic"})
-        for _ in range(100):
-            if _call(port, f"/calibrations/{long['id']}")["status"] == "running":
+        assert m["status"] == "done"
+        long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
+        for _ in range(200):
+            if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
                 break
             time.sleep(0.05)
         t0 = time.time()
