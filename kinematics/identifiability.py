@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .effects import REGISTRY
 from .params import Registry
@@ -81,7 +82,12 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     # the unit-norm columns in priority order, one copy in the layout LAPACK works in
     Js = np.asfortranarray(J[:, order])
     Js /= np.where(zero, 1.0, norms)[order]
-    R = scipy.linalg.qr(Js, mode="r", check_finite=False, overwrite_a=True)[0]
+    # R of the economic QR, (min(m, p), p), straight from LAPACK (scipy's mode="r" returns and triangulates an
+    # (m, p) R, which costs more than the factorisation itself here)
+    qr, _tau, _work, info = scipy.linalg.lapack.dgeqrf(Js, overwrite_a=True)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"QR failed (LAPACK info {info})")
+    R = np.triu(qr[: min(Js.shape)])
     d = np.abs(np.diag(R))
     # a column beyond the number of rows (more columns than rows) is dependent
     kept = [col for pos, col in enumerate(order) if not zero[col] and pos < len(d) and d[pos] > tol]
@@ -92,7 +98,8 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     Rk = R[:, kpos]
     dependent: list[Dependency] = []
     if dep and len(kept):
-        coefs = np.linalg.lstsq(Rk, R[:, [pos for pos, _ in dep]], rcond=None)[0]
+        Qk, Rkk = scipy.linalg.qr(Rk, mode="economic", check_finite=False)  # small: (p, k)
+        coefs = scipy.linalg.solve_triangular(Rkk, Qk.T @ R[:, [pos for pos, _ in dep]], check_finite=False)
         for j, (_, col) in enumerate(dep):
             coef = coefs[:, j]
             top = np.argsort(-np.abs(coef))[:4]
@@ -101,7 +108,7 @@ def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabilit
     elif dep:
         dependent = [Dependency(names[col], []) for _, col in dep]
     keep = np.array(sorted(kept), dtype=int)
-    s = np.linalg.svd(Rk, compute_uv=False) if len(kept) else np.array([1.0])  # the singular values of Js[:, kept]
+    s = scipy.linalg.svdvals(Rk, check_finite=False) if len(kept) else np.array([1.0])  # the singular values of Js[:, kept]
     return Identifiability(keep, dependent, float(s[0] / s[-1]), [names[i] for i in np.flatnonzero(zero)])
 
 

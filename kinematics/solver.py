@@ -147,8 +147,12 @@ def posterior(J: Array, G: Array, sigma_n: float) -> tuple[Array, float]:
     """
     D = J.T @ J / sigma_n**2
     H = D + G.T @ G
-    cov = np.asarray(np.linalg.inv(H), dtype=float)
-    return cov, float(np.trace(cov @ D))
+    try:
+        cov = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, check_finite=False), np.eye(len(H)),
+                                     check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):  # numerically semi-definite: the general inverse, as it comes
+        cov = np.asarray(np.linalg.inv(H), dtype=float)
+    return cov, float(np.sum(cov * D))  # tr(cov·D), both symmetric
 
 
 def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float) -> tuple[Array, Array]:
