@@ -332,6 +332,12 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
     q_file = np.array(pose_q)
     ids = list(pose_of)
     warns = _joint_checks(robot, q_file, ids, pose_line, spath)
+    xyz_mm = np.array(xyz)
+    if len(ids) >= 3 and np.abs(xyz_mm).max() < 100.0:
+        warns.append(f"{spath}: every x, y, z is within ±100 mm of the tracker: they look like metres, but the file "
+                     "must be in mm")
+    if len(ids) >= 2 and len(np.unique(q_file, axis=0)) == 1:
+        warns.append(f"{spath}: every pose has the same joint values: the robot never moved")
     per_pose = {c: np.array([np.mean(d[c]) for d in pose_opt]) for c in opt}
     for c in ("temp_c", "payload_kg"):
         if c in per_pose:

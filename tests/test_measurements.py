@@ -203,3 +203,12 @@ def test_streams_and_stops_at_first_bad_line(kr360, tmp_path, monkeypatch):
     with pytest.raises(DataFileError, match=r"bad.csv:3: column 'y': 'x' is not a number"):
         read_measurements(p, kr360)
     assert len(seen) == 3
+
+
+def test_metres_and_identical_poses_are_warned_about(kr360):
+    met = "".join(f"{i},100,{10 * i},20,30,0,40,0,S1,{1.5 + i * 0.1},2.1,0.9\n" for i in range(1, 5))
+    ds = _read(kr360, met)
+    assert ds.warnings == ["cell.csv: every x, y, z is within ±100 mm of the tracker: they look like metres, but "
+                           "the file must be in mm"]
+    same = "".join(f"{i},0,0,0,0,0,0,0,S1,{1500 + i},2100,900\n" for i in range(1, 5))
+    assert _read(kr360, same).warnings == ["cell.csv: every pose has the same joint values: the robot never moved"]

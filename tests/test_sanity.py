@@ -158,3 +158,20 @@ def test_non_converged_fit_fails_while_still_improving(kr360, sim):
     rep: dict = {}
     check_fit(kr360, sim, flat, rep)  # type: ignore[arg-type]
     assert rep["status"] == "ok" and "levelled off" in rep["warnings"][0]
+
+
+def test_cli_on_garbage_and_on_a_valid_40_pose_file(kr360, sim, tmp_path, capsys):
+    text = _text(kr360, sim)
+    lines = text.splitlines()
+    head = [i for i, ln in enumerate(lines) if ln.startswith("pose,")][0]
+    row = lines[head + 1].split(",")
+    row[-1] = "２６６２_0.47"
+    lines[head + 1] = ",".join(row)
+    bad = _write(tmp_path, "bad.csv", "\n".join(lines) + "\n")
+    assert main(["calibrate", bad, "--out", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:{head + 2}: column 'z': '２６６２_0.47' is not a number" in err and "Traceback" not in err
+    # a valid 40-pose file diagnoses (it crashed in the identifiability analysis with fewer rows than columns)
+    good = _write(tmp_path, "good.csv", text)
+    assert main(["diagnose", good, "--noise-mm", "0.02", "--max-steps", "1", "--out", str(tmp_path / "d.json")]) == 0
+    assert json.loads((tmp_path / "d.json").read_text())["verdict"]["status"]
