@@ -68,7 +68,12 @@ class DaskEngine:
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in as_completed(futures):
-                yield index[fut.key], fut.result()
+                try:
+                    out = fut.result()
+                except Exception as exc:  # a lost worker or connection: named, never a traceback
+                    raise EngineError(f"job {index[fut.key]} did not come back from the dask cluster: "
+                                      f"{type(exc).__name__}: {exc}") from None
+                yield index[fut.key], out
         finally:
             self.client.cancel([f for f in futures if not f.done()])
             del futures

@@ -183,6 +183,9 @@ def run_one(cfg: StudyConfig, method: str, count: int, run: int, seed: int, grid
     except (CockpitError, ValueError, np.linalg.LinAlgError) as exc:
         rec.update(status="failed", error=str(exc))
         return RunResult(rec)
+    except Exception as exc:  # a library fault in one run must not sink a thousand: recorded, named
+        rec.update(status="failed", error=f"internal error: {type(exc).__name__}: {exc}")
+        return RunResult(rec)
     pred = cal.model.predict(grid_q, frame="tracker").points[:, :-1]
     true = truth.predict(grid_q, frame="tracker").points[:, :-1]
     e2 = np.sum((pred - true) ** 2, axis=-1)  # (N, M) [m²]

@@ -336,3 +336,24 @@ def test_study_card_in_a_real_browser(tmp_path):
             browser.close()
     finally:
         next(server, None)
+
+
+def test_a_failed_run_is_recorded_and_the_study_goes_on(monkeypatch):
+    import kinematics.study as st
+
+    real = st.calibrate
+    calls = []
+
+    def flaky(model, data, hold):
+        calls.append(1)
+        if len(calls) == 1:
+            raise IndexError("index 252 is out of bounds")
+        return real(model, data, hold)
+
+    monkeypatch.setattr(st, "calibrate", flaky)
+    doc = run_study(replace(SMALL, methods=("random",))).document
+    first, second = doc["runs"]
+    assert first["status"] == "failed" and first["error"] == "internal error: IndexError: index 252 is out of bounds"
+    assert "holdout_rms_mm" not in first and second["status"] == "done"
+    s = doc["summary"][0]
+    assert (s["runs"], s["failed"]) == (1, 1) and s["mean_rms_mm"] == second["holdout_rms_mm"]
