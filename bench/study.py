@@ -5,7 +5,8 @@
 - scaling: the wall time of a 200-run study (random, 60 poses, ``seed`` model and truth) on 1 and 2 local dask
   workers (a LocalCluster each, started before the clock runs), the speed-up, and that both gave identical runs.
 - curve: random vs optimal at 40/60/100/200 poses, K runs each (the README's table), on 2 local workers.
-- big: a 1,000-run study (random and optimal at 60 poses, 500 runs each) on 2 local workers: that it completes.
+- big: a 1,000-run study (random at 40 and 60 poses, 500 runs each) on 2 local workers: that it completes, and
+  the 95th percentiles from 500 runs.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def bench_curve(counts: tuple[int, ...], runs: int, workers: int) -> None:
     cfg = StudyConfig("kr360-rail", VOLUME, counts, ("random", "optimal"), runs=runs, seed=2)
     t, s = _timed(cfg, workers)
     print(f"== curve: held-out 3σ on the test grid vs the true robot [mm], {runs} runs per design, seed model "
-          f"and truth ({s.done} runs in {t:.0f} s on {workers} workers)")
+          f"and truth ({s.done} runs in {t:.0f} s on {workers} workers, load average {os.getloadavg()[0]:.1f})")
     rows = {(r["method"], r["count"]): r for r in s.document["summary"]}
     print(f"{'poses':>6}{'random p50':>12}{'p95':>9}{'optimal p50':>13}{'p95':>9}{'mean RMS r/o':>16}")
     for n in counts:
@@ -62,11 +63,11 @@ def bench_curve(counts: tuple[int, ...], runs: int, workers: int) -> None:
 
 def bench_big(runs: int, workers: int) -> None:
     half = runs // 2
-    cfg = StudyConfig("kr360-rail", VOLUME, (60,), ("random", "optimal"), runs=half, seed=3)
+    cfg = StudyConfig("kr360-rail", VOLUME, (40, 60), ("random",), runs=half, seed=3)
     t, s = _timed(cfg, workers)
     failed = sum(r["failed"] for r in s.document["summary"])
-    print(f"== big: a {2 * half}-run study (random and optimal, 60 poses) on {workers} workers: {s.done} runs done, "
-          f"{failed} failed, in {t:.0f} s ({s.done / t:.1f} runs/s)")
+    print(f"== big: a {2 * half}-run study (random, 40 and 60 poses) on {workers} workers: {s.done} runs done, "
+          f"{failed} failed, in {t:.0f} s ({s.done / t:.1f} runs/s; load average {os.getloadavg()[0]:.1f})")
     for r in s.document["summary"]:
         print(f"{r['design']}: mean RMS {r['mean_rms_mm']:.4f} mm, median 3σ {r['p50_three_sigma_mm']:.4f} mm, "
               f"p95 3σ {r['p95_three_sigma_mm']:.4f} mm")
