@@ -72,10 +72,11 @@ def render_study(doc: dict) -> str:
              _fmt(s.get("p95_three_sigma_mm"))] for s in doc["summary"]]
     done = [s for s in doc["summary"] if s.get("runs")]
     best = min(done, key=lambda s: s["p95_three_sigma_mm"])["design"] if done else None
-    eng = doc["engine"]
+    e = doc["engine"]
+    eng = f"{e['kind']} ({e['workers']} workers" + (f" at {e['address']})" if "address" in e else ")")
     body = (f"<p>robot {html.escape(str(c['robot']))}, volume {html.escape(str(c['volume_mm']))} mm, model "
             f"{html.escape(c['model'])}, truth {html.escape(c['truth'])}, {c['runs']} runs per design, seed {c['seed']}; "
-            f"{doc['done']} of {doc['total']} runs on {html.escape(str(eng))}. {html.escape(doc['scoring'])}; pose sets "
+            f"{doc['done']} of {doc['total']} runs on {html.escape(eng)}. {html.escape(doc['scoring'])}; pose sets "
             f"{html.escape(doc['pose_sets'])}.</p>"
             + _table(["design", "runs", "failed", "mean RMS [mm]", "median 3σ [mm]", "p95 3σ [mm]"], rows)
             + curve_figure(doc).to_html(full_html=False, include_plotlyjs=False))
