@@ -106,7 +106,7 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
             A_perp = Abar - (Abar @ Vr) @ Vr.T  # rows: metres and radians (1 rad ~ 1 m)
             U, s, _ = np.linalg.svd(A_perp, full_matrices=False)
             und = U[:, s > REL_TOL * max(float(np.linalg.norm(Abar)), 1e-300)]
-            cov = np.einsum("kip,pq,kjq->ij", As, Sig_s, As) / len(As)  # (6, 6) [m², rad²]
+            cov = np.einsum("kip,pq,kjq->ij", As, Sig_s, As, optimize=True) / len(As)  # (6, 6) [m², rad²]
             directions = []
             if und.shape[1]:
                 # translation-only combinations first, then rotations (normalised to a unit angle)
