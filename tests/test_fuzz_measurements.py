@@ -126,3 +126,27 @@ def test_mutated_bytes_on_disk(kr360, base, ops, raw):
             _round_trip(kr360, ds)
     finally:
         os.unlink(path)
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory):
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("fuzz"), headless=True))
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
+        yield c
+
+
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(ops=st.lists(OPS, min_size=1, max_size=4))
+def test_mutated_uploads_get_201_or_a_422_naming_the_line(api, base, ops):
+    text = _mutate(base, ops)
+    r = api.post("/api/datasets", files={"file": ("fuzz.csv", text.encode("utf-8", "surrogatepass"))},
+                 data={"robot": "kr360-rail"})
+    assert r.status_code in (201, 422), r.text
+    if r.status_code == 422:
+        detail = r.json()["detail"]
+        assert isinstance(detail, str) and detail.startswith("fuzz.csv") and "Traceback" not in detail

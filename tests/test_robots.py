@@ -276,7 +276,7 @@ def test_api_refuses_hostile_robots_and_serves_a_reuploaded_one(tmp_path):
             files["urdf"] = ("chain.urdf", urdf.encode())
         return c.post("/api/robots", files=files)
 
-    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True)), base_url="http://127.0.0.1:8000") as c:
         r = post(c, _cell(tool="l5000"), _chain_urdf(5000))
         assert r.status_code == 422 and r.json()["detail"] == ("chain.urdf: 5000 joints, more than the limit of "
                                                                "1000 joints in a URDF")

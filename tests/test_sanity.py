@@ -127,7 +127,7 @@ def test_server_marks_a_radians_fit_failed(kr360, sim, tmp_path):
 
     q_file = kr360.to_file(sim.q)
     q_file[:, 1:] = np.radians(q_file[:, 1:])
-    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True)), base_url="http://127.0.0.1:8000") as c:
         up = c.post("/api/datasets", files={"file": ("rad.csv", _text(kr360, sim, q_file).encode())},
                     data={"robot": "kr360-rail"})
         assert up.status_code == 201 and any("radians" in w for w in up.json()["warnings"])
