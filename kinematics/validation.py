@@ -7,7 +7,7 @@
   effector; applied to the predicted TCP it gives the TCP position error, its angle the orientation error.
 - Gross errors (beyond 6 robust σ and 0.1 mm) are listed and left out of the statistics; ``all_targets`` keeps them.
 - The seed's "combined accuracy of two TCPs 150 mm apart": the same for the TCP and a second TCP 150 mm from it
-  along the tool's x axis, the worse of the two per pose.
+  along the tool's x axis, the worse of the two per pose; ``named_tcps``: the same for every named TCP of the cell.
 """
 
 from __future__ import annotations
@@ -64,6 +64,11 @@ def evaluate(model: FlexibleModel, data: Dataset, exclude_outliers: bool = True)
     # End-effector pose error from the triad.
     tcp_err, tcp2_err, rot_err = [], [], []
     x_tool = pred.R_tcp[:, :, 0]
+    # every named TCP of the cell, from the flange pose the model predicts
+    R_f = pred.R_tcp @ model.robot.T_flange_tcp[:3, :3].T
+    p_f = pred.points[:, -1] - np.einsum("nij,j->ni", R_f, model.robot.T_flange_tcp[:3, 3])
+    named = {t.name: p_f + np.einsum("nij,j->ni", R_f, t.T_flange_tcp[:3, 3]) for t in model.robot.tcps}
+    named_err: dict[str, list] = {n: [] for n in named}
     op, ot = data.obs_pose[keep], data.obs_target[keep]
     meas = data.xyz[keep]
     for k in np.unique(op):
@@ -78,7 +83,10 @@ def evaluate(model: FlexibleModel, data: Dataset, exclude_outliers: bool = True)
         tcp_err.append(e1)
         tcp2_err.append(e1 if np.linalg.norm(e1) >= np.linalg.norm(e2) else e2)
         rot_err.append(float(rotation_angle(T[:3, :3])))
+        for n, p in named.items():
+            named_err[n].append(T[:3, :3] @ p[k] + T[:3, 3] - p[k])
     out["tcp"] = _stats(np.array(tcp_err).reshape(-1, 3))
+    out["named_tcps"] = {n: _stats(np.array(v).reshape(-1, 3)) for n, v in named_err.items()}
     out["two_tcp_150mm"] = _stats(np.array(tcp2_err).reshape(-1, 3))
     if rot_err:
         r = np.degrees(np.array(rot_err))

@@ -73,3 +73,33 @@ def test_the_nest_tolerance_bounds_it(kr360, measured, tol_mm):
     rot = next(d for d in tcp["undetermined"] if d["kind"] == "rotation")
     assert 0 < rot["sigma_deg"] < np.degrees(tol_mm * 1e-3 / 0.1)
     assert model_for_tcp(cal.model, "TCP2").robot.T_flange_tcp[1, 3] == pytest.approx(0.15)
+
+
+def test_a_target_at_the_tool_point_determines_that_tcp(tmp_path):
+    from kinematics.robot import ROBOTS_DIR, load_robot
+
+    cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('urdf = "kr360_rail.urdf"',
+                                                                 f'urdf = "{ROBOTS_DIR / "kr360_rail.urdf"}"')
+    cell += '\n[[targets]]\nname = "S4"\nposition_mm = [450.0, 0.0, 0.0]\naxis = [1.0, 0.0, 0.0]\n' \
+            '\n[[tcps]]\nname = "probe"\ntarget = "S4"\n'
+    (tmp_path / "cell.toml").write_text(cell)
+    robot = load_robot(tmp_path / "cell.toml")
+    rng = np.random.default_rng(12)
+    truth = draw_truth(robot, effects_for(robot, "rigid"), rng)
+    ps = random_pose_set(robot, VOLUME, 80, np.radians(30), rng)
+    data = simulate(robot, ps.q, truth, rng, SimOptions(noise=15e-6)).data
+    rep = calibrate(FlexibleModel(robot, "rigid"), data, None).report["tcp_uncertainty"]
+    by = {t["tcp"]: t for t in rep["tcps"]}
+    # the TCP defined on the flange is still undetermined along the axis; the one at the measured target is not
+    assert any(d["kind"] == "translation" for d in by["TCP"]["undetermined"])
+    assert by["probe"]["undetermined"] == [] or all(d["kind"] == "rotation" for d in by["probe"]["undetermined"])
+    assert all(v is not None and v < 0.01 for v in by["probe"]["sigma_position_mm"].values())
+
+
+def test_held_out_triad_error_at_every_named_tcp(kr360, measured):
+    from kinematics.validation import evaluate
+
+    ev = evaluate(FlexibleModel(kr360, "tracker_frame"), measured)
+    assert set(ev["named_tcps"]) == {"TCP", "TCP2"}
+    assert ev["named_tcps"]["TCP"] == ev["tcp"]
+    assert ev["named_tcps"]["TCP2"]["rms_mm"] != ev["tcp"]["rms_mm"]
