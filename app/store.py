@@ -43,7 +43,7 @@ _MOVE_AWAY = ("The cockpit does not start on it, so that nothing in it is replac
               "backup) to start with a new store")
 
 
-def store_error(exc: sqlite3.Error, path: Path) -> StoreError:
+def store_error(exc: sqlite3.Error, path: Path, at_start: bool = False) -> StoreError:
     """What an SQLite error means for the user: disk full, read-only, damaged, or the error itself."""
     msg = str(exc)
     low = msg.lower()
@@ -54,12 +54,13 @@ def store_error(exc: sqlite3.Error, path: Path) -> StoreError:
         return StoreError(f"{path}: the store is read-only or cannot be opened for writing ({msg}): the "
                           "data directory must be writable (--data-dir)")
     if "malformed" in low or "not a database" in low or "corrupt" in low:
-        return StoreError(f"{path}: the store is damaged ({msg}). {_MOVE_AWAY}")
+        return StoreError(f"{path}: the store is damaged ({msg}). " + (_MOVE_AWAY if at_start else
+                          "Stop the server and move the file away (or restore a backup); nothing is replaced"))
     return StoreError(f"{path}: the store failed: {msg}")
 
 
 @contextlib.contextmanager
-def sqlite_errors(path: Path) -> Iterator[None]:
+def sqlite_errors(path: Path, at_start: bool = False) -> Iterator[None]:
     """SQLite errors about the store raised inside as :class:`StoreError` (disk full, read-only, damaged)."""
     try:
         yield
@@ -67,7 +68,7 @@ def sqlite_errors(path: Path) -> Iterator[None]:
         # the store's condition (full, read-only, damaged) is the user's business; a constraint or a programming
         # error is the program's and stays as it is
         if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
-            raise store_error(exc, path) from None
+            raise store_error(exc, path, at_start) from None
         raise
 
 
@@ -102,7 +103,7 @@ def open_checked(path: Path) -> sqlite3.Connection:
     except sqlite3.Error as exc:
         if db is not None:
             db.close()
-        raise store_error(exc, path) from None
+        raise store_error(exc, path, at_start=True) from None
     return db
 
 
@@ -119,7 +120,7 @@ class Store:
         self.path = self.dir / "cockpit.sqlite"
         self._lock = threading.RLock()
         self._db = open_checked(self.path)
-        with self._lock, sqlite_errors(self.path):
+        with self._lock, sqlite_errors(self.path, at_start=True):
             self._db.executescript(SCHEMA)
             self._tx("UPDATE jobs SET status='failed', error=?, updated=? WHERE status IN ('queued', 'running')",
                      ("interrupted: the server stopped before the job finished", time.time()))

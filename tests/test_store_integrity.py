@@ -100,3 +100,19 @@ def test_a_good_store_opens_and_checks(tmp_path):
     assert len(s.datasets()) == 3
     assert sqlite3.connect(tmp_path / "cockpit.sqlite").execute("PRAGMA quick_check").fetchone() == ("ok",)
     s.close()
+
+
+def test_a_page_damaged_while_running_is_a_503_not_a_500(tmp_path):
+    path = _filled(tmp_path)
+    s = Store(tmp_path)
+    ids = [d["id"] for d in s.datasets()]
+    s._db.execute("PRAGMA cache_size=1")  # read the pages from the file again
+    with open(path, "r+b") as fh:
+        fh.seek(5 * 4096)
+        fh.write(os.urandom(10 * 4096))
+    with pytest.raises(StoreError) as exc:
+        for i in ids:
+            s.dataset(i, with_csv=True)
+    assert "the store is damaged (database disk image is malformed). Stop the server" in str(exc.value)
+    assert status_of(exc.value) == 503
+    s.close()
