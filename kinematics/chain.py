@@ -242,13 +242,17 @@ class _Chain:
         return self._wrench
 
     def stage(self, tb: _Recorder, name: str, location: str, joint: Joint | None = None, k: int = -1,
-              motion_base: Array | None = None) -> tuple[Stage, int]:
+              motion_base: Array | None = None) -> int:
+        """Let the instances at ``name``/``location`` emit; returns the index of the motion factor (or -1)."""
+        insts = self.model.instances_at(name, location)
+        if motion_base is None and not insts:
+            return -1
         st = Stage(self, joint, k)
         if motion_base is not None and joint is not None:
             st._op(Stage.MOTION, joint.kind == "revolute", joint.axis)
-        for inst in self.model.instances_at(name, location):
+        for inst in insts:
             inst.kind.emit(st, inst)
-        return st, st.flush(tb, motion_base)
+        return st.flush(tb, motion_base)
 
 
 def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) -> Built:
@@ -273,7 +277,7 @@ def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) ->
         else:
             tb.fixed(j.R_prev_joint, j.t_prev_joint)
         ch.stage(tb, "geometry", j.name, j, k)
-        joint_op.append(ch.stage(tb, "motion", j.name, j, k, motion_base=q[:, k])[1])
+        joint_op.append(ch.stage(tb, "motion", j.name, j, k, motion_base=q[:, k]))
         ch.stage(tb, "after", j.name, j, k)
         ch.stage(tb, "deflection", j.name, j, k)
     for t in r.targets:

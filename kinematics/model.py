@@ -117,9 +117,8 @@ class FlexibleModel:
         for e in self.effects:
             names = e.kind.payload(e)
             if names is not None:
-                comps = [p.component for p in self.registry.params[self.indices(e)[0]:self.indices(e)[-1] + 1]]
-                idx = self.indices(e)
-                return int(idx[comps.index(names[0])]), tuple(int(idx[comps.index(c)]) for c in names[1])
+                at = {self.decls[i].component: int(i) for i in self.indices(e)}
+                return at[names[0]], tuple(at[c] for c in names[1])
         return None
 
     def with_effects(self, extra: list[EffectInstance] | str) -> FlexibleModel:
