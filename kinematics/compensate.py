@@ -409,8 +409,8 @@ def export_urdf(model: FlexibleModel, path: str | Path) -> list[str]:
     Returns the effects a URDF cannot carry that are non-zero in the model (stated in a comment in the file).
     """
     robot = model.robot
-    tree = ET.parse(robot.urdf_path)
-    root = tree.getroot()
+    root = ET.fromstring(robot.urdf_text)  # the robot's own URDF text: works for a robot loaded from text too
+    tree = ET.ElementTree(root)
     joints = {el.get("name"): el for el in root.iter("joint")}
     for k, j in enumerate(robot.joints):
         el = joints[j.name]

@@ -290,3 +290,18 @@ def test_api_refuses_hostile_robots_and_serves_a_reuploaded_one(tmp_path):
         mine = [x for x in c.get("/api/robots").json() if x["name"] == "chain"][0]
         assert mine["targets"][0]["position_mm"] == [250.0, 0.0, 0.0]
         assert c.get("/api/health").status_code == 200
+
+
+def test_a_robot_loaded_from_text_exports_its_urdf(tmp_path):
+    from kinematics.compensate import export_urdf
+    from kinematics.robot import load_robot_text
+
+    r = load_robot_text(_cell(), _chain_urdf(3))
+    assert r.urdf_path == ""
+    out = tmp_path / "calibrated.urdf"
+    export_urdf(FlexibleModel(r, "rigid"), out)
+    again = load_robot_text(_cell(), out.read_text())
+    q = np.array([[0.1, -0.2, 0.3]])
+    a = FlexibleModel(r, []).predict(q, frame="world").points
+    b = FlexibleModel(again, []).predict(q, frame="world").points
+    assert np.allclose(a, b, atol=1e-12)
