@@ -53,6 +53,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(router, prefix="/api", dependencies=[Depends(check_token)])
     app.include_router(scene_proxy.router)
     _page(app, settings)
+    from .routes.page import vendor
+
+    app.include_router(vendor)  # plotly.js for the page (a library file, no data, no token)
     return app
 
 

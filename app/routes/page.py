@@ -1,0 +1,249 @@
+"""Routes the browser page needs beyond the core API: the history, one calibration's view, compensation, plotly.
+
+- ``GET /api/history?robot=`` — every pose set, data set (identical uploads folded into one entry), calibration
+  and diagnosis of a robot, newest first, each with the summary the page lists.
+- ``GET /api/views/calibrations/{id}`` — one calibration as the page shows it: the residual table with each
+  reading's time and temperature, the parameter table (value, σ, unit, active, strongest correlations) and the
+  identifiability result.
+- ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp``): the
+  joint commands of the calibrated model with their reached errors, as rows and as the CSV of ``cockpit
+  compensate``.
+- ``GET /vendor/plotly.min.js`` — plotly.js from the installed ``plotly`` Python package (no CDN, no copy in
+  the repository); a library file, the same for everyone, so it is served like the page itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, File, Form, UploadFile
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse
+
+from kinematics.errors import CockpitError
+from kinematics.robot import Robot
+
+from ..errors import ERRORS, Conflict, NotFound
+from ..store import Store
+from .deps import RegistryDep, SettingsDep, StoreDep, upload_text
+from .jobs import need_job
+
+router = APIRouter(tags=["page"], responses=ERRORS)
+vendor = APIRouter(include_in_schema=False)
+MAX_TARGETS = 2000
+
+
+def _sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _job_robot(store: Store, job: dict) -> str | None:
+    params = job.get("params") or {}
+    if "robot" in params:
+        return params["robot"]
+    ps = store.poseset(params.get("poseset", "")) if params.get("poseset") else None
+    return None if ps is None else ps["robot"]
+
+
+def _calibration_entry(j: dict) -> dict:
+    p = j["params"] or {}
+    out = {"id": j["id"], "status": j["status"], "created": j["created"], "dataset": p.get("dataset"),
+           "model": p.get("model"), "error": j["error"], "message": j["message"]}
+    res = j.get("result") or {}
+    hold = res.get("holdout") or {}
+    if hold.get("calibrated"):
+        out["holdout_rms_mm"] = hold["calibrated"]["targets"]["rms_mm"]
+        out["holdout_nominal_rms_mm"] = hold["nominal"]["targets"]["rms_mm"]
+    if res.get("training"):
+        out["training_rms_mm"] = res["training"]["rms_mm"]
+        out["converged"] = res["training"].get("converged")
+        out["n_parameters"] = res["report"].get("n_parameters_fitted")
+    return out
+
+
+def _diagnosis_entry(j: dict) -> dict:
+    p = j["params"] or {}
+    out = {"id": j["id"], "status": j["status"], "created": j["created"], "dataset": p.get("dataset"),
+           "model": p.get("model"), "error": j["error"], "message": j["message"]}
+    rep = (j.get("result") or {}).get("report")
+    if rep:
+        v = rep.get("verdict", {})
+        out.update(verdict=v.get("status"), baseline_rms_mm=rep.get("baseline", {}).get("holdout_rms_mm"),
+                   remaining_rms_mm=v.get("remaining_rms_mm"), added=[f"{s['effect']}@{s['location']}"
+                                                                       for s in rep.get("steps", [])])
+    return out
+
+
+@router.get("/history")
+def history(store: StoreDep, robot: str) -> dict:
+    """Everything stored for ``robot``, newest first; data sets with the same content are one entry."""
+    posesets = [{"id": p["id"], "created": p["created"], "count": p["summary"].get("count"),
+                 "method": p["summary"].get("method"), "volume": p["params"].get("volume")}
+                for p in store.posesets() if p["robot"] == robot]
+    datasets: list[dict] = []
+    by_sha: dict[str, dict] = {}
+    for d in store.datasets():
+        if d["robot"] != robot:
+            continue
+        full = store.dataset(d["id"], with_csv=True)
+        sha = _sha(full["csv"]) if full else d["id"]
+        if sha in by_sha:  # the same file again: one entry, the copies named
+            by_sha[sha]["duplicates"].append(d["id"])
+            continue
+        entry = {**d, "sha": sha, "duplicates": []}
+        by_sha[sha] = entry
+        datasets.append(entry)
+    def jobs_of(kind: str, entry: Callable[[dict], dict]) -> list[dict]:
+        return [entry((store.job(row["id"]) or row) if row["status"] == "done" else row)
+                for row in store.jobs(kind) if _job_robot(store, row) == robot]
+    cals, diags = jobs_of("calibration", _calibration_entry), jobs_of("diagnosis", _diagnosis_entry)
+    measurements = [{"id": j["id"], "status": j["status"], "created": j["created"],
+                     "poseset": (j["params"] or {}).get("poseset"), "error": j["error"]}
+                    for j in store.jobs("measurement") if _job_robot(store, j) == robot]
+
+    def newest(xs: list[dict]) -> list[dict]:
+        return sorted(xs, key=lambda x: -x["created"])
+    return {"robot": robot, "posesets": newest(posesets), "datasets": newest(datasets),
+            "measurements": newest(measurements), "calibrations": newest(cals), "diagnoses": newest(diags)}
+
+
+def _done_calibration(store: Store, cid: str) -> dict:
+    j = need_job(store, "calibration", cid)
+    if j["status"] != "done":
+        raise Conflict(f"calibration {cid} is {j['status']}" + (f": {j['error']}" if j["error"] else ""))
+    return j
+
+
+def _parameter_table(doc: dict, report: dict) -> list[dict]:
+    """PARAMS.json records with their strongest correlations (from the report's list) and fixed reasons."""
+    corr: dict[str, list[dict]] = {}
+    for c in report.get("correlations") or []:
+        corr.setdefault(c["a"], []).append({"with": c["b"], "correlation": c["correlation"]})
+        corr.setdefault(c["b"], []).append({"with": c["a"], "correlation": c["correlation"]})
+    ident = report.get("identifiability") or {}
+    dependent = {d["parameter"]: d.get("depends_on", []) for d in ident.get("dependent") or []}
+    fixed = set(report.get("fixed_parameters") or [])
+    rows = []
+    for rec in doc.get("parameters", []):
+        name = rec["name"]
+        rows.append({**rec, "correlations": sorted(corr.get(name, []), key=lambda c: -abs(c["correlation"]))[:3],
+                     "dependent_on": dependent.get(name), "fixed_reason": "dependent" if name in dependent else
+                     ("fixed" if name in fixed or not rec.get("active", True) else None)})
+    return rows
+
+
+@router.get("/views/calibrations/{cid}")
+def calibration_view(store: StoreDep, registry: RegistryDep, cid: str) -> dict:
+    """One done calibration as the page shows it (the residuals gain each reading's time and temperature)."""
+    from kinematics.measurements import read_measurements
+
+    j = _done_calibration(store, cid)
+    res, params = j["result"], j["params"]
+    table = dict(res["residuals"])
+    # time and temperature per reading, from the data set the held-out readings came from
+    src = params.get("holdout") or params.get("dataset")
+    row = store.dataset(src, with_csv=True) if src else None
+    time_s: list[float | None] = [None] * len(table["pose"])
+    temp_c: list[float | None] = [None] * len(table["pose"])
+    if row is not None:
+        try:
+            data = read_measurements(row["name"], registry.get(row["robot"]), text=row["csv"])
+        except CockpitError:
+            data = None
+        if data is not None:
+            at = {pid: k for k, pid in enumerate(data.pose_ids)}
+            for i, pid in enumerate(table["pose"]):
+                k = at.get(pid)
+                if k is not None and data.time_s is not None:
+                    time_s[i] = round(float(data.time_s[k]), 3)
+                if k is not None and data.temp_c is not None:
+                    temp_c[i] = round(float(data.temp_c[k]), 3)
+    table["time_s"], table["temp_c"] = time_s, temp_c
+    found = store.artifact(cid, "params.json")
+    doc = json.loads(found[1]) if found else {}
+    report = res["report"]
+    return {"id": cid, "params": params, "created": j["created"], "training": res["training"],
+            "holdout": res.get("holdout"), "residuals": table, "parameters": _parameter_table(doc, report),
+            "identifiability": report.get("identifiability"), "correlations": report.get("correlations") or [],
+            "outliers": report.get("outliers") or [], "model": report.get("model"),
+            "n_parameters_fitted": report.get("n_parameters_fitted"), "warnings": report.get("warnings") or []}
+
+
+def _model_of(store: Store, robot: Robot, cid: str) -> Any:
+    """The calibrated model of a done calibration, from its stored PARAMS.json."""
+    import tempfile
+
+    from kinematics.params_io import load_params
+
+    found = store.artifact(cid, "params.json")
+    if found is None:
+        raise Conflict(f"calibration {cid} has no parameters")
+    with tempfile.TemporaryDirectory() as tmp:  # the stored document, never a path from the request
+        p = Path(tmp) / "params.json"
+        p.write_text(found[1])
+        model, _ = load_params(p, robot)
+    return model
+
+
+@router.post("/compensations")
+async def compensate(store: StoreDep, registry: RegistryDep, settings: SettingsDep,
+                     file: Annotated[UploadFile, File()], calibration: Annotated[str, Form()],
+                     frame: Annotated[str, Form(pattern="^(tracker|world)$")] = "tracker") -> dict:
+    """Joint commands putting the calibrated TCP on the uploaded target poses, with the reached errors."""
+    j = _done_calibration(store, calibration)
+    text = await upload_text(file, settings)
+    robot = registry.get(j["params"]["robot"])
+    name = Path(file.filename or "targets.csv").name  # a name only: no path reaches the file system
+    return await run_in_threadpool(_compensate, store, robot, calibration, name, text, frame)
+
+
+def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str) -> dict:
+    from kinematics.compensate import compensated_ik, tracker_placement
+    from kinematics.measurements import read_targets
+    from kinematics.model import Context
+
+    tg = read_targets(name, robot, text=text)
+    if len(tg.pose_ids) > MAX_TARGETS:
+        raise CockpitError(f"{name}: {len(tg.pose_ids)} targets; at most {MAX_TARGETS} per request")
+    model = _model_of(store, robot, cid)
+    T_world = tg.T_tcp if frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
+    hold = [jt.name for jt in robot.joints if jt.kind == "prismatic"]
+    seed = np.zeros((len(tg.pose_ids), robot.dof)) if tg.q_seed is None else tg.q_seed.copy()
+    for k, jt in enumerate(robot.joints):
+        if jt.kind == "prismatic" and jt.name not in tg.given:
+            along_x = k == 0 and jt.axis[0] == 1.0
+            seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (jt.lower + jt.upper), jt.lower, jt.upper)
+    res = compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+    q_file = robot.to_file(res.q)
+    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits"]
+    rows, lines = [], [f"# cockpit compensate: calibration {cid}; targets in the {frame} frame; joints in deg / mm; "
+                       "residual TCP error of the calibrated model", ",".join(header)]
+    for k, pid in enumerate(tg.pose_ids):
+        row = {"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True)),
+               "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
+               "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k])}
+        rows.append(row)
+        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{row['pos_err_um']:.4f}",
+                               f"{row['rot_err_urad']:.4f}", str(row["converged"]).lower(),
+                               str(row["within_limits"]).lower()]))
+    bad = int(np.sum(~(res.converged & res.within_limits)))
+    return {"calibration": cid, "frame": frame, "targets": len(rows), "not_reached": bad,
+            "max_pos_err_um": float(res.pos_err.max() * 1e6) if rows else 0.0,
+            "max_rot_err_urad": float(res.rot_err.max() * 1e6) if rows else 0.0,
+            "joints": robot.joint_names, "rows": rows, "csv": "\n".join(lines) + "\n"}
+
+
+@vendor.get("/vendor/plotly.min.js")
+def plotly_js() -> FileResponse:
+    """plotly.js as the installed plotly package ships it (its ``package_data/plotly.min.js``)."""
+    import plotly
+
+    path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+    if not path.is_file():
+        raise NotFound("the installed plotly package has no plotly.min.js")
+    return FileResponse(path, media_type="text/javascript", headers={"Cache-Control": "max-age=86400"})

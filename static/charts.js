@@ -1,0 +1,93 @@
+// Charts with plotly.js (served from the installed plotly Python package): axes with units, legends, zoom, hover.
+import { plain } from "./dom.js";
+
+const P = () => window.Plotly;
+const CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ["select2d", "lasso2d", "toImage"] };
+const AXES = ["x", "y", "z"], COLORS = ["#d62728", "#2ca02c", "#1f77b4"];
+const base = (title, xt, yt, extra = {}) => ({
+  title: { text: title, font: { size: 13 }, x: 0.01, xanchor: "left" },
+  margin: { l: 64, r: 16, t: 36, b: 48 }, height: 300, hovermode: "closest",
+  legend: { orientation: "h", x: 1, xanchor: "right", y: 1.12 },
+  xaxis: { title: { text: xt }, zeroline: false, automargin: true },
+  yaxis: { title: { text: yt }, zeroline: true, automargin: true }, ...extra });
+
+/** The x values and label of a residual plot: reading index, a joint, time or temperature. */
+export function xOf(R, xsel) {
+  if (xsel === "index") return { x: R.pose.map((_, i) => i + 1), label: "reading (held-out, in file order)" };
+  if (xsel === "time_s") return { x: R.time_s.map((t) => (t === null ? null : t / 3600)), label: "time since collection start [h]" };
+  if (xsel === "temp_c") return { x: R.temp_c, label: "temperature [°C]" };
+  const k = Number(xsel), name = R.joints[k];
+  return { x: R.q.map((q) => q[k]), label: `${name} [${R.units ? R.units[k] : (name.startsWith("e") ? "mm" : "deg")}]` };
+}
+
+/** Robust y range: outliers stay plotted (zoom out or double-click to see all) but do not squeeze the rest. */
+function robustRange(values) {
+  const a = values.map(Math.abs).filter(Number.isFinite).sort((p, q) => p - q);
+  if (!a.length) return undefined;
+  const p99 = a[Math.min(a.length - 1, Math.floor(0.99 * a.length))], top = a[a.length - 1];
+  const lim = (top > 3 * p99 ? p99 : top) * 1.15 || 1e-3;
+  return [-lim, lim];
+}
+
+/** Residual x/y/z [mm] against ``xsel``; ``pose`` highlights one pose. Returns the clipped-outlier count. */
+export function residualPlot(div, R, key, xsel, { title = "", pose = "", range = null, onPick = null } = {}) {
+  const { x, label } = xOf(R, xsel), e = R[key];
+  const hover = R.pose.map((p, i) => `pose ${plain(p)} · ${plain(R.target[i])}`);
+  const traces = AXES.map((a, k) => ({
+    type: "scatter", mode: "markers", name: `${a} [mm]`, x, y: e.map((v) => v[k]), text: hover,
+    hovertemplate: `%{text}<br>${a} %{y:.4f} mm<br>${plain(label)} %{x}<extra></extra>`,
+    marker: { size: 5, color: COLORS[k], opacity: pose ? R.pose.map((p) => (p === pose ? 1 : 0.15)) : 0.8 } }));
+  const yr = range || robustRange(e.flat());
+  const which = key === "nominal_mm" ? "nominal" : "calibrated";
+  P().react(div, traces, base(title || `Residual (measured − ${which} model) x / y / z of the held-out readings`,
+    label, "residual [mm]", { yaxis: { title: { text: "residual [mm]" }, range: yr, zeroline: true, automargin: true } }), CONFIG);
+  if (onPick && !div.__picked) {
+    div.__picked = true;
+    div.on("plotly_click", (ev) => { const pt = ev.points && ev.points[0]; if (pt) onPick(div.__R.pose[pt.pointIndex]); });
+  }
+  div.__R = R;
+  return yr;
+}
+
+/** Histogram of the 3D error [mm] with counts; several series overlay (e.g. two calibrations). */
+export function errorHistogram(div, series, title = "Histogram of the 3D error of the held-out readings") {
+  const traces = series.map((s, k) => ({
+    type: "histogram", name: plain(s.name), x: s.values.map((v) => Math.hypot(v[0], v[1], v[2])), opacity: series.length > 1 ? 0.6 : 0.9,
+    marker: { color: ["#1f77b4", "#ff7f0e"][k % 2] }, nbinsx: 40, hovertemplate: "%{x} mm: %{y} readings<extra></extra>" }));
+  P().react(div, traces, base(title, "3D error |e| [mm]", "count [readings]", { barmode: "overlay", height: 240 }), CONFIG);
+}
+
+/** The diagnosis shrink: held-out RMS before and after each added effect, against the noise floor. */
+export function shrinkChart(div, rep) {
+  const labels = ["baseline: " + plain(rep.baseline.model)], rms = [rep.baseline.holdout_rms_mm];
+  for (const s of rep.steps) { labels.push("+ " + plain(`${s.effect}@${s.location}`)); rms.push(s.holdout_rms_mm_after); }
+  const traces = [
+    { type: "bar", name: "held-out RMS [mm]", x: labels, y: rms, marker: { color: "#1f77b4" }, hovertemplate: "%{x}<br>%{y:.4f} mm<extra></extra>" },
+    { type: "scatter", mode: "lines", name: `noise floor ${rep.noise_floor_mm.toFixed(4)} mm`, x: labels, y: labels.map(() => rep.noise_floor_mm),
+      line: { color: "#d62728", dash: "dash" }, hoverinfo: "skip" }];
+  P().react(div, traces, base("The gap shrinking with each added effect", "model (effects added in order)", "held-out RMS [mm]",
+    { height: 260 }), CONFIG);
+}
+
+/** The remaining gap by cause (``verdict.remaining_breakdown``): a list of {label|what|factor, rms_mm|share} or a map. */
+export function breakdownChart(div, bd) {
+  const items = Array.isArray(bd) ? bd : Object.entries(bd).map(([k, v]) => (typeof v === "object" ? { label: k, ...v } : { label: k, value: v }));
+  const name = (b) => plain(b.label ?? b.what ?? b.factor ?? b.source ?? b.name ?? "?");
+  const valKey = ["rms_mm", "value_mm", "mm", "share", "fraction", "value"].find((k) => items.some((b) => typeof b[k] === "number")) || "value";
+  const unit = valKey === "share" || valKey === "fraction" ? "share of the remaining gap" : "RMS [mm]";
+  const y = items.map((b) => (valKey === "share" || valKey === "fraction" ? 100 * b[valKey] : b[valKey]));
+  P().react(div, [{ type: "bar", name: unit, x: items.map(name), y, marker: { color: "#ff7f0e" },
+    hovertemplate: `%{x}<br>%{y:.4f}${valKey === "share" || valKey === "fraction" ? " %" : " mm"}<extra></extra>` }],
+  base("What remains of the gap, by cause", "cause", unit === "RMS [mm]" ? unit : "share of the remaining gap [%]", { height: 260 }), CONFIG);
+}
+
+/** Compensation: the TCP position error each target reaches [µm]. */
+export function compensationChart(div, out) {
+  P().react(div, [{ type: "bar", name: "reached TCP position error [µm]", x: out.rows.map((r) => plain(r.pose)), y: out.rows.map((r) => r.pos_err_um),
+    marker: { color: out.rows.map((r) => (r.converged && r.within_limits ? "#2ca02c" : "#d62728")) },
+    hovertemplate: "target %{x}<br>%{y:.4f} µm<extra></extra>" }],
+  base("Compensated joint commands: remaining TCP error of the calibrated model", "target pose", "position error [µm]",
+    { height: 240, xaxis: { title: { text: "target pose" }, type: "category", automargin: true } }), CONFIG);
+}
+
+export function purge(div) { if (window.Plotly && div.data) P().purge(div); div.__picked = false; }
