@@ -245,7 +245,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
         raise
     rep = cal.report
-    rep["data"] = args.data
+    rep["data"]["file"] = args.data
     rep["holdout_file"] = args.holdout
     save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
                                                   "training_rms_mm": rep["training"]["rms_mm"]})
@@ -358,13 +358,14 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
     try:
         diag = diagnose(robot, train, hold, args.model,
-                        DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps), progress)
+                        DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps,
+                                        holdout_tracker=args.holdout_tracker), progress)
     except NoNoiseFloor as exc:
         raise CockpitError(str(exc).replace("the noise sigma", "--noise-mm")) from None
     except ValueError as exc:
         raise CockpitError(str(exc)) from None
     rep = diag.report
-    rep["data"] = args.data
+    rep["data"]["file"] = args.data
     rep["holdout_file"] = args.holdout
     if hold_ids is not None:
         rep["holdout_pose_ids"] = hold_ids
@@ -379,9 +380,12 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     for w in rep["where"][:5]:
         print(f"  where: {w['factor']:<10} {w['what']:<60} strength {w['strength']:.3f}  p {w['p_value']:.1e}")
     for s in rep["steps"]:
-        print(f"  + {s['effect']}@{s['location']} {s['options'] or ''}: held-out {s['holdout_rms_mm_before']:.4f} → "
-              f"{s['holdout_rms_mm_after']:.4f} mm (p {s['p_value']:.1e}, closes {s['gap_closed'] * 100:.0f} % of the gap)")
+        print(f"  + {s['label']}: cross-validated {s['cv_rms_mm_before']:.4f} → {s['cv_rms_mm_after']:.4f} mm, "
+              f"held-out {s['holdout_rms_mm_before']:.4f} → {s['holdout_rms_mm_after']:.4f} mm (p {s['p_value']:.1e}, "
+              f"closes {s['gap_closed'] * 100:.0f} % of the gap)")
     print(f"verdict: {v['status']}; remaining {v['remaining_rms_mm']:.4f} mm = {v['remaining_vs_floor']:.2f} × floor")
+    if v.get("remaining_text"):
+        print(f"  {v['remaining_text']}")
     print(f"{args.out}" + (f", {args.html}" if args.html else "") + (f", {args.params_out}" if args.params_out else ""))
     return 0
 
@@ -569,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", default="rigid", help="the current model: preset or spec")
     s.add_argument("--holdout", help="held-out measurement file (default: a seeded half of the poses, recorded)")
     s.add_argument("--noise-mm", type=float, help="σ per axis of a reading [mm] when the data cannot give the floor")
+    s.add_argument("--holdout-tracker", choices=("same", "refit"), default="same",
+                   help="refit: the held-out file was measured from another tracker station; its tracker frame (only) "
+                        "is fitted again before each held-out figure")
     s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
     s.add_argument("--max-steps", type=int, default=6, help="most effects to add (each must pass its test)")
     s.add_argument("--out", required=True, help="REPORT.json")

@@ -4,8 +4,10 @@
 
 - ur10-ipa series C: 1,000 random training poses, the other 1,773 held out (seeded split). Reference (an
   independent rigid fit): held-out RMS 0.99 mm nominal (tracker frame and target fitted), 0.49 mm rigid.
-- tiago-figaroh: train 37 postures, validation 62 (another day). Reference (FIGAROH): registration only
-  3.37 / 4.87 mm, joint offsets 2.88 / 4.23 mm, full geometric 1.64 / 3.07 mm (train / validation RMS 3D).
+- tiago-figaroh: train 37 postures, validation 62 (another day), fitted and scored like FIGAROH on one marker,
+  BL (position only), no re-registration on the validation day. Reference (FIGAROH, on its own URDF):
+  registration only 3.37 / 4.87 mm, joint offsets 2.88 / 4.23 mm, 31 geometric parameters 1.64 / 3.07 mm; by
+  validation posture group (repeated / new inside the training ranges / out of range) 2.34 / 2.84 / 5.31 mm.
 
 RMS = root mean square of the 3D error over all held-out target observations [mm] (gross errors included).
 """
@@ -67,21 +69,54 @@ def ur10(root: Path, quick: bool) -> None:
             print(f"  dropped by BIC: {', '.join(dropped) if dropped else 'none'}")
 
 
+def _posture_groups(train, hold) -> dict[str, np.ndarray]:
+    """FIGAROH's validation groups: postures repeated from the training day, new ones inside the training joint
+    ranges, and out of those ranges (extrapolation)."""
+    lo, hi = train.q.min(axis=0), train.q.max(axis=0)
+    d = np.abs(hold.q[:, None, :] - train.q[None, :, :]).max(axis=2).min(axis=1)
+    repeated = d < np.radians(0.5)
+    inside = np.all((hold.q >= lo - 1e-9) & (hold.q <= hi + 1e-9), axis=1)
+    return {"repeated": repeated, "new in range": ~repeated & inside, "out of range": ~repeated & ~inside}
+
+
+def _bl_rms(model, data, poses: np.ndarray | None = None) -> float:
+    from kinematics.residuals import residuals
+
+    e = np.linalg.norm(residuals(model, data, jacobian=False).r.reshape(-1, 3), axis=1)
+    if poses is not None:
+        e = e[np.isin(data.obs_pose, np.flatnonzero(poses))]
+    return float(np.sqrt(np.mean(e**2)) * 1e3) if len(e) else float("nan")
+
+
 def tiago(root: Path) -> None:
+    """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation."""
     tr, va = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
     if not tr.is_file() or not va.is_file():
         print(f"skipped: {tr.parent} is not present")
         return
     robot = load_robot("tiago-hand")
     train, hold = read_measurements(tr, robot), read_measurements(va, robot)
-    print(f"== tiago-figaroh: train {train.n_poses} postures, validation {hold.n_poses} (RMS 3D, mm)")
-    _header()
-    for label, spec, ref in [("registration (frame + markers)", "tracker_frame+smr_offset", "3.37 / 4.87"),
-                             ("+ joint offsets", "tracker_frame+smr_offset+joint_offset", "2.88 / 4.23"),
-                             ("rigid (full geometric)", "rigid", "1.64 / 3.07")]:
-        t0 = time.perf_counter()
-        cal = calibrate(FlexibleModel(robot, spec), train, hold)
-        _row(label, cal, time.perf_counter() - t0, ref)
+    bl = robot.target_names.index("BL")
+    train, hold = (d.without_readings(d.obs_target != bl) for d in (train, hold))
+    groups = _posture_groups(train, hold)
+    print(f"== tiago-figaroh, marker BL only (like for like with FIGAROH): train {train.n_poses} postures, "
+          f"validation {hold.n_poses} ({', '.join(f'{int(g.sum())} {k}' for k, g in groups.items())}); RMS 3D, mm")
+    print(f"{'model':<44}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
+          "   FIGAROH (train / valid. / groups)")
+    rows = [("registration (frame + marker)", "tracker_frame+smr_offset", None, "3.37 / 4.87"),
+            ("+ joint offsets", "tracker_frame+smr_offset+joint_offset", None, "2.88 / 4.23"),
+            ("rigid (complete geometric)", "rigid", None, "1.64 / 3.07; 2.34 / 2.84 / 5.31"),
+            ("rigid, prior towards nominal (1 mm, 0.1°)", "rigid", (1e-3, np.radians(0.1)), "")]
+    for label, spec, prior, ref in rows:
+        model = FlexibleModel(robot, spec)
+        if prior is not None:
+            for i, p in enumerate(model.registry.params):
+                if p.effect in ("link_geometry", "joint_offset"):
+                    model.registry.set_prior(p.name, prior[1] if model.decls[i].rotation else prior[0])
+        cal = calibrate(model, train, None)
+        g = [_bl_rms(model, hold, m) for m in groups.values()]
+        print(f"{label:<44}{cal.report['n_parameters_fitted']:>7}{_bl_rms(model, train):>8.3f}"
+              f"{_bl_rms(model, hold):>8.3f}{g[0]:>10.3f}{g[1]:>8.3f}{g[2]:>8.3f}   {ref}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -77,12 +77,14 @@ def _solve(A: Array, b: Array) -> Array:
 def _cv_ms(s: _System, A: Array, g: Array) -> float:
     """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows)."""
     sq = 0.0
-    for f in np.unique(s.fold):
-        m = s.fold == f
-        Jf, rf = s.J[m], s.r[m]
-        d = -_solve(A - Jf.T @ Jf, g - Jf.T @ rf)
-        sq += float(np.sum((rf + Jf @ d) ** 2))
-    return 3.0 * sq / max(len(s.r), 1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for f in np.unique(s.fold):
+            m = s.fold == f
+            Jf, rf = s.J[m], s.r[m]
+            d = -_solve(A - Jf.T @ Jf, g - Jf.T @ rf)
+            sq += float(np.sum((rf + Jf @ d) ** 2))
+    # a fold whose parameters only it determines predicts nothing: its error is huge or not finite (inf)
+    return 3.0 * sq / max(len(s.r), 1) if np.isfinite(sq) else float("inf")
 
 
 def cv_rms(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float) -> float:
@@ -97,30 +99,30 @@ def cv_rms(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: fl
 
 
 def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
-                   penalty_names: list[str], weights: list[float]) -> list[float]:
-    """Cross-validated RMS [m] of ``model`` for each weight of the named penalties (all set to that weight).
+                   weights: list[dict[str, float]]) -> list[float]:
+    """Cross-validated RMS [m] of ``model`` for each set of penalty weights (penalty name → weight).
 
-    One Jacobian at the fitted values serves every weight: the problem being linear there, each fold's fit at
-    another weight is one Gauss–Newton step from the same point, with that weight in A and g.
+    One Jacobian at the fitted values serves every set: the problem being linear there, each fold's fit with other
+    weights is one Gauss–Newton step from the same point, with those weights in A and g.
     """
     s = _system(model, data, folds, sigma_ref)
-    return [float(np.sqrt(_cv_ms(s, *_with_weight(model, s, sigma_ref, penalty_names, w)))) for w in weights]
+    return [float(np.sqrt(_cv_ms(s, *_with_weights(model, s, sigma_ref, w)))) for w in weights]
 
 
-def _with_weight(model: FlexibleModel, s: _System, sigma_ref: float, names: list[str], w: float) -> tuple[Array, Array]:
-    """A and g of the system with the named penalties at weight ``w`` instead of their own."""
+def _with_weights(model: FlexibleModel, s: _System, sigma_ref: float, weights: dict[str, float]) -> tuple[Array, Array]:
+    """A and g of the system with the named penalties at the given weights instead of their own."""
     reg = model.registry
     A, g = s.A.copy(), s.g.copy()
     col = np.full(len(reg), -1)
     col[reg.active] = np.arange(int(reg.active.sum()))
     for pen in reg.penalties:
         a = reg.active[pen.indices]
-        if pen.name not in names or not a.any():
+        if pen.name not in weights or not a.any():
             continue
         c = col[pen.indices[a]]
         L = pen.L[:, a]
         res = pen.L @ reg.values[pen.indices] - pen.target
-        dw = (w - pen.weight) * sigma_ref**2
+        dw = (weights[pen.name] - pen.weight) * sigma_ref**2
         A[np.ix_(c, c)] += dw * (L.T @ L)
         g[c] += dw * (L.T @ res)
     return A, g

@@ -13,26 +13,37 @@
    explains, its significance the χ² of the explained sum against the noise floor.
 3. **Which** — every effect of the vocabulary not in the model, at every location, with its size searched
    (harmonic orders 2…60 one by one, error-map knots 5/9/17, each compliance entry, rail maps of 11/21/41 knots)
-   is a candidate (each effect says which sizes to try). A score (Lagrange-multiplier) test ranks them
+   is a candidate (each effect says which sizes to try), and so are effects sized from the training data: a fine
+   transmission-error table with knots every 5 / 2.5 / 1.5° over the angles the poses cover (where there are
+   enough poses per knot), at one joint or at every joint at once. A score (Lagrange-multiplier) test ranks them
    cheaply: the drop of the training residual sum of squares that a linearised refit on the candidate's
    Jacobian columns, made orthogonal to the model's, would give, as a χ² against the floor. The best few are
-   refitted for real; one is kept when its likelihood-ratio χ² beats a Bonferroni-corrected threshold *and* it
-   lowers the held-out RMS, so noise never "finds" an effect. Repeat until the residual sits at the floor or
-   nothing significant helps.
+   refitted for real, the weight of a candidate's prior (a table's smoothness) chosen by k-fold
+   cross-validation over the training poses (:mod:`kinematics.crossval`). One is kept when its likelihood-ratio
+   χ² (on its effective parameters) beats a Bonferroni-corrected threshold *and* it lowers the cross-validated
+   RMS by ``min_gain``, so noise never "finds" an effect; among those within 2 % of the best, the lowest BIC,
+   then the fewest parameters. Repeat until the cross-validated residual sits at the floor or nothing
+   significant helps. **Only training poses choose**: the held-out poses are scored for the report, never used
+   for a decision, so the reported shrink is what the diagnosis would deliver on new poses.
 4. **How far** — held-out RMS before and after each added effect, the share of the gap it closes, and what
    remains against the floor; a significant gap nothing explains is reported ``unexplained`` with where it lies.
+   What is left is split (:mod:`kinematics.breakdown`) into the tracker's noise, the robot's repeatability
+   (repeated configurations), a time/temperature part, a pose-dependent part outside the vocabulary (bounded by a
+   cross-validated regressor on the joint angles, with where it lies) and the rest.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.special
 import scipy.stats
 
-from .calibrate import calibrate
+from .breakdown import describe, remaining_breakdown
+from .calibrate import calibrate, refit_tracker
+from .crossval import cv_rms, cv_rms_weights, pose_folds
 from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -67,6 +78,15 @@ class DiagnoseOptions:
     harmonic_orders: tuple[int, int] = (2, 60)
     map_knots: tuple[int, ...] = (5, 9, 17)
     anomaly_knots: tuple[int, ...] = (11, 21, 41)
+    folds: int = 5
+    """k of the k-fold cross-validation over training poses that chooses effects and prior weights."""
+    cv_seed: int = 0
+    data_sized: bool = True
+    """Also propose effects sized from the training data (fine transmission tables over the exercised range,
+    one joint or every joint at once)."""
+    holdout_tracker: str = "same"
+    """``refit``: the held-out poses were measured from another tracker station (another day): every held-out
+    figure is taken after fitting only the tracker frame again on them (the robot's parameters kept)."""
 
 
 @dataclass
@@ -77,6 +97,11 @@ class Candidate:
     options: dict[str, str] = field(default_factory=dict)
     spread: tuple[str, ...] = ()
     """For ``*``: the locations it covers."""
+    per_location: dict[str, dict[str, str]] = field(default_factory=dict)
+    """For ``*``: options that differ by location (a table's range), over ``options``."""
+
+    def options_at(self, loc: str) -> dict[str, str]:
+        return {**self.options, **self.per_location.get(loc, {})}
 
     @property
     def instance(self) -> EffectInstance:
@@ -85,12 +110,15 @@ class Candidate:
     @property
     def instances(self) -> list[EffectInstance]:
         if self.location == "*":
-            return [make_instance(self.effect, loc, self.options) for loc in self.spread]
+            return [make_instance(self.effect, loc, self.options_at(loc)) for loc in self.spread]
         return [self.instance]
 
     @property
     def label(self) -> str:
-        return f"{self.effect}@*" if self.location == "*" else self.instance.label
+        if self.location == "*":
+            o = ";".join(f"{k}={v}" for k, v in sorted(self.options.items()))
+            return f"{self.effect}@*" + (f"({o})" if o else "")
+        return self.instance.label
 
 
 def log10_chi2_sf(x: float, k: int) -> float:
@@ -246,6 +274,33 @@ def candidates(model: FlexibleModel, opts: DiagnoseOptions) -> list[Candidate]:
     return out
 
 
+def data_candidates(model: FlexibleModel, train: Dataset) -> list[Candidate]:
+    """Effects sized from the training data (:meth:`Effect.data_candidates`): at each free joint, and for each
+    size the effect at every such joint at once (options that differ by joint, like a table's range, per joint)."""
+    r = model.robot
+    have = {(e.effect, e.location) for e in model.effects}
+    out: list[Candidate] = []
+    for eff in REGISTRY:
+        if eff.hidden:
+            continue
+        valid = set(locations(r, eff.name))
+        per_joint: dict[str, list[dict[str, str]]] = {}
+        for k, j in enumerate(r.joints):
+            if j.name in valid and (eff.name, j.name) not in have:
+                sizes = eff.data_candidates(j, train.q[:, k])
+                if sizes:
+                    per_joint[j.name] = sizes
+                    out += [Candidate(eff.name, j.name, o) for o in sizes]
+        if len(per_joint) < 2:
+            continue
+        for i in range(max(len(v) for v in per_joint.values())):
+            at = {loc: v[min(i, len(v) - 1)] for loc, v in per_joint.items()}
+            shared = {k: v for k, v in next(iter(at.values())).items() if all(o.get(k) == v for o in at.values())}
+            out.append(Candidate(eff.name, "*", shared, tuple(at),
+                                 {loc: {k: v for k, v in o.items() if k not in shared} for loc, o in at.items()}))
+    return out
+
+
 def _super_models(model: FlexibleModel, cands: list[Candidate]) -> list[tuple[FlexibleModel, list[Candidate]]]:
     """Group candidates into a few large models whose Jacobian columns hold every candidate's columns."""
     groups: list[dict[tuple[str, str], list[dict[str, str]]]] = []
@@ -262,7 +317,7 @@ def _super_models(model: FlexibleModel, cands: list[Candidate]) -> list[tuple[Fl
         members[gi].append(c)
     for c in (c for c in cands if c.location == "*"):
         # its own super model: the effect at every location it covers
-        groups.append({(c.effect, loc): [{}] for loc in c.spread})
+        groups.append({(c.effect, loc): [c.options_at(loc)] for loc in c.spread})
         members.append([c])
     out = []
     for g, mem in zip(groups, members, strict=True):
@@ -365,11 +420,42 @@ def _sigma(train: Dataset, opts: DiagnoseOptions) -> tuple[float, str]:
     return sigma, source
 
 
-def _refit_best(model: FlexibleModel, train: Dataset, hold: Dataset, scored: list[dict], sigma: float,
-                opts: DiagnoseOptions, should_stop: Callable[[], bool] | None) -> list[dict]:
-    """Refit the best-scored candidates (one per effect and location, at most ``refit_top``) for real."""
+def _penalty_weights(robot: Robot, insts: list[EffectInstance], m: FlexibleModel) -> dict[str, float]:
+    """Name → weight of the penalties the instances declare (as placed in ``m``)."""
+    return {p.name: p.weight for inst in insts for p in inst.kind.penalties(robot, inst, m.indices(inst))}
+
+
+def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray,
+                should_stop: Callable[[], bool] | None) -> tuple[FlexibleModel, Candidate, float]:
+    """For a candidate whose effect carries a prior with a weight to choose (:attr:`Effect.prior_grid`): the
+    weight of lowest cross-validated RMS over the training poses, the model refitted with it; and that RMS."""
+    eff = BY_NAME[c.effect]
+    if eff.prior_grid is None:
+        return m2, c, cv_rms(m2, train, folds, sigma)
+    key, grid = eff.prior_grid
+    alts = [replace(c, options={**c.options, key: v},
+                    per_location={loc: {**o, key: v} for loc, o in c.per_location.items()}) for v in grid]
+    weights = [_penalty_weights(m2.robot, a.instances, m2) for a in alts]
+    cvs = cv_rms_weights(m2, train, folds, sigma, weights)
+    best = int(np.argmin(cvs))
+    if weights[best] == _penalty_weights(m2.robot, c.instances, m2):
+        return m2, c, cvs[best]
+    m3 = m2.with_effects(alts[best].instances)
+    for pen in m3.registry.penalties:
+        pen.weight = weights[best].get(pen.name, pen.weight)
+    solve(m3, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
+    return m3, alts[best], cv_rms(m3, train, folds, sigma)
+
+
+def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
+                sigma: float, opts: DiagnoseOptions, folds: np.ndarray,
+                should_stop: Callable[[], bool] | None) -> list[dict]:
+    """Refit the best-scored candidates (one per effect and location, at most ``refit_top``) for real, each with
+    its prior weight chosen by cross-validation; their cross-validated RMS over the training poses is what the
+    choice uses. The held-out RMS is computed for the report only."""
     tried: list[dict] = []
     rss0 = _rss(model, train)
+    k0 = _effective(model, train, sigma)
     seen: set[tuple[str, str]] = set()
     for s in scored:
         c = s["candidate"]
@@ -377,31 +463,50 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Dataset, scored: lis
             continue
         seen.add((c.effect, c.location))
         m2 = model.with_effects(c.instances)
-        reg = m2.registry
-        solve(m2, train, SolveOptions(), should_stop=should_stop)
+        solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
+        m2, c, cv = _tune_prior(m2, c, train, sigma, folds, should_stop)
         rss1 = _rss(m2, train)
-        k = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
-        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(k, 1))
+        k = max(_effective(m2, train, sigma) - k0, 1.0)
+        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
         n_res = 3 * train.n_obs
         bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
+        reg = m2.registry
+        n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
         tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
                       "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
-                      "p_value": float(10 ** -mlogp), "holdout_rms_mm": _rms(m2, hold) * 1e3, "n_parameters": k,
-                      "_model": m2, "_candidate": c})
+                      "p_value": float(10 ** -mlogp), "cv_rms_mm": cv * 1e3, "holdout_rms_mm": hold(m2) * 1e3,
+                      "n_parameters": n_par, "n_effective": round(k, 1), "_model": m2, "_candidate": c})
         if len(tried) >= opts.refit_top:
             break
     return tried
 
 
+def _effective(model: FlexibleModel, data: Dataset, sigma: float) -> float:
+    """Effective number of fitted parameters (the active count, less what priors pin: trace of the hat matrix)."""
+    reg = model.registry
+    n_act = int(reg.active.sum())
+    if not reg.has_prior:
+        return float(n_act)
+    J = residuals(model, data).J
+    assert J is not None
+    _, G = reg.prior_rows()
+    D = J.T @ J / sigma**2
+    try:
+        return float(np.trace(np.linalg.solve(D + G.T @ G, D)))
+    except np.linalg.LinAlgError:
+        return float(n_act)
+
+
 def _choose(ok: list[dict]) -> dict:
-    """Of the candidates within 2 % of the best held-out RMS, the lowest BIC on the training data (fit against
-    parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the earlier effect of the
-    vocabulary wins (offsets and geometry before flexibility and maps)."""
-    lowest = min(t["holdout_rms_mm"] for t in ok)
-    near = [t for t in ok if t["holdout_rms_mm"] <= lowest * 1.02]
+    """Of the candidates within 2 % of the best cross-validated RMS, the lowest BIC on the training data (fit
+    against effective parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the
+    fewest parameters, then the earlier effect of the vocabulary (offsets and geometry before flexibility and
+    maps) — a stand-in with more parameters is not bought with an insignificant gain."""
+    lowest = min(t["cv_rms_mm"] for t in ok)
+    near = [t for t in ok if t["cv_rms_mm"] <= lowest * 1.02]
     min_bic = min(t["bic"] for t in near)
     near = [t for t in near if t["bic"] <= min_bic + 2.0]
-    return min(near, key=lambda t: (EFFECTS.index(t["effect"]), t["n_parameters"], t["bic"]))
+    return min(near, key=lambda t: (t["n_parameters"], EFFECTS.index(t["effect"]), t["bic"]))
 
 
 def _verdict(steps: list[dict], base_hold: float, current_hold: float, floor: float, where_after: list[dict]) -> dict:
@@ -419,7 +524,10 @@ def _verdict(steps: list[dict], base_hold: float, current_hold: float, floor: fl
 def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[EffectInstance],
              opts: DiagnoseOptions | None = None, progress: Progress | None = None,
              should_stop: Callable[[], bool] | None = None) -> Diagnosis:
-    """Diagnose the gap between ``spec`` (the current model) and the measurements (see the module docstring)."""
+    """Diagnose the gap between ``spec`` (the current model) and the measurements (see the module docstring).
+
+    Effects and prior weights are chosen on ``train`` alone (score tests, likelihood ratios and k-fold
+    cross-validation over its poses); ``hold`` is only scored, for the report."""
     opts = opts or DiagnoseOptions()
 
     def say(frac: float, msg: str) -> None:
@@ -429,58 +537,92 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     sigma, floor_source = _sigma(train, opts)
     floor = float(np.sqrt(3) * sigma)
     insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
+    if opts.holdout_tracker not in ("same", "refit"):
+        raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {opts.holdout_tracker!r}")
+
+    def seen_by_hold(m: FlexibleModel) -> FlexibleModel:
+        return refit_tracker(m, hold) if opts.holdout_tracker == "refit" else m
+
+    def hold_rms(m: FlexibleModel) -> float:
+        return _rms(seen_by_hold(m), hold)
+
     say(0.02, "calibrating the current model")
     cal = calibrate(FlexibleModel(robot, insts), train, None, should_stop=should_stop)
     model = cal.model
-    base_train, base_hold = cal.result.rms, _rms(model, hold)
+    folds = pose_folds(train, opts.folds, opts.cv_seed)
+    base_train, base_hold, base_cv = cal.result.rms, hold_rms(model), cv_rms(model, train, folds, sigma)
     say(0.15, "looking for structure in the held-out residuals")
-    where_before = where(model, hold, sigma)
-    cands = candidates(model, opts)
+    where_before = where(seen_by_hold(model), hold, sigma)
+    cands = candidates(model, opts) + (data_candidates(model, train) if opts.data_sized else [])
+    n_candidates = len(cands)
     steps: list[dict] = []
     ranked_first: list[dict] = []
-    current_hold = base_hold
+    current_hold, current_cv = base_hold, base_cv
     threshold = np.log10(opts.alpha / max(len(cands), 1))
     for step in range(opts.max_steps):
         if should_stop and should_stop():
             break
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
-        tried = _refit_best(model, train, hold, score_candidates(model, train, cands, sigma), sigma, opts,
-                            should_stop)
+        tried = _refit_best(model, train, hold_rms, score_candidates(model, train, cands, sigma), sigma, opts,
+                            folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
-        ok = [t for t in tried
-              if t["log10_p"] < threshold and t["holdout_rms_mm"] / 1e3 < current_hold * (1 - opts.min_gain)]
+        ok = [t for t in tried if t["log10_p"] < threshold and t["cv_rms_mm"] / 1e3 < current_cv * (1 - opts.min_gain)]
         if not ok:
             break
         best = _choose(ok)
-        steps.append({"effect": best["effect"], "location": best["location"], "options": best["options"],
-                      "holdout_rms_mm_before": current_hold * 1e3, "holdout_rms_mm_after": best["holdout_rms_mm"],
-                      "p_value": best["p_value"], "log10_p": best["log10_p"],
-                      "gap_closed": float((current_hold - best["holdout_rms_mm"] / 1e3) / max(base_hold - floor, 1e-12))})
+        steps.append(_step_record(best, current_cv, current_hold, base_hold, floor))
         model = best["_model"]
-        current_hold = best["holdout_rms_mm"] / 1e3
+        current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
         added = {(i.effect, i.location) for i in best["_candidate"].instances}
         cands = [c for c in cands if (c.effect, c.location) not in added and not (
             c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
-        if current_hold <= AT_FLOOR * floor:
+        if current_cv <= AT_FLOOR * floor:
             break
-    say(0.95, "final residual structure")
-    where_after = where(model, hold, sigma)
+    say(0.93, "final residual structure and what is left")
+    final_hold = seen_by_hold(model)
+    where_after = where(final_hold, hold, sigma)
+    verdict = _verdict(steps, base_hold, current_hold, floor, where_after)
+    verdict["remaining_breakdown"] = _breakdown(final_hold, hold, sigma)
+    verdict["remaining_text"] = describe(verdict["remaining_breakdown"])
     report = {
         "noise_floor_mm": floor * 1e3,
         "noise_sigma_axis_mm": sigma * 1e3,
         "noise_floor_source": floor_source,
         "baseline": {"model": spec if isinstance(spec, str) else "+".join(e.label for e in insts),
-                     "calibration_rms_mm": base_train * 1e3, "holdout_rms_mm": base_hold * 1e3,
-                     "n_parameters": int(cal.model.registry.active.sum())},
+                     "calibration_rms_mm": base_train * 1e3, "cv_rms_mm": base_cv * 1e3,
+                     "holdout_rms_mm": base_hold * 1e3, "n_parameters": int(cal.model.registry.active.sum())},
         "data": {"training_poses": train.n_poses, "training_readings": train.n_obs, "holdout_poses": hold.n_poses,
-                 "holdout_readings": hold.n_obs},
+                 "holdout_readings": hold.n_obs, "holdout_tracker": opts.holdout_tracker},
+        "sources": {
+            "selection": f"training poses only: score tests, likelihood-ratio tests and {len(np.unique(folds))}-fold "
+                         "cross-validation over training poses (cv_rms_mm) choose the effects and prior weights",
+            "holdout_rms_mm": "held-out poses, never used for a choice: the reported figures",
+            "where": "held-out residuals", "remaining_breakdown": "held-out residuals of the final model"},
         "where": where_before,
         "where_after": where_after,
         "candidates": [{k: v for k, v in t.items() if not k.startswith("_")} for t in ranked_first],
-        "n_candidates": len(candidates(cal.model, opts)),
+        "n_candidates": n_candidates,
         "steps": steps,
-        "verdict": _verdict(steps, base_hold, current_hold, floor, where_after),
+        "verdict": verdict,
         "final_model": [e.label for e in sort_instances(robot, model.effects)],
     }
     say(1.0, "done")
     return Diagnosis(report, model, cal.model)
+
+
+def _step_record(best: dict, cv_before: float, hold_before: float, base_hold: float, floor: float) -> dict:
+    return {"effect": best["effect"], "location": best["location"], "options": best["options"],
+            "label": best["label"], "cv_rms_mm_before": cv_before * 1e3, "cv_rms_mm_after": best["cv_rms_mm"],
+            "holdout_rms_mm_before": hold_before * 1e3, "holdout_rms_mm_after": best["holdout_rms_mm"],
+            "p_value": best["p_value"], "log10_p": best["log10_p"], "n_parameters": best["n_parameters"],
+            "n_effective": best["n_effective"],
+            "gap_closed": float((hold_before - best["holdout_rms_mm"] / 1e3) / max(base_hold - floor, 1e-12))}
+
+
+def _breakdown(model: FlexibleModel, hold: Dataset, sigma: float) -> dict:
+    """The remaining held-out error split into noise, repeatability, time/temperature, pose-dependent, other."""
+    e = residuals(model, hold, jacobian=False).r.reshape(-1, 3)
+    keep = ~gross_errors(np.linalg.norm(e, axis=1))
+    data = hold.without_readings(~keep)
+    rev = np.array([j.kind == "revolute" for j in model.robot.joints])
+    return remaining_breakdown(data, e[keep], sigma, rev)

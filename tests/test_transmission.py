@@ -82,9 +82,9 @@ def test_linearised_cv_equals_refitting_each_fold(kr360):
         sq, n = sq + float(np.sum(e**2)), n + len(e) // 3
     assert lin == pytest.approx(np.sqrt(sq / n), rel=0.03)
     # the weight of the model itself gives the same figure; a far weaker prior fits noise and CV says so
-    name = ["smooth.transmission_error.q3"]
+    name = "smooth.transmission_error.q3"
     w0 = model.registry.penalties[0].weight
-    same, weak = cv_rms_weights(model, data, folds, 15e-6, name, [w0, w0 * 1e-8])
+    same, weak = cv_rms_weights(model, data, folds, 15e-6, [{name: w0}, {name: w0 * 1e-8}])
     assert same == pytest.approx(lin, rel=1e-9)
     assert weak > lin
 

@@ -244,6 +244,15 @@ class Effect:
         """The options (sizes) the diagnosis tries at ``location``; ``opts`` are its DiagnoseOptions."""
         return [{}]
 
+    prior_grid: ClassVar[tuple[str, tuple[str, ...]] | None] = None
+    """(option, values): the option that sets the weight of the effect's prior (:meth:`penalties`) and the values
+    the diagnosis tries, choosing by cross-validation over the training poses."""
+
+    def data_candidates(self, joint: Joint, values: Array) -> list[dict[str, str]]:
+        """Options the diagnosis tries at ``joint`` sized from the training data's values there (N,) [rad | m]
+        (for effects whose size depends on what the data exercise, like a fine table over their range)."""
+        return []
+
     def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
         """The diagnosis' "where" probe at a joint: (what it looks for, the options probed), or None."""
         return None

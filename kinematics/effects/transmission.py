@@ -29,8 +29,6 @@ if TYPE_CHECKING:
 MAX_KNOTS = 400
 STEPS = (5.0, 2.5, 1.5)
 """Knot spacings the diagnosis tries [deg | mm] (finest only where the data are dense enough)."""
-SMOOTH = (0.0005, 0.002, 0.008, 0.03)
-"""σ of the second difference the diagnosis tries [deg | mm]."""
 MIN_POSES_PER_KNOT = 6
 
 
@@ -59,6 +57,7 @@ class TransmissionError(Effect):
     stage = "motion"
     defaults = {"step": "2.5", "range": "", "smooth": "0.002"}
     in_full = False
+    prior_grid = ("smooth", ("0.0005", "0.002", "0.008", "0.03"))
     test_options = "step=20;range=-60:80;smooth=0.01"
     locations_doc = "revolute joints"
     params_doc = ("`k000 …` (deg or mm): a table with knots every `step` (default 2.5) over `range` (`LO:HI`, "
