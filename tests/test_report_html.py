@@ -180,7 +180,11 @@ def test_remaining_breakdown_shown_when_the_report_has_it(diag_hold, page):
     from kinematics.residuals import residuals
 
     diag, hold = diag_hold
-    assert "What the remaining gap is made of" not in page
+    assert "What the remaining gap is made of" in page  # the diagnosis gives it
+    bare = copy.copy(diag)
+    bare.report = copy.deepcopy(diag.report)
+    del bare.report["verdict"]["remaining_breakdown"]
+    assert "What the remaining gap is made of" not in render(bare, hold, "without breakdown")
     robot = diag.model.robot
     e = residuals(diag.model, hold, jacobian=False).r.reshape(-1, 3)
     br = remaining_breakdown(hold, e, diag.report["noise_sigma_axis_mm"] / 1000,
