@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kinematics.errors import DataFileError
-from kinematics.measurements import Dataset, format_measurements, read_measurements, read_poses
+from kinematics.measurements import Dataset, format_measurements, read_measurements, read_poses, read_targets
 
 PIECES = [",", '"', "\n", "\r", "#", " ", ".", "-", "+", "e", "E", "0", "7", "_", "١٢٣", "１２３", "𝟏", "\x00",
           "\ufeff", "nan", "inf", "1e400", "1.797e308", "S1", "S2", "S9", "TCP", "\t", "é", "pose", "x", "q1",
@@ -100,6 +100,22 @@ def test_mutated_text_is_refused_cleanly_or_round_trips(kr360, base, ops):
         read_poses("fuzz.csv", kr360, text=text)
     except DataFileError as exc:
         _check_error(exc, "fuzz.csv", text)
+
+
+TARGETS = ("# targets\npose,x,y,z,rx,ry,rz,e1\nt1,2500,10,1800,0,90,0,1000\nt2,2600.5,-20,1700,180,0,45.5,1200\n"
+           "t3,2400,0,1600,10,20,30,900\n")
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=st.lists(OPS, min_size=1, max_size=5))
+def test_mutated_target_files_are_refused_cleanly_or_read(kr360, ops):
+    text = _mutate(TARGETS, ops)
+    try:
+        tg = read_targets("targets.csv", kr360, text=text)
+    except DataFileError as exc:
+        _check_error(exc, "targets.csv", text)
+    else:
+        assert tg.T_tcp.shape == (len(tg.pose_ids), 4, 4) and np.all(np.isfinite(tg.T_tcp))
 
 
 BYTE_PIECES = [b"\xff", b"\xc3", b"\xe9", b"\x80\x80", b"\xef\xbb\xbf", b"\x00", b"\r\n", b'"', b","]

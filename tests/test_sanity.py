@@ -158,6 +158,10 @@ def test_non_converged_fit_fails_while_still_improving(kr360, sim):
     rep: dict = {}
     check_fit(kr360, sim, flat, rep)  # type: ignore[arg-type]
     assert rep["status"] == "ok" and "levelled off" in rep["warnings"][0]
+    # an infinite RMS (1.797e308 in a file once gave RMS inf and converged: true) is a failure
+    inf = SimpleNamespace(rms=float("inf"), converged=True, iterations=3, history=[])
+    with pytest.raises(FitFailed, match=r"the training RMS is not finite"):
+        check_fit(kr360, sim, inf, {})  # type: ignore[arg-type]
 
 
 def test_cli_on_garbage_and_on_a_valid_40_pose_file(kr360, sim, tmp_path, capsys):
