@@ -98,6 +98,7 @@ class Registry:
             raise ValueError(f"duplicate parameter names: {dup}")
         self.params: tuple[Parameter, ...] = tuple(params)
         self._index = {p.name: i for i, p in enumerate(params)}
+        self._selected: dict[tuple[str | None, str | None], np.ndarray] = {}
         self.values: Array = np.array([p.nominal for p in params], dtype=float)
         self.active: np.ndarray = np.ones(len(params), dtype=bool)
         self.sigma: Array = np.full(len(params), np.nan)
@@ -124,10 +125,15 @@ class Registry:
         return [p.name for p in self.params]
 
     def select(self, effect: str | None = None, location: str | None = None) -> np.ndarray:
-        """Indices of the parameters of one effect and/or location."""
-        return np.array([i for i, p in enumerate(self.params)
-                         if (effect is None or p.effect == effect)
-                         and (location is None or p.location == location)], dtype=int)
+        """Indices of the parameters of one effect and/or location (a fresh array: the caller may edit it)."""
+        key = (effect, location)
+        got = self._selected.get(key)
+        if got is None:  # the diagnosis asks thousands of times: scan the parameters once per question
+            got = np.array([i for i, p in enumerate(self.params)
+                            if (effect is None or p.effect == effect)
+                            and (location is None or p.location == location)], dtype=int)
+            self._selected[key] = got
+        return got.copy()
 
     @property
     def active_indices(self) -> np.ndarray:
