@@ -548,6 +548,16 @@ class Scene:
         handle.visible = bool(self.show[layer].value)
         self.layer_handles[layer] = [h for h in self.layer_handles[layer] if h.name != handle.name] + [handle]
 
+    def _cloud(self, layer: str, name: str, points: Array, rgb: tuple[int, int, int], size: float) -> None:
+        """A point cloud of a layer, redrawn in place when it exists (a re-added node can lag in the browser)."""
+        colors = np.tile(np.array(rgb, dtype=np.uint8), (len(points), 1))
+        old = next((h for h in self.layer_handles[layer] if h.name == name), None)
+        if old is not None:
+            old.points, old.colors = np.asarray(points, dtype=np.float32), colors
+        else:
+            self._layer(layer, self.server.scene.add_point_cloud(name, np.asarray(points), colors=colors,
+                                                                 point_size=size, point_shape="circle"))
+
     # ------------------------------------------------------------------ poses and readings
     def show_poseset(self, q: Array, volume_mm: list[float] | None, ids: list[str] | None = None) -> None:
         """Ghosts (TCP and targets) of a pose set (P, dof) [rad, m] and its working volume [mm]."""
@@ -557,11 +567,11 @@ class Scene:
             self.poses = (list(ids) if ids is not None else [str(k + 1) for k in range(len(q))], np.asarray(q))
             self.ghost_points = pred.points[:, -1]
             r = 0.004 * max(self.diagonal, 1.0)
-            self._layer("ghosts", s.add_point_cloud("/poses/tcp", pred.points[:, -1], colors=(30, 144, 255),
-                                                    point_size=2 * r, point_shape="circle"))
-            smr = pred.points[:, :-1].reshape(-1, 3)
-            self._layer("ghosts", s.add_point_cloud("/poses/smr", smr, colors=(220, 20, 60), point_size=r,
-                                                    point_shape="circle"))
+            self._cloud("ghosts", "/poses/tcp", pred.points[:, -1], (30, 144, 255), 2 * r)
+            self._cloud("ghosts", "/poses/smr", pred.points[:, :-1].reshape(-1, 3), (220, 20, 60), r)
+            for h in [h for h in self.layer_handles["volume"] if h.name == "/volume"]:
+                h.remove()  # a pose set without a volume (an uploaded one) shows none
+            self.layer_handles["volume"] = []
             if volume_mm:
                 v = np.array(volume_mm, dtype=float) / 1000.0
                 lo, hi = np.minimum(v[:3], v[3:]), np.maximum(v[:3], v[3:])

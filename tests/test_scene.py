@@ -266,6 +266,13 @@ def test_headless_scene_switches_frames_scales_toggles_and_selects(scene, kr360,
     sel = scene.select_by_ray(cam, tcp - cam)
     assert sel == {"pose": "P4", "source": "poseset", "index": 4, "seq": seq + 1}
     assert scene.state()["selected"] == sel
+    # another pose set redraws the ghosts in place; one without a volume shows none
+    scene.show_poseset(q[:3], [-500, -500, 0, 500, 500, 800], ["A", "B", "C"])
+    assert len(scene.layer_handles["volume"]) == 1
+    scene.show_poseset(q[:2], None, ["A", "B"])
+    ghosts = {h.name: h for h in scene.layer_handles["ghosts"]}
+    assert len(scene.layer_handles["ghosts"]) == 2 and len(ghosts["/poses/tcp"].points) == 2
+    assert scene.layer_handles["volume"] == []
     # switching robot resets what belonged to the old one
     scene.set_robot(kr360)
     st = scene.state()
