@@ -234,7 +234,10 @@ def _breakdown(v: dict) -> list[str]:
                 rows.append([str(w), "", "", ""])
                 continue
             rng, unit = w.get("range"), w.get("unit", "")
-            span = f"{rng[0]:.0f} … {rng[1]:.0f} {unit}" if isinstance(rng, list) and len(rng) == 2 else ""
+            span = ""
+            if isinstance(rng, list) and len(rng) == 2:
+                d = max(0, 1 - math.floor(math.log10(max(abs(rng[1] - rng[0]), 1e-9))))  # a tenth of the range
+                span = f"{rng[0]:.{d}f} … {rng[1]:.{d}f} {unit}"
             share = w.get("share", w.get("strength"))
             rows.append([w.get("factor", ""), f"{100 * float(share):.0f}" if isinstance(share, int | float) else "",
                          span, f"{float(w['range_rms_mm']):.4f}" if isinstance(w.get("range_rms_mm"), int | float)
@@ -264,7 +267,7 @@ def _param_table(diag: Diagnosis) -> str:
 
 
 STYLE = """
-body{font-family:Helvetica,Arial,sans-serif;color:#222;max-width:980px;margin:24px auto;padding:0 16px;line-height:1.4}
+body{font-family:Helvetica,Arial,sans-serif;font-size:14px;color:#222;max-width:980px;margin:24px auto;padding:0 16px;line-height:1.4}
 h1{font-size:22px;margin:0 0 4px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid #ccc}
 h3{font-size:14px;margin:16px 0 6px}.meta{color:#555;font-size:13px;margin:0 0 12px}
 .verdict{border:1px solid #bbb;border-left:6px solid #1f77b4;padding:8px 12px;margin:12px 0;background:#f6f8fb}
@@ -333,7 +336,7 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
     parts.append("<section><h2>Where: what the held-out residual of the current model depends on</h2>")
     if top:
         parts.append("<figure>" + bars("Share of the residual each factor explains [%] (most significant first)",
-                                       [_clip(f"{w['factor']}: {w['what']}", 64) for w in top],
+                                       [_clip(w["what"] if w["factor"] in w["what"] else f"{w['factor']}: {w['what']}", 64) for w in top],
                                        [100 * w["strength"] for w in top], "{:.1f} %") + "</figure>")
     parts.append(_where_table(rep["where"]))
     after = [w for w in rep.get("where_after") or [] if w.get("log10_p", 0.0) < -2]

@@ -206,7 +206,10 @@ def test_remaining_breakdown_shown_when_the_report_has_it(diag_hold, page):
         assert val == ("– (no repeated poses)" if x is None else f"{x:.4f}")
     w = br["pose_dependent_where"][0]
     where = next(t for t in tables if t[0][0] == "joint")
-    assert where[1][0] == w["factor"] and where[1][2] == f"{w['range'][0]:.0f} … {w['range'][1]:.0f} {w['unit']}"
+    a, _, b, unit = where[1][2].split(" ")
+    span = abs(w["range"][1] - w["range"][0])
+    assert where[1][0] == w["factor"] and unit == w["unit"]
+    assert [float(a), float(b)] == pytest.approx(w["range"], abs=span / 20 + 1e-12)  # resolved to a tenth of it
     assert f"{br['remaining_rms_mm']:.4f} mm held-out RMS left" in out
     for s in svgs(out):
         assert_no_clipped_text(s)
