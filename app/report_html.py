@@ -200,6 +200,11 @@ def _step_label(s: dict) -> str:
     return f"+ {s['effect']}@{s['location']}" + (f" ({_opts(s['options'])})" if s.get("options") else "")
 
 
+def _finding(w: dict) -> str:
+    """A finding in a few words: its description, prefixed by the factor unless it names it."""
+    return w["what"] if w["factor"] in w["what"] else f"{w['factor']}: {w['what']}"
+
+
 def _where_table(where: list[dict]) -> str:
     return _table(["factor", "what", "strength [%]", "p"],
                   [[w["factor"], w["what"], f"{100 * w['strength']:.1f}", _p(w)] for w in where], {2, 3})
@@ -267,7 +272,8 @@ def _param_table(diag: Diagnosis) -> str:
 
 
 STYLE = """
-body{font-family:Helvetica,Arial,sans-serif;font-size:14px;color:#222;max-width:980px;margin:24px auto;padding:0 16px;line-height:1.4}
+body{font-family:Helvetica,Arial,sans-serif;font-size:14px;color:#222;max-width:980px;margin:24px auto;padding:0 16px;
+ line-height:1.4}
 h1{font-size:22px;margin:0 0 4px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid #ccc}
 h3{font-size:14px;margin:16px 0 6px}.meta{color:#555;font-size:13px;margin:0 0 12px}
 .verdict{border:1px solid #bbb;border-left:6px solid #1f77b4;padding:8px 12px;margin:12px 0;background:#f6f8fb}
@@ -336,7 +342,7 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
     parts.append("<section><h2>Where: what the held-out residual of the current model depends on</h2>")
     if top:
         parts.append("<figure>" + bars("Share of the residual each factor explains [%] (most significant first)",
-                                       [_clip(w["what"] if w["factor"] in w["what"] else f"{w['factor']}: {w['what']}", 64) for w in top],
+                                       [_clip(_finding(w), 64) for w in top],
                                        [100 * w["strength"] for w in top], "{:.1f} %") + "</figure>")
     parts.append(_where_table(rep["where"]))
     after = [w for w in rep.get("where_after") or [] if w.get("log10_p", 0.0) < -2]
