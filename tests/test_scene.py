@@ -286,7 +286,7 @@ def test_scene_state_route_reports_what_the_scene_shows(tmp_path):
     from app.server import Settings, create_app
 
     app = create_app(Settings(data_dir=tmp_path, viser_port=_free_port()))
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:  # the server answers its own loopback name
         st = c.get("/api/scene/state").json()
         assert st["robot"] == "kr360-rail" and st["selected"] is None and st["vectors"] is None
         assert c.get("/api/scene/state").json() == st  # reading changes nothing
