@@ -71,6 +71,10 @@ class Prediction(NamedTuple):
     """(N, 6, dof) TCP Jacobian with respect to the joint values (linear; angular), rigid part, or None."""
 
 
+KEPT_TAPES = 3
+"""How many tapes (sets of poses and conditions) a model keeps."""
+
+
 class FlexibleModel:
     """A robot, a set of effect instances and their parameter registry."""
 
@@ -99,7 +103,8 @@ class FlexibleModel:
         for e in self.effects:
             for pen in e.kind.penalties(robot, e, self._index[(e.effect, e.location)]):
                 self.registry.add_penalty(pen)
-        self._tape: tuple[tuple, Built] | None = None
+        self._tapes: list[tuple[tuple, Built]] = []
+        """The last few tapes built (most recent first), with their keys."""
 
     def has(self, effect: str, location: str = "-") -> bool:
         return (effect, location) in self._index
@@ -165,20 +170,24 @@ class FlexibleModel:
                           np.zeros((0, 6, r.dof)) if joint_jacobian else None)
 
     def tape(self, q: Array, ctx: Context, x: Array, frame: str = "tracker") -> Tape:
-        """The chain of poses ``q`` as a tape (kept for the next call with the same poses and conditions: a
-        solver evaluates the same poses with new values many times)."""
+        """The chain of poses ``q`` as a tape, kept for the next calls with the same poses and conditions (a
+        solver evaluates the same poses with new values many times; a calibration or a diagnosis alternates
+        between training and held-out poses: the last :data:`KEPT_TAPES` are kept)."""
         key = (frame, q, ctx.time_s, ctx.temp_c, ctx.payload_kg)
-        c = self._tape
-        if c is not None and c[0][0] == frame and all(_same(a, b) for a, b in zip(c[0][1:], key[1:], strict=True)) \
-                and np.array_equal(c[1].depends_values, x[c[1].depends]):
-            return c[1].tape
+        for n, (k, built) in enumerate(self._tapes):
+            if k[0] == frame and all(_same(a, b) for a, b in zip(k[1:], key[1:], strict=True)) \
+                    and np.array_equal(built.depends_values, x[built.depends]):
+                if n:
+                    self._tapes.insert(0, self._tapes.pop(n))
+                return built.tape
         built = build(self, q, ctx, x, frame)
-        self._tape = ((frame,) + tuple(None if a is None else np.array(a, dtype=float) for a in key[1:]), built)
+        kept = (frame,) + tuple(None if a is None else np.array(a, dtype=float) for a in key[1:])
+        self._tapes = [(kept, built)] + self._tapes[:KEPT_TAPES - 1]
         return built.tape
 
     def clear_cache(self) -> None:
-        """Forget the kept tape (benchmarks that time a cold evaluation)."""
-        self._tape = None
+        """Forget the kept tapes (benchmarks that time a cold evaluation)."""
+        self._tapes = []
 
 
 def _same(a: Array | None, b: Array | None) -> bool:
