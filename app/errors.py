@@ -71,6 +71,14 @@ def public_message(exc: BaseException) -> str:
     return "internal error: the server could not complete the request (see the server's log)"
 
 
+def job_message(exc: BaseException) -> str:
+    """A failed job's ``error`` and ``message``: the library's sentence (its own errors and its plain argument
+    checks, ``ValueError``), else the fixed internal-error sentence."""
+    if isinstance(exc, ValueError) and not isinstance(exc, CockpitError):
+        return str(exc)
+    return public_message(exc)
+
+
 class ErrorBody(BaseModel):
     """Every error but request validation: one sentence saying what is wrong."""
 

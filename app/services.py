@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from kinematics.solver import Cancelled
 from kinematics.threads import limit_blas_threads
 from kinematics.validation import evaluate
 
-from .errors import NotFound, public_message
+from .errors import NotFound, job_message
 from .store import Store
 
 log = logging.getLogger("cockpit.jobs")
@@ -109,6 +109,7 @@ class Jobs:
                                        initializer=limit_blas_threads)
         self._lock = threading.Lock()
         self._ctx: dict[str, JobContext] = {}
+        self._procs: dict[str, Any] = {}  # job id → its process (app/workers.py), while it runs
         self._closing = False
 
     def submit(self, kind: str, params: dict, body: JobBody) -> str:
@@ -152,13 +153,72 @@ class Jobs:
         if ctx.cancel.is_set() or isinstance(exc, Cancelled):
             self.store.update_job(ctx.job_id, status="cancelled", message="cancelled")
             return
-        if isinstance(exc, ValueError) and not isinstance(exc, CockpitError):
-            msg = str(exc)  # the library's plain argument checks (poses, identifiability): a sentence
-        else:
-            msg = public_message(exc)
         if not isinstance(exc, (CockpitError, ValueError)):
             log.exception("job %s failed unexpectedly", ctx.job_id)
+        msg = job_message(exc)
         self.store.update_job(ctx.job_id, status="failed", error=msg, message=msg)
+
+    def submit_process(self, kind: str, params: dict, factory: str,
+                       after: Callable[[dict], dict] | None = None) -> str:
+        """A job whose body (``factory(store, get_robot)`` in this module) runs in a process of its own
+        (app/workers.py); ``after(result)`` runs here, in the server, before the result is stored."""
+        from .workers import ProcessJob
+
+        job = ProcessJob(factory, str(self.store.dir))
+
+        def body(ctx: JobContext, p: dict) -> tuple[dict, dict]:
+            result, artifacts = self._in_process(ctx, job, p)
+            return (after(result) if after is not None else result), artifacts
+        return self.submit(kind, params, body)
+
+    def _in_process(self, ctx: JobContext, job: object, params: dict) -> tuple[dict, dict]:
+        from .workers import GRACE_S, child_main, context
+
+        mp = context()
+        recv, send = mp.Pipe(duplex=False)
+        stop = mp.Event()
+        proc = mp.Process(target=child_main, args=(send, stop, job, params), daemon=True,
+                          name=f"cockpit-job-{ctx.job_id}")
+        proc.start()
+        send.close()
+        with self._lock:
+            self._procs[ctx.job_id] = proc
+        outcome: tuple = ()
+        t_cancel: float | None = None
+        try:
+            while not outcome:
+                if ctx.cancel.is_set() and t_cancel is None:
+                    stop.set()
+                    t_cancel = time.time()
+                if t_cancel is not None and time.time() - t_cancel > GRACE_S:
+                    break
+                if recv.poll(0.1):
+                    try:
+                        msg = recv.recv()
+                    except EOFError:
+                        break
+                    if msg[0] == "progress":
+                        ctx.extra.update(msg[3])
+                        self.store.update_job(ctx.job_id, progress=msg[1], message=msg[2])
+                    else:
+                        outcome = msg
+                elif not proc.is_alive() and not recv.poll():
+                    break
+        finally:
+            proc.join(1.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+            recv.close()
+            with self._lock:
+                self._procs.pop(ctx.job_id, None)
+        if outcome and outcome[0] == "done":
+            return outcome[1], outcome[2]
+        if ctx.cancel.is_set() or (outcome and outcome[0] == "cancelled"):
+            raise Cancelled("cancelled")
+        if outcome:
+            raise CockpitError(outcome[1])
+        raise CockpitError(f"the job's process ended unexpectedly (exit code {proc.exitcode}); nothing was stored")
 
     def cancel(self, job_id: str) -> bool:
         with self._lock:
@@ -179,6 +239,10 @@ class Jobs:
         t_end = time.time() + wait_s
         while time.time() < t_end and self.active():
             time.sleep(0.05)
+        with self._lock:
+            procs = list(self._procs.values())
+        for proc in procs:  # job processes do not outlive the server
+            proc.kill()
         for job_id in self.active():
             self._interrupted(job_id)
 
@@ -424,6 +488,13 @@ def poseset_job(store: Store, get_robot: Callable[[str], Robot]) -> JobBody:
         summary, csv, _ = make_poseset(robot, params["volume"], params["count"], params["method"],
                                        params["orientation_deg"], params.get("rail"), params["model"], params["seed"],
                                        progress=lambda f: ctx.progress(0.05 + 0.9 * f, f"choosing poses: {f:.0%}"))
-        pid = store.add_poseset(robot.name, params, summary, csv)
-        return {"poseset": pid, "robot": robot.name, **summary}, {}
+        return {"robot": robot.name, "summary": summary, "csv": csv}, {}
     return body
+
+
+def store_poseset(store: Store, params: dict) -> Callable[[dict], dict]:
+    """The server's side of a pose-set job: store the set the job made; the job's result names it."""
+    def after(made: dict) -> dict:
+        pid = store.add_poseset(made["robot"], params, made["summary"], made["csv"])
+        return {"poseset": pid, "robot": made["robot"], **made["summary"]}
+    return after

@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 from kinematics.spec import parse_spec
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
-from ..services import calibration_job, check_dataset_robot, diagnosis_job, measure_job
+from ..services import check_dataset_robot, measure_job
 from ..store import Store
 from .deps import CockpitDep, JobsDep, StoreDep
 
@@ -98,7 +98,7 @@ def create_calibration(cockpit: CockpitDep, body: CalibrationCreate) -> JobAccep
     robot = cockpit.registry.get(body.robot)
     _check_datasets(cockpit.store, robot.name, body.dataset, body.holdout)
     parse_spec(robot, body.model)  # a bad spec is refused now, not a failed job later
-    jid = cockpit.jobs.submit("calibration", body.model_dump(), calibration_job(cockpit.store, cockpit.registry.get))
+    jid = cockpit.jobs.submit_process("calibration", body.model_dump(), "calibration_job")
     return JobAccepted(id=jid, status="queued")
 
 
@@ -107,7 +107,7 @@ def create_diagnosis(cockpit: CockpitDep, body: DiagnosisCreate) -> JobAccepted:
     robot = cockpit.registry.get(body.robot)
     _check_datasets(cockpit.store, robot.name, body.dataset, body.holdout)
     parse_spec(robot, body.model)
-    jid = cockpit.jobs.submit("diagnosis", body.model_dump(), diagnosis_job(cockpit.store, cockpit.registry.get))
+    jid = cockpit.jobs.submit_process("diagnosis", body.model_dump(), "diagnosis_job")
     return JobAccepted(id=jid, status="queued")
 
 

@@ -7,7 +7,7 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
 from ..errors import ERRORS
-from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_job, poseset_limits
+from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_limits, store_poseset
 from .deps import CockpitDep, StoreDep
 from .exports import CSV_OK, csv_response
 from .jobs import JobAccepted
@@ -99,5 +99,5 @@ def create_poseset_job(cockpit: CockpitDep, body: PoseSetCreate) -> JobAccepted:
     r = cockpit.registry.get(body.robot)
     poseset_limits(r, body.count, body.method, body.model, "job")
     params = {**body.model_dump(), "robot": r.name}
-    jid = cockpit.jobs.submit("poseset", params, poseset_job(cockpit.store, cockpit.registry.get))
+    jid = cockpit.jobs.submit_process("poseset", params, "poseset_job", after=store_poseset(cockpit.store, params))
     return JobAccepted(id=jid, status="queued")

@@ -1,0 +1,124 @@
+"""Heavy jobs (calibration, diagnosis, optimal pose sets) in processes of their own, so their computing never
+holds the server's GIL: the event loop answers /api/health in milliseconds whatever the jobs do.
+
+A job thread of :class:`app.services.Jobs` starts one child process per job (``forkserver``: forked from a
+process that has imported the library once, so a start costs milliseconds), reads the child's progress through a
+pipe into the store and the job's live values, passes a cancel request on as an event (the library's
+``should_stop``), kills a child that does not stop within :data:`GRACE_S`, and stores the outcome itself: the
+child only reads the store (read-only SQLite connection) and sends its result back. A child that dies (a
+segfault in a native library, SIGKILL) leaves a failed job with its exit code, never a half result.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import multiprocessing.connection
+import os
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from kinematics.solver import Cancelled
+
+NICE = 10
+"""Scheduling priority a job process gives up (os.nice): on a busy machine the server's requests run first."""
+GRACE_S = 5.0
+"""How long [s] a cancelled child may take to stop before it is killed."""
+log = logging.getLogger("cockpit.jobs")
+_CONTEXT: Any = None
+
+
+def context() -> Any:
+    """The multiprocessing context of job processes (made once; the fork server preloads the job bodies)."""
+    global _CONTEXT
+    if _CONTEXT is None:
+        _CONTEXT = multiprocessing.get_context("forkserver")
+        _CONTEXT.set_forkserver_preload(["app.services"])
+    return _CONTEXT
+
+
+@dataclass(frozen=True)
+class ProcessJob:
+    """What a child needs to run a job body: the name of its factory in ``app.services`` and the data dir."""
+
+    factory: str
+    data_dir: str
+
+
+class ReadOnlyStore:
+    """The part of the store a job body reads (datasets, pose sets, robots), on a read-only connection."""
+
+    def __init__(self, data_dir: str | Path):
+        self.dir = Path(data_dir)
+        self._db = sqlite3.connect(f"file:{self.dir / 'cockpit.sqlite'}?mode=ro", uri=True, timeout=30)
+        self._db.row_factory = sqlite3.Row
+
+    def _one(self, sql: str, args: tuple) -> dict | None:
+        row = self._db.execute(sql, args).fetchone()
+        return None if row is None else dict(row)
+
+    def dataset(self, i: str, with_csv: bool = False) -> dict | None:
+        return self._one("SELECT * FROM datasets WHERE id=?", (i,))
+
+    def poseset(self, i: str) -> dict | None:
+        import json
+
+        row = self._one("SELECT * FROM posesets WHERE id=?", (i,))
+        if row is not None:
+            row["params"], row["summary"] = json.loads(row["params"]), json.loads(row["summary"])
+        return row
+
+    def robot(self, name: str) -> dict | None:
+        return self._one("SELECT * FROM robots WHERE name=?", (name,))
+
+    def robots(self) -> list[dict]:
+        return [dict(r) for r in self._db.execute("SELECT name, created FROM robots ORDER BY created")]
+
+
+class ChildContext:
+    """The job context inside the child: progress goes to the parent through the pipe (throttled)."""
+
+    def __init__(self, conn: multiprocessing.connection.Connection, stop: Any):
+        self.conn = conn
+        self.stop = stop
+        self.last = 0.0
+
+    def progress(self, frac: float, message: str = "", force: bool = False, **live: object) -> None:
+        if self.stop.is_set():
+            raise Cancelled("cancelled")
+        now = time.time()
+        if force or now - self.last > 0.2:
+            self.last = now
+            self.conn.send(("progress", float(min(max(frac, 0.0), 1.0)), message, live))
+
+    def should_stop(self) -> bool:
+        return bool(self.stop.is_set())
+
+
+def child_main(conn: multiprocessing.connection.Connection, stop: Any, job: ProcessJob, params: dict) -> None:
+    """Entry point of a job process: run the body, send ("done", result, artifacts), ("cancelled",) or
+    ("failed", message)."""
+    from kinematics.threads import limit_blas_threads
+
+    from . import services
+    from .errors import job_message
+    from .robots import RobotRegistry
+
+    limit_blas_threads()
+    os.nice(NICE)  # background work: the server's own requests come first
+    try:
+        store = ReadOnlyStore(job.data_dir)
+        body = getattr(services, job.factory)(store, RobotRegistry(store).get)  # type: ignore[arg-type]
+        result, artifacts = body(ChildContext(conn, stop), params)
+        conn.send(("done", result, artifacts))
+    except Cancelled:
+        conn.send(("cancelled",))
+    except Exception as exc:
+        if not isinstance(exc, ValueError):
+            log.exception("job body %s failed", job.factory)
+        conn.send(("failed", job_message(exc)))
+    finally:
+        conn.close()
