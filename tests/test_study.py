@@ -234,7 +234,7 @@ def api(tmp_path):
 
     from app.server import Settings, create_app
 
-    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True))) as c:
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True)), base_url="http://127.0.0.1:8000") as c:
         yield c
 
 
