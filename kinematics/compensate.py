@@ -85,13 +85,14 @@ def _within(robot: Robot, q: Array) -> np.ndarray:
 
 def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
              ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
-             damping: float = 1e-12, frame: str = "world") -> IKResult:
+             damping: float = 1e-12, frame: str = "world", clamp: bool = False) -> IKResult:
     """Damped Gauss–Newton on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4) in ``frame``.
 
     Each evaluation returns the error and the joint Jacobian together; a step that does not lower the error is
     retried with ×100 damping (Levenberg–Marquardt, up to 10⁴: the pose is then stuck); a step is at most 0.3
     rad or m. Only the poses still open are evaluated again; the loop is batched
-    over poses (no per-pose Python).
+    over poses (no per-pose Python). ``clamp``: every step is projected into the joint limits (a redundant arm
+    then finds a solution inside them where one exists).
     """
     robot = model.robot
     q = np.array(q_seed, dtype=float, copy=True)
@@ -119,11 +120,23 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
         JT = np.swapaxes(Jt, -1, -2)
         # Levenberg–Marquardt: damping that grows where a step failed and fades where steps succeed
         mu = lam[todo]
-        step = np.linalg.solve(JT @ Jt + mu[:, None, None] * eye, (JT @ (e[todo] * w)[..., None]))[..., 0]
+        rhs = JT @ (e[todo] * w)[..., None]
+        step = np.linalg.solve(JT @ Jt + mu[:, None, None] * eye, rhs)[..., 0]
+        if clamp:
+            # active set: a joint at a limit that the step pushes outward is held, the others take up the motion
+            qf = q[todo][:, free]
+            blocked = ((qf <= robot.lower[free] + 1e-12) & (step < 0)) | ((qf >= robot.upper[free] - 1e-12) & (step > 0))
+            if blocked.any():
+                Jb = Jt * ~blocked[:, None, :]
+                JbT = np.swapaxes(Jb, -1, -2)
+                A = JbT @ Jb + mu[:, None, None] * eye + blocked[:, :, None] * eye
+                step = np.linalg.solve(A, JbT @ (e[todo] * w)[..., None])[..., 0] * ~blocked
         big = np.abs(step).max(axis=1, keepdims=True)
         step *= np.minimum(1.0, 0.3 / np.maximum(big, 1e-300))  # at most 0.3 rad / 0.3 m a step
         q_try = q[todo].copy()
         q_try[:, free] += step
+        if clamp:
+            q_try[:, free] = np.clip(q_try[:, free], robot.lower[free], robot.upper[free])
         e_t, Jq_t = tcp_error(model, q_try, T_target[todo], _sub_context(ctx, todo), joint_jacobian=True, frame=frame)
         evals += 1
         assert Jq_t is not None
@@ -287,11 +300,14 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
     reason = [""] * n
     iters = evals = 0
 
-    def attempt(idx: np.ndarray, q0: Array, b: np.ndarray | int) -> None:
+    def attempt(idx: np.ndarray, q0: Array, b: np.ndarray | int, max_iter: int = 30, clamp: bool = False) -> None:
         nonlocal iters, evals
         if not len(idx):
             return
-        res = solve_ik(model, T_target[idx], q0, hold, _sub_context(ctx, idx), tol_pos=tol, tol_rot=tol, frame=frame)
+        res = solve_ik(model, T_target[idx], q0, hold, _sub_context(ctx, idx), tol_pos=tol, tol_rot=tol,
+                       max_iter=max_iter, frame=frame, clamp=clamp)
+        res.q = wrap_to_limits(robot, res.q)  # whole turns of a revolute joint do not move the TCP
+        res.within_limits = _within(robot, res.q)
         iters, evals = iters + res.iterations, evals + res.evaluations
         ok = res.converged & res.within_limits
         # keep the best attempt so far for targets never reached (its error is reported)
@@ -321,18 +337,21 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
     else:
         nom = nominal_ik(robot, T_world, q_seed, hold)
         attempt(np.arange(n), nom.q, -1)
+        # a solution just outside the limits: again from there with the steps projected into them
+        out_lim = np.flatnonzero(conv & ~lim)
+        attempt(out_lim, np.clip(q_out[out_lim], robot.lower, robot.upper), -1, 60, clamp=True)
         rng = np.random.default_rng(0)
-        for s in seed_configurations(robot, T_world, rng, 8):
+        for s in seed_configurations(robot, T_world, rng, 32):
             idx = np.flatnonzero(~(conv & lim))
             if not len(idx):
                 break
             s[:, held] = ref[:, held]
-            attempt(idx, s[idx], -1)
+            attempt(idx, np.clip(s[idx], robot.lower, robot.upper), -1, 60, clamp=True)
         for k in np.flatnonzero(~(conv & lim)):
             if conv[k]:
                 reason[k] = _limit_reason(robot, q_out[k])
             elif not nom.converged[k]:
-                reason[k] = f"out of reach: no nominal solution from 13 starts ({nom.pos_err[k] * 1e3:.3f} mm left)"
+                reason[k] = f"out of reach: no solution from 46 starts ({nom.pos_err[k] * 1e3:.3f} mm left)"
         q_start = nom.q
     rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason]))
     if len(rest):

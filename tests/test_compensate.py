@@ -334,3 +334,25 @@ def test_bench_compensation_quick(capsys, monkeypatch):
     assert out.count("undetermined translation along the tool x axis") == 6  # 3 cases × 2 TCPs
     assert "σ unbounded" in out and "σ 0.11" in out  # free nests: unbounded; 0.2 mm tolerance: 0.2/√3
     assert "not reached" not in out
+
+
+@pytest.mark.parametrize("robot_name", ["ur10-tmac", "tiago-hand"])
+def test_numerical_path_reaches_regular_targets(robot_name):
+    """No closed form (UR10; TIAGo: redundant, tight limits), no joint seed: every regular target is reached."""
+    from kinematics.robot import load_robot
+
+    r = load_robot(robot_name)
+    truth = draw_truth(r, effects_for(r, "rigid"), np.random.default_rng(1))
+    rng = np.random.default_rng(3)
+    q = rng.uniform(r.lower, r.upper, size=(150, r.dof))
+    _, J = tcp_error(truth, q, _nominal_targets(r, q), joint_jacobian=True)
+    held = [k for k, j in enumerate(r.joints) if j.kind == "prismatic"]
+    free = [k for k in range(r.dof) if k not in held]
+    q = q[np.linalg.svd(J[:, :, free], compute_uv=False)[:, -1] > 0.05][:60]  # away from singularities
+    T = _nominal_targets(r, q)
+    seed = np.zeros_like(q)
+    seed[:, held] = q[:, held]  # a torso / rail position given, nothing else
+    res = compensated_ik(truth, T, seed, [r.joints[k].name for k in held])
+    assert res.reached.all(), [x for x in res.reason if x]
+    e, _ = tcp_error(truth, res.q, T)
+    assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7
