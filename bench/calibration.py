@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -120,13 +121,14 @@ def bench_speed(robot) -> None:
 
     def ours():
         m = start()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = solve(m, data, SolveOptions(robust=False))
-        return time.perf_counter() - t0, m, r
+        return time.perf_counter() - t0, time.process_time() - c0, m, r
 
     ours()  # warm-up (imports, caches)
-    runs = [ours() for _ in range(3)]
-    t_ours, m1, r1 = min(runs, key=lambda t: t[0])
+    runs = [ours() for _ in range(10)]
+    t_ours, c_ours, m1, r1 = min(runs, key=lambda t: t[0])
+    c_ours = min(t[1] for t in runs)
     m2 = start()
     # the same active set as ours after identifiability, so both solve the same problem
     m2.registry.active[:] = m1.registry.active
@@ -139,11 +141,11 @@ def bench_speed(robot) -> None:
         v[act] = x
         return residuals(m2, data, values=v, jacobian=False).r
 
-    t_ref = np.inf
-    for _ in range(2):
-        t0 = time.perf_counter()
+    t_ref = c_ref = np.inf
+    for _ in range(3):
+        t0, c0 = time.perf_counter(), time.process_time()
         sol = scipy.optimize.least_squares(fun, x0, jac="2-point", method="trf", x_scale="jac")
-        t_ref = min(t_ref, time.perf_counter() - t0)
+        t_ref, c_ref = min(t_ref, time.perf_counter() - t0), min(c_ref, time.process_time() - c0)
     rms_ref = float(np.sqrt(np.mean(np.sum(sol.fun.reshape(-1, 3) ** 2, axis=1))))
     m3 = start()
     t_id = np.inf
@@ -160,10 +162,14 @@ def bench_speed(robot) -> None:
         residuals(m3, data)
         t_ev = min(t_ev, time.perf_counter() - t0)
     print(f"{int(act.sum())} parameters fitted of {len(m3.registry)}, {data.n_obs} readings")
-    print(f"ours: {t_ours * 1e3:.0f} ms ({r1.iterations} iterations, {r1.passes} pass(es), RMS {r1.rms * 1e3:.4f} mm; "
-          f"one residual + Jacobian evaluation {t_ev * 1e3:.1f} ms, identifiability QR {t_id * 1e3:.1f} ms)")
-    print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms ({sol.nfev} evaluations, RMS {rms_ref * 1e3:.4f} mm)")
-    print(f"speed ratio: {t_ref / t_ours:.1f}× (aim ≥ 20×)")
+    print(f"ours: {t_ours * 1e3:.0f} ms, CPU {c_ours * 1e3:.0f} ms ({r1.iterations} iterations, {r1.evaluations} "
+          f"evaluations, {r1.passes} pass(es), RMS {r1.rms * 1e3:.4f} mm; one residual + Jacobian evaluation "
+          f"{t_ev * 1e3:.1f} ms, identifiability QR {t_id * 1e3:.1f} ms)")
+    print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms, CPU {c_ref * 1e3:.0f} ms ({sol.nfev} iterations of "
+          f"{int(act.sum()) + 1} residual evaluations, RMS {rms_ref * 1e3:.4f} mm)")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"speed ratio: {t_ref / t_ours:.1f}× (CPU time {c_ref / c_ours:.1f}×; aim ≥ 20×; load average {load:.1f} "
+          f"on {os.cpu_count()} CPUs, best of 10 / 3 runs)")
 
 
 def _refits(base, data, cands: list[str]) -> list[int]:

@@ -238,8 +238,8 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                     predicted = -(g @ step + 0.5 * step @ As)
                     # the step's length in units of the parameters' σ (σ per axis: the errors' robust scale now)
                     mahal = float(np.sqrt(max(step @ As, 0.0))) / sigma_now
-                    if predicted <= opts.tol * cost or mahal < 1e-3 * opts.step_tol:
-                        break
+                    if predicted <= opts.tol * cost or (mahal < opts.step_tol and lam < 1e-3):
+                        break  # converged: a (nearly undamped) step this small is not worth an evaluation
                     x_old = reg.get_active()
                     reg.set_active(x_old + step)
                     evaluations += 1
