@@ -245,7 +245,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
         raise
     rep = cal.report
-    rep["data"]["file"] = args.data
+    rep["data"] = args.data
     rep["holdout_file"] = args.holdout
     save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
                                                   "training_rms_mm": rep["training"]["rms_mm"]})
