@@ -1,9 +1,12 @@
-"""Shared fixtures: robots are loaded once; real data is read from ../shared/data when it is there."""
+"""Shared fixtures: robots are loaded once; shared simulated cells are built once per session (a test that edits
+one copies it first: the arrays are not frozen, since read-only arrays make numba compile its kernels again);
+real data is read from ../shared/data when it is there."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from kinematics.robot import load_robot
@@ -28,6 +31,21 @@ def ur10():
 @pytest.fixture(scope="session")
 def tiago():
     return load_robot("tiago-hand")
+
+
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
+"""The default robot's working volume in the tests [m] (world x0 y0 z0 x1 y1 z1)."""
+
+
+@pytest.fixture(scope="session")
+def kr360_rigid_cell(kr360):
+    """(truth model, data): the default robot with rigid errors, 80 random poses, σ = 15 µm, no dropout."""
+    from kinematics.poses import random_pose_set
+    from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+    rng = np.random.default_rng(21)
+    ps = random_pose_set(kr360, VOLUME, 80, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "rigid"), rng)
+    return truth, simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
 
 
 def data_file(rel: str) -> Path:

@@ -9,7 +9,7 @@ from kinematics.params import Penalty, second_difference
 from kinematics.params_io import load_params, save_params
 from kinematics.poses import random_pose_set
 from kinematics.registration import register
-from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+from kinematics.simulate import SimOptions, simulate
 from kinematics.solver import SolveOptions, solve
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
@@ -17,11 +17,8 @@ SIGMA = 15e-6
 
 
 @pytest.fixture(scope="module")
-def rigid_data(kr360):
-    rng = np.random.default_rng(21)
-    ps = random_pose_set(kr360, VOLUME, 80, np.radians(30), rng)
-    truth = draw_truth(kr360, effects_for(kr360, "rigid"), rng)
-    return simulate(kr360, ps.q, truth, rng, SimOptions(noise=SIGMA, dropout=0.0)).data
+def rigid_data(kr360_rigid_cell):
+    return kr360_rigid_cell[1]
 
 
 def test_prior_pins_unobservable_and_dependent_parameters(kr360, rigid_data):
