@@ -146,37 +146,30 @@ def solve_branches(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Ar
     A = t3[0] * s[0] + t3[2] * s[2]
     B = t3[0] * s[2] - t3[2] * s[0]
     hyp = np.hypot(A, B)
-    q = np.full((n, 8, dof), np.nan)
-    exists = np.zeros((n, 8), dtype=bool)
-    singular = np.zeros((n, 8), dtype=bool)
-    for b, (sh, el, wr) in enumerate(BRANCHES):
-        q1 = phi if sh > 0 else phi + np.pi
-        rho = sh * r
-        wx, wz = rho - t2[0], cb[:, 2] - t2[2]
-        K = (wx**2 + wz**2 - t3 @ t3 - s @ s) / 2
-        cosd = K / hyp
-        ok = np.abs(cosd) <= 1.0
-        d = np.arccos(np.clip(cosd, -1.0, 1.0))
-        q3 = np.arctan2(B, A) + el * d
-        ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
-        uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
-        q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
-        R3 = Rb @ _rz(q1) @ _ry(q2 + q3)
-        W = np.swapaxes(R3, -1, -2) @ Rf
-        c5 = np.clip(W[:, 0, 0], -1.0, 1.0)
-        q5 = wr * np.arccos(c5)
-        sg = np.where(wr > 0, 1.0, -1.0)
-        exact = np.hypot(W[:, 1, 0], W[:, 2, 0]) < 1e-12  # q5 = 0 or π: only q4 ± q6 is fixed
-        q4_ref = np.zeros(n) if ref is None else ref[:, arm.n_pre + 3]
-        theta = np.arctan2(W[:, 2, 1], W[:, 1, 1])
-        q4 = np.where(exact, q4_ref, np.arctan2(sg * W[:, 1, 0], -sg * W[:, 2, 0]))
-        q6 = np.where(exact, np.where(c5 > 0, theta - q4, q4 - theta), np.arctan2(sg * W[:, 0, 1], sg * W[:, 0, 2]))
-        sing_w = np.abs(np.sin(q5)) < SINGULAR_TOL
-        qa = np.stack([q1, q2, q3, q4, q5, q6], axis=1)
-        q[:, b, arm.n_pre:] = qa
-        q[:, b, :arm.n_pre] = q_pre
-        exists[:, b] = ok
-        singular[:, b] = sing_w | (np.sqrt(np.clip(1 - cosd**2, 0, None)) < SINGULAR_TOL) | (r < SINGULAR_TOL)
+    sh, el, wr = (np.array([br[i] for br in BRANCHES], dtype=float) for i in range(3))  # (8,) signs
+    q1 = phi[:, None] + np.pi * (sh < 0)  # (N, 8): every branch at once
+    wx = sh * r[:, None] - t2[0]
+    wz = np.broadcast_to((cb[:, 2] - t2[2])[:, None], wx.shape)
+    cosd = ((wx**2 + wz**2 - t3 @ t3 - s @ s) / 2) / hyp
+    exists = np.abs(cosd) <= 1.0
+    q3 = np.arctan2(B, A) + el * np.arccos(np.clip(cosd, -1.0, 1.0))
+    ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
+    uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
+    q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
+    R3 = Rb[:, None] @ _rz(q1) @ _ry(q2 + q3)
+    W = np.swapaxes(R3, -1, -2) @ Rf[:, None]
+    c5 = np.clip(W[..., 0, 0], -1.0, 1.0)
+    q5 = wr * np.arccos(c5)
+    exact = np.hypot(W[..., 1, 0], W[..., 2, 0]) < 1e-12  # q5 = 0 or π: only q4 ± q6 is fixed
+    q4_ref = np.zeros((n, 1)) if ref is None else ref[:, arm.n_pre + 3, None]
+    theta = np.arctan2(W[..., 2, 1], W[..., 1, 1])
+    q4 = np.where(exact, q4_ref, np.arctan2(wr * W[..., 1, 0], -wr * W[..., 2, 0]))
+    q6 = np.where(exact, np.where(c5 > 0, theta - q4, q4 - theta), np.arctan2(wr * W[..., 0, 1], wr * W[..., 0, 2]))
+    q = np.empty((n, 8, dof))
+    q[..., :arm.n_pre] = q_pre[:, None, :]
+    q[..., arm.n_pre:] = np.stack([q1, q2, q3, q4, q5, q6], axis=-1)
+    singular = (np.abs(np.sin(q5)) < SINGULAR_TOL) | (np.sqrt(np.clip(1 - cosd**2, 0, None)) < SINGULAR_TOL) \
+        | (r < SINGULAR_TOL)[:, None]
     ref_b = np.zeros((n, 8, dof)) if ref is None else np.broadcast_to(ref[:, None, :], (n, 8, dof))
     q = np.where(exists[..., None], nearest_turn(robot, np.nan_to_num(q), ref_b), np.nan)
     lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1) & exists
