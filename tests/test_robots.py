@@ -305,3 +305,35 @@ def test_a_robot_loaded_from_text_exports_its_urdf(tmp_path):
     a = FlexibleModel(r, []).predict(q, frame="world").points
     b = FlexibleModel(again, []).predict(q, frame="world").points
     assert np.allclose(a, b, atol=1e-12)
+
+
+def test_mutated_urdfs_are_a_robot_error_or_a_robot():
+    """Bounded fuzz (hypothesis, derandomized): a mutated URDF never gets past the checks into a crash."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from kinematics.robot import load_robot_text
+
+    base = _chain_urdf(4)
+    pieces = ["<", ">", "/", '"', "'", "<joint", "</joint>", "<link name='l9'/>", "revolute", "fixed", "floating",
+              "planar", "continuous", "nan", "inf", "1e400", "-", " ", "l0", "l1", "l3", "<!--", "-->", "&amp;",
+              "&#0;", "\x00"]
+    ops = st.lists(st.tuples(st.sampled_from(["insert", "replace", "delete"]), st.integers(0, 1 << 20),
+                             st.sampled_from(pieces)), min_size=1, max_size=5)
+
+    @settings(max_examples=150, deadline=None, derandomize=True)
+    @given(ops=ops)
+    def check(ops):
+        text = base
+        for op, at, piece in ops:
+            k = at % (len(text) + 1)
+            text = {"insert": text[:k] + piece + text[k:], "replace": text[:k] + piece + text[k + len(piece):],
+                    "delete": text[:k] + text[k + len(piece):]}[op]
+        try:
+            r = load_robot_text(_cell(), text)
+        except RobotError as exc:
+            assert str(exc) and "Traceback" not in str(exc)
+        else:
+            assert r.dof <= 4
+
+    check()
