@@ -5,6 +5,8 @@ import runpy
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -25,6 +27,7 @@ def test_ci_runs_the_readme_test_command():
     assert test_cmd in (REPO / ".ci" / "run").read_text()
 
 
+@pytest.mark.slow
 def test_bench_calibration_quick(capsys, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["bench/calibration.py", "--quick", "--only", "accuracy,speed,ik"])
     runpy.run_path(str(REPO / "bench" / "calibration.py"), run_name="__main__")
@@ -35,6 +38,7 @@ def test_bench_calibration_quick(capsys, monkeypatch):
     assert re.search(r"100\.00 % within tolerance", out)
 
 
+@pytest.mark.slow
 def test_bench_real_data_quick(capsys, monkeypatch):
     from conftest import data_file
     data_file("ur10-ipa/series_C.csv")

@@ -61,6 +61,7 @@ def test_withheld_joint_compliance_is_found_and_closes_the_gap(kr360):
     assert top["what"] == "gravity torque at q3" and top["p_value"] < 1e-12
 
 
+@pytest.mark.slow
 def test_bench_diagnosis_fast_subset(capsys, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["bench/diagnosis.py", "--quick"])
     runpy.run_path(str(REPO / "bench" / "diagnosis.py"), run_name="__main__")
