@@ -108,7 +108,9 @@ def _error(status: int, text: str) -> dict[str, Any]:
 ERRORS: Responses = {400: _error(400, "a Host this server is not bound to (DNS rebinding)"),
                      401: _error(401, "missing or wrong token"),
                      403: _error(403, "a state-changing request from another site (Origin)"),
-                     404: _error(404, "no such resource"), 422: _error(422, "invalid request or input the library refused")}
+                     404: _error(404, "no such resource"), 422: _error(422, "invalid request or input the library refused"),
+                     503: _error(503, "the store is damaged or read-only"),
+                     507: _error(507, "the disk holding the store is full")}
 """Error responses every API route documents (routes add 400/409/413 where they can give them)."""
 CONFLICT: Responses = {409: _error(409, "the request does not fit the state of what it names")}
 TOO_LARGE: Responses = {413: _error(413, "upload larger than the server's limit")}

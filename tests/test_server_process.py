@@ -108,3 +108,13 @@ def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path
     status, error = db.execute("SELECT status, error FROM jobs WHERE id=?", (long["id"],)).fetchone()
     db.close()
     assert status == "failed" and error == "interrupted: the server stopped before the job finished", (status, error)
+
+
+def test_bench_server_load_smoke():
+    """bench/server_load.py runs (a short, small run) and prints its figures."""
+    out = subprocess.run([sys.executable, "bench/server_load.py", "--seconds", "2", "--pollers", "2", "--loops", "1",
+                          "--poses", "30", "--model", "rigid"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[1].startswith("health: ") and " p99 " in lines[1] and "errors 0" in lines[1], out.stdout
+    assert lines[-1] == "errors: 0", out.stdout
