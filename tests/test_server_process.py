@@ -75,6 +75,7 @@ def test_kill_mid_run_and_restart(tmp_path):
         proc.wait(timeout=10)
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path):
     """Issue 11 #7: SIGTERM with a long job running: the process ends in a few seconds and the job is
     stored failed by the stopping server itself (read from the database before any restart)."""
@@ -110,6 +111,7 @@ def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path
     assert status == "failed" and error == "interrupted: the server stopped before the job finished", (status, error)
 
 
+@pytest.mark.slow
 def test_bench_server_load_smoke():
     """bench/server_load.py runs (a short, small run) and prints its figures."""
     out = subprocess.run([sys.executable, "bench/server_load.py", "--seconds", "2", "--pollers", "2", "--loops", "1",
