@@ -172,11 +172,18 @@ def bench_speed(robot) -> None:
           f"on {os.cpu_count()} CPUs, best of 10 / 3 runs)")
 
 
-def _refits(base, data, cands: list[str]) -> list[int]:
-    """Iterations of each refit: the converged ``base`` with one candidate added, solved as the diagnosis does."""
+def _refits(base, data, cands: list[str], prior_deg: float | None = None) -> list[int]:
+    """Iterations of each refit: the converged ``base`` with one candidate added, solved as the diagnosis does
+    (``prior_deg``: a prior of that σ [deg] on the candidate's angle parameters)."""
     its = []
     for c in cands:
         m = base.with_effects(c)
+        if prior_deg is not None:
+            reg = m.registry
+            for i in range(len(reg)):
+                p = reg.params[i]
+                if p.name not in base.registry and p.unit == "deg":
+                    reg.set_prior(p.name, np.radians(prior_deg))
         t0 = time.perf_counter()
         r = solve(m, data, SolveOptions())
         its.append(r.iterations)
@@ -220,6 +227,17 @@ def bench_refit(robot, quick: bool) -> None:
     cands = ([f"joint_error_map@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
              + [f"joint_harmonic@{j}(orders=2,3)" for j in joints] + [f"joint_compliance@{j}" for j in joints[1:4]])
     _refits(cal.model, train, cands)
+    print("the same refits with a 0.05° prior on the candidate's angle parameters (what a physical prior does to "
+          "directions the data hardly see):")
+    _refits(cal.model, train, cands, prior_deg=0.05)
+    base = FlexibleModel(ur, "rigid")
+    for p in base.registry.params:
+        if p.effect in ("link_geometry", "joint_offset", "smr_offset"):
+            base.registry.set_prior(p.name, np.radians(1.0) if p.unit == "deg" else 1e-3)
+    cal = calibrate(base, train, None)
+    print(f"weak physical priors on the rigid geometry too (1° and 1 mm): rigid calibration {cal.result.iterations} "
+          f"iterations, RMS {cal.result.rms * 1e3:.4f} mm, {len(cal.result.fixed)} parameters fixed; refits:")
+    _refits(cal.model, train, cands, prior_deg=0.05)
 
 
 def bench_ik(robot, n: int) -> None:
