@@ -29,12 +29,15 @@ def test_ci_runs_the_readme_test_command():
 
 @pytest.mark.slow
 def test_bench_calibration_quick(capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["bench/calibration.py", "--quick", "--only", "accuracy,speed,ik"])
+    monkeypatch.setattr(sys, "argv", ["bench/calibration.py", "--quick", "--only", "accuracy,speed,refit,ik"])
     runpy.run_path(str(REPO / "bench" / "calibration.py"), run_name="__main__")
     out = capsys.readouterr().out
     ratio = float(re.search(r"ratio \(vs measured\): ([\d.]+)", out).group(1))
     assert 0.8 < ratio < 1.3  # the seed model describes this truth: it calibrates to the noise-only limit
     assert re.search(r"speed ratio: [\d.]+×", out)
+    # a refit of a converged model with one candidate added is a (nearly) Gauss–Newton solve
+    refit = re.search(r"iterations per refit: mean ([\d.]+), median \d+, max (\d+)", out)
+    assert refit and float(refit.group(1)) <= 6 and int(refit.group(2)) <= 8, out
     assert re.search(r"100\.00 % within tolerance", out)
 
 
