@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kinematics.diagnosis import diagnose
-from kinematics.poses import random_pose_set
+from kinematics.poses import add_repeats, random_pose_set
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, simulate
 from kinematics.threads import limit_blas_threads
@@ -61,6 +61,9 @@ class Case:
     magnitude: float = 1.0
     small_volume: bool = False
     temp_rise: float = 1.0
+    repeatability_deg: float = 0.0
+    """The robot's repeatability per joint and visit; the held-out set then revisits 6 configurations 5 times, and
+    the case is right when no effect is added and the remaining-gap breakdown measures it within ±40 %."""
 
 
 CASES = [
@@ -97,6 +100,14 @@ CASES = [
                                                                           "rail_local_anomaly@e1"}),
     Case("rail_local_anomaly@e1", RIGID + "+rail_local_anomaly@e1", RIGID, {"rail_local_anomaly@e1"}),
     Case("rail_geometry@e1 (absorbed by the tracker frame)", RIGID, rigid_without("rail_geometry"), {"none"}),
+    Case("transmission_error@q2 (gear error: 3 orders + a local defect)", RIGID + "+transmission_error@q2", RIGID,
+         {"transmission_error@q2", "transmission_error@*", "joint_harmonic@q2", "joint_error_map@q2"},
+         magnitude=2.0),
+    Case("transmission_error at q3 and q5 (gear errors at two joints)", RIGID + "+transmission_error@q3,q5", RIGID,
+         {"transmission_error@q3", "transmission_error@q5", "transmission_error@*", "joint_harmonic@q3",
+          "joint_harmonic@q5", "joint_error_map@q3", "joint_error_map@q5"}, magnitude=2.0),
+    Case("repeatability 0.002° per joint (revisited configurations)", RIGID, RIGID, {"none"},
+         repeatability_deg=0.002),
     Case("outside the vocabulary: axis wobble 2θ at q3", RIGID + "+axis_wobble@q3(order=2)", RIGID, {"unexplained"},
          magnitude=25.0),
     Case("seed story: rigid in a small volume", "seed", RIGID, {"joint_compliance@*", "link_compliance@*"},
@@ -106,14 +117,25 @@ QUICK = ("effect-free (rigid)", "joint_compliance@q2", "joint_harmonic@q2 (31/tu
          "outside the vocabulary: axis wobble 2θ at q3", "seed story: rigid in a small volume")
 
 
+def _repeatability_mm(robot, truth, q: np.ndarray, sigma_deg: float, rng: np.random.Generator) -> float:
+    """RMS 3D move of the targets [mm] when every joint lands off by N(0, σ): what the breakdown should see."""
+    rev = np.array([j.kind == "revolute" for j in robot.joints])
+    d = rng.normal(size=q.shape) * np.where(rev, np.radians(sigma_deg), sigma_deg * 1e-3)
+    a, b = truth.predict(q, frame="world").points[:, :-1], truth.predict(q + d, frame="world").points[:, :-1]
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1))) * 1e3)
+
+
 def run_case(robot, case: Case, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     truth = draw_truth(robot, effects_for(robot, case.truth), rng, case.magnitude)
     if case.given:
         apply_given(truth, case.given)
     q_train = random_pose_set(robot, SMALL if case.small_volume else VOLUME, 200, np.radians(35), rng).q
-    q_hold = random_pose_set(robot, VOLUME, 300, np.radians(35), rng).q
-    opts = SimOptions(noise="tracker", temp_rise_c=case.temp_rise)
+    hold_set = random_pose_set(robot, VOLUME, 300, np.radians(35), rng)
+    if case.repeatability_deg:
+        hold_set = add_repeats(robot, hold_set, configs=6, visits=5)
+    q_hold = hold_set.q
+    opts = SimOptions(noise="tracker", temp_rise_c=case.temp_rise, repeatability_deg=case.repeatability_deg)
     sim = simulate(robot, np.vstack([q_train, q_hold]), truth, rng, opts)
     n_tr = int(np.sum(np.unique(sim.data.obs_pose) < len(q_train)))
     train, hold = sim.data.subset(np.arange(n_tr)), sim.data.subset(np.arange(n_tr, sim.data.n_poses))
@@ -127,7 +149,15 @@ def run_case(robot, case: Case, seed: int) -> dict:
         e, _, loc = label.partition("@")
         return any((x == label) or (x == f"{e}@*") for x in case.expect)
 
-    if case.expect == {"unexplained"}:
+    rep_check = ""
+    if case.repeatability_deg:
+        got = rep["verdict"]["remaining_breakdown"]["repeatability_mm"]
+        want = _repeatability_mm(robot, truth, q_hold, case.repeatability_deg, rng)
+        rep_check = f"; repeatability {got if got is None else round(got, 4)} mm measured, {want:.4f} mm simulated"
+    if case.repeatability_deg:
+        # nothing to add (no effect stands in for scatter) and the breakdown measures it
+        right = not added and got is not None and abs(got - want) < 0.4 * want
+    elif case.expect == {"unexplained"}:
         right = status in ("unexplained", "partly_explained")
     elif "none" in case.expect and not added:
         right = status == "none"
@@ -137,7 +167,7 @@ def run_case(robot, case: Case, seed: int) -> dict:
             "false_alarm": case.expect == {"none"} and bool(added) and not any(match(a) for a in added),
             "floor": rep["noise_floor_mm"], "before": rep["baseline"]["holdout_rms_mm"],
             "after": rep["verdict"]["remaining_rms_mm"], "seconds": dt,
-            "where": rep["where"][0]["factor"] + ": " + rep["where"][0]["what"] if rep["where"] else ""}
+            "where": (rep["where"][0]["factor"] + ": " + rep["where"][0]["what"] if rep["where"] else "") + rep_check}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -171,6 +201,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
           f"effect-free data: {fa} of {len(free)} (aim 0); remaining / floor where explained: max "
           f"{max(ratio) if ratio else float('nan'):.2f} (aim ≤ 1.3); {sum(r['seconds'] for r in rows):.0f} s of diagnosis")
     for r in rows:
+        if "repeatability" in r["where"] and r["right"]:
+            print(f"checked: {r['case']}: {r['where']}")
         if not r["right"]:
             print(f"wrong: {r['case']}: added {r['added'] or 'nothing'}, verdict {r['status']}; top finding {r['where']}")
     return rows

@@ -47,6 +47,9 @@ class SimOptions:
     """Scale of every random effect size."""
     given: dict[str, float] = field(default_factory=dict)
     """Parameter values in display units that override the random draw (``name → value``)."""
+    repeatability_deg: float = 0.0
+    """The robot's repeatability: at each visit every joint lands off its command by N(0, σ) [deg; mm for a
+    prismatic joint] (the file records the command)."""
 
 
 def typical_wrench(robot: Robot, rng: np.random.Generator, n: int = 400) -> Array:
@@ -137,8 +140,13 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     temp = (opts.temp_start_c + opts.temp_rise_c * pose_start / (3 * 3600.0)
             + 0.4 * np.sin(2 * np.pi * pose_start / 3000.0 + 0.7))
     from .model import Context
+    q_true = q
+    if opts.repeatability_deg > 0:
+        rev = np.array([j.kind == "revolute" for j in robot.joints])
+        q_true = q + rng.normal(size=q.shape) * np.where(rev, np.radians(opts.repeatability_deg),
+                                                          opts.repeatability_deg * 1e-3)
     # Visibility from the hidden robot's pose and the true tracker position.
-    truth_world = truth.predict(q, Context(time_s=pose_start, temp_c=temp), frame="world")
+    truth_world = truth.predict(q_true, Context(time_s=pose_start, temp_c=temp), frame="world")
     T_wt = T_world_tracker(truth)
     R_wf = truth_world.R_tcp @ robot.T_flange_tcp[:3, :3].T
     vis = visible(robot, truth_world.points[:, :-1], R_wf, T_wt[:3, 3])
@@ -147,7 +155,7 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     order_in_pose = np.cumsum(vis, axis=1)[pose_idx, targ_idx] - 1
     t_obs = pose_start[pose_idx] + order_in_pose * opts.read_s
     # Each reading at its own time (tracker drift acts per reading).
-    meas = truth.predict(q[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx]), frame="tracker")
+    meas = truth.predict(q_true[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx]), frame="tracker")
     xyz = meas.points[np.arange(len(pose_idx)), targ_idx]
     rng_dist = np.linalg.norm(truth_world.points[pose_idx, targ_idx] - T_wt[:3, 3], axis=1)
     sigma = (TRACKER_SIGMA0 + TRACKER_SIGMA_PER_M * rng_dist) if opts.noise == "tracker" else \
