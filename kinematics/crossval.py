@@ -98,6 +98,40 @@ def cv_rms(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: fl
     return float(np.sqrt(_cv_ms(s, s.A, s.g)))
 
 
+@dataclass
+class WeightFit:
+    """What one set of prior weights gives at the fitted model (linearised, from one Jacobian)."""
+
+    cv_rms: float
+    """Cross-validated RMS 3D error [m]."""
+    step: Array
+    """(P_active,) the Gauss–Newton step of the whole-data fit at these weights [SI]."""
+    rss: float
+    """Training residual sum of squares after that step [m²] (gross errors left out)."""
+    n_effective: float
+    """Effective number of parameters at these weights (trace of the hat matrix)."""
+
+
+def fit_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
+                weights: list[dict[str, float]]) -> list[WeightFit]:
+    """For each set of penalty weights (name → weight; ``{}``: the model's own): the cross-validated RMS, the
+    whole-data step to the fit at those weights, its residual sum of squares and effective parameters — all from
+    one Jacobian at the model's current (fitted) values."""
+    s = _system(model, data, folds, sigma_ref)
+    out = []
+    JtJ = s.J.T @ s.J
+    for w in weights:
+        A, g = _with_weights(model, s, sigma_ref, w)
+        d = -_solve(A, g) if s.J.shape[1] else np.zeros(0)
+        cv = float(np.sqrt(_cv_ms(s, A, g))) if s.J.shape[1] else float(np.sqrt(3.0 * np.mean(s.r**2)))
+        try:
+            n_eff = float(np.trace(np.linalg.solve(A, JtJ))) if s.J.shape[1] else 0.0
+        except np.linalg.LinAlgError:
+            n_eff = float(s.J.shape[1])
+        out.append(WeightFit(cv, d, float(np.sum((s.r + s.J @ d) ** 2)), n_eff))
+    return out
+
+
 def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
                    weights: list[dict[str, float]]) -> list[float]:
     """Cross-validated RMS [m] of ``model`` for each set of penalty weights (penalty name → weight).

@@ -43,7 +43,7 @@ import scipy.stats
 
 from .breakdown import describe, remaining_breakdown
 from .calibrate import calibrate, refit_tracker
-from .crossval import cv_rms, cv_rms_weights, pose_folds
+from .crossval import WeightFit, cv_rms, fit_weights, pose_folds
 from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -425,26 +425,25 @@ def _penalty_weights(robot: Robot, insts: list[EffectInstance], m: FlexibleModel
     return {p.name: p.weight for inst in insts for p in inst.kind.penalties(robot, inst, m.indices(inst))}
 
 
-def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray,
-                should_stop: Callable[[], bool] | None) -> tuple[FlexibleModel, Candidate, float]:
-    """For a candidate whose effect carries a prior with a weight to choose (:attr:`Effect.prior_grid`): the
-    weight of lowest cross-validated RMS over the training poses, the model refitted with it; and that RMS."""
+def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
+                ) -> tuple[FlexibleModel, Candidate, WeightFit]:
+    """The fitted candidate scored by cross-validation over the training poses; for an effect whose prior has a
+    weight to choose (:attr:`Effect.prior_grid`), the weight of lowest cross-validated RMS, the model moved to
+    the fit at that weight (one Gauss–Newton step: the problem is linear there)."""
     eff = BY_NAME[c.effect]
     if eff.prior_grid is None:
-        return m2, c, cv_rms(m2, train, folds, sigma)
+        return m2, c, fit_weights(m2, train, folds, sigma, [{}])[0]
     key, grid = eff.prior_grid
     alts = [replace(c, options={**c.options, key: v},
                     per_location={loc: {**o, key: v} for loc, o in c.per_location.items()}) for v in grid]
     weights = [_penalty_weights(m2.robot, a.instances, m2) for a in alts]
-    cvs = cv_rms_weights(m2, train, folds, sigma, weights)
-    best = int(np.argmin(cvs))
-    if weights[best] == _penalty_weights(m2.robot, c.instances, m2):
-        return m2, c, cvs[best]
+    fits = fit_weights(m2, train, folds, sigma, weights)
+    best = int(np.argmin([f.cv_rms for f in fits]))
     m3 = m2.with_effects(alts[best].instances)
     for pen in m3.registry.penalties:
         pen.weight = weights[best].get(pen.name, pen.weight)
-    solve(m3, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
-    return m3, alts[best], cv_rms(m3, train, folds, sigma)
+    m3.registry.set_active(m2.registry.get_active() + fits[best].step)
+    return m3, alts[best], fits[best]
 
 
 def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
@@ -464,18 +463,18 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleMo
         seen.add((c.effect, c.location))
         m2 = model.with_effects(c.instances)
         solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
-        m2, c, cv = _tune_prior(m2, c, train, sigma, folds, should_stop)
-        rss1 = _rss(m2, train)
-        k = max(_effective(m2, train, sigma) - k0, 1.0)
-        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
+        m2, c, fit = _tune_prior(m2, c, train, sigma, folds)
+        k = max(fit.n_effective - k0, 1.0)
+        mlogp = -log10_chi2_sf(max(rss0 - fit.rss, 0.0) / sigma**2, max(int(round(k)), 1))
         n_res = 3 * train.n_obs
-        bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
+        bic = n_res * np.log(max(fit.rss, 1e-300) / n_res) + k * np.log(n_res)
         reg = m2.registry
         n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
         tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
                       "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
-                      "p_value": float(10 ** -mlogp), "cv_rms_mm": cv * 1e3, "holdout_rms_mm": hold(m2) * 1e3,
-                      "n_parameters": n_par, "n_effective": round(k, 1), "_model": m2, "_candidate": c})
+                      "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
+                      "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
+                      "_model": m2, "_candidate": c})
         if len(tried) >= opts.refit_top:
             break
     return tried
