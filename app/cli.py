@@ -293,33 +293,14 @@ def _params_model(args: argparse.Namespace):
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
-    from kinematics.compensate import compensated_ik, model_for_tcp, tracker_placement
     from kinematics.measurements import read_targets
 
+    from .services import compensate_targets
+
     robot, model = _params_model(args)
-    model = model_for_tcp(model, args.tcp)
     tg = read_targets(args.targets, robot)
-    # Targets in the world frame (for seeding the rail and nominal IK).
-    T_world = tg.T_tcp if args.frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
-    # Prismatic joints (a rail) make the robot redundant: they are held, at the file's value or near the target.
-    hold = [j.name for j in robot.joints if j.kind == "prismatic"]
-    seed = np.zeros((len(tg.pose_ids), robot.dof)) if tg.q_seed is None else tg.q_seed.copy()
-    for k, j in enumerate(robot.joints):
-        if j.kind == "prismatic" and j.name not in tg.given:
-            along_x = k == 0 and j.axis[0] == 1.0
-            seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
-    ctx = Context(payload_kg=tg.payload_kg)
-    res = compensated_ik(model, tg.T_tcp, seed, hold, ctx, frame=args.frame)
-    q_file = robot.to_file(res.q)
-    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason"]
+    res, lines = compensate_targets(model, tg, args.frame, args.tcp, str(args.params))
     tcp = args.tcp or (robot.tcps[0].name if robot.tcps else "TCP")
-    lines = [f"# cockpit compensate: params {args.params}; TCP {tcp}; targets in the {args.frame} frame; joints in "
-             "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached",
-             ",".join(header)]
-    for k, pid in enumerate(tg.pose_ids):
-        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
-                               f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
-                               str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";")]))
     atomic_write(args.out, "\n".join(lines) + "\n")
     bad = np.flatnonzero(~res.reached)
     ok = res.reached

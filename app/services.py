@@ -19,10 +19,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from kinematics.calibrate import calibrate, split_holdout
-from kinematics.compensate import export_urdf
+from kinematics.compensate import IKResult, export_urdf
 from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
-from kinematics.measurements import Dataset, format_measurements, read_measurements
+from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.params_io import params_document
 from kinematics.robot import Robot, load_robot
@@ -498,3 +498,35 @@ def store_poseset(store: Store, params: dict) -> Callable[[dict], dict]:
         pid = store.add_poseset(made["robot"], params, made["summary"], made["csv"])
         return {"poseset": pid, "robot": made["robot"], **made["summary"]}
     return after
+
+
+def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str | None,
+                       source: str) -> tuple[IKResult, list[str]]:
+    """Compensated IK of a target file (``cockpit compensate`` and the page): the rail held at the file's value or
+    near the target; → (IKResult, the lines of JOINTS.csv with the reached errors and why a target is missed)."""
+    from kinematics.compensate import compensated_ik, model_for_tcp, tracker_placement
+    from kinematics.model import Context
+
+    robot = model.robot
+    model = model_for_tcp(model, tcp)
+    # Targets in the world frame (for seeding the rail and nominal IK).
+    T_world = tg.T_tcp if frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
+    # Prismatic joints (a rail) make the robot redundant: they are held, at the file's value or near the target.
+    hold = [j.name for j in robot.joints if j.kind == "prismatic"]
+    seed = np.zeros((len(tg.pose_ids), robot.dof)) if tg.q_seed is None else tg.q_seed.copy()
+    for k, j in enumerate(robot.joints):
+        if j.kind == "prismatic" and j.name not in tg.given:
+            along_x = k == 0 and j.axis[0] == 1.0
+            seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
+    res = compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+    q_file = robot.to_file(res.q)
+    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason"]
+    name = tcp or (robot.tcps[0].name if robot.tcps else "TCP")
+    lines = [f"# cockpit compensate: params {source}; TCP {name}; targets in the {frame} frame; joints in "
+             "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached",
+             ",".join(header)]
+    for k, pid in enumerate(tg.pose_ids):
+        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
+                               f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
+                               str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";")]))
+    return res, lines

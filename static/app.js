@@ -105,6 +105,8 @@ async function chooseRobot(name, { reset = true } = {}) {
   header();
   const r = robotInfo();
   if (r) show("robot-out", `${r.joints.map((j) => `${j.name} [${j.unit}]`).join(", ")}; targets ${r.targets.map((t) => t.name).join(", ")}`);
+  const tcp = $("comp-tcp"); clear(tcp);
+  for (const t of (r && r.tcps) || []) tcp.append(h("option", { value: t.name }, `${t.name} (${t.position_mm.join(", ")} mm in the flange)`));
   try { const v = await api(`/robots/${encodeURIComponent(name)}/volume`); $("volume").value = v.volume.join(","); } catch (e) { show("robot-out", e.message, true); }
   focus({ kind: "robot", id: name }); // the scene shows this robot and frames it
   writeHash();
@@ -445,7 +447,7 @@ async function openDiagnosis(id) {
 function closeDiagnosis() {
   state.diag = null; $("diag-body").hidden = true; $("diag-title").textContent = "";
   for (const id of ["plot-shrink", "plot-breakdown"]) purge($(id));
-  clear("diag-where"); clear("diag-steps"); show("diag-actions", "");
+  clear("diag-where"); clear("diag-steps"); clear("diag-breakdown"); show("diag-actions", "");
 }
 function showDiagnosis(j) {
   if (j.params && j.params.robot && j.params.robot !== state.robot) { show("diag-out", `diagnosis ${j.id} is of ${j.params.robot}: switch the robot to open it`, true); return; }
@@ -460,7 +462,14 @@ function showDiagnosis(j) {
   shrinkChart($("plot-shrink"), r);
   const bd = v.remaining_breakdown;
   $("plot-breakdown").hidden = !bd;
-  if (bd) breakdownChart($("plot-breakdown"), bd);
+  if (bd) {
+    breakdownChart($("plot-breakdown"), bd);
+    const where = (bd.pose_dependent_where || []).filter((w) => w && typeof w === "object");
+    if (where.length) fillTable("diag-breakdown", ["pose-dependent part: joint", "share of it", "largest in", "RMS there [mm]"], where.map((w) => [
+      w.factor ?? "", typeof (w.share ?? w.strength) === "number" ? `${(100 * (w.share ?? w.strength)).toFixed(0)} %` : "",
+      Array.isArray(w.range) && w.range.length === 2 ? `${Number(w.range[0]).toFixed(0)} … ${Number(w.range[1]).toFixed(0)} ${w.unit || ""}` : "",
+      typeof w.range_rms_mm === "number" ? fmt(w.range_rms_mm) : ""]));
+  }
   fillTable("diag-where", ["factor", "what", "strength", "log₁₀ p"], (r.where || []).slice(0, 10).map((w) =>
     [w.factor, w.what, `${(100 * w.strength).toFixed(1)} %`, fmt(w.log10_p, 1)]));
   fillTable("diag-steps", ["added effect", "held-out before [mm]", "after [mm]", "gap closed", "log₁₀ p"], r.steps.length ? r.steps.map((s) =>
@@ -494,15 +503,35 @@ $("btn-comp").onclick = async () => {
   if (!f) { show("comp-out", "choose a target file first", true); return; }
   show("comp-out", `compensating ${f.name} with calibration ${state.cal.id}…`);
   try {
-    const out = await upload("/compensations", { file: f, calibration: state.cal.id, frame: $("comp-frame").value });
-    show("comp-out", [`${out.targets} targets, max reached error ${fmt(out.max_pos_err_um, 3)} µm / ${fmt(out.max_rot_err_urad, 3)} µrad`
+    const out = await upload("/compensations", { file: f, calibration: state.cal.id, frame: $("comp-frame").value, tcp: $("comp-tcp").value || undefined });
+    show("comp-out", [`${out.targets} targets (TCP ${out.tcp}), max reached error ${fmt(out.max_pos_err_um, 3)} µm / ${fmt(out.max_rot_err_urad, 3)} µrad`
       + (out.not_reached ? `; ${out.not_reached} NOT reached within tolerance and limits` : "; all reached") + " · ",
     textDownload("joint commands CSV", out.csv, `joints_${state.cal.id}.csv`)], out.not_reached > 0);
     $("plot-comp").hidden = false; compensationChart($("plot-comp"), out);
-    fillTable("comp-table", ["pose", ...out.joints, "pos err [µm]", "rot err [µrad]", "converged", "within limits"], out.rows.map((r) =>
-      [r.pose, ...out.joints.map((n) => fmt(r.joints[n], 4)), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO"]));
+    const unit = (n) => { const j = robotInfo() && robotInfo().joints.find((x) => x.name === n); return j ? ` [${j.unit}]` : ""; };
+    fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached"], out.rows.map((r) =>
+      [r.pose, ...out.joints.map((n) => fmt(r.joints[n], 4)), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || ""]));
   } catch (e) { show("comp-out", e.message, true); }
 };
+
+// ------------------------------------------------------------------------------------------ a click in the 3D scene
+/** The pose last clicked in the scene (``/scene/state``'s ``selected``) becomes the pose of the plots. */
+let sceneSeq = null;
+async function watchScene() {
+  for (;;) {
+    await sleep(1500);
+    if (document.hidden || !state.cal || $("scene").hidden) continue;
+    try {
+      const st = await api("/scene/state");
+      const sel = st.selected;
+      if (sceneSeq === null) { sceneSeq = sel ? sel.seq : 0; continue; }
+      if (sel && sel.seq !== sceneSeq) {
+        sceneSeq = sel.seq;
+        if (state.cal && state.cal.residuals.pose.includes(sel.pose)) { $("res-pose").value = sel.pose; drawResiduals(); }
+      }
+    } catch { /* headless or busy: try again */ }
+  }
+}
 
 // ------------------------------------------------------------------------------------------ start: restore the address
 // A link pasted into this tab (only the part after # changes) opens what it names, as a fresh load does.
@@ -523,5 +552,6 @@ window.addEventListener("hashchange", () => location.reload());
     if (want.get("cmp") && state.cal) await openCompare(want.get("cmp"));
     if (want.get("diag")) await openDiagnosis(want.get("diag"));
     document.body.dataset.ready = "1";
+    if (!c.headless) watchScene();
   } catch (e) { $("health").textContent = e.message; $("health").classList.add("bad"); document.body.dataset.ready = "error"; }
 })();

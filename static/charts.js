@@ -69,16 +69,15 @@ export function shrinkChart(div, rep) {
     { height: 260 }), CONFIG);
 }
 
-/** The remaining gap by cause (``verdict.remaining_breakdown``): a list of {label|what|factor, rms_mm|share} or a map. */
+/** What the remaining gap is made of (``verdict.remaining_breakdown``: parts that add up in quadrature) [mm]. */
+export const BREAKDOWN_PARTS = [["noise_mm", "measurement noise"], ["repeatability_mm", "repeatability"],
+  ["time_temperature_mm", "time / temperature (upper bound)"], ["pose_dependent_mm", "pose-dependent"], ["other_mm", "other"]];
 export function breakdownChart(div, bd) {
-  const items = Array.isArray(bd) ? bd : Object.entries(bd).map(([k, v]) => (typeof v === "object" ? { label: k, ...v } : { label: k, value: v }));
-  const name = (b) => plain(b.label ?? b.what ?? b.factor ?? b.source ?? b.name ?? "?");
-  const valKey = ["rms_mm", "value_mm", "mm", "share", "fraction", "value"].find((k) => items.some((b) => typeof b[k] === "number")) || "value";
-  const unit = valKey === "share" || valKey === "fraction" ? "share of the remaining gap" : "RMS [mm]";
-  const y = items.map((b) => (valKey === "share" || valKey === "fraction" ? 100 * b[valKey] : b[valKey]));
-  P().react(div, [{ type: "bar", name: unit, x: items.map(name), y, marker: { color: "#ff7f0e" },
-    hovertemplate: `%{x}<br>%{y:.4f}${valKey === "share" || valKey === "fraction" ? " %" : " mm"}<extra></extra>` }],
-  base("What remains of the gap, by cause", "cause", unit === "RMS [mm]" ? unit : "share of the remaining gap [%]", { height: 260 }), CONFIG);
+  const parts = BREAKDOWN_PARTS.filter(([k]) => typeof bd[k] === "number");
+  const total = typeof bd.remaining_rms_mm === "number" ? ` (${bd.remaining_rms_mm.toFixed(4)} mm held-out RMS left)` : "";
+  P().react(div, [{ type: "bar", name: "RMS [mm]", x: parts.map(([, l]) => l), y: parts.map(([k]) => bd[k]), marker: { color: "#ff7f0e" },
+    hovertemplate: "%{x}<br>%{y:.4f} mm<extra></extra>" }],
+  base("What the remaining gap is made of" + total, "source (parts add up in quadrature)", "RMS [mm]", { height: 260, showlegend: false }), CONFIG);
 }
 
 /** Compensation: the TCP position error each target reaches [µm]. */

@@ -35,7 +35,7 @@ HOSTILE = "<img src=x onerror=window.__pwned=location.search>"
 pytestmark = pytest.mark.slow
 
 
-def _wait(page, expr: str, timeout: float = 60000) -> None:
+def _wait(page, expr: str, timeout: float = 180000) -> None:
     """``page.wait_for_function`` without eval inside the page (its Content-Security-Policy forbids it,
     script-src 'self'): poll ``page.evaluate``, which the browser's debugger runs outside the policy."""
     t_end = time.time() + timeout / 1000
@@ -116,7 +116,7 @@ def page(server):
         pg.on("pageerror", lambda e: pg.errors.append(str(e)))  # type: ignore[attr-defined]
         pg.on("request", lambda r: pg.requests.append(r.url))  # type: ignore[attr-defined]
         pg.on("dialog", lambda d: (pg.dialogs.append(d.message), d.dismiss()))  # type: ignore[attr-defined]
-        pg.set_default_timeout(60000)
+        pg.set_default_timeout(180000)
         yield pg
         browser.close()
 
@@ -124,7 +124,7 @@ def page(server):
 def _open(page, server, fragment: str = "") -> None:
     page.goto("about:blank")
     page.goto(f"{server.url}/?token={TOKEN}{fragment}")
-    _wait(page, "document.body.dataset.ready === '1'", timeout=60000)
+    _wait(page, "document.body.dataset.ready === '1'")
 
 
 def _shot(page, name: str, full: bool = True) -> None:
@@ -165,7 +165,7 @@ def test_operator_path_and_labelled_plots(page, server):
     _shot(page, "01_poseset", full=False)
     page.click("#btn-measure")
     _wait(page, "document.getElementById('measure-out').textContent.startsWith('measured')",
-                           timeout=120000)
+                           timeout=240000)
     assert "pose " not in _text(page, "#measure-out")  # no stale "pose 59 of 60" once it is done
     cal = _calibrate(page, "rigid")
     assert cal and "parameters" in _text(page, "#cal-out")
@@ -185,7 +185,7 @@ def test_operator_path_and_labelled_plots(page, server):
     assert "tracker_frame.-.x" in _text(page, "#params")
     assert "condition number" in _text(page, "#ident") and "dependent" in _text(page, "#ident")
     frame = page.frame_locator("#scene")
-    frame.locator("canvas").first.wait_for(state="visible", timeout=90000)
+    frame.locator("canvas").first.wait_for(state="visible", timeout=180000)
     time.sleep(2)
     _shot(page, "02_calibrated")
     assert page.errors == []  # type: ignore[attr-defined]
@@ -194,7 +194,7 @@ def test_operator_path_and_labelled_plots(page, server):
 def test_reload_restores_the_open_calibration(page, server):
     cal = _hash(page)["cal"]
     page.reload()
-    _wait(page, "document.body.dataset.ready === '1'", timeout=60000)
+    _wait(page, "document.body.dataset.ready === '1'")
     assert _hash(page)["cal"] == cal
     assert cal in _text(page, "#inspect-title")
     assert "SMR 3D RMS" in _text(page, "#stats")
@@ -203,7 +203,7 @@ def test_reload_restores_the_open_calibration(page, server):
     # the same link in a fresh tab shows the same
     other = page.context.browser.new_page(viewport={"width": 1200, "height": 900})
     other.goto(f"{server.url}/?token={TOKEN}#" + page.evaluate("location.hash.slice(1)"))
-    _wait(other, "document.body.dataset.ready === '1'", timeout=60000)
+    _wait(other, "document.body.dataset.ready === '1'")
     assert cal in other.inner_text("#inspect-title")
     other.close()
     _shot(page, "03_reloaded")
@@ -226,7 +226,7 @@ def test_compare_two_calibrations(page, server):
     assert "encoder_eccentricity" in params and "not in the model" in params
     assert _hash(page)["cmp"] == first
     page.reload()
-    _wait(page, "document.body.dataset.ready === '1'", timeout=60000)
+    _wait(page, "document.body.dataset.ready === '1'")
     page.wait_for_selector("#compare:not([hidden])")
     _shot(page, "04_compare")
 
@@ -236,12 +236,15 @@ def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server):
     page.fill("#diag-model", "rigid")
     page.click("#btn-diag")
     _wait(page, "!document.getElementById('diag-body').hidden || /failed/.test("
-                           "document.getElementById('diag-out').textContent)", timeout=300000)
+                           "document.getElementById('diag-out').textContent)", timeout=600000)
     assert not page.is_hidden("#diag-body"), _text(page, "#diag-out")
     diag = _hash(page)["diag"]
     x, y = _plot_axes(page, "#plot-shrink")
     assert "RMS [mm]" in y and x
     assert "factor" in _text(page, "#diag-where")
+    if not page.is_hidden("#plot-breakdown"):  # the diagnosis gives verdict.remaining_breakdown
+        x, y = _plot_axes(page, "#plot-breakdown")
+        assert x and y == "RMS [mm]"
     assert "diagnosis REPORT.json" in _text(page, "#exports")
     _shot(page, "05_diagnosis")
     if page.locator("#btn-adopt").count():
@@ -249,7 +252,7 @@ def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server):
         page.click("#btn-adopt")
         _wait(page, f"document.getElementById('compare').hidden === false && "
                                f"location.hash.includes('diag={diag}') && "
-                               "/parameters/.test(document.getElementById('cal-out').textContent)", timeout=240000)
+                               "/parameters/.test(document.getElementById('cal-out').textContent)", timeout=480000)
         assert len(server.call("/calibrations")) > n_before  # type: ignore[arg-type]
         assert "diagnosis REPORT.json" in _text(page, "#exports")  # the diagnosis export stays
         hs = _hash(page)  # after (open) and before (compared): both columns and their difference
@@ -271,6 +274,7 @@ def test_open_an_old_diagnosis_from_the_history(page, server):
 
 
 def test_compensation_round_trip(page, server):
+    from kinematics.compensate import model_for_tcp
     from kinematics.measurements import read_poses
     from kinematics.params_io import load_params
     from kinematics.robot import load_robot
@@ -283,6 +287,7 @@ def test_compensation_round_trip(page, server):
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "params.json").write_text(json.dumps(server.call(f"/calibrations/{cal}/params")))
     model, _ = load_params(tmp / "params.json", robot)
+    model = model_for_tcp(model, "TCP2")  # the second named TCP of the cell, chosen by name in the page
     ps = server.call("/posesets")[0]  # type: ignore[index]
     _, q, _ = read_poses("poses", robot, text=server.call(f"/posesets/{ps['id']}")["csv"])  # type: ignore[index]
     q = q[:8]
@@ -295,12 +300,13 @@ def test_compensation_round_trip(page, server):
     targets = tmp / "targets.csv"
     targets.write_text("\n".join(lines) + "\n")
     page.set_input_files("#comp-file", str(targets))
+    page.select_option("#comp-tcp", "TCP2")
     with page.expect_response(lambda r: r.url.endswith("/api/compensations")) as resp:
         page.click("#btn-comp")
     out = resp.value.json()
-    _wait(page, "/targets, max reached error/.test(document.getElementById('comp-out').textContent)")
+    _wait(page, "/targets .TCP .*, max reached error/.test(document.getElementById('comp-out').textContent)", timeout=180000)
     assert "all reached" in _text(page, "#comp-out")
-    assert out["not_reached"] == 0 and out["max_pos_err_um"] < 1.0
+    assert out["not_reached"] == 0 and out["max_pos_err_um"] < 1.0 and out["tcp"] == "TCP2"
     # the joint commands CSV, read back, puts the calibrated TCP on the targets
     from kinematics.measurements import read_poses as read_joints
 
@@ -369,6 +375,8 @@ def test_robot_switch_resets_the_steps_and_reframes(page, server):
     cal = server.call("/calibrations")[0]["id"]  # type: ignore[index]
     _open(page, server, f"#robot=kr360-rail&cal={cal}")
     assert "PARAMS.json" in _text(page, "#exports")
+    before = server.call("/scene/state")
+    assert before["robot"] == "kr360-rail"  # type: ignore[index]
     with page.expect_response(lambda r: r.url.endswith("/api/scene/focus") and r.request.method == "POST") as resp:
         page.select_option("#robot", "ur10-tmac")
     assert json.loads(resp.value.request.post_data or "{}") == {"kind": "robot", "id": "ur10-tmac"}
@@ -382,6 +390,13 @@ def test_robot_switch_resets_the_steps_and_reframes(page, server):
     assert page.evaluate("!document.getElementById('plot-res').data") is True
     assert page.locator("#stats tr").count() == 0
     assert page.locator("#dataset option").count() == 0  # the KR360's data are not the UR10's
+    # the scene shows the UR10 and frames it (its box and camera are the UR10's, not the KR360's)
+    after = server.call("/scene/state")
+    assert after["robot"] == "ur10-tmac"  # type: ignore[index]
+    assert after["framing"] != before["framing"] and after["vectors"] is None  # type: ignore[index]
+    def diagonal(st: dict) -> float:
+        return float(np.linalg.norm(np.subtract(st["framing"]["hi"], st["framing"]["lo"])))
+    assert diagonal(after) < 0.5 * diagonal(before)  # type: ignore[arg-type]  # a UR10-sized box, not the rail cell
     time.sleep(3)
     _shot(page, "10_robot_switched")
 

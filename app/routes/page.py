@@ -5,9 +5,9 @@
 - ``GET /api/views/calibrations/{id}`` — one calibration as the page shows it: the residual table with each
   reading's time and temperature, the parameter table (value, σ, unit, active, strongest correlations) and the
   identifiability result.
-- ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp``): the
-  joint commands of the calibrated model with their reached errors, as rows and as the CSV of ``cockpit
-  compensate``.
+- ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp`` by name):
+  the joint commands of the calibrated model with their reached errors and why a target is missed, as rows and as
+  the CSV of ``cockpit compensate`` (the same code: ``services.compensate_targets``).
 - ``GET /vendor/plotly.min.js`` — plotly.js from the installed ``plotly`` Python package (no CDN, no copy in
   the repository); a library file, the same for everyone, so it is served like the page itself.
 """
@@ -193,48 +193,35 @@ def _model_of(store: Store, robot: Robot, cid: str) -> Any:
 @router.post("/compensations")
 async def compensate(store: StoreDep, registry: RegistryDep, settings: SettingsDep,
                      file: Annotated[UploadFile, File()], calibration: Annotated[str, Form()],
-                     frame: Annotated[str, Form(pattern="^(tracker|world)$")] = "tracker") -> dict:
+                     frame: Annotated[str, Form(pattern="^(tracker|world)$")] = "tracker",
+                     tcp: Annotated[str | None, Form()] = None) -> dict:
     """Joint commands putting the calibrated TCP on the uploaded target poses, with the reached errors."""
     j = _done_calibration(store, calibration)
     text = await upload_text(file, settings)
     robot = registry.get(j["params"]["robot"])
     name = Path(file.filename or "targets.csv").name  # a name only: no path reaches the file system
-    return await run_in_threadpool(_compensate, store, robot, calibration, name, text, frame)
+    return await run_in_threadpool(_compensate, store, robot, calibration, name, text, frame, tcp or None)
 
 
-def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str) -> dict:
-    from kinematics.compensate import compensated_ik, tracker_placement
+def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str, tcp: str | None) -> dict:
     from kinematics.measurements import read_targets
-    from kinematics.model import Context
+
+    from ..services import compensate_targets
 
     tg = read_targets(name, robot, text=text)
     if len(tg.pose_ids) > MAX_TARGETS:
         raise CockpitError(f"{name}: {len(tg.pose_ids)} targets; at most {MAX_TARGETS} per request")
-    model = _model_of(store, robot, cid)
-    T_world = tg.T_tcp if frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
-    hold = [jt.name for jt in robot.joints if jt.kind == "prismatic"]
-    seed = np.zeros((len(tg.pose_ids), robot.dof)) if tg.q_seed is None else tg.q_seed.copy()
-    for k, jt in enumerate(robot.joints):
-        if jt.kind == "prismatic" and jt.name not in tg.given:
-            along_x = k == 0 and jt.axis[0] == 1.0
-            seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (jt.lower + jt.upper), jt.lower, jt.upper)
-    res = compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+    res, lines = compensate_targets(_model_of(store, robot, cid), tg, frame, tcp, f"calibration {cid}")
     q_file = robot.to_file(res.q)
-    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits"]
-    rows, lines = [], [f"# cockpit compensate: calibration {cid}; targets in the {frame} frame; joints in deg / mm; "
-                       "residual TCP error of the calibrated model", ",".join(header)]
-    for k, pid in enumerate(tg.pose_ids):
-        row = {"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True)),
-               "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
-               "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k])}
-        rows.append(row)
-        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{row['pos_err_um']:.4f}",
-                               f"{row['rot_err_urad']:.4f}", str(row["converged"]).lower(),
-                               str(row["within_limits"]).lower()]))
-    bad = int(np.sum(~(res.converged & res.within_limits)))
-    return {"calibration": cid, "frame": frame, "targets": len(rows), "not_reached": bad,
-            "max_pos_err_um": float(res.pos_err.max() * 1e6) if rows else 0.0,
-            "max_rot_err_urad": float(res.rot_err.max() * 1e6) if rows else 0.0,
+    rows = [{"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True)),
+             "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
+             "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k]),
+             "reason": res.reason[k]} for k, pid in enumerate(tg.pose_ids)]
+    ok = res.reached
+    return {"calibration": cid, "frame": frame, "tcp": tcp or (robot.tcps[0].name if robot.tcps else "TCP"),
+            "targets": len(rows), "not_reached": int(np.sum(~ok)),
+            "max_pos_err_um": float(res.pos_err[ok].max(initial=0) * 1e6),
+            "max_rot_err_urad": float(res.rot_err[ok].max(initial=0) * 1e6),
             "joints": robot.joint_names, "rows": rows, "csv": "\n".join(lines) + "\n"}
 
 
