@@ -51,9 +51,12 @@ export function residualPlot(div, R, key, xsel, { title = "", pose = "", range =
 
 /** Histogram of the 3D error [mm] with counts; several series overlay (e.g. two calibrations). */
 export function errorHistogram(div, series, title = "Histogram of the 3D error of the held-out readings") {
+  const norms = series.map((s) => s.values.map((v) => Math.hypot(v[0], v[1], v[2])));
+  const top = Math.max(1e-6, ...norms.flat()), size = top / 40; // the same 40 bins for every series
   const traces = series.map((s, k) => ({
-    type: "histogram", name: plain(s.name), x: s.values.map((v) => Math.hypot(v[0], v[1], v[2])), opacity: series.length > 1 ? 0.6 : 0.9,
-    marker: { color: ["#1f77b4", "#ff7f0e"][k % 2] }, nbinsx: 40, hovertemplate: "%{x} mm: %{y} readings<extra></extra>" }));
+    type: "histogram", name: plain(s.name), x: norms[k], opacity: series.length > 1 ? 0.6 : 0.9,
+    marker: { color: ["#1f77b4", "#ff7f0e"][k % 2] }, xbins: { start: 0, end: top + size, size },
+    hovertemplate: "%{x} mm: %{y} readings<extra></extra>" }));
   P().react(div, traces, base(title, "3D error |e| [mm]", "count [readings]", { barmode: "overlay", height: 240 }), CONFIG);
 }
 
