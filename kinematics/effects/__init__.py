@@ -16,6 +16,7 @@ from .joint_offset import JointOffset
 from .payload import Payload
 from .rail import RailLocalAnomaly, RailStraightness
 from .smr_offset import SmrOffset
+from .spectrum import HarmonicSpectrum
 from .thermal import ThermalExpansion
 from .tracker import T_world_tracker, TrackerDrift, TrackerFrame
 from .transmission import TransmissionError
@@ -38,6 +39,7 @@ REGISTRY: tuple[Effect, ...] = (
     RailStraightness(),
     RailLocalAnomaly(),
     TransmissionError(),
+    HarmonicSpectrum(),
     AxisWobble(),
 )
 """Every effect, in the vocabulary's order (the order of instances in a model and of ties in the diagnosis)."""
