@@ -107,7 +107,7 @@ CASES = [
          {"transmission_error@q3", "transmission_error@q5", "transmission_error@*", "joint_harmonic@q3",
           "joint_harmonic@q5", "joint_error_map@q3", "joint_error_map@q5", "harmonic_spectrum@q3",
           "harmonic_spectrum@q5"}, magnitude=2.0),
-    Case("harmonic_spectrum@q3 (gear error: orders 2-40, a mesh order)", RIGID + "+harmonic_spectrum@q3", RIGID,
+    Case("harmonic_spectrum@q3 (gear error: orders 2-40 and a mesh order)", RIGID + "+harmonic_spectrum@q3", RIGID,
          {"harmonic_spectrum@q3", "transmission_error@q3", "joint_harmonic@q3"}, magnitude=2.0),
     Case("repeatability 0.002° per joint (revisited configurations)", RIGID, RIGID, {"none"},
          repeatability_deg=0.002),
