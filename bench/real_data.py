@@ -8,6 +8,8 @@
   BL (position only), no re-registration on the validation day. Reference (FIGAROH, on its own URDF):
   registration only 3.37 / 4.87 mm, joint offsets 2.88 / 4.23 mm, 31 geometric parameters 1.64 / 3.07 mm; by
   validation posture group (repeated / new inside the training ranges / out of range) 2.34 / 2.84 / 5.31 mm.
+  The rigid model with a prior towards nominal whose σ is chosen by a leave-range-out cross-validation inside the
+  37 training postures (folds: the 3 lowest / highest postures of each joint), never by the validation postures.
 
 RMS = root mean square of the 3D error over all held-out target observations [mm] (gross errors included).
 """
@@ -27,6 +29,8 @@ from kinematics.robot import load_robot
 from kinematics.threads import limit_blas_threads
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+FIGAROH_TOL_DEG = 2.0
+"""A tolerance [deg] on the training joint ranges that reproduces FIGAROH's posture groups (37 / 16 / 9)."""
 
 
 def _row(label: str, cal, t: float, ref: str) -> None:
@@ -69,13 +73,21 @@ def ur10(root: Path, quick: bool) -> None:
             print(f"  dropped by BIC: {', '.join(dropped) if dropped else 'none'}")
 
 
-def _posture_groups(train, hold) -> dict[str, np.ndarray]:
+PRIOR_MM = (0.3, 1.0, 3.0, 10.0)
+PRIOR_DEG = (0.03, 0.1, 0.3, 1.0)
+"""The grid of prior σ (lengths [mm] × angles [deg]) the leave-range-out cross-validation chooses from."""
+N_END = 3
+"""Postures each leave-range-out fold holds back: the N_END lowest or highest of one joint."""
+
+
+def _posture_groups(robot, train, hold, tol_deg: float = 0.0) -> dict[str, np.ndarray]:
     """FIGAROH's validation groups: postures repeated from the training day, new ones inside the training joint
-    ranges, and out of those ranges (extrapolation)."""
+    ranges (widened by ``tol_deg`` [deg or mm]), and out of those ranges (extrapolation)."""
     lo, hi = train.q.min(axis=0), train.q.max(axis=0)
     d = np.abs(hold.q[:, None, :] - train.q[None, :, :]).max(axis=2).min(axis=1)
     repeated = d < np.radians(0.5)
-    inside = np.all((hold.q >= lo - 1e-9) & (hold.q <= hi + 1e-9), axis=1)
+    tol = np.where([j.kind == "revolute" for j in robot.joints], np.radians(tol_deg), tol_deg * 1e-3)
+    inside = np.all((hold.q >= lo - tol - 1e-9) & (hold.q <= hi + tol + 1e-9), axis=1)
     return {"repeated": repeated, "new in range": ~repeated & inside, "out of range": ~repeated & ~inside}
 
 
@@ -88,6 +100,47 @@ def _bl_rms(model, data, poses: np.ndarray | None = None) -> float:
     return float(np.sqrt(np.mean(e**2)) * 1e3) if len(e) else float("nan")
 
 
+def _with_prior(robot, spec: str, prior: tuple[float, float] | None) -> FlexibleModel:
+    """``spec`` with a prior towards nominal of σ (length [m], angle [rad]) on every geometric parameter."""
+    model = FlexibleModel(robot, spec)
+    if prior is not None:
+        for i, p in enumerate(model.registry.params):
+            if p.effect in ("link_geometry", "joint_offset"):
+                model.registry.set_prior(p.name, prior[1] if model.decls[i].rotation else prior[0])
+    return model
+
+
+def _leave_range_out(train) -> list[np.ndarray]:
+    """Folds that measure extrapolation inside the training postures: for each joint, its N_END lowest and its
+    N_END highest postures (each fold then lies outside the joint range of the postures it is fitted on)."""
+    folds = []
+    for k in range(train.q.shape[1]):
+        order = np.argsort(train.q[:, k], kind="stable")
+        folds += [np.sort(order[:N_END]), np.sort(order[-N_END:])]
+    return folds
+
+
+def _choose_prior(robot, train) -> tuple[tuple[float, float] | None, dict]:
+    """The prior σ of lowest leave-range-out RMS over the training postures (validation plays no part)."""
+    folds = _leave_range_out(train)
+    scores: dict = {}
+    for prior in [None] + [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG]:
+        sq, n = 0.0, 0
+        for f in folds:
+            keep = np.setdiff1d(np.arange(train.n_poses), f)
+            model = _with_prior(robot, "rigid", prior)
+            calibrate(model, train.subset(keep), None)
+            e = _bl_rms(model, train.subset(f))
+            sq, n = sq + e**2 * len(f), n + len(f)
+        scores[prior] = float(np.sqrt(sq / n))
+    best = min(scores, key=lambda p: scores[p])
+    return best, scores
+
+
+def _label(prior: tuple[float, float] | None) -> str:
+    return "none" if prior is None else f"{prior[0] * 1e3:g} mm, {np.degrees(prior[1]):g}°"
+
+
 def tiago(root: Path) -> None:
     """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation."""
     tr, va = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
@@ -98,25 +151,33 @@ def tiago(root: Path) -> None:
     train, hold = read_measurements(tr, robot), read_measurements(va, robot)
     bl = robot.target_names.index("BL")
     train, hold = (d.without_readings(d.obs_target != bl) for d in (train, hold))
-    groups = _posture_groups(train, hold)
+    groups = _posture_groups(robot, train, hold)
+    figaroh = _posture_groups(robot, train, hold, FIGAROH_TOL_DEG)["out of range"]
+    t0 = time.perf_counter()
+    chosen, scores = _choose_prior(robot, train)
+    t_cv = time.perf_counter() - t0
     print(f"== tiago-figaroh, marker BL only (like for like with FIGAROH): train {train.n_poses} postures, "
           f"validation {hold.n_poses} ({', '.join(f'{int(g.sum())} {k}' for k, g in groups.items())}); RMS 3D, mm")
-    print(f"{'model':<44}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
-          "   FIGAROH (train / valid. / groups)")
+    print(f"   prior σ chosen by leave-range-out CV over the training postures ({len(_leave_range_out(train))} folds "
+          f"of the {N_END} lowest / highest postures of each joint; {t_cv:.0f} s): {_label(chosen)} "
+          f"(CV RMS {scores[chosen]:.2f} mm; no prior {scores[None]:.2f}; 1 mm, 0.1°: "
+          f"{scores[(1e-3, np.radians(0.1))]:.2f})")
+    print(f"{'model':<46}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
+          f"{'out (9)':>9}   FIGAROH (train / valid. / groups)")
     rows = [("registration (frame + marker)", "tracker_frame+smr_offset", None, "3.37 / 4.87"),
             ("+ joint offsets", "tracker_frame+smr_offset+joint_offset", None, "2.88 / 4.23"),
             ("rigid (complete geometric)", "rigid", None, "1.64 / 3.07; 2.34 / 2.84 / 5.31"),
-            ("rigid, prior towards nominal (1 mm, 0.1°)", "rigid", (1e-3, np.radians(0.1)), "")]
+            ("rigid, prior towards nominal (1 mm, 0.1°)", "rigid", (1e-3, np.radians(0.1)), "(a priori σ)"),
+            (f"rigid, prior by leave-range-out CV ({_label(chosen)})", "rigid", chosen, "(σ chosen on train)")]
     for label, spec, prior, ref in rows:
-        model = FlexibleModel(robot, spec)
-        if prior is not None:
-            for i, p in enumerate(model.registry.params):
-                if p.effect in ("link_geometry", "joint_offset"):
-                    model.registry.set_prior(p.name, prior[1] if model.decls[i].rotation else prior[0])
+        model = _with_prior(robot, spec, prior)
         cal = calibrate(model, train, None)
         g = [_bl_rms(model, hold, m) for m in groups.values()]
-        print(f"{label:<44}{cal.report['n_parameters_fitted']:>7}{_bl_rms(model, train):>8.3f}"
-              f"{_bl_rms(model, hold):>8.3f}{g[0]:>10.3f}{g[1]:>8.3f}{g[2]:>8.3f}   {ref}")
+        print(f"{label:<46}{cal.report['n_parameters_fitted']:>7}{_bl_rms(model, train):>8.3f}"
+              f"{_bl_rms(model, hold):>8.3f}{g[0]:>10.3f}{g[1]:>8.3f}{g[2]:>8.3f}{_bl_rms(model, hold, figaroh):>9.3f}"
+              f"   {ref}")
+    print(f"   out (9): the {int(figaroh.sum())} postures more than {FIGAROH_TOL_DEG:g}° outside the training ranges "
+          "(that tolerance reproduces FIGAROH's 37 / 16 / 9 split; any value in 1.9–3.9° does)")
 
 
 def main(argv: list[str] | None = None) -> None:
