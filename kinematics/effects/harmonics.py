@@ -20,6 +20,8 @@ if TYPE_CHECKING:
 
 
 class _Harmonics(Effect):
+    """Σ a_k sin kθ + b_k cos kθ over :meth:`orders` (declare and emit shared by the harmonic effects)."""
+
     stage = "motion"
     locations_doc = "revolute joints"
 

@@ -19,11 +19,11 @@ import numpy as np
 
 from ..errors import SpecError
 from ..params import Penalty
-from .base import Decl, Effect, World, joint_of, joint_unit, parse_int_list, revolute
+from .base import Decl, World, joint_of, parse_int_list
+from .harmonics import _Harmonics
 from .transmission import _number
 
 if TYPE_CHECKING:
-    from ..chain import Stage
     from ..robot import Robot
     from ..spec import EffectInstance
 
@@ -41,21 +41,16 @@ class SpectrumOptions:
     """σ of each coefficient's prior [deg]; 0: no prior."""
 
 
-class HarmonicSpectrum(Effect):
+class HarmonicSpectrum(_Harmonics):
     """a_k sin kθ + b_k cos kθ for every order of a range, each coefficient under a Gaussian prior of σ ``sigma``."""
 
     name = "harmonic_spectrum"
-    stage = "motion"
     defaults = {"orders": "2-40", "sigma": "0.002"}
     in_full = False  # 78 parameters per joint by default: proposed by the diagnosis, not part of the full preset
     prior_grid = ("sigma", ("0.0005", "0.002", "0.008", "0.03"))
     test_options = "orders=2-4,31;sigma=0.01"
-    locations_doc = "revolute joints"
     params_doc = ("`sin{k} cos{k}` (deg) for every order of `orders` (default `2-40`), each under a Gaussian prior "
                   "of σ `sigma` (default 0.002; the diagnosis chooses it by cross-validation)")
-
-    def locations(self, robot: Robot) -> list[str]:
-        return revolute(robot)
 
     def parse(self, opts: dict[str, str], where: str) -> SpectrumOptions:
         orders = parse_int_list(opts["orders"], where)
@@ -68,8 +63,8 @@ class HarmonicSpectrum(Effect):
             raise SpecError(f"{where}: sigma must be ≥ 0 (0: no prior)")
         return SpectrumOptions(tuple(orders), sigma)
 
-    def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
-        return [joint_unit(robot, inst.location, f"{f}{k}") for k in inst.config.orders for f in ("sin", "cos")]
+    def orders(self, inst: EffectInstance) -> tuple[int, ...]:
+        return inst.config.orders
 
     def penalties(self, robot: Robot, inst: EffectInstance, idx: np.ndarray) -> list[Penalty]:
         cfg: SpectrumOptions = inst.config
@@ -77,12 +72,6 @@ class HarmonicSpectrum(Effect):
             return []
         s = math.radians(cfg.sigma)
         return [Penalty(f"ridge.{self.name}.{inst.location}", idx, np.eye(len(idx)), 1.0 / s**2)]
-
-    def emit(self, chain: Stage, inst: EffectInstance) -> None:
-        idx = chain.index(inst)
-        for n, k in enumerate(inst.config.orders):
-            chain.motion_term(idx[2 * n], np.sin(k * chain.th))
-            chain.motion_term(idx[2 * n + 1], np.cos(k * chain.th))
 
     # -- the simulator: a decaying spectrum plus one strong mesh order ------------------------------------------
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
