@@ -425,11 +425,12 @@ def _penalty_weights(robot: Robot, insts: list[EffectInstance], m: FlexibleModel
     return {p.name: p.weight for inst in insts for p in inst.kind.penalties(robot, inst, m.indices(inst))}
 
 
-def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
-                ) -> tuple[FlexibleModel, Candidate, WeightFit]:
+def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray,
+                should_stop: Callable[[], bool] | None = None) -> tuple[FlexibleModel, Candidate, WeightFit]:
     """The fitted candidate scored by cross-validation over the training poses; for an effect whose prior has a
-    weight to choose (:attr:`Effect.prior_grid`), the weight of lowest cross-validated RMS, the model moved to
-    the fit at that weight (one Gauss–Newton step: the problem is linear there)."""
+    weight to choose (:attr:`Effect.prior_grid`), the weight of lowest cross-validated RMS, the model refitted with
+    that weight (the solver's damped steps: an undamped Gauss–Newton step would move directions the training
+    poses hardly see)."""
     eff = BY_NAME[c.effect]
     if eff.prior_grid is None:
         return m2, c, fit_weights(m2, train, folds, sigma, [{}])[0]
@@ -439,11 +440,13 @@ def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, f
     weights = [_penalty_weights(m2.robot, a.instances, m2) for a in alts]
     fits = fit_weights(m2, train, folds, sigma, weights)
     best = int(np.argmin([f.cv_rms for f in fits]))
+    if weights[best] == {p.name: p.weight for p in m2.registry.penalties if p.name in weights[best]}:
+        return m2, alts[best], fits[best]
     m3 = m2.with_effects(alts[best].instances)
     for pen in m3.registry.penalties:
         pen.weight = weights[best].get(pen.name, pen.weight)
-    m3.registry.set_active(m2.registry.get_active() + fits[best].step)
-    return m3, alts[best], fits[best]
+    solve(m3, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
+    return m3, alts[best], fit_weights(m3, train, folds, sigma, [{}])[0]
 
 
 def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
@@ -463,11 +466,12 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleMo
         seen.add((c.effect, c.location))
         m2 = model.with_effects(c.instances)
         solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
-        m2, c, fit = _tune_prior(m2, c, train, sigma, folds)
+        m2, c, fit = _tune_prior(m2, c, train, sigma, folds, should_stop)
         k = max(fit.n_effective - k0, 1.0)
-        mlogp = -log10_chi2_sf(max(rss0 - fit.rss, 0.0) / sigma**2, max(int(round(k)), 1))
+        rss1 = _rss(m2, train)  # at the model's values (the fit's step is only the linearised figures' basis)
+        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
         n_res = 3 * train.n_obs
-        bic = n_res * np.log(max(fit.rss, 1e-300) / n_res) + k * np.log(n_res)
+        bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
         reg = m2.registry
         n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
         tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
