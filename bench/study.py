@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 from kinematics.engine import open_engine
@@ -22,10 +23,15 @@ from kinematics.threads import limit_blas_threads
 VOLUME = (0.0, 1.5, 0.3, 4.0, 3.2, 2.3)  # 4 m × 1.7 m × 2 m beside the rail [m]
 
 
+def _progress(done: int, total: int) -> None:
+    if done % max(total // 10, 1) == 0:
+        print(f"  [{done} / {total} runs]", file=sys.stderr, flush=True)
+
+
 def _timed(cfg: StudyConfig, workers: int):
     with open_engine(workers=workers) as eng:
         t0 = time.perf_counter()
-        study = run_study(cfg, eng)
+        study = run_study(cfg, eng, _progress)
         return time.perf_counter() - t0, study
 
 
