@@ -40,7 +40,7 @@
     truth: el("input", { id: "study-truth", value: "seed", size: "12" }),
     runs: el("input", { id: "study-runs", type: "number", value: "10", min: "1", max: "5000" }),
     seed: el("input", { id: "study-seed", type: "number", value: "0" }),
-    workers: el("input", { id: "study-workers", type: "number", value: "0", min: "0", max: "64" }),
+    workers: el("input", { id: "study-workers", type: "number", value: "1", min: "1", max: "64" }),
   };
   inputs.random.checked = true;
   inputs.optimal.checked = true;
@@ -62,7 +62,7 @@
     el("div", { class: "row" }, field("random", inputs.random), field("optimal", inputs.optimal),
       field("Model", inputs.model), field("Truth", inputs.truth)),
     el("div", { class: "row" }, field("Runs per design", inputs.runs), field("Seed", inputs.seed),
-      field("Local workers (0: in the server's job thread)", inputs.workers)),
+      field("Local worker processes", inputs.workers)),
     runBtn, cancelBtn, bar, out, plot, table,
     el("div", { class: "row" }, field("Map of design", designSel), mapBtn), legend);
 

@@ -245,7 +245,7 @@ def _wait(c, jid):
 
 
 STUDY_BODY = {"volume": [0, 1500, 300, 4000, 3200, 2300], "counts": [12], "methods": ["random", "optimal"],
-              "model": "rigid", "truth": "rigid", "runs": 2, "seed": 5, "grid": [3, 2, 2]}
+              "model": "rigid", "truth": "rigid", "runs": 2, "seed": 5, "grid": [3, 2, 2], "workers": 0}
 
 
 def test_rest_study_runs_like_the_library(api, serial_study):

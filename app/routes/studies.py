@@ -2,9 +2,10 @@
 drawn in the 3D scene. Listing, reading and cancelling a study are the jobs routes (``/api/studies[/{id}]``,
 ``kind = study``); its STUDY.json is the export ``/api/studies/{id}/report``.
 
-The runs go to a LocalCluster of ``workers`` dask processes for the job's duration (``workers = 0``: in the job's
-own thread). A scheduler address is never taken from a request (a request names no machine for the server to
-reach); the CLI's ``--scheduler`` is the way onto a cluster.
+The runs go to a LocalCluster of ``workers`` dask processes (default 1) for the job's duration, so the computing
+never holds the server's GIL (``workers = 0``: in the job's own thread, for tests). A scheduler address is never
+taken from a request (a request names no machine for the server to reach); the CLI's ``--scheduler`` is the way
+onto a cluster.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ class StudyCreate(BaseModel):
     seed: int = 0
     orientation_deg: float = Field(default=30.0, ge=0, le=180)
     grid: list[int] = Field(default=[5, 4, 3], min_length=3, max_length=3)
-    workers: int = Field(default=0, ge=0, description="local dask worker processes (0: in the job's thread)")
+    workers: int = Field(default=1, ge=0, description="local dask worker processes for the job (0: in the job's "
+                         "thread, which holds the server's GIL: for tests)")
 
 
 class StudyMap(BaseModel):
