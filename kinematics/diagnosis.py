@@ -42,7 +42,7 @@ import scipy.special
 import scipy.stats
 
 from .breakdown import describe, remaining_breakdown
-from .calibrate import calibrate, refit_tracker
+from .calibrate import Calibration, calibrate, refit_tracker
 from .crossval import WeightFit, cv_rms, fit_weights, pose_folds
 from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
@@ -553,14 +553,37 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     cal = calibrate(FlexibleModel(robot, insts), train, None, should_stop=should_stop)
     model = cal.model
     folds = pose_folds(train, opts.folds, opts.cv_seed)
-    base_train, base_hold, base_cv = cal.result.rms, hold_rms(model), cv_rms(model, train, folds, sigma)
+    base_hold, base_cv = hold_rms(model), cv_rms(model, train, folds, sigma)
     say(0.15, "looking for structure in the held-out residuals")
     where_before = where(seen_by_hold(model), hold, sigma)
     cands = candidates(model, opts) + (data_candidates(model, train) if opts.data_sized else [])
     n_candidates = len(cands)
+    model, steps, ranked_first, current_hold = _search(model, train, hold_rms, cands, sigma, floor, opts, folds,
+                                                       (base_cv, base_hold), say, should_stop)
+    say(0.93, "final residual structure and what is left")
+    final_hold = seen_by_hold(model)
+    where_after = where(final_hold, hold, sigma)
+    verdict = _verdict(steps, base_hold, current_hold, floor, where_after)
+    verdict["remaining_breakdown"] = _breakdown(final_hold, hold, sigma)
+    verdict["remaining_text"] = describe(verdict["remaining_breakdown"])
+    report = _report(robot, spec, insts, cal, (train, hold, folds), (sigma, floor, floor_source),
+                     (base_cv, base_hold), (where_before, where_after), ranked_first, n_candidates, steps, verdict,
+                     model, opts)
+    say(1.0, "done")
+    return Diagnosis(report, model, cal.model)
+
+
+def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],
+            sigma: float, floor: float, opts: DiagnoseOptions, folds: np.ndarray, base: tuple[float, float],
+            say: Progress, should_stop: Callable[[], bool] | None
+            ) -> tuple[FlexibleModel, list[dict], list[dict], float]:
+    """The forward search: add the best significant candidate until the cross-validated RMS sits at the floor or
+    nothing significant helps. Returns the final model, the steps, the first step's refitted candidates and the
+    held-out RMS of the final model."""
+    base_cv, base_hold = base
+    current_cv, current_hold = base
     steps: list[dict] = []
     ranked_first: list[dict] = []
-    current_hold, current_cv = base_hold, base_cv
     threshold = np.log10(opts.alpha / max(len(cands), 1))
     for step in range(opts.max_steps):
         if should_stop and should_stop():
@@ -581,13 +604,21 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
             c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
         if current_cv <= AT_FLOOR * floor:
             break
-    say(0.93, "final residual structure and what is left")
-    final_hold = seen_by_hold(model)
-    where_after = where(final_hold, hold, sigma)
-    verdict = _verdict(steps, base_hold, current_hold, floor, where_after)
-    verdict["remaining_breakdown"] = _breakdown(final_hold, hold, sigma)
-    verdict["remaining_text"] = describe(verdict["remaining_breakdown"])
-    report = {
+    return model, steps, ranked_first, current_hold
+
+
+def _report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectInstance], cal: Calibration,
+            sets: tuple[Dataset, Dataset, np.ndarray], noise: tuple[float, float, str], base: tuple[float, float],
+            wheres: tuple[list[dict], list[dict]],
+            ranked_first: list[dict], n_candidates: int, steps: list[dict], verdict: dict, model: FlexibleModel,
+            opts: DiagnoseOptions) -> dict:
+    """REPORT.json of the diagnosis."""
+    train, hold, folds = sets
+    sigma, floor, floor_source = noise
+    base_cv, base_hold = base
+    where_before, where_after = wheres
+    base_train = cal.result.rms
+    return {
         "noise_floor_mm": floor * 1e3,
         "noise_sigma_axis_mm": sigma * 1e3,
         "noise_floor_source": floor_source,
@@ -609,8 +640,6 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
         "verdict": verdict,
         "final_model": [e.label for e in sort_instances(robot, model.effects)],
     }
-    say(1.0, "done")
-    return Diagnosis(report, model, cal.model)
 
 
 def _step_record(best: dict, cv_before: float, hold_before: float, base_hold: float, floor: float) -> dict:
