@@ -11,12 +11,16 @@
   The rigid model with a prior towards nominal whose σ is chosen by a leave-range-out cross-validation inside the
   37 training postures (folds: the 3 lowest / highest postures of each joint), never by the validation postures.
 
+- diagnosis time (not with --quick; alone with --diagnosis-time): `cockpit diagnose --model rigid` on series C
+  half held out, and on series C whole with series D held out (tracker refitted): CPU and wall seconds, load.
+
 RMS = root mean square of the 3D error over all held-out target observations [mm] (gross errors included).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -180,14 +184,51 @@ def tiago(root: Path) -> None:
           "(that tolerance reproduces FIGAROH's 37 / 16 / 9 split; any value in 1.9–3.9° does)")
 
 
+def diagnosis_time(root: Path) -> None:
+    """Time of `cockpit diagnose --model rigid --noise-mm 0.01` on the UR10: series C half held out (seeded, as
+    the CLI splits), and series C whole (2,773 training poses) with series D (632, another day) held out, tracker
+    refitted — the size of the "3,000 + 3,000 poses" target of issue 10 on the training side, where the cost is.
+    CPU seconds (this process) and wall seconds, with the load average: on a shared machine wall time says little."""
+    from app.services import train_holdout
+    from kinematics.diagnosis import DiagnoseOptions, diagnose
+
+    c_path, d_path = root / "ur10-ipa" / "series_C.csv", root / "ur10-ipa" / "series_D.csv"
+    if not (c_path.is_file() and d_path.is_file()):
+        print(f"skipped: {c_path} or {d_path} is not present")
+        return
+    robot = load_robot("ur10-tmac")
+    c, d = read_measurements(c_path, robot), read_measurements(d_path, robot)
+    train, hold, _ = train_holdout(c, None, 0.5, 0)
+    assert hold is not None
+    print("== ur10-ipa diagnosis time (cockpit diagnose --model rigid --noise-mm 0.01; aim ≤ 60 s)")
+    print(f"{'case':<44}{'train':>6}{'held':>6}{'cpu s':>8}{'wall s':>8}{'load':>6}{'held-out mm':>13}   added")
+    for label, tr, ho, tracker in (("series C, half held out (seeded)", train, hold, "same"),
+                                   ("series C → series D, tracker refitted", c, d, "refit")):
+        load0 = os.getloadavg()[0]
+        t0, w0 = time.process_time(), time.perf_counter()
+        diag = diagnose(robot, tr, ho, "rigid", DiagnoseOptions(noise_mm=0.01, holdout_tracker=tracker))
+        cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+        rep = diag.report
+        print(f"{label:<44}{tr.n_poses:>6}{ho.n_poses:>6}{cpu:>8.1f}{wall:>8.1f}{(load0 + os.getloadavg()[0]) / 2:>6.1f}"
+              f"{rep['baseline']['holdout_rms_mm']:>6.3f} → {rep['verdict']['remaining_rms_mm']:.3f}   "
+              f"{', '.join(s['label'] for s in rep['steps']) or '-'}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--diagnosis-time", action="store_true",
+                    help="only the UR10 diagnosis timing (series C half split, and C → D)")
     args = ap.parse_args(argv)
+    if args.diagnosis_time:
+        diagnosis_time(args.data)
+        return
     ur10(args.data, args.quick)
     tiago(args.data)
+    if not args.quick:
+        diagnosis_time(args.data)
 
 
 if __name__ == "__main__":
