@@ -363,13 +363,13 @@ def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate
         Jn = residuals(sm, train).J
         assert Jn is not None
         Jn = Jn[w]
+        Jp = Jn - Q @ (Q.T @ Jn)  # every column made orthogonal to the model's once; candidates share them
         pos = {int(i): k for k, i in enumerate(new_idx)}
         for c in mem:
             cols = [pos[int(i)] for i in _candidate_columns(sm, c) if int(i) in pos]
             if not cols:
                 continue
-            X = Jn[:, cols]
-            X = X - Q @ (Q.T @ X)
+            X = Jp[:, cols]
             nrm = np.linalg.norm(X, axis=0)
             X = X[:, nrm > 1e-12 * max(float(np.linalg.norm(Jn[:, cols])), 1e-300)]
             if X.shape[1] == 0:
