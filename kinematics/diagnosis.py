@@ -45,12 +45,11 @@ from .breakdown import describe, remaining_breakdown
 from .calibrate import Calibration, calibrate, refit_tracker
 from .crossval import WeightFit, cv_rms, fit_weights, pose_folds
 from .effects import BY_NAME, REGISTRY
-from .identifiability import analyse, fix_dependent
 from .measurements import Dataset
 from .model import FlexibleModel
 from .residuals import residuals
 from .robot import Robot
-from .solver import Cancelled, SolveOptions, posterior, solve
+from .solver import SolveOptions, solve
 from .spec import EFFECTS, EffectInstance, locations, make_instance, parse_spec, sort_instances
 from .transforms import Array
 from .validation import gross_errors
@@ -450,36 +449,6 @@ def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, f
     return m3, alts[best], fit_weights(m3, train, folds, sigma, [{}])[0]
 
 
-def _linear_fit(m2: FlexibleModel, train: Dataset, sigma: float, folds: np.ndarray) -> FlexibleModel:
-    """The candidate model fitted from the calibrated model by one Gauss–Newton step on every active parameter.
-
-    The new parameters start at zero on a converged model and enter the residuals (nearly) linearly, so one step
-    reaches the least-squares fit; :func:`_tune_prior` then linearises at that fit. Dependent parameters are found
-    and fixed first, as the solver does (:mod:`kinematics.identifiability` on the Jacobian with the prior rows)."""
-    reg = m2.registry
-    res = residuals(m2, train)
-    assert res.J is not None
-    Ja = np.vstack([res.J, sigma * reg.prior_rows()[1]]) if reg.has_prior else res.J
-    fix_dependent(reg, analyse(Ja, [reg.params[i].name for i in reg.active_indices]))
-    reg.set_active(reg.get_active() + fit_weights(m2, train, folds, sigma, [{}])[0].step)
-    return m2
-
-
-def _posterior_sigma(model: FlexibleModel, train: Dataset, sigma: float) -> None:
-    """σ of every active parameter of the chosen model from the posterior at its fit (what the solver reports)."""
-    reg = model.registry
-    res = residuals(model, train)
-    assert res.J is not None
-    e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
-    J = res.J[np.repeat(~gross_errors(e3), 3)]
-    reg.sigma[:] = np.nan
-    try:
-        cov = posterior(J, reg.prior_rows()[1], sigma)[0]
-    except np.linalg.LinAlgError:
-        return
-    reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
-
-
 def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
                 sigma: float, opts: DiagnoseOptions, folds: np.ndarray,
                 should_stop: Callable[[], bool] | None) -> list[dict]:
@@ -495,9 +464,8 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleMo
         if (c.effect, c.location) in seen:
             continue
         seen.add((c.effect, c.location))
-        if should_stop and should_stop():
-            raise Cancelled("diagnosis cancelled")
-        m2 = _linear_fit(model.with_effects(c.instances), train, sigma, folds)
+        m2 = model.with_effects(c.instances)
+        solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
         m2, c, fit = _tune_prior(m2, c, train, sigma, folds, should_stop)
         k = max(fit.n_effective - k0, 1.0)
         rss1 = _rss(m2, train)  # at the model's values (the fit's step is only the linearised figures' basis)
@@ -630,7 +598,6 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
         best = _choose(ok)
         steps.append(_step_record(best, current_cv, current_hold, base_hold, floor))
         model = best["_model"]
-        _posterior_sigma(model, train, sigma)
         current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
         added = {(i.effect, i.location) for i in best["_candidate"].instances}
         cands = [c for c in cands if (c.effect, c.location) not in added and not (
