@@ -466,14 +466,13 @@ def _engine_flags(s: argparse.ArgumentParser) -> None:
     g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers do the work")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _robots_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("robots", help="list the built-in robots")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_robots)
 
+
+def _simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("simulate", help="simulate a laser-tracker collection on a hidden 'real' robot")
     s.add_argument("--robot", default="kr360-rail", help="built-in name or cell file (.toml)")
     s.add_argument("--poses", default="200", help="a number of random poses, or a pose file (CSV) measured in order")
@@ -492,6 +491,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--truth", help="truth parameter file (PARAMS.json format) to write")
     s.set_defaults(func=cmd_simulate)
 
+
+def _predict_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("predict", help="predicted target and TCP positions for a pose file")
     s.add_argument("poses", help="pose file: pose + joint columns (a measurement file works too)")
     s.add_argument("--robot", default="kr360-rail")
@@ -500,6 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_predict)
 
+
+def _poses_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("poses", help="generate a pose set in a working volume")
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--volume", required=True, help="X0,Y0,Z0,X1,Y1,Z1 in mm, world frame")
@@ -518,6 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_poses)
 
+
+def _calibrate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("calibrate", help="solve the model's parameters from measurements")
     s.add_argument("data", help="measurement file (CSV)")
     s.add_argument("--robot", default="kr360-rail")
@@ -537,6 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--verbose", action="store_true", help="print solver progress")
     s.set_defaults(func=cmd_calibrate)
 
+
+def _compensate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("compensate", help="joint commands that put the real TCP on target poses")
     s.add_argument("targets", help="TARGETS.csv: pose, x, y, z [mm] + rx, ry, rz [deg] or qw, qx, qy, qz")
     s.add_argument("--params", required=True)
@@ -548,6 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)
 
+
+def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("diagnose", help="diagnose the sim-to-real gap of a model on measurements")
     s.add_argument("data", help="measurement file (CSV)")
     s.add_argument("--robot", default="kr360-rail")
@@ -564,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
     s.set_defaults(func=cmd_diagnose)
 
+
+def _study_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("study", help="Monte-Carlo study: accuracy vs pose count and design over a volume")
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--volume", required=True, help="X0,Y0,Z0,X1,Y1,Z1 in mm, world frame")
@@ -582,6 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--html", help="STUDY.html: the curve and the accuracy map (self-contained)")
     s.set_defaults(func=cmd_study)
 
+
+def _fleet_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("fleet", help="calibrate and diagnose every entry of a fleet manifest")
     s.add_argument("manifest", help="MANIFEST.toml: [[entry]] tables with robot, data, model (see the README)")
     _engine_flags(s)
@@ -589,6 +602,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--html", help="FLEET.html: the summary table")
     s.set_defaults(func=cmd_fleet)
 
+
+def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("serve", help="the web cockpit: REST API, browser page and 3D scene")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (anything but loopback needs a token)")
     s.add_argument("--port", type=int, default=8000)
@@ -602,11 +617,29 @@ def build_parser() -> argparse.ArgumentParser:
                         "comma-separated); loopback names and --host always")
     s.set_defaults(func=cmd_serve)
 
+
+def _export_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("export", help="export the calibrated model as a URDF")
     s.add_argument("--params", required=True)
     s.add_argument("--robot", help="default: the robot named in PARAMS.json")
     s.add_argument("--urdf", required=True)
     s.set_defaults(func=cmd_export)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
+    sub = p.add_subparsers(dest="command", required=True)
+    _robots_parser(sub)
+    _simulate_parser(sub)
+    _predict_parser(sub)
+    _poses_parser(sub)
+    _calibrate_parser(sub)
+    _compensate_parser(sub)
+    _diagnose_parser(sub)
+    _study_parser(sub)
+    _fleet_parser(sub)
+    _serve_parser(sub)
+    _export_parser(sub)
     return p
 
 
