@@ -11,6 +11,7 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -293,15 +294,12 @@ code{font-size:12px}ul.model{columns:3;font-size:12px;font-family:monospace}
 """
 
 
-def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
-    """The report page for ``diag`` (held-out residual plots from ``hold``)."""
-    rep = diag.report
-    robot = diag.model.robot
-    floor = float(rep["noise_floor_mm"])
+def _summary(rep: dict[str, Any], robot_name: str, title: str, floor: float) -> list[str]:
+    """Title, verdict box and key-figure table of the report."""
     v, b = rep["verdict"], rep["baseline"]
     d = rep.get("data", {})
     parts = [f"<h1>{_esc(title)}</h1>",
-             f'<p class="meta">robot {_esc(robot.name)} · current model <code>{_esc(b["model"])}</code>'
+             f'<p class="meta">robot {_esc(robot_name)} · current model <code>{_esc(b["model"])}</code>'
              + (f" · data {_esc(d)}" if isinstance(d, str) else "") + "</p>"]
     parts.append(f'<div class="verdict {_esc(v["status"])}"><b>Verdict: {_esc(v["status"].replace("_", " "))}</b>'
                  f' — held-out RMS {b["holdout_rms_mm"]:.4f} mm with the current model, '
@@ -318,8 +316,13 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
     if rep.get("n_candidates"):
         kv.append(["candidates scored", str(rep["n_candidates"])])
     parts.append(_table(["", ""], kv, cls="kv").replace("<thead><tr><th></th><th></th></tr></thead>", ""))
+    return parts
 
-    # How far
+
+def _how_far(rep: dict[str, Any], floor: float) -> list[str]:
+    """The held-out RMS after each added effect: bars and the step table."""
+    b = rep["baseline"]
+    parts: list[str] = []
     labels = [_clip("current model: " + str(b["model"]), 56)] + [_clip(_step_label(s), 56) for s in rep["steps"]]
     values = [b["holdout_rms_mm"]] + [s["holdout_rms_mm_after"] for s in rep["steps"]]
     parts.append("<section><h2>How far: held-out RMS after each added effect</h2>")
@@ -335,9 +338,12 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
     else:
         parts.append("<p>No effect passed its test: nothing was added.</p>")
     parts.append("</section>")
-    parts.extend(_breakdown(v))
+    return parts
 
-    # Where
+
+def _where(rep: dict[str, Any]) -> list[str]:
+    """What the held-out residual of the current model depends on (before and after the added effects)."""
+    parts: list[str] = []
     top = rep["where"][:12]
     parts.append("<section><h2>Where: what the held-out residual of the current model depends on</h2>")
     if top:
@@ -352,8 +358,12 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
                      + (_where_table(after) if after else "<p>none</p>")
                      + (f"<p class=meta>{rest} other finding(s) with p ≥ 0.01 not listed.</p>" if rest else ""))
     parts.append("</section>")
+    return parts
 
-    # Which
+
+def _which(rep: dict[str, Any], floor: float) -> list[str]:
+    """The best candidates of the first step, refitted."""
+    parts: list[str] = []
     if rep["candidates"]:
         cands = rep["candidates"]
         parts.append("<section><h2>Which: the best candidates of the first step, refitted</h2><figure>"
@@ -363,8 +373,13 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
         parts.append(_table(["candidate", "held-out RMS [mm]", "parameters", "p"],
                             [[c["label"], f"{c['holdout_rms_mm']:.4f}", c.get("n_parameters", ""), _p(c)]
                              for c in cands], {1, 2, 3}) + "</section>")
+    return parts
 
-    # Residual plots against the strongest factors, before and after, on one scale
+
+def _residual_plots(diag: Diagnosis, hold: Dataset, rep: dict[str, Any]) -> list[str]:
+    """Residual plots against the strongest factors, before and after, on one scale."""
+    robot = diag.model.robot
+    parts: list[str] = []
     e_before = residuals(diag.baseline, hold, jacobian=False).r.reshape(-1, 3) * 1e3
     e_after = residuals(diag.model, hold, jacobian=False).r.reshape(-1, 3) * 1e3
     lim = float(np.percentile(np.abs(np.concatenate([e_before, e_after])), 99.5)) * 1.1 or 1.0
@@ -386,7 +401,19 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
         parts.append("<section><h2>Held-out residuals per tracker axis (x, y, z)</h2>"
                      f"<p class=meta>One scale for both columns (±{lim:.3f} mm, the 99.5th percentile; "
                      "points beyond are not drawn).</p>" + "".join(figs) + "</section>")
+    return parts
 
+
+def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
+    """The report page for ``diag`` (held-out residual plots from ``hold``)."""
+    rep = diag.report
+    floor = float(rep["noise_floor_mm"])
+    parts = _summary(rep, diag.model.robot.name, title, floor)
+    parts.extend(_how_far(rep, floor))
+    parts.extend(_breakdown(rep["verdict"]))
+    parts.extend(_where(rep))
+    parts.extend(_which(rep, floor))
+    parts.extend(_residual_plots(diag, hold, rep))
     parts.append("<section><h2>Parameters of the final model</h2><p class=meta>values in display units; fixed "
                  "parameters (greyed) keep their nominal value</p>" + _param_table(diag) + "</section>")
     if rep.get("final_model"):
