@@ -17,6 +17,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -349,23 +350,8 @@ def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str)
                          f"{tool_link!r}, more than the limit of {MAX_CHAIN_DOF}")
 
 
-@lru_cache(maxsize=16)
-def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Robot:
-    import pinocchio as pin  # imported here: keeps `import kinematics` light
-
-    where = cell_path
-    cell = _parse_cell(cell_text, where)
-    urdf_name = str(cell["urdf"])
-    check_urdf(urdf_text, urdf_name, str(cell["base_link"]), str(cell["tool_link"]), where)
-    try:
-        model = pin.buildModelFromXML(urdf_text)
-    except Exception as exc:  # pinocchio raises plain RuntimeError / ValueError
-        raise RobotError(f"{urdf_name}: pinocchio cannot parse the URDF: {exc}") from None
-    data = model.createData()
-    q0 = pin.neutral(model)
-    pin.forwardKinematics(model, data, q0)
-    pin.updateFramePlacements(model, data)
-
+def _base_to_tool(model, cell: dict, where: str, urdf_name: str) -> tuple[int, int, list[int]]:
+    """The base and tool frame ids and the joint ids from the base link down to the tool link."""
     def frame_id(name: str) -> int:
         if not model.existFrame(name):
             raise RobotError(f"{where}: link {name!r} is not in {urdf_name}")
@@ -383,10 +369,13 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
         chain.append(j)
         j = model.parents[j]
     chain.reverse()
+    return base_f, tool_f, chain
 
-    joints: list[Joint] = []
-    oM_base = data.oMf[base_f]
-    prev = oM_base
+
+def _lumped_inertias(model, data, chain: list[int]) -> dict:
+    """Every body's inertia lumped onto its nearest chain ancestor, per chain joint."""
+    import pinocchio as pin
+
     chain_set = set(chain)
     # Lump every body onto its nearest chain ancestor.
     lumped = {c: pin.Inertia.Zero() for c in chain}
@@ -398,6 +387,12 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
             continue
         placement = data.oMi[a].actInv(data.oMi[k])
         lumped[a] += placement.act(model.inertias[k])
+    return lumped
+
+
+def _chain_joints(model, data, chain: list[int], prev, lumped: dict) -> tuple[list[Joint], Any]:
+    """The chain's joints (placement relative to the previous one, limits, lumped mass); and the last placement."""
+    joints: list[Joint] = []
     for jid in chain:
         jm = model.joints[jid]
         short = jm.shortname()
@@ -414,15 +409,11 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
             lower=lo, upper=hi, velocity=float(model.velocityLimit[iv]) or 1.0,
             mass=float(inertia.mass), com=np.array(inertia.lever)))
         prev = data.oMi[jid]
-    listed = cell.get("joints")
-    if listed is not None and list(listed) != [jt.name for jt in joints]:
-        raise RobotError(f"{where}: 'joints' lists {listed} but the chain {cell['base_link']} → "
-                         f"{cell['tool_link']} of {urdf_name} has {[jt.name for jt in joints]}")
-    T_last_tool = np.array(prev.actInv(data.oMf[tool_f]).homogeneous)
-    # The model's flange frame is the last joint's link frame; a tool link offset from it is folded into
-    # the targets, the TCP and the payload, which the cell file gives in the tool link's frame.
-    R_lt, t_lt = T_last_tool[:3, :3], T_last_tool[:3, 3]
+    return joints, prev
 
+
+def _cell_targets(cell: dict, where: str, R_lt: Array, t_lt: Array) -> list[Target]:
+    """The cell file's targets, moved from the tool link's frame into the flange frame."""
     targets = []
     names_seen: set[str] = set()
     for i, t in enumerate(cell["targets"]):
@@ -437,6 +428,39 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
         ax = _vec(t, "axis", [0, 0, 1], tw)
         ax = ax / np.linalg.norm(ax)
         targets.append(Target(nm, R_lt @ p + t_lt, R_lt @ ax, bool(t.get("known", True))))
+    return targets
+
+
+@lru_cache(maxsize=16)
+def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Robot:
+    import pinocchio as pin  # imported here: keeps `import kinematics` light
+
+    where = cell_path
+    cell = _parse_cell(cell_text, where)
+    urdf_name = str(cell["urdf"])
+    check_urdf(urdf_text, urdf_name, str(cell["base_link"]), str(cell["tool_link"]), where)
+    try:
+        model = pin.buildModelFromXML(urdf_text)
+    except Exception as exc:  # pinocchio raises plain RuntimeError / ValueError
+        raise RobotError(f"{urdf_name}: pinocchio cannot parse the URDF: {exc}") from None
+    data = model.createData()
+    q0 = pin.neutral(model)
+    pin.forwardKinematics(model, data, q0)
+    pin.updateFramePlacements(model, data)
+
+    base_f, tool_f, chain = _base_to_tool(model, cell, where, urdf_name)
+    oM_base = data.oMf[base_f]
+    joints, prev = _chain_joints(model, data, chain, oM_base, _lumped_inertias(model, data, chain))
+    listed = cell.get("joints")
+    if listed is not None and list(listed) != [jt.name for jt in joints]:
+        raise RobotError(f"{where}: 'joints' lists {listed} but the chain {cell['base_link']} → "
+                         f"{cell['tool_link']} of {urdf_name} has {[jt.name for jt in joints]}")
+    T_last_tool = np.array(prev.actInv(data.oMf[tool_f]).homogeneous)
+    # The model's flange frame is the last joint's link frame; a tool link offset from it is folded into
+    # the targets, the TCP and the payload, which the cell file gives in the tool link's frame.
+    R_lt, t_lt = T_last_tool[:3, :3], T_last_tool[:3, 3]
+
+    targets = _cell_targets(cell, where, R_lt, t_lt)
     tcps, nest_sigma = parse_tcps(cell, where, T_last_tool, [(t.name, t.p_flange) for t in targets])
     pl = cell.get("payload", {})
     tr = cell.get("tracker", {})
