@@ -19,6 +19,8 @@ Method, over the fitted parameters plus those the identifiability analysis fixed
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from .compensate import model_for_tcp
@@ -61,6 +63,39 @@ def _describe(v: Array, names: list[str], top: int = 6) -> list[dict]:
     big = np.abs(v).max()
     return [{"parameter": names[i], "coefficient": round(float(v[i] / big), 4)} for i in order
             if abs(v[i]) > 1e-3 * big]
+
+
+def _direction(u: Array, kind: str, cov: Array, Abar: Array, A_perp: Array, Vr: Array, D: Array,
+               names: list[str], model: FlexibleModel, estimable: Callable[[Array], bool]) -> tuple[dict, bool]:
+    """One undetermined TCP direction ``u`` (translation or rotation): its record and whether a prior bounds it."""
+    if kind == "translation":
+        u = u / np.linalg.norm(u[:3])
+        t_dir, r_ax = u[:3], np.zeros(3)
+        var = float(t_dir @ cov[:3, :3] @ t_dir)
+        bounded = estimable(t_dir @ Abar[:3])
+    else:
+        u = u / np.linalg.norm(u[3:])
+        t_dir, r_ax = u[:3], u[3:]
+        var = float(r_ax @ cov[3:, 3:] @ r_ax)
+        bounded = estimable(r_ax @ Abar[3:])
+    # the parameter combination: unseen by the data, it moves the TCP by u
+    coef = np.linalg.lstsq(A_perp, u, rcond=None)[0]
+    v = (coef - Vr @ (Vr.T @ coef)) / D
+    sig = float(np.sqrt(max(var, 0.0))) if bounded else None
+    rec: dict = {"kind": kind}
+    if kind == "translation":
+        rec["direction_tool"] = np.round(t_dir, 4).tolist()
+        rec["sigma_mm"] = None if sig is None else sig * 1e3
+    else:
+        rec["axis_tool"] = np.round(r_ax, 4).tolist()
+        rec["sigma_deg"] = None if sig is None else float(np.degrees(sig))
+        rec["translation_mm_per_deg"] = np.round(t_dir * 1e3 * np.pi / 180, 6).tolist()
+    rec["bounded_by"] = ("the nest tolerance (prior on smr_offset)" if bounded else
+                         "nothing: the measurements do not see it; state nest_tolerance_mm in the "
+                         "cell file (the nests' positions relative to the TCPs, e.g. from a CMM)")
+    rec["parameters"] = _describe(v, names)
+    rec["what"] = _what(rec, model)
+    return rec, bounded
 
 
 def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: list[str] | None = None) -> dict:
@@ -115,34 +150,8 @@ def tcp_uncertainty(model: FlexibleModel, data: Dataset, sigma_n: float, fixed: 
                 basis = [(und @ vt[k], "translation") for k in range(rank_r, und.shape[1])]
                 basis += [(und @ vt[k], "rotation") for k in range(rank_r)]
                 for u, kind in basis:
-                    if kind == "translation":
-                        u = u / np.linalg.norm(u[:3])
-                        t_dir, r_ax = u[:3], np.zeros(3)
-                        var = float(t_dir @ cov[:3, :3] @ t_dir)
-                        bounded = estimable(t_dir @ Abar[:3])
-                    else:
-                        u = u / np.linalg.norm(u[3:])
-                        t_dir, r_ax = u[:3], u[3:]
-                        var = float(r_ax @ cov[3:, 3:] @ r_ax)
-                        bounded = estimable(r_ax @ Abar[3:])
+                    rec, bounded = _direction(u, kind, cov, Abar, A_perp, Vr, D, names, model, estimable)
                     any_unbounded = any_unbounded or not bounded
-                    # the parameter combination: unseen by the data, it moves the TCP by u
-                    coef = np.linalg.lstsq(A_perp, u, rcond=None)[0]
-                    v = (coef - Vr @ (Vr.T @ coef)) / D
-                    sig = float(np.sqrt(max(var, 0.0))) if bounded else None
-                    rec: dict = {"kind": kind}
-                    if kind == "translation":
-                        rec["direction_tool"] = np.round(t_dir, 4).tolist()
-                        rec["sigma_mm"] = None if sig is None else sig * 1e3
-                    else:
-                        rec["axis_tool"] = np.round(r_ax, 4).tolist()
-                        rec["sigma_deg"] = None if sig is None else float(np.degrees(sig))
-                        rec["translation_mm_per_deg"] = np.round(t_dir * 1e3 * np.pi / 180, 6).tolist()
-                    rec["bounded_by"] = ("the nest tolerance (prior on smr_offset)" if bounded else
-                                         "nothing: the measurements do not see it; state nest_tolerance_mm in the "
-                                         "cell file (the nests' positions relative to the TCPs, e.g. from a CMM)")
-                    rec["parameters"] = _describe(v, names)
-                    rec["what"] = _what(rec, model)
                     directions.append(rec)
             sd = np.sqrt(np.clip(np.diag(cov), 0, None))
             pos_ok = [estimable(Abar[i]) for i in range(3)]
