@@ -590,6 +590,16 @@ class Scene:
             self.server.scene.add_point_cloud("/live", p, colors=(255, 215, 0), point_size=0.004 * self.diagonal,
                                               point_shape="circle")
 
+    def clear_errors(self) -> None:
+        """Take the error vectors (and their legend) out of the scene: a failed fit, or none open."""
+        with self.lock:
+            for h in self.layer_handles["vectors"]:
+                h.remove()
+            self.layer_handles["vectors"].clear()
+            self.errors, self.error_pose, self.vectors = None, None, None
+            self.mag_text.content = "no error vectors shown"
+            self._update_legend()
+
     def show_errors(self, residuals: dict, pose: str | None = None) -> None:
         """Error vectors of every reading, or of one pose (the robot is then put in that pose)."""
         with self.lock:

@@ -270,7 +270,7 @@ async function showCalibrationJob(j) {
     state.calFailed = j.id; // a failed calibration stays open (and in the address) as a failure
     show("cal-out", TERMINAL.includes(j.status) ? endText("calibration", j) : `calibration ${j.id} is ${j.status}`, j.status === "failed");
     show("exports", "Calibrate first.");
-    focus({ kind: "robot", id: state.robot });
+    focus({ kind: "robot", id: state.robot }).then(() => focus({ kind: "clear" })); // no old vectors under a failure
     writeHash(); markOpen();
     return;
   }

@@ -273,6 +273,10 @@ def test_headless_scene_switches_frames_scales_toggles_and_selects(scene, kr360,
     ghosts = {h.name: h for h in scene.layer_handles["ghosts"]}
     assert len(scene.layer_handles["ghosts"]) == 2 and len(ghosts["/poses/tcp"].points) == 2
     assert scene.layer_handles["volume"] == []
+    # a failed fit opened: the old vectors and their legend leave the scene, the ghosts stay
+    scene.clear_errors()
+    assert scene.layer_handles["vectors"] == [] and scene.state()["vectors"] is None
+    assert not scene.legend_panel.visible and len(scene.layer_handles["ghosts"]) == 2
     # switching robot resets what belonged to the old one
     scene.set_robot(kr360)
     st = scene.state()

@@ -14,7 +14,8 @@ router = APIRouter(tags=["scene"], responses=ERRORS)
 
 
 class SceneFocus(BaseModel):
-    kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot)$")
+    kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot|clear)$")
+    """``clear``: take the error vectors out (a failed fit shown, or no calibration open)."""
     id: str | None = None
     joints: dict[str, float] | None = None
     pose: str | None = None
@@ -54,6 +55,8 @@ def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
         scene.show_poseset(q, p["params"].get("volume"), ids)
     elif body.kind == "pose" and body.joints:
         scene.set_joints(body.joints)
+    elif body.kind == "clear":
+        scene.clear_errors()
     return Ok(ok=True)
 
 
