@@ -11,8 +11,10 @@ Errors: position ``p_target − p``; orientation ``log(R_target Rᵀ)`` (world a
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -269,6 +271,56 @@ def _failure(model: FlexibleModel, qs: list[Array], T: Array, ctx: Context | Non
             if s < SINGULAR_SIGMA else f"not converged: {lf}" for s, lf in zip(smin, left, strict=True)]
 
 
+def _branch_starts(robot: Robot, arm: Any, T_world: Array, ref: Array, attempt: Callable[..., None], conv: np.ndarray,
+                   lim: np.ndarray, reason: list[str]) -> Array:
+    """compensated_ik on a spherical-wrist arm: Newton from every closed-form branch, nearest first; the start
+    each target was given first (for the failure diagnosis)."""
+    from .analytic_ik import BRANCHES, solve_branches
+
+    n = len(T_world)
+    T_wf = T_world @ np.linalg.inv(robot.T_flange_tcp)
+    br = solve_branches(robot, arm, T_wf, ref[:, :arm.n_pre], ref)
+    d = np.abs(np.nan_to_num(br.q, nan=1e9) - ref[:, None, :]).sum(axis=-1)
+    key = d + 1e6 * ~br.within_limits + 1e3 * br.singular + 1e12 * ~br.exists
+    order = np.argsort(key, axis=1)
+    rows = np.arange(n)
+    for rank in range(len(BRANCHES)):
+        b_r = order[:, rank]
+        idx = np.flatnonzero(~(conv & lim) & br.exists[rows, b_r] & (br.within_limits[rows, b_r] | (rank == 0)))
+        attempt(idx, br.q[idx, b_r[idx]], b_r[idx])
+    for k in np.flatnonzero(~(conv & lim)):
+        if not br.exists[k].any():
+            reason[k] = "out of reach: the wrist centre is beyond the arm's reach on every branch"
+        elif not br.within_limits[k].any():
+            reason[k] = _limit_reason(robot, br.q[k, int(order[k, 0])])
+    return br.q[np.arange(n), order[:, 0]]
+
+
+def _numerical_starts(robot: Robot, T_world: Array, q_seed: Array | None, hold: list[str] | None, ref: Array,
+                      held: np.ndarray, q_out: Array, attempt: Callable[..., None], conv: np.ndarray,
+                      lim: np.ndarray,
+                      reason: list[str]) -> Array:
+    """compensated_ik on other robots: numerical nominal IK, then random restarts; the nominal start."""
+    nom = nominal_ik(robot, T_world, q_seed, hold)
+    attempt(np.arange(len(T_world)), nom.q, -1)
+    # a solution just outside the limits: again from there with the steps projected into them
+    out_lim = np.flatnonzero(conv & ~lim)
+    attempt(out_lim, np.clip(q_out[out_lim], robot.lower, robot.upper), -1, 60, clamp=True)
+    rng = np.random.default_rng(0)
+    for s in seed_configurations(robot, T_world, rng, 32):
+        idx = np.flatnonzero(~(conv & lim))
+        if not len(idx):
+            break
+        s[:, held] = ref[:, held]
+        attempt(idx, np.clip(s[idx], robot.lower, robot.upper), -1, 60, clamp=True)
+    for k in np.flatnonzero(~(conv & lim)):
+        if conv[k]:
+            reason[k] = _limit_reason(robot, q_out[k])
+        elif not nom.converged[k]:
+            reason[k] = f"out of reach: no solution from 46 starts ({nom.pos_err[k] * 1e3:.3f} mm left)"
+    return nom.q
+
+
 def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None = None, hold: list[str] | None = None,
                    ctx: Context | None = None, tol: float = 1e-7, frame: str = "world") -> IKResult:
     """Joint commands putting the calibrated model's TCP at ``T_target`` (N, 4, 4): nominal IK, then Newton.
@@ -282,7 +334,7 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
     ``frame="tracker"``: targets in the tracker (cell measurement) frame, the frame the calibration is tied to;
     the nominal IK then works in the world frame the calibrated tracker frame implies.
     """
-    from .analytic_ik import BRANCHES, arm_of, solve_branches
+    from .analytic_ik import arm_of
 
     robot = model.robot
     T_target = np.asarray(T_target, dtype=float)
@@ -318,41 +370,9 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
         branch[t] = np.broadcast_to(b, idx.shape)[better]
 
     if arm is not None:
-        T_wf = T_world @ np.linalg.inv(robot.T_flange_tcp)
-        br = solve_branches(robot, arm, T_wf, ref[:, :arm.n_pre], ref)
-        d = np.abs(np.nan_to_num(br.q, nan=1e9) - ref[:, None, :]).sum(axis=-1)
-        key = d + 1e6 * ~br.within_limits + 1e3 * br.singular + 1e12 * ~br.exists
-        order = np.argsort(key, axis=1)
-        rows = np.arange(n)
-        for rank in range(len(BRANCHES)):
-            b_r = order[:, rank]
-            idx = np.flatnonzero(~(conv & lim) & br.exists[rows, b_r] & (br.within_limits[rows, b_r] | (rank == 0)))
-            attempt(idx, br.q[idx, b_r[idx]], b_r[idx])
-        for k in np.flatnonzero(~(conv & lim)):
-            if not br.exists[k].any():
-                reason[k] = "out of reach: the wrist centre is beyond the arm's reach on every branch"
-            elif not br.within_limits[k].any():
-                reason[k] = _limit_reason(robot, br.q[k, int(order[k, 0])])
-        q_start = br.q[np.arange(n), order[:, 0]]
+        q_start = _branch_starts(robot, arm, T_world, ref, attempt, conv, lim, reason)
     else:
-        nom = nominal_ik(robot, T_world, q_seed, hold)
-        attempt(np.arange(n), nom.q, -1)
-        # a solution just outside the limits: again from there with the steps projected into them
-        out_lim = np.flatnonzero(conv & ~lim)
-        attempt(out_lim, np.clip(q_out[out_lim], robot.lower, robot.upper), -1, 60, clamp=True)
-        rng = np.random.default_rng(0)
-        for s in seed_configurations(robot, T_world, rng, 32):
-            idx = np.flatnonzero(~(conv & lim))
-            if not len(idx):
-                break
-            s[:, held] = ref[:, held]
-            attempt(idx, np.clip(s[idx], robot.lower, robot.upper), -1, 60, clamp=True)
-        for k in np.flatnonzero(~(conv & lim)):
-            if conv[k]:
-                reason[k] = _limit_reason(robot, q_out[k])
-            elif not nom.converged[k]:
-                reason[k] = f"out of reach: no solution from 46 starts ({nom.pos_err[k] * 1e3:.3f} mm left)"
-        q_start = nom.q
+        q_start = _numerical_starts(robot, T_world, q_seed, hold, ref, held, q_out, attempt, conv, lim, reason)
     rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason]))
     if len(rest):
         whys = _failure(model, [q_start[rest], q_out[rest]], T_target[rest], _sub_context(ctx, rest), frame, hold,
