@@ -167,13 +167,10 @@ def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float) -> 
     return A, g
 
 
-def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
-          progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> SolveResult:
-    """Fit the model's active parameters to ``data`` in place; σ of each fitted parameter goes to the registry."""
-    opts = opts or SolveOptions()
+def _identify(model: FlexibleModel, data: Dataset,
+              opts: SolveOptions) -> tuple[Identifiability | None, list[str], tuple[Array, Array] | None]:
+    """solve's rank analysis at the start point: the analysis, the parameters it fixed, the start's (r, J)."""
     reg = model.registry
-    saved = (reg.values.copy(), reg.active.copy())
-    n_obs = data.n_obs
     ident = None
     fixed: list[str] = []
     first = None
@@ -187,6 +184,129 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
         ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol)
         fixed = fix_dependent(reg, ident)
         first = (res0.r, res0.J[:, ident.keep])  # the start point's Jacobian, reduced to what stays
+    return ident, fixed, first
+
+
+@dataclass
+class _Step:
+    """The outcome of one damped Gauss-Newton step of solve (the new point's residuals when it improved)."""
+    step: Array
+    lam: float
+    nu: float
+    improved: bool = False
+    mahal: float = 0.0
+    evaluations: int = 0
+    r: Array = field(default_factory=lambda: np.zeros(0))
+    J: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    e3: Array = field(default_factory=lambda: np.zeros(0))
+    pr: Array = field(default_factory=lambda: np.zeros(0))
+    cost: float = float("nan")
+    rel: float = float("nan")
+
+
+def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: SolveOptions, A: Array, g: Array,
+                 dA: Array, lam: float, nu: float, cost: float, pr: Array, sigma_now: float) -> _Step:
+    """Levenberg-Marquardt: raise the damping until a step lowers the cost (kept in the registry), or converge."""
+    reg = model.registry
+    out = _Step(step=np.zeros_like(g), lam=lam, nu=nu)
+    for _inner in range(20):
+        try:
+            c, low = scipy.linalg.cho_factor(A + out.lam * np.diag(dA), check_finite=False)
+            out.step = -scipy.linalg.cho_solve((c, low), g, check_finite=False)
+        except (np.linalg.LinAlgError, ValueError):
+            out.lam = max(out.lam * 10, 1e-8)
+            continue
+        step = out.step
+        As = A @ step
+        # the decrease the quadratic model promises; below tol the pass has converged
+        predicted = float(-(g @ step + 0.5 * step @ As))
+        # the step's length in units of the parameters' σ (σ per axis: the errors' robust scale now)
+        out.mahal = float(np.sqrt(max(float(step @ As), 0.0))) / sigma_now
+        if predicted <= opts.tol * cost or (out.mahal < opts.step_tol and out.lam < 1e-3):
+            break  # converged: a (nearly undamped) step this small is not worth an evaluation
+        x_old = reg.get_active()
+        reg.set_active(x_old + step)
+        out.evaluations += 1
+        new = residuals(model, data)
+        assert new.J is not None
+        e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
+        prn = reg.prior_rows()[0] if len(pr) else pr
+        new_cost = obj.cost(e3n, prn)
+        if np.isfinite(new_cost) and new_cost < cost:
+            actual = cost - new_cost
+            rho = actual / max(predicted, 1e-300)
+            out.lam = max(out.lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
+            out.nu = 2.0
+            out.rel = actual / max(cost, 1e-300)
+            out.r, out.J, out.e3, out.pr, out.cost = new.r, new.J, e3n, prn, new_cost
+            out.improved = True
+            break
+        reg.set_active(x_old)
+        out.lam = max(out.lam * out.nu, 1e-4)  # a rejected step: damp for real
+        out.nu *= 2
+    return out
+
+
+def _rescale(opts: SolveOptions, obj: _Objective, r: Array, J: Array, G: Array, e3: Array, mask: np.ndarray,
+             scale: float, s_ref: float, n_eff: float,
+             n_obs: int) -> tuple[bool, np.ndarray, float, float, float]:
+    """Between solve's passes: flag outliers, re-estimate the scales; whether anything changed, and the new values."""
+    new_mask = mask
+    new_scale = scale
+    if opts.robust:
+        new_scale = max(_robust_scale(e3[~mask]), 1e-9)
+        thr = max(opts.outlier_k * new_scale * CHI3_MEDIAN, opts.outlier_floor)
+        new_mask = e3 > thr
+    changed = bool((new_mask != mask).any()) or abs(new_scale / scale - 1) > 0.1
+    new_s_ref = s_ref
+    if obj.has_prior and opts.sigma_ref is None:
+        try:
+            n_eff = posterior(J.reshape(n_obs, 3, -1)[~new_mask].reshape(-1, J.shape[1]), G, s_ref)[1]
+        except np.linalg.LinAlgError:
+            pass
+        new_s_ref = _noise_sigma(r, ~new_mask, n_eff)
+        changed = changed or abs(new_s_ref / s_ref - 1) > 0.02
+    return changed, new_mask, new_scale, new_s_ref, n_eff
+
+
+def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array, mask: np.ndarray, s_ref: float,
+                n_obs: int) -> tuple[float, float, float, list[dict]]:
+    """solve's statistics on the inliers (σ of each parameter into the registry, from the posterior): RMS, noise
+    σ, effective parameter count, strongest correlations."""
+    inl = ~mask
+    rms = float(np.sqrt(np.mean(e3[inl] ** 2))) if inl.any() else float("nan")
+    n_par = int(reg.active.sum())
+    pr, G = reg.prior_rows()
+    corr: list[dict] = []
+    reg.sigma[:] = np.nan
+    n_eff = float(n_par)
+    sig = _noise_sigma(r, inl, n_eff)
+    if n_par:
+        Ji = J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
+        try:
+            if len(pr):
+                s_n = opts.sigma_ref or s_ref
+                cov, n_eff = posterior(Ji, G, s_n)
+                sig = _noise_sigma(r, inl, n_eff)
+                if opts.sigma_ref is None:  # the noise σ estimated with the effective degrees of freedom
+                    cov, n_eff = posterior(Ji, G, sig)
+            else:
+                cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig)
+            reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
+            corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
+        except np.linalg.LinAlgError:
+            pass
+    return rms, sig, n_eff, corr
+
+
+def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
+          progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> SolveResult:
+    """Fit the model's active parameters to ``data`` in place; σ of each fitted parameter goes to the registry."""
+    opts = opts or SolveOptions()
+    reg = model.registry
+    saved = (reg.values.copy(), reg.active.copy())
+    n_obs = data.n_obs
+    ident, fixed, first = _identify(model, data, opts)
     history: list[tuple[int, float, float]] = []
     mask = np.zeros(n_obs, dtype=bool)
     lam = 1e-6
@@ -222,46 +342,14 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                 it_total += 1
                 dA = np.diag(A).copy()
                 dA[dA <= 0] = 1.0
-                improved = False
-                step = np.zeros_like(g)
-                mahal = 0.0
-                sigma_now = max(_robust_scale(e3[~mask]), 1e-9)
-                for _inner in range(20):
-                    try:
-                        c, low = scipy.linalg.cho_factor(A + lam * np.diag(dA), check_finite=False)
-                        step = -scipy.linalg.cho_solve((c, low), g, check_finite=False)
-                    except (np.linalg.LinAlgError, ValueError):
-                        lam = max(lam * 10, 1e-8)
-                        continue
-                    As = A @ step
-                    # the decrease the quadratic model promises; below tol the pass has converged
-                    predicted = -(g @ step + 0.5 * step @ As)
-                    # the step's length in units of the parameters' σ (σ per axis: the errors' robust scale now)
-                    mahal = float(np.sqrt(max(step @ As, 0.0))) / sigma_now
-                    if predicted <= opts.tol * cost or (mahal < opts.step_tol and lam < 1e-3):
-                        break  # converged: a (nearly undamped) step this small is not worth an evaluation
-                    x_old = reg.get_active()
-                    reg.set_active(x_old + step)
-                    evaluations += 1
-                    new = residuals(model, data)
-                    assert new.J is not None
-                    e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
-                    prn = reg.prior_rows()[0] if len(pr) else pr
-                    new_cost = obj.cost(e3n, prn)
-                    if np.isfinite(new_cost) and new_cost < cost:
-                        actual = cost - new_cost
-                        rho = actual / max(predicted, 1e-300)
-                        lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
-                        nu = 2.0
-                        rel = actual / max(cost, 1e-300)
-                        r, J, e3, pr, cost = new.r, new.J, e3n, prn, new_cost
-                        w = obj.weights(e3)
-                        A, g = _normal(J, r, w, G, pr, s_ref)
-                        improved = True
-                        break
-                    reg.set_active(x_old)
-                    lam = max(lam * nu, 1e-4)  # a rejected step: damp for real
-                    nu *= 2
+                st = _damped_step(model, data, obj, opts, A, g, dA, lam, nu, cost, pr,
+                                  max(_robust_scale(e3[~mask]), 1e-9))
+                lam, nu, evaluations = st.lam, st.nu, evaluations + st.evaluations
+                step, mahal, improved = st.step, st.mahal, st.improved
+                if improved:
+                    r, J, e3, pr, cost, rel = st.r, st.J, st.e3, st.pr, st.cost, st.rel
+                    w = obj.weights(e3)
+                    A, g = _normal(J, r, w, G, pr, s_ref)
                 step_norm = float(np.linalg.norm(step * np.sqrt(dA))) if improved else 0.0
                 history.append((it_total, cost, step_norm))
                 if progress is not None:
@@ -270,21 +358,8 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                     converged = True
                     break
             # between passes: flag outliers, re-estimate the scales; another pass only if something changed
-            new_mask = mask
-            new_scale = scale
-            if opts.robust:
-                new_scale = max(_robust_scale(e3[~mask]), 1e-9)
-                thr = max(opts.outlier_k * new_scale * CHI3_MEDIAN, opts.outlier_floor)
-                new_mask = e3 > thr
-            changed = bool((new_mask != mask).any()) or abs(new_scale / scale - 1) > 0.1
-            new_s_ref = s_ref
-            if obj.has_prior and opts.sigma_ref is None:
-                try:
-                    n_eff = posterior(J.reshape(n_obs, 3, -1)[~new_mask].reshape(-1, J.shape[1]), G, s_ref)[1]
-                except np.linalg.LinAlgError:
-                    pass
-                new_s_ref = _noise_sigma(r, ~new_mask, n_eff)
-                changed = changed or abs(new_s_ref / s_ref - 1) > 0.02
+            changed, new_mask, new_scale, new_s_ref, n_eff = _rescale(opts, obj, r, J, G, e3, mask, scale, s_ref,
+                                                                      n_eff, n_obs)
             if not changed:
                 break
             mask, scale, s_ref = new_mask, new_scale, new_s_ref
@@ -293,29 +368,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
         reg.values[:], reg.active[:] = saved
         raise
     # Statistics on the inliers; σ from the posterior.
-    inl = ~mask
-    rms = float(np.sqrt(np.mean(e3[inl] ** 2))) if inl.any() else float("nan")
-    n_par = int(reg.active.sum())
-    pr, G = reg.prior_rows()
-    corr: list[dict] = []
-    reg.sigma[:] = np.nan
-    n_eff = float(n_par)
-    sig = _noise_sigma(r, inl, n_eff)
-    if n_par:
-        Ji = J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
-        try:
-            if len(pr):
-                s_n = opts.sigma_ref or s_ref
-                cov, n_eff = posterior(Ji, G, s_n)
-                sig = _noise_sigma(r, inl, n_eff)
-                if opts.sigma_ref is None:  # the noise σ estimated with the effective degrees of freedom
-                    cov, n_eff = posterior(Ji, G, sig)
-            else:
-                cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig)
-            reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
-            corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
-        except np.linalg.LinAlgError:
-            pass
+    rms, sig, n_eff, corr = _statistics(reg, opts, r, J, e3, mask, s_ref, n_obs)
     outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(e3[k]))
                 for k in np.flatnonzero(mask)]
     return SolveResult(cost, rms, it_total, converged, sig, outliers, ident, fixed, corr, history,
