@@ -1,0 +1,33 @@
+"""Code layout (issue 9): every function in kinematics/ and app/ stays under 80 lines."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MAX_LINES = 80
+
+
+def long_functions(paths: list[Path], root: Path = ROOT, limit: int = MAX_LINES) -> list[str]:
+    """``file:line name (n lines)`` of every function (nested ones too) longer than ``limit`` lines."""
+    out = []
+    for p in paths:
+        for n in ast.walk(ast.parse(p.read_text(encoding="utf-8"), str(p))):
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = (n.end_lineno or n.lineno) - n.lineno + 1
+                if length > limit:
+                    out.append(f"{p.relative_to(root)}:{n.lineno} {n.name} ({length} lines)")
+    return out
+
+
+def test_no_function_over_80_lines() -> None:
+    paths = sorted([*(ROOT / "kinematics").rglob("*.py"), *(ROOT / "app").rglob("*.py")])
+    assert len(paths) > 10
+    assert long_functions(paths) == [], "split these into well-named helpers"
+
+
+def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
+    f = tmp_path / "long.py"
+    f.write_text("def f():\n" + "    x = 1\n" * 80 + "\n\ndef g():\n    return 1\n")
+    assert long_functions([f], tmp_path) == ["long.py:1 f (81 lines)"]
