@@ -31,3 +31,13 @@ def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
     f = tmp_path / "long.py"
     f.write_text("def f():\n" + "    x = 1\n" * 80 + "\n\ndef g():\n    return 1\n")
     assert long_functions([f], tmp_path) == ["long.py:1 f (81 lines)"]
+
+
+def test_the_readme_layout_names_every_module() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = readme[readme.index("## Layout\n"):readme.index("## Robots\n")]
+    files = [p for d in ("kinematics", "kinematics/effects", "app", "app/routes") for p in (ROOT / d).glob("*.py")
+             if p.name != "__init__.py" or d == "kinematics/effects"]
+    files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]
+    missing = [str(p.relative_to(ROOT)) for p in files if f"`{p.name}`" not in layout]
+    assert missing == [], "name these modules in the README's layout table"
