@@ -36,6 +36,7 @@ from .measurements import Dataset, read_measurements
 from .model import FlexibleModel
 from .robot import BUILTIN, load_robot
 from .spec import parse_spec
+from .threads import limit_blas_threads
 
 FORMAT = "accurate-robot-cockpit/fleet/1"
 KEYS = {"name": str, "robot": str, "data": str, "model": str, "holdout": str, "holdout_fraction": float,
@@ -131,6 +132,7 @@ def read_manifest(path: str | Path) -> list[Entry]:
 
 def run_entry(entry: Entry) -> dict:
     """Calibrate and diagnose one entry (module level: what the workers run); never raises on bad data."""
+    limit_blas_threads()  # in a worker process too
     t0 = time.perf_counter()
     row: dict = {"name": entry.name, "robot": entry.robot, "data": entry.data_path, "model": entry.model}
     try:

@@ -33,6 +33,7 @@ from .poses import optimal_pose_set, random_pose_set
 from .robot import Robot, load_robot
 from .simulate import SimOptions, draw_truth, effects_for, simulate
 from .spec import parse_spec
+from .threads import limit_blas_threads
 from .transforms import Array, make_T
 
 METHODS = ("random", "optimal")
@@ -165,6 +166,7 @@ class RunResult:
 
 def run_one(cfg: StudyConfig, method: str, count: int, run: int, seed: int, grid_q: Array) -> RunResult:
     """One simulated calibration (module level: it is what the workers run)."""
+    limit_blas_threads()  # in a worker process too: 2 BLAS threads per worker on 2 cores only spin
     robot = _robot(cfg.robot)
     rec: dict = {"design": design_label(method, count), "method": method, "count": count, "run": run, "seed": seed}
     ss = np.random.SeedSequence(seed)
