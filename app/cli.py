@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -338,9 +339,10 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"[{frac * 100:5.1f} %] {msg}", file=sys.stderr)
 
     try:
-        diag = diagnose(robot, train, hold, args.model,
-                        DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps,
-                                        holdout_tracker=args.holdout_tracker), progress)
+        with _diagnose_engine(args) as engine:
+            diag = diagnose(robot, train, hold, args.model,
+                            DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps,
+                                            holdout_tracker=args.holdout_tracker, engine=engine), progress)
     except NoNoiseFloor as exc:
         raise CockpitError(str(exc).replace("the noise sigma", "--noise-mm")) from None
     except ValueError as exc:
@@ -369,6 +371,13 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"  {v['remaining_text']}")
     print(f"{args.out}" + (f", {args.html}" if args.html else "") + (f", {args.params_out}" if args.params_out else ""))
     return 0
+
+
+def _diagnose_engine(args: argparse.Namespace):
+    """The executor of the diagnosis' candidate refits: in this process unless --workers or --scheduler is given."""
+    if args.workers is None and args.scheduler is None:
+        return contextlib.nullcontext(None)
+    return _engine_args(args)
 
 
 def _engine_args(args: argparse.Namespace):
@@ -571,6 +580,7 @@ def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--out", required=True, help="REPORT.json")
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
+    _engine_flags(s)  # the candidate refits of each step on local dask workers or a scheduler (default: here)
     s.set_defaults(func=cmd_diagnose)
 
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import scipy.special
@@ -49,8 +50,9 @@ from .measurements import Dataset
 from .model import FlexibleModel
 from .residuals import residuals
 from .robot import Robot
-from .solver import SolveOptions, solve
+from .solver import Cancelled, SolveOptions, solve
 from .spec import EFFECTS, EffectInstance, locations, make_instance, parse_spec, sort_instances
+from .threads import limit_blas_threads
 from .transforms import Array
 from .validation import gross_errors
 
@@ -84,6 +86,8 @@ class DiagnoseOptions:
     data_sized: bool = True
     """Also propose effects sized from the training data (fine transmission tables over the exercised range,
     one joint or every joint at once)."""
+    engine: Any = None
+    """An executor (:mod:`kinematics.engine`) the candidate refits of a step run on (None: in this process)."""
     holdout_tracker: str = "same"
     """``refit``: the held-out poses were measured from another tracker station (another day): every held-out
     figure is taken after fitting only the tracker frame again on them (the robot's parameters kept)."""
@@ -449,26 +453,44 @@ def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, f
     return m3, alts[best], fit_weights(m3, train, folds, sigma, [{}])[0]
 
 
+def _fit_candidate(model: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
+                   ) -> tuple[FlexibleModel, Candidate, WeightFit, float]:
+    """One candidate refitted by the solver, its prior weight chosen by cross-validation; and its training RSS
+    (module level: what an executor's workers run)."""
+    limit_blas_threads()
+    m2 = model.with_effects(c.instances)
+    solve(m2, train, SolveOptions(sigma_ref=sigma))
+    m2, c, fit = _tune_prior(m2, c, train, sigma, folds)
+    return m2, c, fit, _rss(m2, train)  # RSS at the model's values (the fit's step is only the figures' basis)
+
+
 def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
                 sigma: float, opts: DiagnoseOptions, folds: np.ndarray,
                 should_stop: Callable[[], bool] | None) -> list[dict]:
     """Refit the best-scored candidates (one per effect and location, at most ``refit_top``) for real, each with
-    its prior weight chosen by cross-validation; their cross-validated RMS over the training poses is what the
-    choice uses. The held-out RMS is computed for the report only."""
-    tried: list[dict] = []
+    its prior weight chosen by cross-validation — on ``opts.engine`` when one is given (they are independent);
+    their cross-validated RMS over the training poses is what the choice uses. The held-out RMS is computed for
+    the report only."""
     rss0 = _rss(model, train)
     k0 = _effective(model, train, sigma)
+    picked: list[dict] = []
     seen: set[tuple[str, str]] = set()
     for s in scored:
         c = s["candidate"]
-        if (c.effect, c.location) in seen:
-            continue
-        seen.add((c.effect, c.location))
-        m2 = model.with_effects(c.instances)
-        solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
-        m2, c, fit = _tune_prior(m2, c, train, sigma, folds, should_stop)
+        if (c.effect, c.location) not in seen and len(picked) < opts.refit_top:
+            seen.add((c.effect, c.location))
+            picked.append(s)
+    if should_stop and should_stop():
+        raise Cancelled("diagnosis cancelled")
+    items = [(model, s["candidate"], train, sigma, folds) for s in picked]
+    if opts.engine is None:
+        fits = [_fit_candidate(*it) for it in items]
+    else:
+        got = dict(opts.engine.map_unordered(_fit_candidate, items))
+        fits = [got[i] for i in range(len(items))]
+    tried: list[dict] = []
+    for s, (m2, c, fit, rss1) in zip(picked, fits, strict=True):
         k = max(fit.n_effective - k0, 1.0)
-        rss1 = _rss(m2, train)  # at the model's values (the fit's step is only the linearised figures' basis)
         mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
         n_res = 3 * train.n_obs
         bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
@@ -479,8 +501,6 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleMo
                       "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
                       "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
                       "_model": m2, "_candidate": c})
-        if len(tried) >= opts.refit_top:
-            break
     return tried
 
 

@@ -110,3 +110,18 @@ def test_cli_diagnose_needs_noise_when_the_data_cannot_give_it(tmp_path, capsys)
     assert main(["diagnose", str(meas), "--robot", "ur10-tmac", "--out", str(tmp_path / "r.json")]) == 2
     assert "give --noise-mm (σ per axis of a reading, mm)" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.slow
+def test_candidate_refits_on_an_executor_give_the_same_diagnosis(kr360):
+    from kinematics.diagnosis import DiagnoseOptions
+    from kinematics.engine import open_engine
+
+    train, hold = _cell(kr360, "rigid+joint_compliance@q3", 3)
+    here = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(max_steps=2)).report
+    with open_engine(workers=2) as engine:
+        there = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(max_steps=2, engine=engine)).report
+    assert here["steps"] and [s["label"] for s in there["steps"]] == [s["label"] for s in here["steps"]]
+    assert there["verdict"]["remaining_rms_mm"] == pytest.approx(here["verdict"]["remaining_rms_mm"], rel=1e-9)
+    assert [c["cv_rms_mm"] for c in there["candidates"]] == pytest.approx([c["cv_rms_mm"] for c in here["candidates"]],
+                                                                          rel=1e-9)
