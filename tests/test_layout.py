@@ -41,3 +41,13 @@ def test_the_readme_layout_names_every_module() -> None:
     files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]
     missing = [str(p.relative_to(ROOT)) for p in files if f"`{p.name}`" not in layout]
     assert missing == [], "name these modules in the README's layout table"
+
+
+def test_every_package_is_installed() -> None:
+    """`pip install .` ships every package (a missing one breaks `cockpit serve` outside the repository)."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("kinematics", "app")
+             for p in (ROOT / top).rglob("__init__.py")}
+    assert found <= listed, f"add to [tool.setuptools] packages: {sorted(found - listed)}"
