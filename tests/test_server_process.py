@@ -42,24 +42,31 @@ def _call(port: int, path: str, body: dict | None = None) -> dict:
         return json.loads(r.read())
 
 
+def _measured_and_a_long_job(port: int) -> tuple[dict, dict, dict]:
+    """A 40-pose set measured on the simulated cell, then a pose-set job of minutes, running: (set, measurement,
+    long job)."""
+    ps = _call(port, "/posesets", {"count": 40, "seed": 2})
+    job = _call(port, "/measurements", {"poseset": ps["id"]})
+    for _ in range(200):
+        m = _call(port, f"/measurements/{job['id']}")
+        if m["status"] == "done":
+            break
+        time.sleep(0.1)
+    long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
+    for _ in range(200):
+        if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
+            break
+        time.sleep(0.05)
+    return ps, m, long
+
+
 @pytest.mark.slow
 def test_kill_mid_run_and_restart(tmp_path):
     port = _free_port()
     proc = _start(tmp_path, port)
     try:
-        ps = _call(port, "/posesets", {"count": 40, "seed": 2})
-        job = _call(port, "/measurements", {"poseset": ps["id"]})
-        for _ in range(200):
-            m = _call(port, f"/measurements/{job['id']}")
-            if m["status"] == "done":
-                break
-            time.sleep(0.1)
+        ps, m, long = _measured_and_a_long_job(port)
         ds = m["result"]["dataset"]
-        long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
-        for _ in range(200):
-            if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
-                break
-            time.sleep(0.05)
     finally:
         os.kill(proc.pid, signal.SIGKILL)  # no shutdown handler runs
         proc.wait(timeout=10)
@@ -84,19 +91,8 @@ def test_sigterm_stops_the_server_within_seconds_and_marks_running_jobs(tmp_path
     port = _free_port()
     proc = _start(tmp_path, port)
     try:
-        ps = _call(port, "/posesets", {"count": 40, "seed": 2})
-        job = _call(port, "/measurements", {"poseset": ps["id"]})
-        for _ in range(200):
-            m = _call(port, f"/measurements/{job['id']}")
-            if m["status"] == "done":
-                break
-            time.sleep(0.1)
+        ps, m, long = _measured_and_a_long_job(port)
         assert m["status"] == "done"
-        long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
-        for _ in range(200):
-            if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
-                break
-            time.sleep(0.05)
         t0 = time.time()
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=15)
