@@ -469,9 +469,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _engine_flags(s: argparse.ArgumentParser) -> None:
+def _engine_flags(s: argparse.ArgumentParser, default: str = "one per CPU") -> None:
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, help="local dask workers (default: one per CPU; 0: in this process)")
+    g.add_argument("--workers", type=int, help=f"local dask workers (default: {default}; 0: in this process)")
     g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers do the work")
 
 
@@ -580,7 +580,7 @@ def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--out", required=True, help="REPORT.json")
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
-    _engine_flags(s)  # the candidate refits of each step on local dask workers or a scheduler (default: here)
+    _engine_flags(s, "none, the refits run in this process")  # each step's candidate refits
     s.set_defaults(func=cmd_diagnose)
 
 

@@ -19,7 +19,6 @@ kinematics of the whole URDF tree (fixed links included), the chain's joints set
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 import io
 import threading
 import xml.etree.ElementTree as ET
@@ -30,7 +29,7 @@ import numpy as np
 
 from kinematics.gravity import nominal_chain
 from kinematics.model import FlexibleModel
-from kinematics.robot import Robot
+from kinematics.robot import Robot, erd_share
 from kinematics.transforms import Array, make_T, rot_to_wxyz, rot_xyz
 
 VECTOR_FRACTION = 0.04
@@ -46,17 +45,6 @@ class MeshRefused(ValueError):
     """A URDF mesh reference the scene does not load (outside example-robot-data, missing)."""
 
 
-@functools.cache
-def erd_root() -> Path | None:
-    """The share directory of the example-robot-data package, or None when it is not installed."""
-    try:
-        dist = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError:
-        return None
-    root = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data"))).resolve()
-    return root if root.is_dir() else None
-
-
 def resolve_mesh(uri: str, root: Path | None = None) -> Path:
     """The file of a URDF mesh ``package://PKG/REL`` inside the example-robot-data package.
 
@@ -64,7 +52,7 @@ def resolve_mesh(uri: str, root: Path | None = None) -> Path:
     description folders (``package://ur_description/…``). Anything that is not ``package://``, leaves the
     package (``..``, symlinks) or does not exist raises ``MeshRefused``.
     """
-    root = root if root is not None else erd_root()
+    root = root if root is not None else erd_share()
     if root is None:
         raise MeshRefused(f"{uri}: the package example-robot-data is not installed")
     root = root.resolve()

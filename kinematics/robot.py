@@ -11,6 +11,7 @@ Units: SI inside (m, rad, kg); cell files are in mm and degrees.
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import re
 import tomllib
@@ -200,12 +201,22 @@ MAX_CHAIN_DOF = 32
 _MOVING = ("revolute", "continuous", "prismatic")
 
 
-def _erd_root() -> Path:
+@functools.cache
+def erd_share() -> Path | None:
+    """The share directory of the example-robot-data package (meshes, robots), or None when it is not installed."""
     try:
         dist = importlib.metadata.distribution("example-robot-data")
     except importlib.metadata.PackageNotFoundError:
-        raise RobotError("the package example-robot-data is not installed") from None
-    return Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))).resolve()
+        return None
+    root = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data"))).resolve()
+    return root if root.is_dir() else None
+
+
+def _erd_root() -> Path:
+    share = erd_share()
+    if share is None:
+        raise RobotError("the package example-robot-data is not installed")
+    return share / "robots"
 
 
 def resolve_urdf(spec: str, cell_dir: Path | None, where: str = "cell.toml") -> Path:

@@ -17,7 +17,6 @@ from app.scene import (
     box_primitives,
     camera_basis,
     camera_for_box,
-    erd_root,
     error_colors,
     framing_box,
     home_pose,
@@ -30,12 +29,13 @@ from app.scene import (
 )
 from kinematics.gravity import nominal_chain
 from kinematics.model import FlexibleModel
+from kinematics.robot import erd_share
 
 UR10_MESH = "package://example-robot-data/robots/ur_description/meshes/ur10/visual/forearm.dae"
 
 
 def test_meshes_resolve_inside_example_robot_data_only(tmp_path):
-    root = erd_root()
+    root = erd_share()
     assert root is not None
     p = resolve_mesh(UR10_MESH)
     assert p.is_file() and p.is_relative_to(root)
