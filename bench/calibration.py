@@ -252,25 +252,29 @@ def bench_ik(robot, n: int) -> None:
     nom = FlexibleModel(robot, []).predict(ps.q, frame="world")
     T = make_T(nom.R_tcp, nom.points[:, -1])
     seed = ps.q * np.eye(robot.dof)[0]  # the rail position given, nothing else
-    t0 = time.perf_counter()
+    compensated_ik(truth, T[:20], seed[:20], ["e1"])  # compiled code loaded (numba's disk cache) before timing
+    print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; one thread")
+    t0, c0 = time.perf_counter(), time.process_time()
     res = compensated_ik(truth, T, seed, ["e1"])
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     ok = res.reached
     e, _ = tcp_error(truth, res.q, T)  # independent check of the returned joints
     print(f"batch (closed-form nominal IK on the nearest branch, then Newton on the calibrated model): "
           f"{n / dt:,.0f} poses/s, {ok.mean() * 100:.2f} % within tolerance and limits, max error "
           f"{np.linalg.norm(e[ok, :3], axis=1).max() * 1e6:.4f} µm / {np.linalg.norm(e[ok, 3:], axis=1).max() * 1e6:.4f}"
-          f" µrad; {res.evaluations} batched model evaluations (aim ≥ 100 000 poses/s)")
+          f" µrad; {res.evaluations} batched model evaluations (aim ≥ 100 000 poses/s); CPU {dc * 1e3:.0f} ms "
+          f"({n / dc:,.0f} poses/s of CPU time)")
     t0 = time.perf_counter()
     truth.predict(ps.q, frame="world", joint_jacobian=True)
     t_eval = time.perf_counter() - t0
     print(f"  one batched evaluation of the calibrated model with its joint Jacobian: {t_eval * 1e3:.1f} ms "
           f"({n / t_eval:,.0f} poses/s): the IK loop is {dt / t_eval:.1f} evaluations' worth")
-    lat, evals = [], []
+    lat, cpu, evals = [], [], []
     for k in range(50):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r1 = compensated_ik(truth, T[k:k + 1], ps.q[k:k + 1], ["e1"])
         lat.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         evals.append(r1.evaluations)
     t1 = []
     for k in range(50):
@@ -284,7 +288,8 @@ def bench_ik(robot, n: int) -> None:
         pin.forwardKinematics(m, d, ps.q[k % n])
     fk = (time.perf_counter() - t0) / 2000
     print(f"single call: {np.median(lat) * 1e3:.2f} ms median, {np.min(lat) * 1e3:.2f} ms best of 50 (a loaded "
-          f"machine preempts a call now and then); {np.mean(evals):.1f} model evaluations a call, one evaluation of "
+          f"machine preempts a call now and then), CPU {np.median(cpu) * 1e3:.2f} ms median / "
+          f"{np.min(cpu) * 1e3:.2f} ms best; {np.mean(evals):.1f} model evaluations a call, one evaluation of "
           f"one pose {np.median(t1) * 1e3:.2f} ms median; aim ≤ 1 ms); one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
 
 

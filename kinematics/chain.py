@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .effects.base import load_wrench
-from .gravity import Wrench, gravity_wrench, nominal_chain
+from .gravity import Wrench, gravity_load
 from .tape import CONST, ROT, TRANS, Tape
 from .transforms import Array
 
@@ -237,8 +237,7 @@ class _Chain:
     def wrench(self) -> Wrench:
         if self._wrench is None:
             r = self.model.robot
-            self._wrench = gravity_wrench(r, nominal_chain(r, self.q), self.mass, self.com,
-                                          derivatives=self.payload is not None)
+            self._wrench = gravity_load(r, self.q, self.mass, self.com, derivatives=self.payload is not None)
         return self._wrench
 
     def stage(self, tb: _Recorder, name: str, location: str, joint: Joint | None = None, k: int = -1,

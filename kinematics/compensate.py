@@ -85,10 +85,82 @@ def _within(robot: Robot, q: Array) -> np.ndarray:
     return np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1)
 
 
+MAX_ROUNDS = 6
+"""Tape builds a :func:`solve_ik` spends at most (the frozen iteration converges in about three)."""
+
+
 def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
              ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
              damping: float = 1e-12, frame: str = "world", clamp: bool = False) -> IKResult:
     """Damped Gauss–Newton on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4) in ``frame``.
+
+    Rounds: the model's tape is built at the current joint values and frozen there
+    (:func:`kinematics.tape.freeze`: exact at those values; moving a joint moves only its motion factor), and
+    a compiled Levenberg–Marquardt runs per pose on the frozen chain (a step that does not lower the error is
+    retried with ×100 damping, up to 10⁴: the pose is then stuck; a step is at most 0.3 rad or m;
+    ``clamp``: every step is projected into the joint limits, a joint at a limit the step pushes outward is
+    held). The next round rebuilds the tape at the result: its exact error at the start decides — a pose within
+    the tolerance there is done, so every accepted pose is checked on a fresh evaluation of the full model.
+    The rest goes on from there (the pose dependence the frozen chain leaves out is slow: about three rounds);
+    a pose whose frozen iteration stopped short gets that one exact evaluation and stops.
+    """
+    from .tape import numba_enabled
+
+    if not numba_enabled():
+        return _solve_ik_reference(model, T_target, q_seed, hold, ctx, tol_pos, tol_rot, max_iter, damping, frame,
+                                   clamp)
+    robot = model.robot
+    q = np.array(q_seed, dtype=float, copy=True)
+    T = np.ascontiguousarray(T_target, dtype=float)
+    n = len(q)
+    pe, re = np.full(n, np.inf), np.full(n, np.inf)
+    conv, last = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    todo = np.arange(n)
+    iters = evals = 0
+    newton = _frozen_newton(robot, hold, tol_pos, tol_rot, damping, clamp)
+    for rnd in range(MAX_ROUNDS):
+        if not len(todo):
+            break
+        steps = np.where(last[todo] | (rnd == MAX_ROUNDS - 1), 0, max_iter)
+        q_new, e0, it = newton(model, q[todo], T[todo], _sub_context(ctx, todo), frame, steps)
+        evals, iters = evals + 1, iters + int(it.max())
+        pe[todo], re[todo] = np.linalg.norm(e0[:, :3], axis=1), np.linalg.norm(e0[:, 3:], axis=1)
+        ok = (pe[todo] <= tol_pos) & (re[todo] <= tol_rot)
+        conv[todo] = ok
+        go = ~ok & (steps > 0)
+        nxt = todo[go]
+        q[nxt] = q_new[go, :]
+        last[nxt] = it[go] < 0
+        todo = nxt
+    return IKResult(q, pe, re, _within(robot, q), conv, iters, [""] * n, None, evals)
+
+
+def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot: float, damping: float,
+                   clamp: bool) -> Callable[..., tuple[Array, Array, np.ndarray]]:
+    """One round of :func:`solve_ik`: ``(model, q, T, ctx, frame, steps) → (q, exact error at the given q,
+    iterations; negative where the frozen iteration got stuck or ran out of steps)``."""
+    from .tape import freeze
+    from .tape_kernel import newton
+
+    free = np.flatnonzero(~_held_mask(robot, hold)).astype(np.int64)
+    w = np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])
+    lo, hi = np.ascontiguousarray(robot.lower, dtype=float), np.ascontiguousarray(robot.upper, dtype=float)
+
+    def run(model: FlexibleModel, q: Array, T: Array, ctx: Context | None, frame: str,
+            steps: np.ndarray) -> tuple[Array, Array, np.ndarray]:
+        x = model.registry.values
+        fr = freeze(model.tape(q, ctx or Context(), x, frame), x, q)
+        q_new, e0, _, it, status = newton(fr.SR, fr.St, fr.v0, fr.q0, fr.kind, fr.axis, fr.joint, T, free, lo, hi,
+                                          w, tol_pos, tol_rot, steps.astype(np.int64), damping, clamp)
+        return q_new, e0, np.where(status == 0, it, -1 - it)
+
+    return run
+
+
+def _solve_ik_reference(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
+             ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
+             damping: float = 1e-12, frame: str = "world", clamp: bool = False) -> IKResult:
+    """:func:`solve_ik` without the compiled kernels (``COCKPIT_NUMBA=0``): every step a full evaluation.
 
     Each evaluation returns the error and the joint Jacobian together; a step that does not lower the error is
     retried with ×100 damping (Levenberg–Marquardt, up to 10⁴: the pose is then stuck); a step is at most 0.3

@@ -18,7 +18,7 @@ The payload (mass ``m_p``, centre of mass ``c_p`` in the flange frame) enters li
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -101,3 +101,45 @@ def gravity_wrench(robot: Robot, chain: NominalChain, payload_mass: Array | floa
     dF_dc = np.zeros((n_pose, n, 6, 3))
     dF_dc[:, :, 3:, :] = np.einsum("nkij,njl->nkil", Rt, dtau_c)
     return Wrench(F, dF_dm, dF_dc)
+
+
+def _joint_arrays(robot: Robot) -> tuple:
+    """The robot's joints as the compiled gravity kernel reads them (kept on the robot's joint list)."""
+    js = robot.joints
+    hit = _JOINTS.get(id(js))
+    if hit is not None and hit[0] is js:
+        return hit[1]
+    arrays = (np.ascontiguousarray(robot.T_world_base[:3, :3], dtype=float),
+              np.ascontiguousarray(robot.T_world_base[:3, 3], dtype=float),
+              np.array([j.t_prev_joint for j in js], dtype=float).reshape(-1, 3),
+              np.array([j.R_prev_joint for j in js], dtype=float).reshape(-1, 3, 3),
+              np.array([j.axis for j in js], dtype=float).reshape(-1, 3),
+              np.array([j.kind == "revolute" for j in js], dtype=bool),
+              np.array([j.mass for j in js], dtype=float),
+              np.array([j.com for j in js], dtype=float).reshape(-1, 3),
+              np.asarray(robot.gravity, dtype=float).copy())
+    _JOINTS[id(js)] = (js, arrays)
+    return arrays
+
+
+_JOINTS: dict[int, tuple[object, tuple]] = {}
+
+
+def gravity_load(robot: Robot, q: Array, payload_mass: Array | float, payload_com: Array,
+                 derivatives: bool = True) -> Wrench:
+    """``gravity_wrench(robot, nominal_chain(robot, q), …)`` in one compiled pass over the poses when numba is
+    there (:func:`kinematics.tape.numba_enabled`), else by those two functions (the reference; a test proves
+    them equal)."""
+    from .tape import numba_enabled
+
+    q = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
+    if not numba_enabled():
+        return gravity_wrench(robot, nominal_chain(robot, q), payload_mass, payload_com, derivatives)
+    from .tape_kernel import gravity_kernel
+
+    mp = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_mass, dtype=float), (len(q),)))
+    kernel: Any = gravity_kernel
+    F, dFm, dFc = kernel(q, *_joint_arrays(robot), mp, np.ascontiguousarray(payload_com, dtype=float), derivatives)
+    if not derivatives:
+        return Wrench(F, np.zeros_like(F), np.zeros(F.shape + (3,)))
+    return Wrench(F, dFm, dFc)

@@ -329,3 +329,60 @@ def evaluate(tape: Tape, x: Array, active: np.ndarray | None = None, *, jacobian
     if numba_enabled():
         return evaluate_numba(tape, x, active, jacobian=jacobian, joint_jacobian=joint_jacobian)
     return evaluate_numpy(tape, x, active, jacobian=jacobian, joint_jacobian=joint_jacobian)
+
+
+# ---------------------------------------------------------------------------------------------- frozen tape
+class Frozen(NamedTuple):
+    """A tape evaluated at its own poses ``q0`` and collapsed, per pose, into rigid segments between the joints'
+    motion factors: ``T_tcp = S_0 · M_1(v_1) · S_1 ⋯ M_m(v_m) · S_m``, ``M_s`` the motion factor of joint
+    ``joint[s]`` (a rotation about / translation along ``axis[s]`` of the moving frame).
+
+    Evaluated at joint values ``q`` it moves each motion value by ``q − q0`` and keeps every other factor's
+    value (the part of the calibrated chain that depends on the pose besides the joint motion — encoder
+    harmonics, gravity load — stays as at ``q0``). At ``q0`` it is the tape's exact evaluation; near ``q0`` it
+    differs by the slow pose dependence of those factors, so an inverse kinematics iterates on it and rebuilds
+    the tape at the result (:func:`kinematics.compensate.solve_ik`). Compiled (numba) only.
+    """
+
+    SR: Array
+    """(N, m + 1, 3, 3) segment rotations."""
+    St: Array
+    """(N, m + 1, 3) segment translations [m]."""
+    v0: Array
+    """(N, m) motion values at q0 [rad | m]."""
+    q0: Array
+    """(N, dof) the joint values it was frozen at."""
+    kind: np.ndarray
+    """(m,) ROT or TRANS."""
+    axis: Array
+    """(m, 3)"""
+    joint: np.ndarray
+    """(m,) int64: the joint of each motion factor."""
+
+    def tcp(self, q: Array) -> tuple[Array, Array, Array]:
+        """TCP position (N, 3), orientation (N, 3, 3) and joint Jacobian (N, 6, dof) (linear; angular; exact
+        for the frozen chain) at joint values ``q`` (N, dof)."""
+        from .tape_kernel import frozen_batch
+
+        q = np.ascontiguousarray(q, dtype=float)
+        return frozen_batch(self.SR, self.St, self.v0, q, self.q0, self.kind, self.axis, self.joint, q.shape[1])
+
+
+def freeze(tape: Tape, x: Array, q0: Array) -> Frozen:
+    """The :class:`Frozen` form of ``tape`` (built for joint values ``q0`` (N, dof)) at parameter values ``x``."""
+    if not numba_enabled():
+        raise RuntimeError("the frozen tape needs numba (COCKPIT_NUMBA=0 or numba missing)")
+    from .tape_kernel import freeze as freeze_kernel
+
+    x = np.ascontiguousarray(x, dtype=float)
+    joints = np.flatnonzero(tape.joint_op >= 0)
+    ops = tape.joint_op[joints]
+    order = np.argsort(ops)
+    joints, ops = joints[order], ops[order]
+    seg_of = np.full(tape.n_ops, -1, dtype=np.int64)
+    seg_of[ops] = np.arange(len(ops))
+    loc = _local_points(tape, x)
+    SR, St, v0 = freeze_kernel(tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param,
+                               tape.basis, x, seg_of, len(ops), np.ascontiguousarray(loc[-1]), tape.R_tool)
+    return Frozen(SR, St, v0, np.ascontiguousarray(q0, dtype=float), tape.kind[ops].astype(np.int64),
+                  np.ascontiguousarray(tape.axis[ops]), joints.astype(np.int64))

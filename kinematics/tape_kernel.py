@@ -152,3 +152,357 @@ def kernel(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, lo
         outputs_pose(n, R, p, loc, R_tool, xi, n_act, col, l_param, l_point, l_axis, joint_op, joint_is_rot,
                      JA, JO, want_J, want_Jq, pts, R_tcp, J, Jr, Jq)
     return pts, R_tcp, J, Jr, Jq
+
+
+# ---------------------------------------------------------------------------------------------- gravity load
+@jit
+def nominal_pose(q_n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn):
+    """Nominal link frames of one pose (:func:`kinematics.gravity.nominal_chain`) into Rs (n, 3, 3), ps (n, 3)
+    (R, p, Rn scratch)."""
+    R[:] = R0
+    p[:] = p0
+    for k in range(t_prev.shape[0]):
+        place(R, p, R_prev[k], t_prev[k], Rn)
+        if is_rev[k]:
+            turn(R, axis[k], q_n[k])
+        else:
+            for i in range(3):
+                p[i] += (R[i, 0] * axis[k, 0] + R[i, 1] * axis[k, 1] + R[i, 2] * axis[k, 2]) * q_n[k]
+        Rs[k, :, :] = R
+        ps[k, :] = p
+
+
+@jit
+def cross_into(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@jit
+def rt_mul(R, v, out, off):
+    """out[off:off + 3] = Rᵀ v."""
+    for a in range(3):
+        out[off + a] = R[0, a] * v[0] + R[1, a] * v[1] + R[2, a] * v[2]
+
+
+@jit
+def wrench_pose(Rs, ps, mass, com, g, mp, cp_local, want_d, F, dFm, dFc, w):
+    """The gravity wrench of every link of one pose (:func:`kinematics.gravity.gravity_wrench`) into F (n, 6),
+    dFm (n, 6), dFc (n, 6, 3); w (5, 3) scratch."""
+    nl = ps.shape[0]
+    Rf = Rs[nl - 1]
+    cp, S, tw, col = w[0], w[1], w[2], w[3]
+    for i in range(3):
+        cp[i] = ps[nl - 1, i] + Rf[i, 0] * cp_local[0] + Rf[i, 1] * cp_local[1] + Rf[i, 2] * cp_local[2]
+        S[i] = mp * cp[i]
+    M = mp
+    for i in range(nl - 1, -1, -1):
+        M += mass[i]
+        for a in range(3):
+            S[a] += mass[i] * (ps[i, a] + Rs[i, a, 0] * com[i, 0] + Rs[i, a, 1] * com[i, 1] + Rs[i, a, 2] * com[i, 2])
+            w[4, a] = S[a] - M * ps[i, a]
+        cross_into(w[4], g, tw)
+        rt_mul(Rs[i], g, F[i], 0)
+        for a in range(3):
+            F[i, a] *= M
+        rt_mul(Rs[i], tw, F[i], 3)
+        if not want_d:
+            continue
+        rt_mul(Rs[i], g, dFm[i], 0)
+        for a in range(3):
+            w[4, a] = cp[a] - ps[i, a]
+        cross_into(w[4], g, tw)
+        rt_mul(Rs[i], tw, dFm[i], 3)
+        for k in range(3):
+            for a in range(3):
+                w[4, a] = Rf[a, k]
+            cross_into(w[4], g, col)
+            for a in range(3):
+                dFc[i, 3 + a, k] = mp * (Rs[i, 0, a] * col[0] + Rs[i, 1, a] * col[1] + Rs[i, 2, a] * col[2])
+
+
+@jit
+def gravity_kernel(q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d):
+    """F (N, n, 6) and its payload derivatives (N, n, 6), (N, n, 6, 3) of every pose (one row of zeros unless want_d)."""
+    N, nl = q.shape
+    nd = N if want_d else 1
+    F = np.empty((N, nl, 6))
+    dFm = np.zeros((nd, nl, 6))
+    dFc = np.zeros((nd, nl, 6, 3))
+    Rs, ps, w = np.zeros((nl, 3, 3)), np.zeros((nl, 3)), np.zeros((5, 3))
+    R, p, Rn = np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3))
+    for n in range(N):
+        nominal_pose(q[n], R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn)
+        wrench_pose(Rs, ps, mass, com, g, mp[n], cp_local, want_d, F[n], dFm[min(n, nd - 1)], dFc[min(n, nd - 1)], w)
+    return F, dFm, dFc
+
+
+# ---------------------------------------------------------------------------------------------- frozen chain
+# A tape evaluated at its poses' own joint values, collapsed per pose into rigid segments between the joints'
+# motion factors: T = S_0 · M_1(v_1) · S_1 ⋯ M_m(v_m) · S_m (S_m ends at the TCP). Moving a joint then moves only
+# its motion value (v = v0 + δq); every other factor keeps the value it had (see kinematics.tape.Frozen).
+@jit
+def _identity(R, p):
+    R[:] = 0.0
+    for i in range(3):
+        R[i, i] = 1.0
+    p[:] = 0.0
+
+
+@jit
+def freeze_op(k, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn):
+    """Factor k of every pose (the poses inner: the tape's rows are read in order); a motion factor ends a
+    segment: the chain so far goes into SR, St (N, m + 1, …), its value into v0, the chain restarts."""
+    kd, s = kind[k], seg_of[k]
+    for n in range(base.shape[1]):
+        if kd == 0:
+            place(R[n], p[n], const_R[k], const_t[k], Rn)
+            continue
+        v = base[k, n]
+        for t in range(ptr[k], ptr[k + 1]):
+            v += basis[t, n] * x[param[t]]
+        if s >= 0:
+            SR[n, s] = R[n]
+            St[n, s] = p[n]
+            v0[n, s] = v
+            _identity(R[n], p[n])
+        elif kd == 2:
+            for i in range(3):
+                p[n, i] += (R[n, i, 0] * axis[k, 0] + R[n, i, 1] * axis[k, 1] + R[n, i, 2] * axis[k, 2]) * v
+        else:
+            turn(R[n], axis[k], v)
+
+
+@jit
+def freeze(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, n_seg, loc_tcp, R_tool):
+    """The segments SR (N, m + 1, 3, 3), St (N, m + 1, 3) and motion values v0 (N, m) of every pose; the last
+    segment ends at the TCP."""
+    K, N = base.shape
+    SR, St, v0 = np.zeros((N, n_seg + 1, 3, 3)), np.zeros((N, n_seg + 1, 3)), np.zeros((N, n_seg))
+    R, p, Rn = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros((3, 3))
+    for n in range(N):
+        _identity(R[n], p[n])
+    for k in range(K):
+        freeze_op(k, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn)
+    for n in range(N):
+        place(R[n], p[n], R_tool, loc_tcp, Rn)
+        SR[n, n_seg] = R[n]
+        St[n, n_seg] = p[n]
+    return SR, St, v0
+
+
+@jit
+def frozen_fk(SR, St, v0, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O):
+    """TCP R, p of one frozen pose at joint values q (frozen at q0); the motion axes A (m, 3) and their origins
+    O (m, 3) in the root frame."""
+    R[:] = SR[0]
+    p[:] = St[0]
+    for s in range(v0.shape[0]):
+        for i in range(3):
+            A[s, i] = R[i, 0] * maxis[s, 0] + R[i, 1] * maxis[s, 1] + R[i, 2] * maxis[s, 2]
+            O[s, i] = p[i]
+        v = v0[s] + q[mjoint[s]] - q0[mjoint[s]]
+        if mkind[s] == 2:
+            for i in range(3):
+                p[i] += A[s, i] * v
+        else:
+            turn(R, maxis[s], v)
+        place(R, p, SR[s + 1], St[s + 1], Rn)
+
+
+@jit
+def frozen_jacobian(p, mkind, mjoint, A, O, Jq):
+    """The TCP joint Jacobian Jq (6, dof) (linear; angular) of the frozen pose (exact for it)."""
+    Jq[:] = 0.0
+    for s in range(mjoint.shape[0]):
+        j = mjoint[s]
+        if mkind[s] == 2:
+            for i in range(3):
+                Jq[i, j] += A[s, i]
+        else:
+            d0, d1, d2 = p[0] - O[s, 0], p[1] - O[s, 1], p[2] - O[s, 2]
+            Jq[0, j] += A[s, 1] * d2 - A[s, 2] * d1
+            Jq[1, j] += A[s, 2] * d0 - A[s, 0] * d2
+            Jq[2, j] += A[s, 0] * d1 - A[s, 1] * d0
+            for i in range(3):
+                Jq[3 + i, j] += A[s, i]
+
+
+@jit
+def frozen_batch(SR, St, v0, q, q0, mkind, maxis, mjoint, dof):
+    """TCP p (N, 3), R (N, 3, 3) and joint Jacobian (N, 6, dof) of frozen poses at joint values q (N, dof)."""
+    N, m = v0.shape
+    P, Rt, J = np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros((N, 6, dof))
+    Rn, A, O = np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3))
+    for n in range(N):
+        frozen_fk(SR[n], St[n], v0[n], q[n], q0[n], mkind, maxis, mjoint, Rt[n], P[n], Rn, A, O)
+        frozen_jacobian(P[n], mkind, mjoint, A, O, J[n])
+    return P, Rt, J
+
+
+# ---------------------------------------------------------------------------------------------- Newton on it
+@jit
+def tcp_error_pose(Tt, R, p, e, M):
+    """e (6,) = (p_target − p, log(R_target Rᵀ)) (world axis-angle, as kinematics.compensate._log_rot); M scratch."""
+    for i in range(3):
+        e[i] = Tt[i, 3] - p[i]
+        for c in range(3):
+            M[i, c] = Tt[i, 0] * R[c, 0] + Tt[i, 1] * R[c, 1] + Tt[i, 2] * R[c, 2]
+    c = min(1.0, max(-1.0, (M[0, 0] + M[1, 1] + M[2, 2] - 1.0) / 2.0))
+    th = np.arccos(c)
+    s = np.sin(th)
+    f = th / max(2.0 * s, 1e-300) if s > 1e-9 else 0.5
+    e[3], e[4], e[5] = (M[2, 1] - M[1, 2]) * f, (M[0, 2] - M[2, 0]) * f, (M[1, 0] - M[0, 1]) * f
+
+
+@jit
+def solve_small(A, b, out):
+    """out = A⁻¹ b (Gaussian elimination with partial pivoting; A, b are overwritten); zeros if A is singular."""
+    n = b.shape[0]
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > abs(A[piv, c]):
+                piv = r
+        if not abs(A[piv, c]) > 1e-300:
+            out[:] = 0.0
+            return
+        for k in range(n):
+            A[c, k], A[piv, k] = A[piv, k], A[c, k]
+        b[c], b[piv] = b[piv], b[c]
+        for r in range(c + 1, n):
+            f = A[r, c] / A[c, c]
+            for k in range(c, n):
+                A[r, k] -= f * A[c, k]
+            b[r] -= f * b[c]
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for k in range(r + 1, n):
+            acc -= A[r, k] * out[k]
+        out[r] = acc / A[r, r]
+
+
+@jit
+def lm_step(J, e, w, free, mu, q, lo, hi, clamp, step, A, b, blocked):
+    """The damped Gauss–Newton step on the free joints (kinematics.compensate.solve_ik), at most 0.3 a joint;
+    ``clamp``: a joint at a limit the step pushes outward is held (active set). A, b, blocked scratch."""
+    nf = free.shape[0]
+    blocked[:] = False
+    for rep in range(2):
+        for a in range(nf):
+            ja = free[a]
+            b[a] = 0.0
+            for i in range(6):
+                b[a] += J[i, ja] * w[i] * e[i] * w[i] * (not blocked[a])
+            for c in range(nf):
+                acc = 0.0
+                if not (blocked[a] or blocked[c]):
+                    for i in range(6):
+                        acc += J[i, ja] * J[i, free[c]] * w[i] * w[i]
+                A[a, c] = acc + (mu + blocked[a]) * (a == c)
+        solve_small(A, b, step)
+        if not clamp or rep:
+            break
+        for a in range(nf):
+            qa = q[free[a]]
+            blocked[a] = (qa <= lo[free[a]] + 1e-12 and step[a] < 0) or (qa >= hi[free[a]] - 1e-12 and step[a] > 0)
+        if not blocked.any():
+            break
+    big = 0.0
+    for a in range(nf):
+        step[a] *= not blocked[a]
+        big = max(big, abs(step[a]))
+    scale = min(1.0, 0.3 / max(big, 1e-300))
+    for a in range(nf):
+        step[a] *= scale
+
+
+@jit
+def _cost(e, w):
+    c = 0.0
+    for i in range(6):
+        c += (e[i] * w[i]) ** 2
+    return c
+
+
+@jit
+def _reached(e, tol_pos, tol_rot):
+    return np.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) <= tol_pos and np.sqrt(e[3] ** 2 + e[4] ** 2 + e[5] ** 2) <= tol_rot
+
+
+@jit
+def newton_pose(SR, St, v0, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping,
+                clamp, q, e0, e, ws):
+    """Levenberg–Marquardt on one frozen pose from q0 (kinematics.compensate.solve_ik): q, the error e0 at q0
+    (exact: the pose is frozen there) and e at q. Returns (iterations, 0 reached | 1 stuck | 2 out of steps)."""
+    R, p, Rn, A, O, J, J_t, e_t, q_t, step, LA, Lb, blocked, M = ws
+    nf = free.shape[0]
+    q[:] = q0
+    frozen_fk(SR, St, v0, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O)
+    frozen_jacobian(p, mkind, mjoint, A, O, J)
+    tcp_error_pose(Tt, R, p, e, M)
+    e0[:] = e
+    cost, mu, it = _cost(e, w), damping, 0
+    if _reached(e, tol_pos, tol_rot):
+        return 0, 0
+    while it < max_iter:
+        it += 1
+        lm_step(J, e, w, free, mu, q, lo, hi, clamp, step, LA, Lb, blocked)
+        q_t[:] = q
+        for a in range(nf):
+            j = free[a]
+            q_t[j] += step[a]
+            if clamp:
+                q_t[j] = min(max(q_t[j], lo[j]), hi[j])
+        frozen_fk(SR, St, v0, q_t, q0, mkind, maxis, mjoint, R, p, Rn, A, O)
+        tcp_error_pose(Tt, R, p, e_t, M)
+        c_t = _cost(e_t, w)
+        if np.isfinite(c_t) and c_t < cost:
+            frozen_jacobian(p, mkind, mjoint, A, O, J_t)
+            q[:], e[:], J[:], cost = q_t, e_t, J_t, c_t
+            mu = max(mu * 0.1, damping)
+            if _reached(e, tol_pos, tol_rot):
+                return it, 0
+        else:
+            mu = max(mu, 1e-8) * 100.0
+            if mu > 1e4:
+                return it, 1
+    return it, 2
+
+
+@jit
+def newton_range(a, b, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter,
+                 damping, clamp, q, e0, e, it, status):
+    """:func:`newton_pose` for poses a … b − 1."""
+    m, dof, nf = v0.shape[1], q0.shape[1], free.shape[0]
+    ws = (np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((6, dof)),
+          np.zeros((6, dof)), np.zeros(6), np.zeros(dof), np.zeros(nf), np.zeros((nf, nf)), np.zeros(nf),
+          np.zeros(nf, np.bool_), np.zeros((3, 3)))
+    for n in range(a, b):
+        it[n], status[n] = newton_pose(SR[n], St[n], v0[n], q0[n], mkind, maxis, mjoint, T[n], free, lo, hi, w,
+                                       tol_pos, tol_rot, max_iter[n], damping, clamp, q[n], e0[n], e[n], ws)
+
+
+@jit
+def newton(SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping, clamp):
+    """:func:`newton_pose` for every pose (one thread)."""
+    N, dof = q0.shape
+    q, e0, e = np.zeros((N, dof)), np.zeros((N, 6)), np.zeros((N, 6))
+    it, status = np.zeros(N, np.int64), np.zeros(N, np.int64)
+    newton_range(0, N, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter,
+                 damping, clamp, q, e0, e, it, status)
+    return q, e0, e, it, status
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def newton_parallel(SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping,
+                    clamp, chunks):
+    """:func:`newton` with the poses split in ``chunks`` run by numba's threads (the same result)."""
+    N, dof = q0.shape
+    q, e0, e = np.zeros((N, dof)), np.zeros((N, 6)), np.zeros((N, 6))
+    it, status = np.zeros(N, np.int64), np.zeros(N, np.int64)
+    for c in numba.prange(chunks):
+        newton_range(c * N // chunks, (c + 1) * N // chunks, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo,
+                     hi, w, tol_pos, tol_rot, max_iter, damping, clamp, q, e0, e, it, status)
+    return q, e0, e, it, status

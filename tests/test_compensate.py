@@ -356,3 +356,34 @@ def test_numerical_path_reaches_regular_targets(robot_name):
     assert res.reached.all(), [x for x in res.reason if x]
     e, _ = tcp_error(truth, res.q, T)
     assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7
+
+
+@pytest.mark.parametrize("clamp", [False, True])
+def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
+    """solve_ik's compiled rounds on the frozen chain and the reference (a full evaluation every step, the path
+    without numba) reach the same joints; every reached pose checked on a fresh evaluation."""
+    from kinematics import compensate as cp
+    from kinematics.tape import numba_enabled
+
+    if not numba_enabled():
+        pytest.skip("the compiled rounds need numba")
+    rng = np.random.default_rng(8)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    ps = random_pose_set(kr360, VOLUME, 40, np.radians(40), rng)
+    T = _nominal_targets(kr360, ps.q)
+    q0 = ps.q + rng.normal(size=ps.q.shape) * 0.02 * np.r_[0, np.ones(6)]
+    ctx = Context(payload_kg=np.full(len(T), 120.0))
+    new = cp.solve_ik(truth, T, q0, ["e1"], ctx, 1e-7, 1e-7, clamp=clamp)
+    ref = cp._solve_ik_reference(truth, T, q0, ["e1"], ctx, 1e-7, 1e-7, clamp=clamp)
+    assert new.converged.all() and ref.converged.all()
+    assert np.allclose(new.q, ref.q, atol=1e-6)
+    e, _ = tcp_error(truth, new.q, T, ctx)
+    assert np.allclose(np.linalg.norm(e[:, :3], axis=1), new.pos_err, atol=1e-12)
+    assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7 and np.linalg.norm(e[:, 3:], axis=1).max() <= 1e-7
+    assert 2 <= new.evaluations <= cp.MAX_ROUNDS
+    # a target out of reach: the frozen iteration gets stuck, the pose stops after one more exact evaluation
+    far = T[:1].copy()
+    far[0, :3, 3] += [0.0, 0.0, 9.0]
+    bad = cp.solve_ik(truth, far, q0[:1], ["e1"], None, 1e-7, 1e-7)
+    assert not bad.converged[0] and bad.pos_err[0] > 1.0
+    assert np.isclose(np.linalg.norm(tcp_error(truth, bad.q, far)[0][0, :3]), bad.pos_err[0], atol=1e-12)

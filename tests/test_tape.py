@@ -110,3 +110,75 @@ def test_validate_names_the_problem():
     t = random_tape(np.random.default_rng(0))
     with pytest.raises(ValueError, match="param index out of range"):
         t.validate(3)
+
+
+# ---------------------------------------------------------------------------------------------- frozen tape
+needs_numba = pytest.mark.skipif(not tp.numba_enabled(), reason="the frozen tape and compiled gravity need numba")
+
+
+@needs_numba
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_frozen_tape_equals_the_full_evaluation_at_its_poses_and_its_jacobian_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    t = random_tape(rng)
+    q0 = np.stack([t.base[k] for k in t.joint_op], axis=1)
+    x = rng.normal(size=12) * 0.1
+    ev = tp.evaluate_numpy(t, x, joint_jacobian=True)
+    fr = tp.freeze(t, x, q0)
+    p, R, J = fr.tcp(q0)
+    assert np.allclose(p, ev.points[:, -1], atol=1e-12) and np.allclose(R, ev.R_tcp, atol=1e-12)
+    assert ev.Jq is not None and np.allclose(J, ev.Jq, atol=1e-12)
+    # this tape's factors do not depend on the joint values beside the motion: frozen = fresh anywhere
+    dq = rng.normal(size=q0.shape) * 0.3
+    moved = tp.Tape(**{**{f: getattr(t, f) for f in t.__dataclass_fields__}, "base": t.base.copy()})
+    moved.base[t.joint_op] += dq.T
+    ev2 = tp.evaluate_numpy(moved, x, joint_jacobian=True)
+    p2, R2, J2 = fr.tcp(q0 + dq)
+    assert np.allclose(p2, ev2.points[:, -1], atol=1e-12) and np.allclose(R2, ev2.R_tcp, atol=1e-12)
+    assert ev2.Jq is not None and np.allclose(J2, ev2.Jq, atol=1e-12)
+    h = 1e-6
+    for j in range(q0.shape[1]):
+        e = np.zeros(q0.shape[1])
+        e[j] = h
+        pp, Rp, _ = fr.tcp(q0 + dq + e)
+        pm, Rm, _ = fr.tcp(q0 + dq - e)
+        assert np.allclose((pp - pm) / (2 * h), J2[:, :3, j], atol=1e-7)
+        w = (Rp @ np.swapaxes(Rm, -1, -2) - Rm @ np.swapaxes(Rp, -1, -2)) / (4 * h)  # skew of ω
+        assert np.allclose(np.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1), J2[:, 3:, j], atol=1e-7)
+
+
+@needs_numba
+@pytest.mark.parametrize("frame", ["world", "tracker"])
+def test_frozen_calibrated_model_is_exact_at_its_poses_and_close_beside_them(kr360, frame):
+    from kinematics.model import Context
+    from kinematics.simulate import draw_truth, effects_for
+
+    rng = np.random.default_rng(4)
+    truth = draw_truth(kr360, effects_for(kr360, "seed+payload"), rng)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(40, kr360.dof))
+    x = truth.registry.values
+    fr = tp.freeze(truth.tape(q, Context(), x, frame), x, q)
+    pred = truth.predict(q, frame=frame, joint_jacobian=True)
+    p, R, J = fr.tcp(q)
+    assert np.allclose(p, pred.points[:, -1], atol=1e-12) and np.allclose(R, pred.R_tcp, atol=1e-12)
+    assert pred.Jq is not None and np.allclose(J, pred.Jq, atol=1e-10)
+    # 1 mrad away: what it leaves out (encoder harmonics, the pose dependence of the gravity load) is slow
+    dq = rng.normal(size=q.shape) * 1e-3
+    gap = np.linalg.norm(fr.tcp(q + dq)[0] - truth.predict(q + dq, frame=frame).points[:, -1], axis=1)
+    moved = np.linalg.norm(pred.points[:, -1] - truth.predict(q + dq, frame=frame).points[:, -1], axis=1)
+    assert gap.max() < 2e-5 and gap.max() < 0.02 * moved.max() and gap.max() > 0
+
+
+@needs_numba
+def test_compiled_gravity_load_equals_the_numpy_reference(kr360, tiago):
+    from kinematics.gravity import gravity_load, gravity_wrench, nominal_chain
+
+    rng = np.random.default_rng(5)
+    for robot in (kr360, tiago):
+        q = rng.uniform(robot.lower, robot.upper, size=(30, robot.dof))
+        mass, com = rng.uniform(0, 200, 30), np.array([0.2, -0.03, 0.1])
+        for deriv in (True, False):
+            got = gravity_load(robot, q, mass, com, deriv)
+            ref = gravity_wrench(robot, nominal_chain(robot, q), mass, com, deriv)
+            for a, b in zip(got, ref, strict=True):
+                assert a.shape == b.shape and np.allclose(a, b, rtol=1e-12, atol=1e-9 * np.abs(b).max(initial=1))
