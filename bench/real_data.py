@@ -8,8 +8,11 @@
   BL (position only), no re-registration on the validation day. Reference (FIGAROH, on its own URDF):
   registration only 3.37 / 4.87 mm, joint offsets 2.88 / 4.23 mm, 31 geometric parameters 1.64 / 3.07 mm; by
   validation posture group (repeated / new inside the training ranges / out of range) 2.34 / 2.84 / 5.31 mm.
-  The rigid model with a prior towards nominal whose σ is chosen by a leave-range-out cross-validation inside the
-  37 training postures (folds: the 3 lowest / highest postures of each joint), never by the validation postures.
+  Beside them: rigid with 4 markers in the fit (scored on BL); rigid without arm_7's axis tilt (FIGAROH's parameter
+  set, to compare); rigid with a prior towards nominal, σ a priori or chosen by a leave-range-out cross-validation
+  inside the 37 training postures (folds: the 3 lowest / highest postures of each joint); rigid with the geometric
+  parameters of poor coverage fixed (kinematics/extrapolation.py), the ratio chosen by the same cross-validation.
+  The validation postures never choose anything.
 
 - diagnosis time (not with --quick; alone with --diagnosis-time): `cockpit diagnose --model rigid` on series C
   half held out, and on series C whole with series D held out (tracker refitted): CPU and wall seconds, load.
@@ -29,6 +32,7 @@ import numpy as np
 from kinematics.calibrate import calibrate
 from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
+from kinematics.registration import register
 from kinematics.robot import load_robot
 from kinematics.threads import limit_blas_threads
 
@@ -80,19 +84,14 @@ def ur10(root: Path, quick: bool) -> None:
 PRIOR_MM = (0.3, 1.0, 3.0, 10.0)
 PRIOR_DEG = (0.03, 0.1, 0.3, 1.0)
 """The grid of prior σ (lengths [mm] × angles [deg]) the leave-range-out cross-validation chooses from."""
+COVERAGE = (0.0, 0.03, 0.1, 0.2, 0.3, 0.5, 0.7)
+"""The coverage ratios (training / joint limits) below which geometric parameters are fixed, chosen from by the
+same cross-validation (0: only what is dependent over the joint limits is fixed)."""
 N_END = 3
 """Postures each leave-range-out fold holds back: the N_END lowest or highest of one joint."""
-
-
-def _posture_groups(robot, train, hold, tol_deg: float = 0.0) -> dict[str, np.ndarray]:
-    """FIGAROH's validation groups: postures repeated from the training day, new ones inside the training joint
-    ranges (widened by ``tol_deg`` [deg or mm]), and out of those ranges (extrapolation)."""
-    lo, hi = train.q.min(axis=0), train.q.max(axis=0)
-    d = np.abs(hold.q[:, None, :] - train.q[None, :, :]).max(axis=2).min(axis=1)
-    repeated = d < np.radians(0.5)
-    tol = np.where([j.kind == "revolute" for j in robot.joints], np.radians(tol_deg), tol_deg * 1e-3)
-    inside = np.all((hold.q >= lo - tol - 1e-9) & (hold.q <= hi + tol + 1e-9), axis=1)
-    return {"repeated": repeated, "new in range": ~repeated & inside, "out of range": ~repeated & ~inside}
+ARM_7_TILT = ("link_geometry.arm_7_joint.rx", "link_geometry.arm_7_joint.ry")
+"""What FIGAROH's parameter set lacks: its QR looks at the tool frame's origin, which lies on arm_7's axis, so the
+tilt of that axis (seen only through the marker's lever arm) is not in its 31 parameters."""
 
 
 def _bl_rms(model, data, poses: np.ndarray | None = None) -> float:
@@ -104,84 +103,92 @@ def _bl_rms(model, data, poses: np.ndarray | None = None) -> float:
     return float(np.sqrt(np.mean(e**2)) * 1e3) if len(e) else float("nan")
 
 
-def _with_prior(robot, spec: str, prior: tuple[float, float] | None) -> FlexibleModel:
-    """``spec`` with a prior towards nominal of σ (length [m], angle [rad]) on every geometric parameter."""
-    model = FlexibleModel(robot, spec)
-    if prior is not None:
-        for i, p in enumerate(model.registry.params):
-            if p.effect in ("link_geometry", "joint_offset"):
-                model.registry.set_prior(p.name, prior[1] if model.decls[i].rotation else prior[0])
-    return model
-
-
-def _leave_range_out(train) -> list[np.ndarray]:
-    """Folds that measure extrapolation inside the training postures: for each joint, its N_END lowest and its
-    N_END highest postures (each fold then lies outside the joint range of the postures it is fitted on)."""
-    folds = []
-    for k in range(train.q.shape[1]):
-        order = np.argsort(train.q[:, k], kind="stable")
-        folds += [np.sort(order[:N_END]), np.sort(order[-N_END:])]
-    return folds
-
-
-def _choose_prior(robot, train) -> tuple[tuple[float, float] | None, dict]:
-    """The prior σ of lowest leave-range-out RMS over the training postures (validation plays no part)."""
-    folds = _leave_range_out(train)
-    scores: dict = {}
-    for prior in [None] + [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG]:
-        sq, n = 0.0, 0
-        for f in folds:
-            keep = np.setdiff1d(np.arange(train.n_poses), f)
-            model = _with_prior(robot, "rigid", prior)
-            calibrate(model, train.subset(keep), None)
-            e = _bl_rms(model, train.subset(f))
-            sq, n = sq + e**2 * len(f), n + len(f)
-        scores[prior] = float(np.sqrt(sq / n))
-    best = min(scores, key=lambda p: scores[p])
-    return best, scores
-
-
 def _label(prior: tuple[float, float] | None) -> str:
     return "none" if prior is None else f"{prior[0] * 1e3:g} mm, {np.degrees(prior[1]):g}°"
 
 
+def _prior(robot, prior: tuple[float, float] | None):
+    """A candidate: rigid with a prior towards nominal of σ (length [m], angle [rad]) on the geometry."""
+    from kinematics.extrapolation import geometric_prior
+
+    return lambda _d: FlexibleModel(robot, "rigid") if prior is None else \
+        geometric_prior(FlexibleModel(robot, "rigid"), *prior)
+
+
+def _choices(robot, train) -> tuple[dict, dict]:
+    """Leave-range-out CV over the training postures (BL): the prior σ, and the coverage ratio (validation: none)."""
+    from kinematics.extrapolation import choose, covered, range_folds
+
+    folds = range_folds(train.q, N_END)
+    priors = [None] + [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG]
+    best_p, s_p = choose({p: _prior(robot, p) for p in priors}, train, folds)  # type: ignore[misc]
+    best_c, s_c = choose({r: (lambda d, r=r: covered(robot, "rigid", d, r)) for r in COVERAGE},  # type: ignore[misc]
+                         train, folds)
+    return {"best": best_p, "scores": s_p}, {"best": best_c, "scores": s_c}
+
+
+def _tiago_rows(robot, train, train4, chosen_p, chosen_c) -> list[tuple]:
+    """(label, data to fit, candidate, FIGAROH's figures)."""
+    from kinematics.extrapolation import covered
+
+    def spec(s, drop=()):
+        def make(_d):
+            m = FlexibleModel(robot, s)
+            m.registry.active[[m.registry.index(n) for n in drop]] = False
+            return m
+        return make
+    return [("registration (frame + marker)", train, spec("tracker_frame+smr_offset"), "3.37 / 4.87"),
+            ("+ joint offsets", train, spec("tracker_frame+smr_offset+joint_offset"), "2.88 / 4.23"),
+            ("rigid (complete geometric)", train, spec("rigid"), "1.64 / 3.07; 2.34 / 2.84 / 5.31"),
+            ("rigid, 4 markers in the fit", train4, spec("rigid"), ""),
+            ("rigid without arm_7's tilt (FIGAROH's set)", train, spec("rigid", ARM_7_TILT), "(its rule, not ours)"),
+            ("rigid, prior towards nominal (1 mm, 0.1°)", train, _prior(robot, (1e-3, np.radians(0.1))),
+             "(a priori σ)"),
+            (f"rigid, prior by CV ({_label(chosen_p)})", train, _prior(robot, chosen_p), "(σ chosen on train)"),
+            (f"rigid, coverage ≥ {chosen_c:g} (by CV)", train, lambda d: covered(robot, "rigid", d, chosen_c),
+             "(ratio chosen on train)")]
+
+
 def tiago(root: Path) -> None:
     """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation."""
+    from kinematics.extrapolation import coverage, posture_groups
+
     tr, va = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
     if not tr.is_file() or not va.is_file():
         print(f"skipped: {tr.parent} is not present")
         return
     robot = load_robot("tiago-hand")
-    train, hold = read_measurements(tr, robot), read_measurements(va, robot)
+    train4, hold = read_measurements(tr, robot), read_measurements(va, robot)
     bl = robot.target_names.index("BL")
-    train, hold = (d.without_readings(d.obs_target != bl) for d in (train, hold))
-    groups = _posture_groups(robot, train, hold)
-    figaroh = _posture_groups(robot, train, hold, FIGAROH_TOL_DEG)["out of range"]
-    t0 = time.perf_counter()
-    chosen, scores = _choose_prior(robot, train)
-    t_cv = time.perf_counter() - t0
+    train, hold = (d.without_readings(d.obs_target != bl) for d in (train4, hold))
+    groups = posture_groups(robot, train.q, hold.q)
+    figaroh = posture_groups(robot, train.q, hold.q, np.radians(FIGAROH_TOL_DEG))["out of range"]
+    t0, c0 = time.perf_counter(), time.process_time()
+    cp, cc = _choices(robot, train)
+    t_cv, c_cv = time.perf_counter() - t0, time.process_time() - c0
     print(f"== tiago-figaroh, marker BL only (like for like with FIGAROH): train {train.n_poses} postures, "
           f"validation {hold.n_poses} ({', '.join(f'{int(g.sum())} {k}' for k, g in groups.items())}); RMS 3D, mm")
-    print(f"   prior σ chosen by leave-range-out CV over the training postures ({len(_leave_range_out(train))} folds "
-          f"of the {N_END} lowest / highest postures of each joint; {t_cv:.0f} s): {_label(chosen)} "
-          f"(CV RMS {scores[chosen]:.2f} mm; no prior {scores[None]:.2f}; 1 mm, 0.1°: "
-          f"{scores[(1e-3, np.radians(0.1))]:.2f})")
+    print(f"   leave-range-out CV over the training postures ({2 * train.q.shape[1]} folds of the {N_END} lowest / "
+          f"highest postures of each joint; {t_cv:.0f} s wall, {c_cv:.0f} s CPU, load {os.getloadavg()[0]:.1f}):")
+    print(f"   prior σ {_label(cp['best'])} (CV RMS {cp['scores'][cp['best']] * 1e3:.2f} mm; none "
+          f"{cp['scores'][None] * 1e3:.2f}; 1 mm, 0.1°: {cp['scores'][(1e-3, np.radians(0.1))] * 1e3:.2f}); "
+          f"coverage ratio {cc['best']:g} (CV RMS "
+          + ", ".join(f"{r:g}: {v * 1e3:.2f}" for r, v in cc["scores"].items()) + ")")
     print(f"{'model':<46}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
           f"{'out (9)':>9}   FIGAROH (train / valid. / groups)")
-    rows = [("registration (frame + marker)", "tracker_frame+smr_offset", None, "3.37 / 4.87"),
-            ("+ joint offsets", "tracker_frame+smr_offset+joint_offset", None, "2.88 / 4.23"),
-            ("rigid (complete geometric)", "rigid", None, "1.64 / 3.07; 2.34 / 2.84 / 5.31"),
-            ("rigid, prior towards nominal (1 mm, 0.1°)", "rigid", (1e-3, np.radians(0.1)), "(a priori σ)"),
-            (f"rigid, prior by leave-range-out CV ({_label(chosen)})", "rigid", chosen, "(σ chosen on train)")]
-    for label, spec, prior, ref in rows:
-        model = _with_prior(robot, spec, prior)
-        cal = calibrate(model, train, None)
+    for label, data, make, ref in _tiago_rows(robot, train, train4, cp["best"], cc["best"]):
+        model = make(data)
+        cal = calibrate(model, data, None)
         g = [_bl_rms(model, hold, m) for m in groups.values()]
         print(f"{label:<46}{cal.report['n_parameters_fitted']:>7}{_bl_rms(model, train):>8.3f}"
               f"{_bl_rms(model, hold):>8.3f}{g[0]:>10.3f}{g[1]:>8.3f}{g[2]:>8.3f}{_bl_rms(model, hold, figaroh):>9.3f}"
               f"   {ref}")
     print(f"   out (9): the {int(figaroh.sum())} postures more than {FIGAROH_TOL_DEG:g}° outside the training ranges "
           "(that tolerance reproduces FIGAROH's 37 / 16 / 9 split; any value in 1.9–3.9° does)")
+    reg = FlexibleModel(robot, "rigid")
+    register(reg, train)
+    print("   coverage (training pivot / pivot over the joint limits), lowest: " + ", ".join(
+        f"{c['parameter'].split('.', 1)[1]} {c['ratio']:.3f}" for c in coverage(reg, train).to_json(6)))
 
 
 def diagnosis_time(root: Path) -> None:

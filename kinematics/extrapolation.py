@@ -1,0 +1,174 @@
+"""Extrapolation: how a calibration fares outside the joint ranges of its training poses, and what to fit so that
+it extrapolates — chosen on the training poses alone.
+
+- :func:`posture_groups` splits held-out poses into repeated / new inside the training joint ranges / out of range.
+- :func:`range_folds` are "leave-range-out" folds: for each joint, its ``n_end`` lowest and its ``n_end`` highest
+  training poses (each fold lies outside that joint's range over the poses it is fitted on), and :func:`cv_rms`
+  the error of refits without each fold on it: a cross-validation that measures extrapolation.
+- :func:`coverage` compares, parameter by parameter, how well the training poses determine the model with how
+  well poses spread over the joint LIMITS would (random configurations, no measurement needed): the pivot of the
+  prioritised, column-scaled QR (:mod:`kinematics.identifiability`) on each. The pivot is the part of a
+  parameter's effect that the parameters before it cannot mimic; its ratio (training / limits) is scale- and
+  count-free. A small ratio flags a parameter the training poses pin far worse than the robot's range would: its
+  fitted value is set by a narrow corner of the workspace and extrapolates badly.
+- :func:`restrict` fixes (at their current values) the parameters that are dependent over the joint limits and,
+  optionally, the geometric ones of coverage ratio below a threshold; :func:`choose` picks among candidate models
+  by :func:`cv_rms`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .calibrate import calibrate
+from .effects.geometry import LinkGeometry, RailGeometry
+from .effects.joint_offset import JointOffset
+from .identifiability import RANK_TOL, _priority
+from .measurements import Dataset
+from .model import FlexibleModel
+from .registration import register
+from .residuals import residuals
+from .robot import Robot
+from .transforms import Array
+
+GEOMETRIC = (LinkGeometry.name, RailGeometry.name, JointOffset.name)
+"""The effects :func:`restrict` may fix for poor coverage (the robot's geometry; not the tracker frame or targets)."""
+
+
+def posture_groups(robot: Robot, train_q: Array, hold_q: Array, tol: float = 0.0,
+                   repeat: float = np.radians(0.5)) -> dict[str, np.ndarray]:
+    """Held-out poses by kind: ``repeated`` (every joint within ``repeat`` [rad or m] of one training pose), ``new
+    in range`` (inside the training joint ranges widened by ``tol`` [rad; mm-scaled: tol·1e-3 m for prismatic
+    joints]), ``out of range`` (the rest: extrapolation). Masks (H,) bool."""
+    lo, hi = train_q.min(axis=0), train_q.max(axis=0)
+    d = np.abs(hold_q[:, None, :] - train_q[None, :, :]).max(axis=2).min(axis=1)
+    repeated = d < repeat
+    tols = np.where([j.kind == "revolute" for j in robot.joints], tol, np.degrees(tol) * 1e-3)
+    inside = np.all((hold_q >= lo - tols - 1e-9) & (hold_q <= hi + tols + 1e-9), axis=1)
+    return {"repeated": repeated, "new in range": ~repeated & inside, "out of range": ~repeated & ~inside}
+
+
+def range_folds(q: Array, n_end: int = 3) -> list[np.ndarray]:
+    """Leave-range-out folds over poses ``q`` (P, dof): per joint, its ``n_end`` lowest and highest poses."""
+    folds = []
+    for k in range(q.shape[1]):
+        order = np.argsort(q[:, k], kind="stable")
+        folds += [np.sort(order[:n_end]), np.sort(order[-n_end:])]
+    return folds
+
+
+Make = Callable[[Dataset], FlexibleModel]
+"""A candidate: builds the model to calibrate from the training poses it will be fitted on."""
+
+
+def cv_rms(make: Make, data: Dataset, folds: list[np.ndarray],
+           score: Callable[[Dataset], Dataset] | None = None) -> float:
+    """RMS 3D error [m] over the readings of every fold, each predicted by ``make(rest)`` calibrated on the other
+    poses ``rest`` (``score`` may keep only some readings of a fold, e.g. one target)."""
+    sq, n = 0.0, 0
+    for f in folds:
+        rest = data.subset(np.setdiff1d(np.arange(data.n_poses), f))
+        model = make(rest)
+        calibrate(model, rest, None)
+        held = data.subset(f) if score is None else score(data.subset(f))
+        e2 = np.sum(residuals(model, held, jacobian=False).r.reshape(-1, 3) ** 2, axis=1)
+        sq, n = sq + float(e2.sum()), n + len(e2)
+    return float(np.sqrt(sq / n)) if n else float("nan")
+
+
+def choose(candidates: dict[str, Make], data: Dataset, folds: list[np.ndarray],
+           score: Callable[[Dataset], Dataset] | None = None) -> tuple[str, dict[str, float]]:
+    """The candidate of lowest :func:`cv_rms`, and every candidate's CV RMS [m] (first wins ties)."""
+    scores = {label: cv_rms(make, data, folds, score) for label, make in candidates.items()}
+    return min(scores, key=lambda k: scores[k]), scores
+
+
+def limit_poses(robot: Robot, like: Dataset, n: int = 500, seed: int = 0) -> Dataset:
+    """``n`` random configurations inside the joint limits observing the targets ``like`` observes (no
+    measurement: the positions are zero, only the Jacobian is used)."""
+    q = np.random.default_rng(seed).uniform(robot.lower, robot.upper, size=(n, robot.dof))
+    targets = np.unique(like.obs_target)
+    obs_pose = np.repeat(np.arange(n), len(targets))
+    obs_target = np.tile(targets, n)
+    return Dataset(like.robot, like.joint_names, [f"limits-{i}" for i in range(n)], q, like.target_names,
+                   obs_pose, obs_target, np.zeros((len(obs_pose), 3)))
+
+
+def pivots(model: FlexibleModel, data: Dataset) -> dict[str, float]:
+    """Per active parameter, the pivot |R_ii| of the prioritised QR of the column-scaled Jacobian on ``data``
+    (1: independent of the parameters before it; ~0: a combination of them)."""
+    reg = model.registry
+    J = residuals(model, data).J
+    assert J is not None
+    names = [reg.params[i].name for i in reg.active_indices]
+    order = sorted(range(len(names)), key=lambda i: (_priority(names[i]), i))
+    norms = np.linalg.norm(J[:, order], axis=0)
+    Js = J[:, order] / np.where(norms > 1e-300, norms, 1.0)
+    d = np.abs(np.diag(scipy.linalg.qr(Js, mode="r", check_finite=False)[0]))
+    return {names[c]: float(d[k]) if k < len(d) and norms[k] > 1e-300 else 0.0 for k, c in enumerate(order)}
+
+
+@dataclass
+class Coverage:
+    """Per active parameter: pivot on the training poses, pivot over the joint limits, their ratio."""
+
+    train: dict[str, float]
+    limits: dict[str, float]
+
+    def ratio(self, name: str) -> float:
+        lim = self.limits[name]
+        return self.train[name] / lim if lim > RANK_TOL else float("nan")
+
+    def dependent(self) -> list[str]:
+        """Parameters no pose inside the joint limits can tell from the ones before them."""
+        return [n for n, v in self.limits.items() if v <= RANK_TOL]
+
+    def uncovered(self, ratio: float, effects: tuple[str, ...] = GEOMETRIC) -> list[str]:
+        """Identifiable parameters of ``effects`` whose coverage ratio is below ``ratio``."""
+        return [n for n in self.limits if n.split(".", 1)[0] in effects and self.limits[n] > RANK_TOL
+                and self.ratio(n) < ratio]
+
+    def to_json(self, top: int = 8) -> list[dict]:
+        """The ``top`` identifiable parameters of lowest coverage ratio."""
+        names = sorted((n for n in self.limits if self.limits[n] > RANK_TOL), key=self.ratio)[:top]
+        return [{"parameter": n, "pivot_training": self.train[n], "pivot_limits": self.limits[n],
+                 "ratio": self.ratio(n)} for n in names]
+
+
+def coverage(model: FlexibleModel, data: Dataset, n: int = 500, seed: int = 0) -> Coverage:
+    """How well ``data``'s poses determine each active parameter of ``model`` (at its current values) compared
+    with ``n`` random configurations over the joint limits (same targets)."""
+    return Coverage(pivots(model, data), pivots(model, limit_poses(model.robot, data, n, seed)))
+
+
+def restrict(model: FlexibleModel, cov: Coverage, ratio: float | None = None,
+             effects: tuple[str, ...] = GEOMETRIC) -> list[str]:
+    """Fix the parameters of ``model`` dependent over the joint limits and (``ratio``) the uncovered ones of
+    ``effects``; returns the names fixed."""
+    names = cov.dependent() + ([] if ratio is None else cov.uncovered(ratio, effects))
+    reg = model.registry
+    for name in names:
+        reg.active[reg.index(name)] = False
+    return names
+
+
+def covered(robot: Robot, spec: str, data: Dataset, ratio: float | None) -> FlexibleModel:
+    """``spec`` registered on ``data`` (tracker frame and unknown targets), then :func:`restrict`-ed by the coverage
+    of ``data``'s poses (``ratio`` None: only the parameters dependent over the joint limits are fixed)."""
+    model = FlexibleModel(robot, spec)
+    register(model, data)
+    restrict(model, coverage(model, data), ratio)
+    return model
+
+
+def geometric_prior(model: FlexibleModel, length: float, angle: float,
+                    effects: tuple[str, ...] = (LinkGeometry.name, JointOffset.name)) -> FlexibleModel:
+    """A prior towards nominal of σ ``length`` [m] / ``angle`` [rad] on every parameter of ``effects``."""
+    for i, p in enumerate(model.registry.params):
+        if p.effect in effects:
+            model.registry.set_prior(p.name, angle if model.decls[i].rotation else length)
+    return model

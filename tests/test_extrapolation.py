@@ -1,0 +1,146 @@
+"""Extrapolation (kinematics/extrapolation.py): posture groups, leave-range-out folds and CV, coverage of the
+parameters by the training poses against the joint limits — data-free on the TIAGo model, then on the real
+TIAGo postures (skipped without ../shared/data)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from kinematics.calibrate import calibrate
+from kinematics.extrapolation import (
+    choose,
+    coverage,
+    covered,
+    cv_rms,
+    geometric_prior,
+    limit_poses,
+    posture_groups,
+    range_folds,
+    restrict,
+)
+from kinematics.measurements import Dataset, read_measurements
+from kinematics.model import FlexibleModel
+from kinematics.registration import register
+from tests.conftest import data_file
+
+
+def _measured(robot, q, seed=0, noise=0.0):
+    """Readings of the BL marker at configurations q by a rigid truth (tracker frame, geometry off by ~1 mm)."""
+    truth = FlexibleModel(robot, "rigid")
+    reg = truth.registry
+    rng = np.random.default_rng(seed)
+    scale = np.array([1e-3 if not d.rotation else 2e-3 for d in truth.decls])
+    reg.values[:] = reg.values + rng.normal(0, 1, len(reg.values)) * scale
+    like = limit_poses(robot, _bl_only(robot), n=len(q))
+    data = replace(like, q=q, pose_ids=[f"p{i}" for i in range(len(q))])
+    pts = truth.predict(q, data.context()).points[data.obs_pose, data.obs_target]
+    return replace(data, xyz=pts + rng.normal(0, noise, pts.shape))
+
+
+def _bl_only(robot):
+    """A one-pose dataset observing only BL (what limit_poses copies the targets from)."""
+    bl = robot.target_names.index("BL")
+    names = robot.target_names + ["TCP"]
+    return Dataset(robot.name, robot.joint_names, ["x"], np.zeros((1, robot.dof)), names, np.array([0]),
+                   np.array([bl]), np.zeros((1, 3)))
+
+
+def test_range_folds_lie_outside_the_range_of_the_rest():
+    q = np.random.default_rng(1).uniform(-1, 1, size=(30, 4))
+    folds = range_folds(q, 3)
+    assert len(folds) == 8 and all(len(f) == 3 for f in folds)
+    for i, f in enumerate(folds):
+        k, rest = i // 2, np.setdiff1d(np.arange(30), f)
+        if i % 2 == 0:
+            assert q[f, k].max() <= q[rest, k].min()
+        else:
+            assert q[f, k].min() >= q[rest, k].max()
+
+
+def test_posture_groups(tiago):
+    rng = np.random.default_rng(2)
+    train = rng.uniform(tiago.lower, tiago.upper, size=(20, tiago.dof)) * 0.5
+    lo, hi = train.min(axis=0), train.max(axis=0)
+    inside = (lo + hi) / 2
+    outside = inside.copy()
+    outside[3] = hi[3] + np.radians(1.0)  # 1° beyond the training range of arm_3
+    hold = np.vstack([train[4] + np.radians(0.1), inside, outside])
+    g = posture_groups(tiago, train, hold)
+    assert g["repeated"].tolist() == [True, False, False]
+    assert g["new in range"].tolist() == [False, True, False]
+    assert g["out of range"].tolist() == [False, False, True]
+    assert posture_groups(tiago, train, hold, tol=np.radians(2.0))["new in range"].tolist() == [False, True, True]
+
+
+def test_coverage_is_one_over_the_limits_and_flags_a_joint_that_barely_moves(tiago):
+    model = FlexibleModel(tiago, "rigid")
+    spread = limit_poses(tiago, _bl_only(tiago), n=400, seed=5)
+    cov = coverage(model, spread, n=400, seed=6)
+    ratios = {n: cov.ratio(n) for n in cov.limits if cov.limits[n] > 1e-7}
+    assert len(ratios) == 33 and 0.4 < min(ratios.values()) and max(ratios.values()) < 1.6  # another draw
+    strong = [r for n, r in ratios.items() if cov.limits[n] > 1e-2]  # (near-dependent ones vary more)
+    assert len(strong) == 26 and 0.8 < min(strong) and max(strong) < 1.25
+    narrow = replace(spread, q=spread.q.copy())
+    narrow.q[:, 7] = np.radians(10) + np.radians(1.0) * np.sin(np.arange(400))  # arm_7 within ±1°
+    cov_narrow = coverage(model, narrow)
+    worst = [c["parameter"] for c in cov_narrow.to_json(3)]
+    assert cov_narrow.ratio(worst[0]) < 0.1 and any("arm_7" in n or "BL" in n for n in worst)
+    assert sorted(cov.dependent()) == sorted(cov_narrow.dependent())  # dependence is structural: no data in it
+
+
+def test_restrict_fixes_the_dependent_and_the_uncovered(tiago):
+    model = FlexibleModel(tiago, "rigid")
+    spread = limit_poses(tiago, _bl_only(tiago), n=200, seed=7)
+    cov = coverage(model, spread)
+    assert "rail_geometry.torso_lift_joint.x" in cov.dependent()  # the tracker's x shift
+    assert "smr_offset.TR.x" in cov.dependent()  # TR is not observed: a zero column
+    fixed = restrict(model, cov, ratio=2.0)  # every geometric parameter counts as uncovered
+    reg = model.registry
+    assert set(fixed) >= set(cov.dependent())
+    left = {reg.params[i].name.split(".")[0] for i in reg.active_indices}
+    assert left == {"tracker_frame", "smr_offset"}
+
+
+def test_cv_rms_of_the_true_model_is_the_noise_and_choose_prefers_it(tiago):
+    q = np.random.default_rng(8).uniform(tiago.lower, tiago.upper, size=(40, tiago.dof))
+    data = _measured(tiago, q, seed=9, noise=10e-6)
+    folds = range_folds(data.q, 2)
+    best, scores = choose({"rigid": lambda d: FlexibleModel(tiago, "rigid"),
+                           "registration": lambda d: FlexibleModel(tiago, "tracker_frame+smr_offset")}, data, folds)
+    assert best == "rigid"
+    assert scores["rigid"] < 3 * np.sqrt(3) * 10e-6 < 1e-4 < scores["registration"]
+    assert cv_rms(lambda d: covered(tiago, "rigid", d, None), data, folds[:2]) < 1e-4  # only the dependent fixed
+
+
+def test_geometric_prior_sets_sigma_by_kind(tiago):
+    model = geometric_prior(FlexibleModel(tiago, "rigid"), 1e-3, np.radians(0.1))
+    reg = model.registry
+    assert reg.prior_sigma[reg.index("link_geometry.arm_3_joint.x")] == pytest.approx(1e-3)
+    assert reg.prior_sigma[reg.index("joint_offset.arm_3_joint.offset")] == pytest.approx(np.radians(0.1))
+    assert not np.isfinite(reg.prior_sigma[reg.index("tracker_frame.-.x")])
+
+
+def test_real_tiago_coverage_flags_the_wrist_and_four_markers_cover_it(tiago):
+    train4 = read_measurements(data_file("tiago-figaroh/train.csv"), tiago)
+    bl = tiago.target_names.index("BL")
+    train = train4.without_readings(train4.obs_target != bl)
+    ratios = {}
+    for key, data in (("BL", train), ("all", train4)):
+        model = FlexibleModel(tiago, "rigid")
+        register(model, data)
+        ratios[key] = coverage(model, data).ratio("link_geometry.arm_7_joint.rx")
+    assert ratios["BL"] < 0.1 < 0.2 < ratios["all"]  # one marker: arm_7's tilt only through a corner of the range
+
+
+def test_real_tiago_without_arm_7_tilt_reproduces_figaroh(tiago):
+    """FIGAROH's published 1.64 / 3.07 mm (train / validation, BL) with its parameter set: ours without arm_7's tilt."""
+    train, hold = (read_measurements(data_file(f"tiago-figaroh/{n}.csv"), tiago) for n in ("train", "validation"))
+    bl = tiago.target_names.index("BL")
+    train, hold = (d.without_readings(d.obs_target != bl) for d in (train, hold))
+    model = FlexibleModel(tiago, "rigid")
+    for n in ("link_geometry.arm_7_joint.rx", "link_geometry.arm_7_joint.ry"):
+        model.registry.active[model.registry.index(n)] = False
+    cal = calibrate(model, train, hold)
+    assert cal.result.rms * 1e3 == pytest.approx(1.64, abs=0.01)
+    assert cal.report["holdout"]["calibrated"]["all_targets"]["rms_mm"] == pytest.approx(3.07, abs=0.02)
