@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics.calibrate import calibrate
+from kinematics.extrapolation import COVERAGE_RATIOS, N_END
 from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.registration import register
@@ -84,11 +85,6 @@ def ur10(root: Path, quick: bool) -> None:
 PRIOR_MM = (0.3, 1.0, 3.0, 10.0)
 PRIOR_DEG = (0.03, 0.1, 0.3, 1.0)
 """The grid of prior σ (lengths [mm] × angles [deg]) the leave-range-out cross-validation chooses from."""
-COVERAGE = (0.0, 0.03, 0.1, 0.2, 0.3, 0.5, 0.7)
-"""The coverage ratios (training / joint limits) below which geometric parameters are fixed, chosen from by the
-same cross-validation (0: only what is dependent over the joint limits is fixed)."""
-N_END = 3
-"""Postures each leave-range-out fold holds back: the N_END lowest or highest of one joint."""
 ARM_7_TILT = ("link_geometry.arm_7_joint.rx", "link_geometry.arm_7_joint.ry")
 """What FIGAROH's parameter set lacks: its QR looks at the tool frame's origin, which lies on arm_7's axis, so the
 tilt of that axis (seen only through the marker's lever arm) is not in its 31 parameters."""
@@ -122,7 +118,7 @@ def _choices(robot, train) -> tuple[dict, dict]:
     folds = range_folds(train.q, N_END)
     priors = [None] + [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG]
     best_p, s_p = choose({p: _prior(robot, p) for p in priors}, train, folds)  # type: ignore[misc]
-    best_c, s_c = choose({r: (lambda d, r=r: covered(robot, "rigid", d, r)) for r in COVERAGE},  # type: ignore[misc]
+    best_c, s_c = choose({r: (lambda d, r=r: covered(robot, "rigid", d, r)) for r in COVERAGE_RATIOS},  # type: ignore[misc]
                          train, folds)
     return {"best": best_p, "scores": s_p}, {"best": best_c, "scores": s_c}
 

@@ -33,10 +33,15 @@ from .model import FlexibleModel
 from .registration import register
 from .residuals import residuals
 from .robot import Robot
+from .spec import EffectInstance
 from .transforms import Array
 
 GEOMETRIC = (LinkGeometry.name, RailGeometry.name, JointOffset.name)
 """The effects :func:`restrict` may fix for poor coverage (the robot's geometry; not the tracker frame or targets)."""
+COVERAGE_RATIOS = (0.0, 0.03, 0.1, 0.2, 0.3, 0.5, 0.7)
+"""The coverage ratios :func:`fix_uncovered` chooses from with ``auto`` (0: only the dependent are fixed)."""
+N_END = 3
+"""Poses each leave-range-out fold of :func:`fix_uncovered` holds back: the N_END lowest or highest of one joint."""
 
 
 def posture_groups(robot: Robot, train_q: Array, hold_q: Array, tol: float = 0.0,
@@ -156,7 +161,7 @@ def restrict(model: FlexibleModel, cov: Coverage, ratio: float | None = None,
     return names
 
 
-def covered(robot: Robot, spec: str, data: Dataset, ratio: float | None) -> FlexibleModel:
+def covered(robot: Robot, spec: str | list[EffectInstance], data: Dataset, ratio: float | None) -> FlexibleModel:
     """``spec`` registered on ``data`` (tracker frame and unknown targets), then :func:`restrict`-ed by the coverage
     of ``data``'s poses (``ratio`` None: only the parameters dependent over the joint limits are fixed)."""
     model = FlexibleModel(robot, spec)
@@ -172,3 +177,28 @@ def geometric_prior(model: FlexibleModel, length: float, angle: float,
         if p.effect in effects:
             model.registry.set_prior(p.name, angle if model.decls[i].rotation else length)
     return model
+
+
+def _covered_make(model: FlexibleModel, ratio: float) -> Make:
+    return lambda d: covered(model.robot, model.effects, d, ratio)
+
+
+def fix_uncovered(model: FlexibleModel, data: Dataset, ratio: float | str) -> dict:
+    """``cockpit calibrate --coverage``: fix ``model``'s geometric parameters of coverage ratio below ``ratio`` on
+    the training poses ``data`` (and what is dependent over the joint limits), at their nominal values; ``auto``
+    chooses the ratio among :data:`COVERAGE_RATIOS` by the leave-range-out CV of :func:`choose` (refits of fresh
+    models of the same effects; coverage recomputed on each fold's own poses). ``model`` is registered on
+    ``data``. Returns the report's ``coverage`` entry."""
+    scores = None
+    if ratio == "auto":
+        folds = range_folds(data.q, N_END)
+        best, scores = choose({f"{r:g}": _covered_make(model, r) for r in COVERAGE_RATIOS}, data, folds)
+        ratio = float(best)
+    ratio = float(ratio)
+    if not ratio >= 0:
+        raise ValueError(f"coverage ratio must be >= 0 or 'auto', got {ratio}")
+    register(model, data)
+    cov = coverage(model, data)
+    fixed = restrict(model, cov, ratio)
+    return {"ratio": ratio, "cv_rms_mm": None if scores is None else {k: v * 1e3 for k, v in scores.items()},
+            "fixed": fixed, "uncovered": cov.uncovered(ratio), "lowest": cov.to_json()}
