@@ -25,7 +25,7 @@ import numpy as np
 
 from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError, FitFailed
-from kinematics.measurements import atomic_write, format_measurements, read_poses
+from kinematics.measurements import Dataset, atomic_write, format_measurements, read_poses
 from kinematics.model import Context, FlexibleModel
 from kinematics.params_io import load_params, save_params
 from kinematics.robot import BUILTIN, Robot, load_robot
@@ -211,6 +211,32 @@ def _spec(robot: Robot, text: str) -> list[EffectInstance]:
     return parse_spec(robot, text)
 
 
+def _coverage(args: argparse.Namespace, model: FlexibleModel, train: Dataset) -> dict | None:
+    """``--coverage R|auto``: fix the geometric parameters the training poses cover poorly (kinematics/extrapolation.py)."""
+    if args.coverage is None:
+        return None
+    from kinematics.extrapolation import fix_uncovered
+
+    if args.from_params:
+        raise CockpitError("--coverage starts from the nominal model: it cannot be combined with --from")
+    cov = fix_uncovered(model, train, args.coverage)
+    print(f"coverage: ratio {cov['ratio']:g}; fixed for poor coverage: {', '.join(cov['uncovered']) or 'none'}")
+    return cov
+
+
+def _coverage_arg(text: str) -> float | str:
+    """``--coverage``: ``auto`` or a ratio ≥ 0."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a ratio >= 0, got {text!r}")
+    return value
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from kinematics.calibrate import calibrate
     from kinematics.registration import register
@@ -233,6 +259,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         model = FlexibleModel(robot, spec)
     given = _load_data(args.holdout, robot) if args.holdout else None
     train, hold, hold_ids = train_holdout(data, given, args.holdout_fraction, args.seed)
+    coverage = _coverage(args, model, train)
 
     def progress(it: int, cost: float, step: float) -> None:
         if args.verbose:
@@ -246,6 +273,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
         raise
     rep = cal.report
+    if coverage is not None:
+        rep["coverage"] = coverage
     rep["data"] = args.data
     rep["holdout_file"] = args.holdout
     save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
@@ -545,6 +574,10 @@ def _calibrate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
     s.add_argument("--select", choices=("none", "bic"), default="none",
                    help="automatic term selection (backward elimination by BIC)")
+    s.add_argument("--coverage", metavar="R|auto", type=_coverage_arg,
+                   help="fix the geometric parameters whose coverage ratio (training poses / poses over the joint "
+                        "limits) is below R, or choose R by a leave-range-out cross-validation (auto); for models that "
+                        "must extrapolate beyond the training joint ranges")
     s.add_argument("--from", dest="from_params", help="start from an earlier PARAMS.json; refit only --model's effects")
     s.add_argument("--out", required=True, help="PARAMS.json to write")
     s.add_argument("--report", help="REPORT.json to write")
