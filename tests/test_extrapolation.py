@@ -2,6 +2,7 @@
 parameters by the training poses against the joint limits — data-free on the TIAGo model, then on the real
 TIAGo postures (skipped without ../shared/data)."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -144,3 +145,41 @@ def test_real_tiago_without_arm_7_tilt_reproduces_figaroh(tiago):
     cal = calibrate(model, train, hold)
     assert cal.result.rms * 1e3 == pytest.approx(1.64, abs=0.01)
     assert cal.report["holdout"]["calibrated"]["all_targets"]["rms_mm"] == pytest.approx(3.07, abs=0.02)
+
+
+def test_cli_calibrate_coverage_fixes_what_a_narrow_pose_set_does_not_cover(tiago, tmp_path, capsys):
+    from app.cli import main
+    from kinematics.measurements import format_measurements
+
+    q = np.random.default_rng(11).uniform(tiago.lower, tiago.upper, size=(40, tiago.dof))
+    q[:, 7] = np.radians(10) + np.radians(2.0) * np.sin(np.arange(40))  # arm_7 within ±2°
+    data = _measured(tiago, q, seed=12, noise=10e-6)
+    names = [data.target_names[t] for t in data.obs_target]
+    path = tmp_path / "meas.csv"
+    path.write_text(format_measurements(tiago, data.pose_ids, q, data.obs_pose, names, data.xyz))
+    args = ["calibrate", str(path), "--robot", "tiago-hand", "--model", "rigid", "--out", str(tmp_path / "p.json")]
+    assert main([*args, "--report", str(tmp_path / "r0.json")]) == 0
+    assert main([*args, "--coverage", "0.1", "--report", str(tmp_path / "r1.json")]) == 0
+    out = capsys.readouterr().out
+    r0, r1 = (json.loads((tmp_path / f"r{i}.json").read_text()) for i in (0, 1))
+    assert "coverage" not in r0
+    cov = r1["coverage"]
+    assert cov["ratio"] == 0.1 and cov["uncovered"] and f"fixed for poor coverage: {cov['uncovered'][0]}" in out
+    assert all(c["ratio"] < 0.1 for c in cov["lowest"] if c["parameter"] in cov["uncovered"])
+    assert r1["n_parameters_fitted"] == r0["n_parameters_fitted"] - len(cov["uncovered"])
+    with pytest.raises(SystemExit):
+        main([*args, "--coverage", "-1"])
+    assert "expected 'auto' or a ratio >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_coverage_auto_on_real_tiago(tiago, tmp_path):
+    from app.cli import main
+
+    train = data_file("tiago-figaroh/train.csv")
+    rep = tmp_path / "r.json"
+    assert main(["calibrate", str(train), "--robot", "tiago-hand", "--model", "rigid", "--coverage", "auto",
+                 "--out", str(tmp_path / "p.json"), "--report", str(rep)]) == 0
+    cov = json.loads(rep.read_text())["coverage"]
+    assert set(cov["cv_rms_mm"]) == {"0", "0.03", "0.1", "0.2", "0.3", "0.5", "0.7"}
+    assert cov["ratio"] == float(min(cov["cv_rms_mm"], key=cov["cv_rms_mm"].get))
