@@ -87,7 +87,7 @@ PRIOR_DEG = (0.03, 0.1, 0.3, 1.0)
 """The grid of prior σ (lengths [mm] × angles [deg]) the leave-range-out cross-validation chooses from."""
 ARM_7_TILT = ("link_geometry.arm_7_joint.rx", "link_geometry.arm_7_joint.ry")
 """What FIGAROH's parameter set lacks: its QR looks at the tool frame's origin, which lies on arm_7's axis, so the
-tilt of that axis (seen only through the marker's lever arm) is not in its 31 parameters."""
+tilt of that axis (seen only through the marker's lever arm) is not in its parameter set."""
 
 
 def _bl_rms(model, data, poses: np.ndarray | None = None) -> float:
