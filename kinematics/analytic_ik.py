@@ -15,6 +15,7 @@ Eight branches: ``shoulder`` front/back (q1 or q1 + π), ``elbow`` (the two q3 o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -125,7 +126,32 @@ def nearest_turn(robot: Robot, q: Array, ref: Array) -> Array:
 def solve_branches(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Array,
                    ref: Array | None = None) -> Branches:
     """All eight nominal solutions for flange poses (N, 4, 4) [world], the leading prismatic joints at
-    ``q_pre`` (N, n_pre) [m]; whole turns chosen near ``ref`` (N, dof) (default: zero)."""
+    ``q_pre`` (N, n_pre) [m]; whole turns chosen near ``ref`` (N, dof) (default: zero).
+
+    Compiled (one pass over the poses) when numba is there, else :func:`solve_branches_numpy` (the reference;
+    a test proves them equal)."""
+    from .tape import numba_enabled
+
+    if not numba_enabled():
+        return solve_branches_numpy(robot, arm, T_world_flange, q_pre, ref)
+    from .tape_kernel import branches
+
+    n, js = len(T_world_flange), robot.joints
+    f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+    ref = np.zeros((n, robot.dof)) if ref is None else ref
+    pre = js[:arm.n_pre]
+    kernel: Any = branches
+    q, ex, sg, lm = kernel(
+        f(T_world_flange), f(np.reshape(q_pre, (n, arm.n_pre))), f(ref), f(robot.T_world_base[:3, :3]),
+        f(robot.T_world_base[:3, 3]), f(js[arm.n_pre].t_prev_joint), f(np.reshape([j.t_prev_joint for j in pre], (-1, 3))),
+        f(np.reshape([j.axis for j in pre], (-1, 3))), f(arm.t2), f(arm.t3), f(arm.s), f(arm.t6), f(BRANCHES),
+        np.array([j.kind == "revolute" for j in js]), f(robot.lower), f(robot.upper), SINGULAR_TOL)
+    return Branches(q, ex, sg, lm)
+
+
+def solve_branches_numpy(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Array,
+                         ref: Array | None = None) -> Branches:
+    """:func:`solve_branches` in numpy, batched over the poses (the path without numba)."""
     n = len(T_world_flange)
     dof = robot.dof
     # origin and orientation of the q1 frame in the world

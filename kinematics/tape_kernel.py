@@ -506,3 +506,102 @@ def newton_parallel(SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, to
         newton_range(c * N // chunks, (c + 1) * N // chunks, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo,
                      hi, w, tol_pos, tol_rot, max_iter, damping, clamp, q, e0, e, it, status)
     return q, e0, e, it, status
+
+
+# ---------------------------------------------------------------------------------------------- closed-form IK
+@jit
+def nearest_turn_pose(q, ref, is_rev, lo, hi):
+    """kinematics.analytic_ik.nearest_turn of one configuration, in place."""
+    two_pi = 2 * np.pi
+    for k in range(q.shape[0]):
+        if not is_rev[k]:
+            continue
+        base = q[k] + two_pi * np.rint((ref[k] - q[k]) / two_pi)
+        best = base
+        for shift in (-two_pi, two_pi):
+            cand = base + shift
+            if lo[k] <= cand <= hi[k] and not (lo[k] <= best <= hi[k]):
+                best = cand
+        q[k] = best
+
+
+@jit
+def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref):
+    """q4, q5, q6 of one branch from q1, q2, q3 (kinematics.analytic_ik.solve_branches); returns sin q5."""
+    c1, s1 = np.cos(q[n_pre]), np.sin(q[n_pre])
+    c23, s23 = np.cos(q[n_pre + 1] + q[n_pre + 2]), np.sin(q[n_pre + 1] + q[n_pre + 2])
+    Z, W = np.empty((3, 3)), np.empty((3, 3))
+    Z[0, 0], Z[0, 1], Z[0, 2] = c1 * c23, -s1, c1 * s23  # Rz(q1) Ry(q2 + q3)
+    Z[1, 0], Z[1, 1], Z[1, 2] = s1 * c23, c1, s1 * s23
+    Z[2, 0], Z[2, 1], Z[2, 2] = -s23, 0.0, c23
+    for i in range(3):
+        for c in range(3):
+            acc = 0.0
+            for a in range(3):
+                r3 = Rb[a, 0] * Z[0, i] + Rb[a, 1] * Z[1, i] + Rb[a, 2] * Z[2, i]  # R3[a, i]
+                acc += r3 * Tf[a, c]
+            W[i, c] = acc
+    c5 = min(1.0, max(-1.0, W[0, 0]))
+    q5 = wr * np.arccos(c5)
+    if np.hypot(W[1, 0], W[2, 0]) < 1e-12:  # q5 = 0 or π: only q4 ± q6 is fixed
+        theta = np.arctan2(W[2, 1], W[1, 1])
+        q4 = q4_ref
+        q6 = theta - q4 if c5 > 0 else q4 - theta
+    else:
+        q4 = np.arctan2(wr * W[1, 0], -wr * W[2, 0])
+        q6 = np.arctan2(wr * W[0, 1], wr * W[0, 2])
+    q[n_pre + 3], q[n_pre + 4], q[n_pre + 5] = q4, q5, q6
+    return np.sin(q5)
+
+
+@jit
+def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q,
+                  exists, singular, lim):
+    """The eight branches of one flange pose (kinematics.analytic_ik.solve_branches) into q (8, dof) and the
+    flags (8,)."""
+    n_pre = q_pre.shape[0]
+    loc = o1.copy()  # the q1 frame's origin in the base frame
+    for k in range(n_pre):
+        for i in range(3):
+            loc[i] += pre_t[k, i] + pre_axis[k, i] * q_pre[k]
+    d, cb = np.empty(3), np.empty(3)
+    for i in range(3):  # wrist centre minus the q1 origin, in the world
+        d[i] = Tf[i, 3] - (Tf[i, 0] * t6[0] + Tf[i, 1] * t6[1] + Tf[i, 2] * t6[2]) - ob[i] \
+            - (Rb[i, 0] * loc[0] + Rb[i, 1] * loc[1] + Rb[i, 2] * loc[2])
+    for i in range(3):
+        cb[i] = Rb[0, i] * d[0] + Rb[1, i] * d[1] + Rb[2, i] * d[2]
+    r, phi = np.hypot(cb[0], cb[1]), np.arctan2(cb[1], cb[0])
+    A, B = t3[0] * s[0] + t3[2] * s[2], t3[0] * s[2] - t3[2] * s[0]
+    hyp = np.hypot(A, B)
+    for b in range(8):
+        sh, el, wr = signs[b, 0], signs[b, 1], signs[b, 2]
+        q[b, :n_pre] = q_pre
+        q1 = phi + (np.pi if sh < 0 else 0.0)
+        wx, wz = sh * r - t2[0], cb[2] - t2[2]
+        cosd = ((wx**2 + wz**2 - (t3 @ t3) - (s @ s)) / 2) / hyp
+        exists[b] = abs(cosd) <= 1.0
+        q3 = np.arctan2(B, A) + el * np.arccos(min(1.0, max(-1.0, cosd)))
+        ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
+        uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
+        q[b, n_pre], q[b, n_pre + 1], q[b, n_pre + 2] = q1, np.arctan2(uz, ux) - np.arctan2(wz, wx), q3
+        s5 = wrist_pose(q[b], n_pre, Rb, Tf, wr, ref[n_pre + 3])
+        singular[b] = abs(s5) < tol or np.sqrt(max(1 - cosd**2, 0.0)) < tol or r < tol
+        lim[b] = exists[b]
+        if not exists[b]:
+            q[b, :] = np.nan
+            continue
+        nearest_turn_pose(q[b], ref, is_rev, lo, hi)
+        for k in range(q.shape[1]):
+            lim[b] = lim[b] and lo[k] - 1e-9 <= q[b, k] <= hi[k] + 1e-9
+
+
+@jit
+def branches(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol):
+    """:func:`branches_pose` for N flange poses: q (N, 8, dof), exists, singular, within limits (N, 8)."""
+    N, dof = ref.shape
+    q = np.empty((N, 8, dof))
+    ex, sg, lm = np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_)
+    for n in range(N):
+        branches_pose(Tf[n], q_pre[n], ref[n], Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi,
+                      tol, q[n], ex[n], sg[n], lm[n])
+    return q, ex, sg, lm

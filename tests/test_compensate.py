@@ -149,6 +149,34 @@ def test_closed_form_branches_reproduce_the_nominal_pose_and_contain_the_configu
     assert arm_of(load_robot_ur10()) is None  # no spherical wrist: numerical IK
 
 
+def test_compiled_branches_equal_the_numpy_reference(kr360):
+    from kinematics.analytic_ik import arm_of, solve_branches, solve_branches_numpy
+    from kinematics.tape import numba_enabled
+
+    if not numba_enabled():
+        pytest.skip("the compiled branches need numba")
+    rng = np.random.default_rng(9)
+    q = rng.uniform(kr360.lower, kr360.upper, size=(300, kr360.dof))
+    q[:20, 5] = 0.0  # wrist straight: q4 and q6 meet
+    Tf = _nominal_targets(kr360, q) @ np.linalg.inv(kr360.T_flange_tcp)
+    Tf[20:30, :3, 3] += [0.0, 0.0, 6.0]  # out of reach
+    ref = q + rng.normal(size=q.shape) * 3.0  # whole turns chosen near it
+    for r in (ref, None):
+        a = solve_branches(kr360, arm_of(kr360), Tf, q[:, :1], r)
+        b = solve_branches_numpy(kr360, arm_of(kr360), Tf, q[:, :1], r)
+        assert np.array_equal(a.exists, b.exists) and np.array_equal(a.singular, b.singular)
+        assert np.array_equal(a.within_limits, b.within_limits) and not a.exists[20:30].any()
+        # a straight wrist fixes q4 + q6 only (each apart is rounding noise): there, compare the sum; angles
+        # compare modulo whole turns (atan2 on its cut gives −π or π with the sign of a rounded zero)
+        wrist = b.exists & (np.abs(np.sin(np.nan_to_num(b.q[..., 5]))) < 1e-6)
+        assert wrist[:20].any()
+        d = np.nan_to_num(a.q - b.q)
+        d[..., 1:] = np.angle(np.exp(1j * d[..., 1:]))
+        assert np.abs(d[~wrist]).max() < 1e-9 and np.abs(d[wrist][:, :4]).max() < 1e-9
+        assert np.abs(np.angle(np.exp(1j * (d[..., 4] + d[..., 6]))))[wrist].max() < 1e-6
+        assert np.array_equal(np.isnan(a.q), np.isnan(b.q))
+
+
 def load_robot_ur10():
     from kinematics.robot import load_robot
 
