@@ -14,6 +14,7 @@
   parameters of poor coverage fixed (kinematics/extrapolation.py), the ratio chosen by the same cross-validation.
   The validation postures never choose anything.
 
+- coverage check (only with --coverage-check): `--coverage` 0.5 and auto on the UR10 (series C, rigid) vs none.
 - diagnosis time (not with --quick; alone with --diagnosis-time): `cockpit diagnose --model rigid` on series C
   half held out, and on series C whole with series D held out (tracker refitted): CPU and wall seconds, load.
 
@@ -187,6 +188,36 @@ def tiago(root: Path) -> None:
         f"{c['parameter'].split('.', 1)[1]} {c['ratio']:.3f}" for c in coverage(reg, train).to_json(6)))
 
 
+def coverage_check(root: Path) -> None:
+    """`--coverage` on a well-spread calibration (UR10 series C, the split of :func:`ur10`, rigid): what a fixed
+    ratio and `auto` fix and what they cost held out (a general method must not damage a calibration it does not
+    help). CPU and wall seconds of `auto`, with the load."""
+    from kinematics.extrapolation import covered, fix_uncovered
+
+    path = root / "ur10-ipa" / "series_C.csv"
+    if not path.is_file():
+        print(f"skipped: {path} is not present")
+        return
+    robot = load_robot("ur10-tmac")
+    data = read_measurements(path, robot)
+    idx = np.random.default_rng(0).permutation(data.n_poses)
+    train, hold = data.subset(np.sort(idx[:1000])), data.subset(np.sort(idx[1000:]))
+    print(f"== ur10-ipa series C, rigid, --coverage: {train.n_poses} training poses, {hold.n_poses} held out")
+    for ratio in (None, 0.5, "auto"):
+        load0, t0, c0 = os.getloadavg()[0], time.perf_counter(), time.process_time()
+        if isinstance(ratio, str):
+            model = FlexibleModel(robot, "rigid")
+            cov = fix_uncovered(model, train, "auto")
+            label = f"auto (chose {cov['ratio']:g}; {len(cov['uncovered'])} fixed)"
+        else:
+            model = covered(robot, "rigid", train, ratio)
+            label = "none" if ratio is None else f"{ratio:g}"
+        cal = calibrate(model, train, hold)
+        print(f"   coverage {label:<28} fitted {cal.report['n_parameters_fitted']:>3}   held-out "
+              f"{cal.report['holdout']['calibrated']['all_targets']['rms_mm']:.3f} mm   {time.perf_counter() - t0:.0f} s "
+              f"wall, {time.process_time() - c0:.0f} s CPU, load {(load0 + os.getloadavg()[0]) / 2:.1f}", flush=True)
+
+
 def diagnosis_time(root: Path) -> None:
     """Time of `cockpit diagnose --model rigid --noise-mm 0.01` on the UR10: series C half held out (seeded, as
     the CLI splits), and series C whole (2,773 training poses) with series D (632, another day) held out, tracker
@@ -224,7 +255,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--diagnosis-time", action="store_true",
                     help="only the UR10 diagnosis timing (series C half split, and C → D)")
+    ap.add_argument("--coverage-check", action="store_true",
+                    help="only `--coverage` on the UR10 (series C, rigid): fixed ratio and auto vs none")
     args = ap.parse_args(argv)
+    if args.coverage_check:
+        coverage_check(args.data)
+        return
     if args.diagnosis_time:
         diagnosis_time(args.data)
         return
