@@ -112,14 +112,17 @@ def _prior(robot, prior: tuple[float, float] | None):
         geometric_prior(FlexibleModel(robot, "rigid"), *prior)
 
 
-def _choices(robot, train) -> tuple[dict, dict]:
-    """Leave-range-out CV over the training postures (BL): the prior σ, and the coverage ratio (validation: none)."""
+def _choices(robot, train, quick: bool = False) -> tuple[dict, dict]:
+    """Leave-range-out CV over the training postures (BL): the prior σ, and the coverage ratio (validation: none).
+    ``quick``: two values of each (a smoke run of the code path, not the figures)."""
     from kinematics.extrapolation import choose, covered, range_folds
 
     folds = range_folds(train.q, N_END)
-    priors = [None] + [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG]
+    priors = [None] + ([(1e-3, np.radians(0.1))] if quick else
+                       [(mm * 1e-3, np.radians(dg)) for mm in PRIOR_MM for dg in PRIOR_DEG])
+    ratios = (0.0, 0.5) if quick else COVERAGE_RATIOS
     best_p, s_p = choose({p: _prior(robot, p) for p in priors}, train, folds)  # type: ignore[misc]
-    best_c, s_c = choose({r: (lambda d, r=r: covered(robot, "rigid", d, r)) for r in COVERAGE_RATIOS},  # type: ignore[misc]
+    best_c, s_c = choose({r: (lambda d, r=r: covered(robot, "rigid", d, r)) for r in ratios},  # type: ignore[misc]
                          train, folds)
     return {"best": best_p, "scores": s_p}, {"best": best_c, "scores": s_c}
 
@@ -146,8 +149,9 @@ def _tiago_rows(robot, train, train4, chosen_p, chosen_c) -> list[tuple]:
              "(ratio chosen on train)")]
 
 
-def tiago(root: Path) -> None:
-    """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation."""
+def tiago(root: Path, quick: bool = False) -> None:
+    """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation (``quick``:
+    the cross-validated choices from two values each)."""
     from kinematics.extrapolation import coverage, posture_groups
 
     tr, va = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
@@ -161,7 +165,7 @@ def tiago(root: Path) -> None:
     groups = posture_groups(robot, train.q, hold.q)
     figaroh = posture_groups(robot, train.q, hold.q, np.radians(FIGAROH_TOL_DEG))["out of range"]
     t0, c0 = time.perf_counter(), time.process_time()
-    cp, cc = _choices(robot, train)
+    cp, cc = _choices(robot, train, quick)
     t_cv, c_cv = time.perf_counter() - t0, time.process_time() - c0
     print(f"== tiago-figaroh, marker BL only (like for like with FIGAROH): train {train.n_poses} postures, "
           f"validation {hold.n_poses} ({', '.join(f'{int(g.sum())} {k}' for k, g in groups.items())}); RMS 3D, mm")
@@ -265,7 +269,7 @@ def main(argv: list[str] | None = None) -> None:
         diagnosis_time(args.data)
         return
     ur10(args.data, args.quick)
-    tiago(args.data)
+    tiago(args.data, args.quick)
     if not args.quick:
         diagnosis_time(args.data)
 
