@@ -135,11 +135,19 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
     return IKResult(q, pe, re, _within(robot, q), conv, iters, [""] * n, None, evals)
 
 
+LINEAR_POSES = 64
+"""A round of at most this many poses × (free joints + 1) freezes the chain with its first-order pose dependence
+(one build of those poses costs hardly more than one of a single pose): its Newton result is then exact to
+second order and the next round only confirms it."""
+FD_STEP = 1e-6
+"""Joint step [rad | m] of that first-order pose dependence (forward differences)."""
+
+
 def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot: float, damping: float,
                    clamp: bool) -> Callable[..., tuple[Array, Array, np.ndarray]]:
     """One round of :func:`solve_ik`: ``(model, q, T, ctx, frame, steps) → (q, exact error at the given q,
     iterations; negative where the frozen iteration got stuck or ran out of steps)``."""
-    from .tape import freeze
+    from .tape import freeze, freeze_linear
     from .tape_kernel import newton
 
     free = np.flatnonzero(~_held_mask(robot, hold)).astype(np.int64)
@@ -149,12 +157,26 @@ def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot
     def run(model: FlexibleModel, q: Array, T: Array, ctx: Context | None, frame: str,
             steps: np.ndarray) -> tuple[Array, Array, np.ndarray]:
         x = model.registry.values
-        fr = freeze(model.tape(q, ctx or Context(), x, frame), x, q)
-        q_new, e0, _, it, status = newton(fr.SR, fr.St, fr.v0, fr.q0, fr.kind, fr.axis, fr.joint, T, free, lo, hi,
-                                          w, tol_pos, tol_rot, steps.astype(np.int64), damping, clamp)
+        if len(q) * (len(free) + 1) <= LINEAR_POSES and steps.any():
+            q_all = np.concatenate([q] + [q + FD_STEP * np.eye(robot.dof)[j] for j in free])
+            fr = freeze_linear(model.tape(q_all, _tiled(ctx, len(free) + 1), x, frame), x, q, free, FD_STEP)
+        else:
+            fr = freeze(model.tape(q, ctx or Context(), x, frame), x, q)
+        q_new, e0, _, it, status = newton(fr.SR, fr.St, fr.v0, fr.dSR, fr.dSt, fr.dv, fr.djoint, fr.q0, fr.kind,
+                                          fr.axis, fr.joint, T, free, lo, hi, w, tol_pos, tol_rot,
+                                          steps.astype(np.int64), damping, clamp)
         return q_new, e0, np.where(status == 0, it, -1 - it)
 
     return run
+
+
+def _tiled(ctx: Context | None, k: int) -> Context:
+    """The conditions of N poses for the k N poses of k copies of them."""
+    if ctx is None:
+        return Context()
+    def tile(a: Array | None) -> Array | None:
+        return None if a is None else np.tile(np.asarray(a, dtype=float), k)
+    return Context(time_s=tile(ctx.time_s), temp_c=tile(ctx.temp_c), payload_kg=tile(ctx.payload_kg))
 
 
 def _solve_ik_reference(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,

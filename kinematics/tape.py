@@ -358,14 +358,23 @@ class Frozen(NamedTuple):
     """(m, 3)"""
     joint: np.ndarray
     """(m,) int64: the joint of each motion factor."""
+    dSR: Array
+    """(N, d, m + 1, 3, 3) first-order change of the segments along the joints ``djoint`` (d = 0: frozen)."""
+    dSt: Array
+    """(N, d, m + 1, 3)"""
+    dv: Array
+    """(N, d, m) first-order change of the motion values beside the joint's own motion."""
+    djoint: np.ndarray
+    """(d,) int64"""
 
     def tcp(self, q: Array) -> tuple[Array, Array, Array]:
         """TCP position (N, 3), orientation (N, 3, 3) and joint Jacobian (N, 6, dof) (linear; angular; exact
-        for the frozen chain) at joint values ``q`` (N, dof)."""
+        for the frozen chain, without the first-order terms) at joint values ``q`` (N, dof)."""
         from .tape_kernel import frozen_batch
 
         q = np.ascontiguousarray(q, dtype=float)
-        return frozen_batch(self.SR, self.St, self.v0, q, self.q0, self.kind, self.axis, self.joint, q.shape[1])
+        return frozen_batch(self.SR, self.St, self.v0, self.dSR, self.dSt, self.dv, self.djoint, q, self.q0,
+                            self.kind, self.axis, self.joint, q.shape[1])
 
 
 def freeze(tape: Tape, x: Array, q0: Array) -> Frozen:
@@ -384,5 +393,23 @@ def freeze(tape: Tape, x: Array, q0: Array) -> Frozen:
     loc = _local_points(tape, x)
     SR, St, v0 = freeze_kernel(tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param,
                                tape.basis, x, seg_of, len(ops), np.ascontiguousarray(loc[-1]), tape.R_tool)
+    n, m = len(q0), len(ops)
     return Frozen(SR, St, v0, np.ascontiguousarray(q0, dtype=float), tape.kind[ops].astype(np.int64),
-                  np.ascontiguousarray(tape.axis[ops]), joints.astype(np.int64))
+                  np.ascontiguousarray(tape.axis[ops]), joints.astype(np.int64), np.zeros((n, 0, m + 1, 3, 3)),
+                  np.zeros((n, 0, m + 1, 3)), np.zeros((n, 0, m)), np.zeros(0, dtype=np.int64))
+
+
+def freeze_linear(tape: Tape, x: Array, q0: Array, joints: np.ndarray, h: float) -> Frozen:
+    """The :class:`Frozen` form at ``q0`` (N, dof) with the first-order pose dependence of every factor along
+    ``joints`` (d,), from ``tape`` built for the N (d + 1) poses ``q0``, then ``q0 + h e_j`` for each joint j
+    (forward differences): exact at ``q0`` and within O(δq²) beside it."""
+    n, d = len(q0), len(joints)
+    q_all = np.concatenate([q0] + [q0 + h * np.eye(q0.shape[1])[j] for j in joints])
+    f = freeze(tape, x, q_all)
+    SR, St, v0 = (a.reshape((d + 1, n) + a.shape[1:]) for a in (f.SR, f.St, f.v0))
+    own = (f.joint[None, :] == np.asarray(joints)[:, None]).astype(float)  # (d, m): a joint's own motion
+
+    def along(a: Array, own: Array | float = 0.0) -> Array:  # (d + 1, N, …) → (N, d, …)
+        return np.ascontiguousarray(np.moveaxis((a[1:] - a[0]) / h - own, 0, 1))
+    return f._replace(SR=SR[0], St=St[0], v0=v0[0], q0=np.ascontiguousarray(q0, dtype=float), dSR=along(SR),
+                      dSt=along(St), dv=along(v0, own[:, None, :]), djoint=np.asarray(joints, dtype=np.int64))

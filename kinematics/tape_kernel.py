@@ -293,22 +293,38 @@ def freeze(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, n_s
 
 
 @jit
-def frozen_fk(SR, St, v0, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O):
+def segment(SR, St, dSR, dSt, djoint, q, q0, s, Rs, ts):
+    """Segment s into Rs, ts: frozen, plus its first-order change Σ_d (q − q0)[djoint[d]] · (dSR, dSt)[d, s]
+    where the frozen form carries one (no directions: as frozen)."""
+    Rs[:] = SR[s]
+    ts[:] = St[s]
+    for d in range(djoint.shape[0]):
+        dq = q[djoint[d]] - q0[djoint[d]]
+        for i in range(3):
+            ts[i] += dSt[d, s, i] * dq
+            for c in range(3):
+                Rs[i, c] += dSR[d, s, i, c] * dq
+
+
+@jit
+def frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts):
     """TCP R, p of one frozen pose at joint values q (frozen at q0); the motion axes A (m, 3) and their origins
-    O (m, 3) in the root frame."""
-    R[:] = SR[0]
-    p[:] = St[0]
+    O (m, 3) in the root frame; Rn, Rs, ts scratch."""
+    segment(SR, St, dSR, dSt, djoint, q, q0, 0, R, p)
     for s in range(v0.shape[0]):
         for i in range(3):
             A[s, i] = R[i, 0] * maxis[s, 0] + R[i, 1] * maxis[s, 1] + R[i, 2] * maxis[s, 2]
             O[s, i] = p[i]
         v = v0[s] + q[mjoint[s]] - q0[mjoint[s]]
+        for d in range(djoint.shape[0]):
+            v += dv[d, s] * (q[djoint[d]] - q0[djoint[d]])
         if mkind[s] == 2:
             for i in range(3):
                 p[i] += A[s, i] * v
         else:
             turn(R, maxis[s], v)
-        place(R, p, SR[s + 1], St[s + 1], Rn)
+        segment(SR, St, dSR, dSt, djoint, q, q0, s + 1, Rs, ts)
+        place(R, p, Rs, ts, Rn)
 
 
 @jit
@@ -330,13 +346,14 @@ def frozen_jacobian(p, mkind, mjoint, A, O, Jq):
 
 
 @jit
-def frozen_batch(SR, St, v0, q, q0, mkind, maxis, mjoint, dof):
+def frozen_batch(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, dof):
     """TCP p (N, 3), R (N, 3, 3) and joint Jacobian (N, 6, dof) of frozen poses at joint values q (N, dof)."""
     N, m = v0.shape
     P, Rt, J = np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros((N, 6, dof))
-    Rn, A, O = np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3))
+    Rn, A, O, Rs, ts = np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((3, 3)), np.zeros(3)
     for n in range(N):
-        frozen_fk(SR[n], St[n], v0[n], q[n], q0[n], mkind, maxis, mjoint, Rt[n], P[n], Rn, A, O)
+        frozen_fk(SR[n], St[n], v0[n], dSR[n], dSt[n], dv[n], djoint, q[n], q0[n], mkind, maxis, mjoint, Rt[n], P[n],
+                  Rn, A, O, Rs, ts)
         frozen_jacobian(P[n], mkind, mjoint, A, O, J[n])
     return P, Rt, J
 
@@ -432,14 +449,14 @@ def _reached(e, tol_pos, tol_rot):
 
 
 @jit
-def newton_pose(SR, St, v0, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping,
-                clamp, q, e0, e, ws):
+def newton_pose(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_pos, tol_rot,
+                max_iter, damping, clamp, q, e0, e, ws):
     """Levenberg–Marquardt on one frozen pose from q0 (kinematics.compensate.solve_ik): q, the error e0 at q0
     (exact: the pose is frozen there) and e at q. Returns (iterations, 0 reached | 1 stuck | 2 out of steps)."""
-    R, p, Rn, A, O, J, J_t, e_t, q_t, step, LA, Lb, blocked, M = ws
+    R, p, Rn, A, O, J, J_t, e_t, q_t, step, LA, Lb, blocked, M, Rs, ts = ws
     nf = free.shape[0]
     q[:] = q0
-    frozen_fk(SR, St, v0, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O)
+    frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
     frozen_jacobian(p, mkind, mjoint, A, O, J)
     tcp_error_pose(Tt, R, p, e, M)
     e0[:] = e
@@ -455,7 +472,7 @@ def newton_pose(SR, St, v0, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_p
             q_t[j] += step[a]
             if clamp:
                 q_t[j] = min(max(q_t[j], lo[j]), hi[j])
-        frozen_fk(SR, St, v0, q_t, q0, mkind, maxis, mjoint, R, p, Rn, A, O)
+        frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q_t, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
         tcp_error_pose(Tt, R, p, e_t, M)
         c_t = _cost(e_t, w)
         if np.isfinite(c_t) and c_t < cost:
@@ -472,39 +489,41 @@ def newton_pose(SR, St, v0, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_p
 
 
 @jit
-def newton_range(a, b, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter,
-                 damping, clamp, q, e0, e, it, status):
+def newton_range(a, b, SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos,
+                 tol_rot, max_iter, damping, clamp, q, e0, e, it, status):
     """:func:`newton_pose` for poses a … b − 1."""
     m, dof, nf = v0.shape[1], q0.shape[1], free.shape[0]
     ws = (np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((6, dof)),
           np.zeros((6, dof)), np.zeros(6), np.zeros(dof), np.zeros(nf), np.zeros((nf, nf)), np.zeros(nf),
-          np.zeros(nf, np.bool_), np.zeros((3, 3)))
+          np.zeros(nf, np.bool_), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3))
     for n in range(a, b):
-        it[n], status[n] = newton_pose(SR[n], St[n], v0[n], q0[n], mkind, maxis, mjoint, T[n], free, lo, hi, w,
-                                       tol_pos, tol_rot, max_iter[n], damping, clamp, q[n], e0[n], e[n], ws)
+        it[n], status[n] = newton_pose(SR[n], St[n], v0[n], dSR[n], dSt[n], dv[n], djoint, q0[n], mkind, maxis,
+                                       mjoint, T[n], free, lo, hi, w, tol_pos, tol_rot, max_iter[n], damping, clamp,
+                                       q[n], e0[n], e[n], ws)
 
 
 @jit
-def newton(SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping, clamp):
+def newton(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter,
+           damping, clamp):
     """:func:`newton_pose` for every pose (one thread)."""
     N, dof = q0.shape
     q, e0, e = np.zeros((N, dof)), np.zeros((N, 6)), np.zeros((N, 6))
     it, status = np.zeros(N, np.int64), np.zeros(N, np.int64)
-    newton_range(0, N, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter,
-                 damping, clamp, q, e0, e, it, status)
+    newton_range(0, N, SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos,
+                 tol_rot, max_iter, damping, clamp, q, e0, e, it, status)
     return q, e0, e, it, status
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def newton_parallel(SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping,
-                    clamp, chunks):
+def newton_parallel(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot,
+                    max_iter, damping, clamp, chunks):
     """:func:`newton` with the poses split in ``chunks`` run by numba's threads (the same result)."""
     N, dof = q0.shape
     q, e0, e = np.zeros((N, dof)), np.zeros((N, 6)), np.zeros((N, 6))
     it, status = np.zeros(N, np.int64), np.zeros(N, np.int64)
     for c in numba.prange(chunks):
-        newton_range(c * N // chunks, (c + 1) * N // chunks, SR, St, v0, q0, mkind, maxis, mjoint, T, free, lo,
-                     hi, w, tol_pos, tol_rot, max_iter, damping, clamp, q, e0, e, it, status)
+        newton_range(c * N // chunks, (c + 1) * N // chunks, SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis,
+                     mjoint, T, free, lo, hi, w, tol_pos, tol_rot, max_iter, damping, clamp, q, e0, e, it, status)
     return q, e0, e, it, status
 
 

@@ -401,14 +401,17 @@ def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
     T = _nominal_targets(kr360, ps.q)
     q0 = ps.q + rng.normal(size=ps.q.shape) * 0.02 * np.r_[0, np.ones(6)]
     ctx = Context(payload_kg=np.full(len(T), 120.0))
-    new = cp.solve_ik(truth, T, q0, ["e1"], ctx, 1e-7, 1e-7, clamp=clamp)
     ref = cp._solve_ik_reference(truth, T, q0, ["e1"], ctx, 1e-7, 1e-7, clamp=clamp)
-    assert new.converged.all() and ref.converged.all()
-    assert np.allclose(new.q, ref.q, atol=1e-6)
-    e, _ = tcp_error(truth, new.q, T, ctx)
-    assert np.allclose(np.linalg.norm(e[:, :3], axis=1), new.pos_err, atol=1e-12)
-    assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7 and np.linalg.norm(e[:, 3:], axis=1).max() <= 1e-7
-    assert 2 <= new.evaluations <= cp.MAX_ROUNDS
+    assert ref.converged.all()
+    for n in (len(T), 3):  # frozen rounds; a few poses: frozen with the first-order pose dependence
+        assert (n * 7 <= cp.LINEAR_POSES) == (n == 3)
+        sub = Context(payload_kg=ctx.payload_kg[:n])
+        new = cp.solve_ik(truth, T[:n], q0[:n], ["e1"], sub, 1e-7, 1e-7, clamp=clamp)
+        assert new.converged.all() and np.allclose(new.q, ref.q[:n], atol=1e-6)
+        e, _ = tcp_error(truth, new.q, T[:n], sub)
+        assert np.allclose(np.linalg.norm(e[:, :3], axis=1), new.pos_err, atol=1e-12)
+        assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7 and np.linalg.norm(e[:, 3:], axis=1).max() <= 1e-7
+        assert 2 <= new.evaluations <= cp.MAX_ROUNDS
     # a target out of reach: the frozen iteration gets stuck, the pose stops after one more exact evaluation
     far = T[:1].copy()
     far[0, :3, 3] += [0.0, 0.0, 9.0]

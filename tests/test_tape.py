@@ -167,6 +167,14 @@ def test_frozen_calibrated_model_is_exact_at_its_poses_and_close_beside_them(kr3
     gap = np.linalg.norm(fr.tcp(q + dq)[0] - truth.predict(q + dq, frame=frame).points[:, -1], axis=1)
     moved = np.linalg.norm(pred.points[:, -1] - truth.predict(q + dq, frame=frame).points[:, -1], axis=1)
     assert gap.max() < 2e-5 and gap.max() < 0.02 * moved.max() and gap.max() > 0
+    # with its first-order pose dependence (forward differences of the tape along every joint): O(δq²)
+    h, joints = 1e-6, np.arange(kr360.dof)
+    q_all = np.concatenate([q] + [q + h * np.eye(kr360.dof)[j] for j in joints])
+    lin = tp.freeze_linear(truth.tape(q_all, Context(), x, frame), x, q, joints, h)
+    p_l, R_l, _ = lin.tcp(q)
+    assert np.allclose(p_l, pred.points[:, -1], atol=1e-12) and np.allclose(R_l, pred.R_tcp, atol=1e-12)
+    gap_l = np.linalg.norm(lin.tcp(q + dq)[0] - truth.predict(q + dq, frame=frame).points[:, -1], axis=1)
+    assert gap_l.max() < 0.01 * gap.max()
 
 
 @needs_numba
