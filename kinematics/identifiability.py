@@ -1,15 +1,18 @@
 """Identifiability: which active parameters the data can tell apart, before solving.
 
 The Jacobian's columns are scaled to unit norm (so units do not matter) and ordered by a physical priority
-(tracker frame, joint offsets, rail and link geometry, target offsets, then flexibility and maps); a QR
-factorisation then gives, for each column, the part of it that the columns before it cannot explain. A column
-whose part falls below ``tol`` is a combination of earlier ones: it is named with the parameters it cannot be
-told apart from (the largest coefficients of that combination) and fixed at its current value. The report carries the
-condition number of what stays, and — after a solve — σ and the strongest correlations.
+(tracker frame, joint offsets, rail and link geometry, target offsets, then flexibility and maps); each column is
+kept when its part beyond the columns kept before it is above ``tol``, else it is a combination of them: it is named
+with the parameters it cannot be told apart from (the largest coefficients of that combination) and fixed at its
+current value. Zero columns (parameters the data do not see) are named apart. The split comes from the normal
+matrix JᵀJ the solver forms anyway, proven on J itself (:func:`analyse_normal`), or, when that proof fails, from a
+QR factorisation (:func:`analyse_qr`). The report carries the condition number of what stays, and — after a
+solve — σ and the strongest correlations.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,48 +71,194 @@ def _priority(name: str) -> int:
     return PRIORITY.index(effect) if effect in PRIORITY else len(PRIORITY)
 
 
-def analyse(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiability:
+GRAM_SHIFT = 1e-12
+"""Shift of the scaled normal matrix's diagonal in the first, screening factorisation of :func:`analyse`: far
+above the normal matrix's rounding (~1e-14 for unit columns), far below the squared part of a kept column."""
+
+
+def analyse(J: Array, names: list[str], tol: float = RANK_TOL, gram: Array | None = None) -> Identifiability:
     """Rank analysis of the Jacobian ``J`` (m, p) whose columns belong to ``names``.
 
     Columns are taken in order of :data:`PRIORITY` (then as given); a column whose part orthogonal to the
     columns kept before it is below ``tol`` (unit-norm columns) is dependent and named with its aliases.
+    ``gram``: ``JᵀJ`` when the caller has it already (the solver's normal matrix).
+
+    Two ways to the same answer: the normal matrix (:func:`analyse_normal`, cheap) proposes the split into kept
+    and dependent columns and proves it against ``J`` itself; when it cannot prove it (parts near ``tol``, a
+    badly conditioned kept set), a QR factorisation of the scaled columns decides (:func:`analyse_qr`).
     """
+    got = analyse_normal(J, names, tol, gram)
+    return got if got is not None else analyse_qr(J, names, tol)
+
+
+@functools.lru_cache(maxsize=64)
+def _priority_order(names: tuple[str, ...]) -> tuple[int, ...]:
+    return tuple(sorted(range(len(names)), key=lambda i: (_priority(names[i]), i)))
+
+
+def _order(names: list[str], zero: np.ndarray) -> list[int]:
+    """The columns in priority order, zero columns left out."""
+    return [i for i in _priority_order(tuple(names)) if not zero[i]]
+
+
+def _zero_columns(J: Array, sq: Array) -> np.ndarray:
+    """Which columns are zero, from their squared norms ``sq`` (a norm too small to square is taken from J)."""
+    zero = sq <= 1e-280
+    if zero.any():
+        zero[zero] = np.linalg.norm(J[:, zero], axis=0) <= 1e-300
+    return zero
+
+
+def _dependencies(names: list[str], kept: list[int], dep: list[int], coefs: Array) -> list[Dependency]:
+    """Each dependent column with its largest coefficients on the kept ones (``coefs`` (len(kept), len(dep)))."""
+    if not kept:
+        return [Dependency(names[col], []) for col in dep]
+    top = np.argsort(-np.round(np.abs(coefs), 9), axis=0, kind="stable")[:4]  # ties (symmetric targets) by order
+    out = []
+    for j, col in enumerate(dep):
+        c = coefs[top[:, j], j].tolist()
+        out.append(Dependency(names[col], [(names[kept[i]], v) for i, v in zip(top[:, j].tolist(), c, strict=True)
+                                           if abs(v) > 1e-3]))
+    return out
+
+
+def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
+                   gram: Array | None = None) -> Identifiability | None:
+    """:func:`analyse` from the normal matrix ``JᵀJ``, or None when the result cannot be proven from it.
+
+    A Cholesky factorisation of the scaled normal matrix in priority order, its diagonal shifted by
+    :data:`GRAM_SHIFT`, proposes the split: a column whose pivot stays near the shift adds (almost) nothing to
+    the columns before it. The normal matrix alone cannot resolve a part as small as ``tol`` (its rounding is
+    ~1e-16 of a squared unit column), so the split is then proven on ``J``: every dependent column is rebuilt from
+    the kept columns before it to within ``tol`` (its residual, on the rows of ``J``), and the kept columns'
+    smallest singular value exceeds ``tol`` (so none of them is within ``tol`` of the ones before it). The
+    column-by-column rule of :func:`analyse_qr` then makes the same choice; when either proof fails, None.
+    """
+    m = J.shape[0]
+    G = J.T @ J if gram is None else gram
+    sq = np.diag(G).copy()
+    zero = _zero_columns(J, sq)
+    order = _order(names, zero)
+    if not order:
+        return None
+    norms = np.sqrt(sq[order])
+    Gs = G[np.ix_(order, order)] / np.outer(norms, norms)
+    n = len(order)
+    c, info = scipy.linalg.lapack.dpotrf(Gs + GRAM_SHIFT * np.eye(n), lower=1, clean=1)
+    ci, info_i = scipy.linalg.lapack.dtrtri(c, lower=1)
+    if info != 0 or info_i != 0:
+        return None
+    # a pivot is the column's squared part beyond the ones before it plus shift·(1 + |its coefficients|²), and
+    # that factor is the pivot times the squared row of the inverse factor: a pivot near it is no part at all
+    piv = np.diag(c) ** 2
+    is_kept = piv > 4.0 * GRAM_SHIFT * piv * np.einsum("ij,ij->i", ci, ci)
+    kp, dp = np.flatnonzero(is_kept), np.flatnonzero(~is_kept)
+    GK = Gs[np.ix_(kp, kp)]
+    lam = scipy.linalg.eigvalsh(GK, check_finite=False)
+    # the normal matrix's rounding, at most ~(m + n)·ε·n for unit columns: the kept set's σ_min must clear it
+    if len(kp) == 0 or lam[0] <= tol**2 + (m + n) * n * np.finfo(float).eps:
+        return None
+    L, info = scipy.linalg.lapack.dpotrf(GK, lower=1, clean=1)
+    if info != 0:
+        return None
+    kept, dep = [order[i] for i in kp], [order[i] for i in dp]
+    coefs: Array | None = np.zeros((len(kp), 0))
+    if len(dp):
+        # each dependent column against the kept columns before it: the leading block of L is their factor
+        Y = scipy.linalg.solve_triangular(L, Gs[np.ix_(kp, dp)], lower=True, check_finite=False)
+        before = kp[:, None] < dp[None, :]
+        Y *= before
+        coefs = scipy.linalg.solve_triangular(L.T, Y, lower=False, check_finite=False)
+        coefs = _dependent_coefficients(J, L, before, coefs, kept, dep, norms[kp], norms[dp], lam[-1] / lam[0], tol)
+    if coefs is None:
+        return None
+    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs),
+                           float(np.sqrt(lam[-1] / lam[0])), [names[i] for i in np.flatnonzero(zero)])
+
+
+def _dependent_coefficients(J: Array, L: Array, before: np.ndarray, coefs: Array, kept: list[int], dep: list[int],
+                            n_kept: Array, n_dep: Array, cond2: float, tol: float) -> Array | None:
+    """The proof for the dependent columns of :func:`analyse_normal`: each rebuilt from its coefficients on the
+    kept columns before it to within ``tol`` on the rows of ``J``; the coefficients (refined once from those
+    residuals when the kept set's squared condition ``cond2`` costs the normal equations digits), or None."""
+    W = np.zeros((J.shape[1], len(dep)))
+    W[kept] = -coefs / n_kept[:, None]
+    W[dep, np.arange(len(dep))] = 1.0 / n_dep
+    E = J @ W  # the residuals Js_dep − Js_kept · coefs
+    if not np.all(np.linalg.norm(E, axis=0) < tol):
+        return None
+    if cond2 > 1e6:  # one step of refinement (semi-normal equations) on the kept columns before each
+        g = (J[:, kept].T @ E) / n_kept[:, None]
+        y = scipy.linalg.solve_triangular(L, g, lower=True, check_finite=False) * before
+        coefs = coefs + scipy.linalg.solve_triangular(L.T, y, lower=False, check_finite=False)
+    return coefs
+
+
+def analyse_qr(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiability:
+    """:func:`analyse` by a QR factorisation of the scaled columns (what decides when the normal matrix cannot
+    prove its answer, and the reference it is tested against)."""
     norms = np.linalg.norm(J, axis=0)
     zero = norms <= 1e-300
-    order = sorted(range(len(names)), key=lambda i: (_priority(names[i]), i))
+    order = _order(names, zero)
+    unobservable = [names[i] for i in np.flatnonzero(zero)]
     if not order:
-        return Identifiability(np.array([], dtype=int), [], 1.0, [])
+        return Identifiability(np.array([], dtype=int), [], 1.0, unobservable)
     # the unit-norm columns in priority order, one copy in the layout LAPACK works in
     Js = np.asfortranarray(J[:, order])
-    Js /= np.where(zero, 1.0, norms)[order]
+    Js /= norms[order]
     # R of the economic QR, (min(m, p), p), straight from LAPACK (scipy's mode="r" returns and triangulates an
-    # (m, p) R, which costs more than the factorisation itself here)
+    # (m, p) R, which costs more than the factorisation itself here); Js = Q R, so R alone holds the geometry of
+    # the columns and everything after this works on it
     qr, _tau, _work, info = scipy.linalg.lapack.dgeqrf(Js, overwrite_a=True)
     if info != 0:
         raise np.linalg.LinAlgError(f"QR failed (LAPACK info {info})")
     R = np.triu(qr[: min(Js.shape)])
     d = np.abs(np.diag(R))
-    # a column beyond the number of rows (more columns than rows) is dependent
-    kept = [col for pos, col in enumerate(order) if not zero[col] and pos < len(d) and d[pos] > tol]
-    dep = [(pos, col) for pos, col in enumerate(order) if not zero[col] and not (pos < len(d) and d[pos] > tol)]
-    # Js[:, order] = Q R: a column is Q R[:, pos], so its combination of the kept columns comes from R alone (one
-    # small least-squares problem for all dependent columns at once, no second pass over the rows)
-    kpos = np.array([order.index(k) for k in kept], dtype=int)
-    Rk = R[:, kpos]
-    dependent: list[Dependency] = []
-    if dep and len(kept):
-        Qk, Rkk = scipy.linalg.qr(Rk, mode="economic", check_finite=False)  # small: (p, k)
-        coefs = scipy.linalg.solve_triangular(Rkk, Qk.T @ R[:, [pos for pos, _ in dep]], check_finite=False)
-        for j, (_, col) in enumerate(dep):
-            coef = coefs[:, j]
-            top = np.argsort(-np.abs(coef))[:4]
-            dependent.append(Dependency(names[col], [(names[kept[i]], float(coef[i])) for i in top
-                                                     if abs(coef[i]) > 1e-3]))
-    elif dep:
-        dependent = [Dependency(names[col], []) for _, col in dep]
-    keep = np.array(sorted(kept), dtype=int)
-    s = scipy.linalg.svdvals(Rk, check_finite=False) if len(kept) else np.array([1.0])  # the singular values of Js[:, kept]
-    return Identifiability(keep, dependent, float(s[0] / s[-1]), [names[i] for i in np.flatnonzero(zero)])
+    kp, dp, coefs, Rkk = _exact_split(R, [p for p in range(len(d)) if d[p] > tol], tol)
+    kept, dep = [order[p] for p in kp], [order[p] for p in dp]
+    s = scipy.linalg.svdvals(Rkk, check_finite=False) if kp else np.array([1.0])  # those of Js[:, kept]
+    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs),
+                           float(s[0] / s[-1]), unobservable)
+
+
+def _exact_split(R: Array, kp: list[int], tol: float) -> tuple[list[int], list[int], Array, Array]:
+    """The column-by-column split of the columns of ``R`` (n_r, n), from a first guess ``kp`` of the kept ones.
+
+    QR of all the columns gives each its part beyond *every* column before it, dependent ones included: their
+    reflectors take up directions (a zero column a whole row), which can hide a column's part. So the split is
+    checked against the kept columns alone: a kept column's part beyond the kept ones before it (the diagonal of
+    their own QR) and a dependent column's residual from them (its least-squares combination, rebuilt on the
+    rows) must be on the right side of ``tol``; the first that is not changes side, until none. Returns the kept
+    and dependent positions, the dependent columns' coefficients on the kept ones before them (len(kp), len(dp))
+    and R of the kept columns.
+    """
+    n = R.shape[1]
+    for _ in range(n + 1):
+        ka = np.array(kp, dtype=int)
+        Qk, Rkk = scipy.linalg.qr(R[:, ka], mode="economic", check_finite=False) if len(ka) else \
+            (np.zeros((R.shape[0], 0)), np.zeros((0, 0)))
+        dk = np.zeros(len(ka))
+        dk[: min(Rkk.shape)] = np.abs(np.diag(Rkk))
+        low = np.flatnonzero(dk <= tol)
+        kk = int(low[0]) if len(low) else len(ka)  # the kept columns before the first wrong one
+        stop = int(ka[kk]) if len(low) else n  # decisions from there on rest on a wrong one
+        kset = set(kp)
+        da = np.array([p for p in range(stop) if p not in kset], dtype=int)
+        coefs = np.zeros((len(ka), len(da)))
+        wrong = stop
+        if len(da):
+            res = np.linalg.norm(R[:, da], axis=0)
+            if kk:
+                Y = (Qk[:, :kk].T @ R[:, da]) * (ka[:kk, None] < da[None, :])  # on the kept ones before each
+                coefs[:kk] = scipy.linalg.solve_triangular(Rkk[:kk, :kk], Y, check_finite=False)
+                res = np.linalg.norm(R[:, da] - R[:, ka[:kk]] @ coefs[:kk], axis=0)
+            bad = np.flatnonzero(res >= tol)
+            if len(bad):
+                wrong = int(da[bad[0]])
+        if wrong == n:
+            return kp, da.tolist(), coefs, Rkk
+        kp = sorted(kset - {wrong}) if wrong in kset else sorted(kp + [wrong])
+    raise np.linalg.LinAlgError("identifiability: the split of the columns did not settle")
 
 
 def correlations(cov: Array, names: list[str], top: int = 10) -> list[dict]:

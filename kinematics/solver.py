@@ -138,15 +138,15 @@ def _noise_sigma(r: Array, inl: np.ndarray, p_eff: float) -> float:
     return float(np.sqrt(np.sum(r.reshape(-1, 3)[inl] ** 2) / dof))
 
 
-def posterior(J: Array, G: Array, sigma_n: float) -> tuple[Array, float]:
+def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> tuple[Array, float]:
     """Posterior covariance ``(JᵀJ/σ_n² + GᵀG)⁻¹`` [SI²] and the effective number of parameters.
 
     ``J`` (m, P) the measurement Jacobian [m/SI], ``G`` (m_p, P) the prior rows' Jacobian [1/SI], ``σ_n`` the noise σ
-    per axis [m]. The effective number is the trace of the hat matrix, tr(H⁻¹ JᵀJ/σ_n²) (P without priors).
-    Raises ``np.linalg.LinAlgError`` when the normal matrix is singular.
+    per axis [m]; ``JtJ``: ``JᵀJ`` when the caller has it. The effective number is the trace of the hat matrix,
+    tr(H⁻¹ JᵀJ/σ_n²) (P without priors). Raises ``np.linalg.LinAlgError`` when the normal matrix is singular.
     """
-    D = J.T @ J / sigma_n**2
-    H = D + G.T @ G
+    D = (J.T @ J if JtJ is None else JtJ) / sigma_n**2
+    H = D + G.T @ G if len(G) else D
     try:
         cov = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, check_finite=False), np.eye(len(H)),
                                      check_finite=False)
@@ -155,21 +155,36 @@ def posterior(J: Array, G: Array, sigma_n: float) -> tuple[Array, float]:
     return cov, float(np.sum(cov * D))  # tr(cov·D), both symmetric
 
 
-def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float) -> tuple[Array, Array]:
-    """Gauss–Newton normal matrix and gradient of the pass objective: (JᵀWJ + σ_ref²GᵀG, JᵀWr + σ_ref²Gᵀp)."""
-    sw = np.sqrt(np.repeat(w, 3))
-    Jw = J * sw[:, None]
-    A = Jw.T @ Jw
-    g = Jw.T @ (r * sw)
+def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
+            JtJ: Array | None = None) -> tuple[Array, Array, Array]:
+    """Gauss–Newton normal matrix and gradient of the pass objective: (JᵀWJ + σ_ref²GᵀG, JᵀWr + σ_ref²Gᵀp), and
+    JᵀWJ alone. ``JtJ``: the unweighted ``JᵀJ`` when the caller has it (then JᵀWJ is it less the rows whose
+    weight is below 1, when those are few)."""
+    low = np.flatnonzero(w < 1.0)
+    if JtJ is not None and 4 * len(low) < len(w):
+        D = JtJ.copy()
+        if len(low):
+            rows = (3 * low[:, None] + np.arange(3)).reshape(-1)
+            Jb = J[rows]
+            D -= (Jb * np.repeat(1.0 - w[low], 3)[:, None]).T @ Jb
+        g = J.T @ (r * np.repeat(w, 3)) if len(low) else J.T @ r
+    elif not len(low):
+        D, g = J.T @ J, J.T @ r
+    else:
+        sw = np.sqrt(np.repeat(w, 3))
+        Jw = J * sw[:, None]
+        D, g = Jw.T @ Jw, Jw.T @ (r * sw)
+    A = D
     if len(pr):
-        A += s_ref**2 * (G.T @ G)
-        g += s_ref**2 * (G.T @ pr)
-    return A, g
+        A = D + s_ref**2 * (G.T @ G)
+        g = g + s_ref**2 * (G.T @ pr)
+    return A, g, D
 
 
 def _identify(model: FlexibleModel, data: Dataset,
-              opts: SolveOptions) -> tuple[Identifiability | None, list[str], tuple[Array, Array] | None]:
-    """solve's rank analysis at the start point: the analysis, the parameters it fixed, the start's (r, J)."""
+              opts: SolveOptions) -> tuple[Identifiability | None, list[str], tuple[Array, Array, Array | None] | None]:
+    """solve's rank analysis at the start point: the analysis, the parameters it fixed, the start's (r, J, JᵀJ)
+    reduced to the parameters that stay."""
     reg = model.registry
     ident = None
     fixed: list[str] = []
@@ -177,13 +192,16 @@ def _identify(model: FlexibleModel, data: Dataset,
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
-        Ja = res0.J
+        Ja, JtJ = res0.J, res0.J.T @ res0.J  # the normal matrix serves the analysis and the first step
+        gram = JtJ
         if reg.has_prior:
             s0 = opts.sigma_ref or max(_robust_scale(np.linalg.norm(res0.r.reshape(-1, 3), axis=1)), 1e-9)
-            Ja = np.vstack([res0.J, s0 * reg.prior_rows()[1]])  # a prior makes a parameter determined
-        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol)
+            P = s0 * reg.prior_rows()[1]
+            Ja, gram = np.vstack([res0.J, P]), JtJ + P.T @ P  # a prior makes a parameter determined
+        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol, gram=gram)
         fixed = fix_dependent(reg, ident)
-        first = (res0.r, res0.J[:, ident.keep])  # the start point's Jacobian, reduced to what stays
+        k = ident.keep
+        first = (res0.r, res0.J[:, k], JtJ[np.ix_(k, k)])  # the start point's, reduced to what stays
     return ident, fixed, first
 
 
@@ -270,9 +288,9 @@ def _rescale(opts: SolveOptions, obj: _Objective, r: Array, J: Array, G: Array, 
 
 
 def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array, mask: np.ndarray, s_ref: float,
-                n_obs: int) -> tuple[float, float, float, list[dict]]:
+                n_obs: int, JtJ: Array | None = None) -> tuple[float, float, float, list[dict]]:
     """solve's statistics on the inliers (σ of each parameter into the registry, from the posterior): RMS, noise
-    σ, effective parameter count, strongest correlations."""
+    σ, effective parameter count, strongest correlations. ``JtJ``: the inliers' ``JᵀJ`` when the caller has it."""
     inl = ~mask
     rms = float(np.sqrt(np.mean(e3[inl] ** 2))) if inl.any() else float("nan")
     n_par = int(reg.active.sum())
@@ -282,21 +300,74 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
     n_eff = float(n_par)
     sig = _noise_sigma(r, inl, n_eff)
     if n_par:
-        Ji = J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
+        Ji = J if inl.all() else J.reshape(n_obs, 3, -1)[inl].reshape(-1, n_par)
+        D = Ji.T @ Ji if JtJ is None else JtJ
         try:
             if len(pr):
                 s_n = opts.sigma_ref or s_ref
-                cov, n_eff = posterior(Ji, G, s_n)
+                cov, n_eff = posterior(Ji, G, s_n, D)
                 sig = _noise_sigma(r, inl, n_eff)
                 if opts.sigma_ref is None:  # the noise σ estimated with the effective degrees of freedom
-                    cov, n_eff = posterior(Ji, G, sig)
+                    cov, n_eff = posterior(Ji, G, sig, D)
             else:
-                cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig)
+                cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig, D)
             reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
             corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
         except np.linalg.LinAlgError:
             pass
     return rms, sig, n_eff, corr
+
+
+@dataclass
+class _Run:
+    """The state of one solve: the current point (residuals, Jacobian, 3D errors), the last normal matrix's data
+    part ``D`` = JᵀWJ with the weights ``w`` it was formed with, the unweighted ``JtJ`` at this point when known,
+    and the counters."""
+    r: Array
+    J: Array
+    e3: Array
+    JtJ: Array | None = None
+    D: Array | None = None
+    w: Array | None = None
+    lam: float = 1e-6
+    cost: float = float("nan")
+    iterations: int = 0
+    evaluations: int = 1
+    converged: bool = False
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+
+
+def _pass(model: FlexibleModel, data: Dataset, opts: SolveOptions, obj: _Objective, run: _Run,
+          progress: Progress | None, should_stop: Callable[[], bool] | None) -> None:
+    """One pass of solve (frozen Huber threshold, outlier set and σ_ref): damped Gauss-Newton steps until
+    converged or out of iterations; ``run`` carries the point and the counters across passes."""
+    reg = model.registry
+    pr, G = reg.prior_rows()
+    run.w = w = obj.weights(run.e3)
+    run.cost = obj.cost(run.e3, pr)
+    run.converged = False
+    nu = 2.0
+    A, g, run.D = _normal(run.J, run.r, w, G, pr, obj.s_ref, run.JtJ)
+    while run.iterations < opts.max_iterations:
+        if should_stop is not None and should_stop():
+            raise Cancelled("calibration cancelled")
+        run.iterations += 1
+        dA = np.diag(A).copy()
+        dA[dA <= 0] = 1.0
+        st = _damped_step(model, data, obj, opts, A, g, dA, run.lam, nu, run.cost, pr,
+                          max(_robust_scale(run.e3[~obj.mask]), 1e-9))
+        run.lam, nu, run.evaluations = st.lam, st.nu, run.evaluations + st.evaluations
+        if st.improved:
+            run.r, run.J, run.e3, run.JtJ, pr, run.cost = st.r, st.J, st.e3, None, st.pr, st.cost
+            run.w = w = obj.weights(run.e3)
+            A, g, run.D = _normal(run.J, run.r, w, G, pr, obj.s_ref)
+        step_norm = float(np.linalg.norm(st.step * np.sqrt(dA))) if st.improved else 0.0
+        run.history.append((run.iterations, run.cost, step_norm))
+        if progress is not None:
+            progress(run.iterations, run.cost, step_norm)
+        if not st.improved or st.mahal < opts.step_tol or st.rel < opts.tol:
+            run.converged = True
+            break
 
 
 def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
@@ -306,70 +377,40 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     reg = model.registry
     saved = (reg.values.copy(), reg.active.copy())
     n_obs = data.n_obs
-    ident, fixed, first = _identify(model, data, opts)
-    history: list[tuple[int, float, float]] = []
+    ident, fixed, start = _identify(model, data, opts)
     mask = np.zeros(n_obs, dtype=bool)
-    lam = 1e-6
-    it_total = 0
-    evaluations = 1
     passes = 0
-    converged = False
     s_ref_used = float("nan")
     n_eff = float(reg.active.sum())
     try:
-        if first is not None:
-            r, J = first
-        else:
+        if start is None:
             res = residuals(model, data)
             assert res.J is not None
-            r, J = res.r, res.J
-        e3 = np.linalg.norm(r.reshape(-1, 3), axis=1)
-        scale = max(_robust_scale(e3), 1e-9)
-        s_ref = opts.sigma_ref or _noise_sigma(r, ~mask, n_eff)
-        while passes < opts.max_passes and it_total < opts.max_iterations:
+            start = (res.r, res.J, None)
+        run = _Run(start[0], start[1], np.linalg.norm(start[0].reshape(-1, 3), axis=1), start[2])
+        scale = max(_robust_scale(run.e3), 1e-9)
+        s_ref = opts.sigma_ref or _noise_sigma(run.r, ~mask, n_eff)
+        while passes < opts.max_passes and run.iterations < opts.max_iterations:
             passes += 1
             obj = _Objective(reg, opts, mask, scale, s_ref)
             s_ref_used = s_ref if obj.has_prior else float("nan")
-            pr, G = reg.prior_rows()
-            w = obj.weights(e3)
-            cost = obj.cost(e3, pr)
-            converged = False
-            nu = 2.0
-            A, g = _normal(J, r, w, G, pr, s_ref)
-            while it_total < opts.max_iterations:
-                if should_stop is not None and should_stop():
-                    raise Cancelled("calibration cancelled")
-                it_total += 1
-                dA = np.diag(A).copy()
-                dA[dA <= 0] = 1.0
-                st = _damped_step(model, data, obj, opts, A, g, dA, lam, nu, cost, pr,
-                                  max(_robust_scale(e3[~mask]), 1e-9))
-                lam, nu, evaluations = st.lam, st.nu, evaluations + st.evaluations
-                step, mahal, improved = st.step, st.mahal, st.improved
-                if improved:
-                    r, J, e3, pr, cost, rel = st.r, st.J, st.e3, st.pr, st.cost, st.rel
-                    w = obj.weights(e3)
-                    A, g = _normal(J, r, w, G, pr, s_ref)
-                step_norm = float(np.linalg.norm(step * np.sqrt(dA))) if improved else 0.0
-                history.append((it_total, cost, step_norm))
-                if progress is not None:
-                    progress(it_total, cost, step_norm)
-                if not improved or mahal < opts.step_tol or rel < opts.tol:
-                    converged = True
-                    break
+            _pass(model, data, opts, obj, run, progress, should_stop)
             # between passes: flag outliers, re-estimate the scales; another pass only if something changed
-            changed, new_mask, new_scale, new_s_ref, n_eff = _rescale(opts, obj, r, J, G, e3, mask, scale, s_ref,
-                                                                      n_eff, n_obs)
+            changed, new_mask, new_scale, new_s_ref, n_eff = _rescale(opts, obj, run.r, run.J, reg.prior_rows()[1],
+                                                                      run.e3, mask, scale, s_ref, n_eff, n_obs)
             if not changed:
                 break
             mask, scale, s_ref = new_mask, new_scale, new_s_ref
-            lam = min(lam, 1e-6)
+            run.lam = min(run.lam, 1e-6)
     except Cancelled:
         reg.values[:], reg.active[:] = saved
         raise
-    # Statistics on the inliers; σ from the posterior.
-    rms, sig, n_eff, corr = _statistics(reg, opts, r, J, e3, mask, s_ref, n_obs)
-    outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(e3[k]))
+    # Statistics on the inliers; σ from the posterior (the last normal matrix is theirs when every inlier weighed 1)
+    w = run.w
+    same = w is not None and bool(np.all(w[~mask] == 1.0)) and bool(np.all(w[mask] == 0.0))
+    rms, sig, n_eff, corr = _statistics(reg, opts, run.r, run.J, run.e3, mask, s_ref, n_obs,
+                                        run.D if same else None)
+    outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(run.e3[k]))
                 for k in np.flatnonzero(mask)]
-    return SolveResult(cost, rms, it_total, converged, sig, outliers, ident, fixed, corr, history,
-                       n_effective=n_eff, sigma_ref=s_ref_used, passes=passes, evaluations=evaluations)
+    return SolveResult(run.cost, rms, run.iterations, run.converged, sig, outliers, ident, fixed, corr, run.history,
+                       n_effective=n_eff, sigma_ref=s_ref_used, passes=passes, evaluations=run.evaluations)

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from kinematics.calibrate import calibrate, select_terms
-from kinematics.identifiability import analyse
+from kinematics.identifiability import RANK_TOL, _priority, analyse, analyse_normal, analyse_qr
 from kinematics.model import FlexibleModel
 from kinematics.poses import random_pose_set
 from kinematics.residuals import residuals
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
-from kinematics.solver import Cancelled, SolveOptions, solve
+from kinematics.solver import Cancelled, SolveOptions, _normal, solve
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 
@@ -57,6 +57,86 @@ def test_identifiability_names_dependent_parameters(kr360):
     assert "joint_offset.q1.offset" in deps["link_geometry.q1.rz"]
     assert "rail_geometry.e1.x" in deps and "tracker_frame.-.x" in deps["rail_geometry.e1.x"]
     assert "joint_offset.q1.offset" not in deps and "tracker_frame.-.x" not in deps
+
+
+def _rule(J, names, tol=RANK_TOL):
+    """The identifiability rule spelled out: columns in priority order, each kept when its distance (least squares)
+    from the kept columns before it exceeds tol (unit-norm columns); zero columns are neither."""
+    norms = np.linalg.norm(J, axis=0)
+    Js = J / np.where(norms > 0, norms, 1.0)
+    kept: list[int] = []
+    for j in sorted((i for i in range(len(names)) if norms[i] > 0), key=lambda i: (_priority(names[i]), i)):
+        x = np.linalg.lstsq(Js[:, kept], Js[:, j], rcond=None)[0] if kept else np.zeros(0)
+        if np.linalg.norm(Js[:, j] - Js[:, kept] @ x) > tol:
+            kept.append(j)
+    return sorted(kept)
+
+
+def _assert_same(a, b):
+    assert np.array_equal(a.keep, b.keep) and a.unobservable == b.unobservable
+    assert [d.name for d in a.dependent] == [d.name for d in b.dependent]
+    for da, db in zip(a.dependent, b.dependent, strict=True):
+        assert [n for n, _ in da.aliases] == [n for n, _ in db.aliases]
+        assert np.allclose([c for _, c in da.aliases], [c for _, c in db.aliases], rtol=0, atol=1e-9)
+    assert a.condition == pytest.approx(b.condition, rel=1e-8)
+
+
+@pytest.mark.parametrize("spec,n_poses", [("seed", 200), ("tracker_frame+joint_offset@q1+link_geometry@q1+"
+                                                          "rail_geometry+payload", 40)])
+def test_identifiability_from_the_normal_matrix_is_the_qr_answer(kr360, spec, n_poses):
+    # the cheap analysis (normal matrix, proven on J) gives what QR gives and what the rule says, on the seed
+    # model (36 of 90 parameters dependent or unseen) and a small rank-deficient one with zero columns (payload)
+    rng = np.random.default_rng(7)
+    ps = random_pose_set(kr360, VOLUME, n_poses, np.radians(35), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    data = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, dropout=0.0)).data
+    m = FlexibleModel(kr360, spec)
+    J = residuals(m, data).J
+    names = m.registry.names
+    fast, ref = analyse_normal(J, names), analyse_qr(J, names)
+    assert fast is not None and len(fast.dependent) > 3
+    _assert_same(fast, ref)
+    assert fast.keep.tolist() == _rule(J, names)
+    _assert_same(analyse(J, names, gram=J.T @ J), ref)
+
+
+def test_identifiability_a_zero_column_hides_nothing():
+    # a zero column takes no direction from the ones after it (QR of all columns took a row with it)
+    J = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 2.0], [0.0, 0.0, 0.0]])
+    names = ["joint_offset.a.offset", "link_geometry.a.x", "link_geometry.a.y"]
+    for ident in (analyse(J, names), analyse_qr(J, names)):
+        assert ident.keep.tolist() == [1, 2] and ident.dependent == [] and ident.unobservable == [names[0]]
+
+
+def test_identifiability_the_normal_matrix_declines_what_it_cannot_tell():
+    # a column 3e-7 away from another (kept: above tol, but below what the normal matrix resolves) and an exact
+    # combination: the normal matrix declines, QR decides, as the rule does
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(300, 6))
+    J[:, 4] = J[:, 1] - 0.5 * J[:, 2]
+    u = rng.normal(size=300)
+    u -= J[:, 0] * (J[:, 0] @ u) / (J[:, 0] @ J[:, 0])
+    J[:, 5] = J[:, 0] / np.linalg.norm(J[:, 0]) + 3e-7 * u / np.linalg.norm(u)
+    names = [f"link_geometry.l{i}.x" for i in range(6)]
+    assert analyse_normal(J, names) is None
+    ident = analyse(J, names)
+    assert ident.keep.tolist() == _rule(J, names) == [0, 1, 2, 3, 5]
+    assert [d.name for d in ident.dependent] == ["link_geometry.l4.x"]
+    assert dict(ident.dependent[0].aliases) == pytest.approx({"link_geometry.l1.x": np.linalg.norm(J[:, 1]) /
+                                                             np.linalg.norm(J[:, 4]),
+                                                             "link_geometry.l2.x": -0.5 * np.linalg.norm(J[:, 2]) /
+                                                             np.linalg.norm(J[:, 4])}, rel=1e-9)
+
+
+def test_normal_matrix_from_jtj_less_the_downweighted_rows():
+    rng = np.random.default_rng(3)
+    J, r = rng.normal(size=(60, 5)), rng.normal(size=60)
+    w = np.ones(20)
+    w[[3, 11]] = [0.4, 0.0]
+    G, pr = rng.normal(size=(2, 5)), rng.normal(size=2)
+    direct = _normal(J, r, w, G, pr, 0.3)
+    for got, want in zip(_normal(J, r, w, G, pr, 0.3, J.T @ J), direct, strict=True):
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
 def test_outliers_flagged_and_do_not_bend_the_fit(kr360):
