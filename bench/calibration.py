@@ -10,7 +10,7 @@
   true (noise-free) positions, which is what the calibration itself is worth.
 - speed: the full ``seed`` solve against scipy.optimize.least_squares on the same residuals with its 2-point
   finite-difference Jacobian, in one run, as a ratio (aim ≥ 20×); iterations, evaluations and the time of the
-  identifiability analysis.
+  identifiability analysis (from the normal matrix, as solve runs it, and by QR).
 - refit: iterations per refit of a converged model with one candidate effect added, as the diagnosis does it
   (aim ≤ 8): a simulated cell of the default robot, and the real UR10 (series C, seeded half, rigid baseline)
   when ../shared/data is there.
@@ -148,14 +148,16 @@ def bench_speed(robot) -> None:
         t_ref, c_ref = min(t_ref, time.perf_counter() - t0), min(c_ref, time.process_time() - c0)
     rms_ref = float(np.sqrt(np.mean(np.sum(sol.fun.reshape(-1, 3) ** 2, axis=1))))
     m3 = start()
-    t_id = np.inf
-    from kinematics.identifiability import analyse
+    from kinematics.identifiability import analyse, analyse_qr
     J0 = residuals(m3, data).J
     assert J0 is not None
-    for _ in range(5):
+    t_id = t_qr = np.inf
+    for _ in range(5):  # the analysis as solve runs it (from the normal matrix, JᵀJ included), and by QR
         t0 = time.perf_counter()
-        analyse(J0, m3.registry.names)
-        t_id = min(t_id, time.perf_counter() - t0)
+        analyse(J0, m3.registry.names, gram=J0.T @ J0)
+        t1 = time.perf_counter()
+        analyse_qr(J0, m3.registry.names)
+        t_id, t_qr = min(t_id, t1 - t0), min(t_qr, time.perf_counter() - t1)
     t_ev = np.inf
     for _ in range(5):
         t0 = time.perf_counter()
@@ -164,7 +166,7 @@ def bench_speed(robot) -> None:
     print(f"{int(act.sum())} parameters fitted of {len(m3.registry)}, {data.n_obs} readings")
     print(f"ours: {t_ours * 1e3:.0f} ms, CPU {c_ours * 1e3:.0f} ms ({r1.iterations} iterations, {r1.evaluations} "
           f"evaluations, {r1.passes} pass(es), RMS {r1.rms * 1e3:.4f} mm; one residual + Jacobian evaluation "
-          f"{t_ev * 1e3:.1f} ms, identifiability QR {t_id * 1e3:.1f} ms)")
+          f"{t_ev * 1e3:.1f} ms, identifiability {t_id * 1e3:.1f} ms with JᵀJ, by QR {t_qr * 1e3:.1f} ms)")
     print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms, CPU {c_ref * 1e3:.0f} ms ({sol.nfev} iterations of "
           f"{int(act.sum()) + 1} residual evaluations, RMS {rms_ref * 1e3:.4f} mm)")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

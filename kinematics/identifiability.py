@@ -47,10 +47,22 @@ class Identifiability:
     keep: np.ndarray
     """Indices (into the active columns) of the identifiable parameters."""
     dependent: list[Dependency]
-    condition: float
-    """Condition number of the scaled Jacobian of the kept columns."""
+    factor: Array = field(repr=False)
+    """What the condition number comes from: R of the kept scaled columns, or their normal matrix (``squared``)."""
     unobservable: list[str] = field(default_factory=list)
     """Parameters whose column is zero (the data does not see them at all)."""
+    squared: bool = False
+
+    @functools.cached_property
+    def condition(self) -> float:
+        """Condition number of the scaled Jacobian of the kept columns (worked out when first asked for)."""
+        if not len(self.keep):
+            return 1.0
+        if self.squared:
+            lam = scipy.linalg.eigvalsh(self.factor, check_finite=False)
+            return float(np.sqrt(lam[-1] / lam[0]))
+        s = scipy.linalg.svdvals(self.factor, check_finite=False)
+        return float(s[0] / s[-1])
 
     def to_json(self) -> dict:
         return {"condition_number": self.condition, "n_identifiable": int(len(self.keep)),
@@ -141,10 +153,13 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
     order = _order(names, zero)
     if not order:
         return None
-    norms = np.sqrt(sq[order])
-    Gs = G[np.ix_(order, order)] / np.outer(norms, norms)
-    n = len(order)
-    c, info = scipy.linalg.lapack.dpotrf(Gs + GRAM_SHIFT * np.eye(n), lower=1, clean=1)
+    o = np.array(order)
+    norms = np.sqrt(sq[o])
+    Gs = G[o[:, None], o] / np.outer(norms, norms)
+    n = len(o)
+    S = Gs.copy()
+    S.flat[:: n + 1] += GRAM_SHIFT
+    c, info = scipy.linalg.lapack.dpotrf(S, lower=1, clean=1, overwrite_a=1)
     ci, info_i = scipy.linalg.lapack.dtrtri(c, lower=1)
     if info != 0 or info_i != 0:
         return None
@@ -153,44 +168,47 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
     piv = np.diag(c) ** 2
     is_kept = piv > 4.0 * GRAM_SHIFT * piv * np.einsum("ij,ij->i", ci, ci)
     kp, dp = np.flatnonzero(is_kept), np.flatnonzero(~is_kept)
-    GK = Gs[np.ix_(kp, kp)]
-    lam = scipy.linalg.eigvalsh(GK, check_finite=False)
-    # the normal matrix's rounding, at most ~(m + n)·ε·n for unit columns: the kept set's σ_min must clear it
-    if len(kp) == 0 or lam[0] <= tol**2 + (m + n) * n * np.finfo(float).eps:
+    if not len(kp):
         return None
+    GK = Gs[kp[:, None], kp]
     L, info = scipy.linalg.lapack.dpotrf(GK, lower=1, clean=1)
-    if info != 0:
+    Li, info_i = scipy.linalg.lapack.dtrtri(L, lower=1) if info == 0 else (L, 1)
+    # the kept columns' smallest squared singular value is at least 1/tr(GK⁻¹) = 1/|L⁻¹|²; it must clear tol² and
+    # the normal matrix's rounding (at most ~(m + n)·ε·n for unit columns)
+    inv_tr = float(np.sum(Li * Li)) if info_i == 0 else np.inf
+    if 1.0 / inv_tr <= tol**2 + (m + n) * n * np.finfo(float).eps:
         return None
-    kept, dep = [order[i] for i in kp], [order[i] for i in dp]
+    kept, dep = [order[i] for i in kp.tolist()], [order[i] for i in dp.tolist()]
     coefs: Array | None = np.zeros((len(kp), 0))
     if len(dp):
         # each dependent column against the kept columns before it: the leading block of L is their factor
-        Y = scipy.linalg.solve_triangular(L, Gs[np.ix_(kp, dp)], lower=True, check_finite=False)
         before = kp[:, None] < dp[None, :]
-        Y *= before
-        coefs = scipy.linalg.solve_triangular(L.T, Y, lower=False, check_finite=False)
-        coefs = _dependent_coefficients(J, L, before, coefs, kept, dep, norms[kp], norms[dp], lam[-1] / lam[0], tol)
+        Y = scipy.linalg.lapack.dtrtrs(L, Gs[kp[:, None], dp], lower=1)[0] * before
+        coefs = scipy.linalg.lapack.dtrtrs(L, Y, lower=1, trans=1)[0]
+        coefs = _dependent_coefficients(J, L, before, coefs, kept, dep, norms[kp], norms[dp], len(kp) * inv_tr,
+                                        tol)
     if coefs is None:
         return None
-    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs),
-                           float(np.sqrt(lam[-1] / lam[0])), [names[i] for i in np.flatnonzero(zero)])
+    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs), GK,
+                           [names[i] for i in np.flatnonzero(zero)], squared=True)
 
 
 def _dependent_coefficients(J: Array, L: Array, before: np.ndarray, coefs: Array, kept: list[int], dep: list[int],
                             n_kept: Array, n_dep: Array, cond2: float, tol: float) -> Array | None:
     """The proof for the dependent columns of :func:`analyse_normal`: each rebuilt from its coefficients on the
     kept columns before it to within ``tol`` on the rows of ``J``; the coefficients (refined once from those
-    residuals when the kept set's squared condition ``cond2`` costs the normal equations digits), or None."""
+    residuals when the bound ``cond2`` on the kept set's squared condition says the normal equations lost digits),
+    or None."""
     W = np.zeros((J.shape[1], len(dep)))
     W[kept] = -coefs / n_kept[:, None]
     W[dep, np.arange(len(dep))] = 1.0 / n_dep
     E = J @ W  # the residuals Js_dep − Js_kept · coefs
     if not np.all(np.linalg.norm(E, axis=0) < tol):
         return None
-    if cond2 > 1e6:  # one step of refinement (semi-normal equations) on the kept columns before each
+    if cond2 > 4e6:  # (ε·cond2 > 1e-9) one step of refinement (semi-normal equations) on the kept columns before each
         g = (J[:, kept].T @ E) / n_kept[:, None]
-        y = scipy.linalg.solve_triangular(L, g, lower=True, check_finite=False) * before
-        coefs = coefs + scipy.linalg.solve_triangular(L.T, y, lower=False, check_finite=False)
+        y = scipy.linalg.lapack.dtrtrs(L, g, lower=1)[0] * before
+        coefs = coefs + scipy.linalg.lapack.dtrtrs(L, y, lower=1, trans=1)[0]
     return coefs
 
 
@@ -202,7 +220,7 @@ def analyse_qr(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabi
     order = _order(names, zero)
     unobservable = [names[i] for i in np.flatnonzero(zero)]
     if not order:
-        return Identifiability(np.array([], dtype=int), [], 1.0, unobservable)
+        return Identifiability(np.array([], dtype=int), [], np.zeros((0, 0)), unobservable)
     # the unit-norm columns in priority order, one copy in the layout LAPACK works in
     Js = np.asfortranarray(J[:, order])
     Js /= norms[order]
@@ -216,9 +234,8 @@ def analyse_qr(J: Array, names: list[str], tol: float = RANK_TOL) -> Identifiabi
     d = np.abs(np.diag(R))
     kp, dp, coefs, Rkk = _exact_split(R, [p for p in range(len(d)) if d[p] > tol], tol)
     kept, dep = [order[p] for p in kp], [order[p] for p in dp]
-    s = scipy.linalg.svdvals(Rkk, check_finite=False) if kp else np.array([1.0])  # those of Js[:, kept]
-    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs),
-                           float(s[0] / s[-1]), unobservable)
+    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs), Rkk,
+                           unobservable)  # Rkk: R of Js[:, kept]
 
 
 def _exact_split(R: Array, kp: list[int], tol: float) -> tuple[list[int], list[int], Array, Array]:
@@ -274,6 +291,8 @@ def correlations(cov: Array, names: list[str], top: int = 10) -> list[dict]:
 def fix_dependent(reg: Registry, ident: Identifiability) -> list[str]:
     """Deactivate the dependent and unobservable parameters of the registry's active set; returns their names."""
     act = reg.active_indices
-    drop = np.setdiff1d(np.arange(len(act)), ident.keep)
-    reg.active[act[drop]] = False
-    return [reg.params[i].name for i in act[drop]]
+    stay = np.zeros(len(act), dtype=bool)
+    stay[ident.keep] = True
+    drop = act[~stay]
+    reg.active[drop] = False
+    return [reg.params[i].name for i in drop.tolist()]

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .errors import CockpitError
 from .identifiability import Identifiability, analyse, correlations, fix_dependent
@@ -104,9 +105,18 @@ class SolveResult:
     """Residual + Jacobian evaluations (the start point's included)."""
 
 
+def _median(x: Array) -> float:
+    """np.median of a 1-D array, without its overheads (solve asks at every iteration)."""
+    h = len(x) // 2
+    if len(x) % 2:
+        return float(np.partition(x, h)[h])
+    p = np.partition(x, (h - 1, h))
+    return float((p[h - 1] + p[h]) / 2)
+
+
 def _robust_scale(e3: Array) -> float:
     """A robust σ per axis from 3D error norms (median of a χ₃ variable is 1.538 σ)."""
-    return float(np.median(e3) / CHI3_MEDIAN) if len(e3) else 0.0
+    return _median(e3) / CHI3_MEDIAN if len(e3) else 0.0
 
 
 class _Objective:
@@ -147,10 +157,11 @@ def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> t
     """
     D = (J.T @ J if JtJ is None else JtJ) / sigma_n**2
     H = D + G.T @ G if len(G) else D
-    try:
-        cov = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, check_finite=False), np.eye(len(H)),
-                                     check_finite=False)
-    except (np.linalg.LinAlgError, ValueError):  # numerically semi-definite: the general inverse, as it comes
+    c, info = scipy.linalg.lapack.dpotrf(H, lower=0, clean=0)
+    inv, info_i = scipy.linalg.lapack.dpotri(c, lower=0) if info == 0 else (c, 1)
+    if info_i == 0:  # the inverse from the Cholesky factor (its upper triangle)
+        cov = np.triu(inv) + np.triu(inv, 1).T
+    else:  # numerically semi-definite: the general inverse, as it comes
         cov = np.asarray(np.linalg.inv(H), dtype=float)
     return cov, float(np.sum(cov * D))  # tr(cov·D), both symmetric
 
