@@ -126,12 +126,9 @@ def _dependencies(names: list[str], kept: list[int], dep: list[int], coefs: Arra
     if not kept:
         return [Dependency(names[col], []) for col in dep]
     top = np.argsort(-np.round(np.abs(coefs), 9), axis=0, kind="stable")[:4]  # ties (symmetric targets) by order
-    out = []
-    for j, col in enumerate(dep):
-        c = coefs[top[:, j], j].tolist()
-        out.append(Dependency(names[col], [(names[kept[i]], v) for i, v in zip(top[:, j].tolist(), c, strict=True)
-                                           if abs(v) > 1e-3]))
-    return out
+    idx, val = top.T.tolist(), np.take_along_axis(coefs, top, axis=0).T.tolist()
+    return [Dependency(names[col], [(names[kept[i]], v) for i, v in zip(idx[j], val[j], strict=True) if abs(v) > 1e-3])
+            for j, col in enumerate(dep)]
 
 
 def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,

@@ -238,13 +238,17 @@ def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: Sol
     """Levenberg-Marquardt: raise the damping until a step lowers the cost (kept in the registry), or converge."""
     reg = model.registry
     out = _Step(step=np.zeros_like(g), lam=lam, nu=nu)
+    n = len(g)
     for _inner in range(20):
-        try:
-            c, low = scipy.linalg.cho_factor(A + out.lam * np.diag(dA), check_finite=False)
-            out.step = -scipy.linalg.cho_solve((c, low), g, check_finite=False)
-        except (np.linalg.LinAlgError, ValueError):
+        M = A.copy()
+        M.flat[:: n + 1] += out.lam * dA
+        c, info = scipy.linalg.lapack.dpotrf(M, lower=0, clean=0, overwrite_a=1)  # what cho_factor runs
+        if info == 0:
+            x, info = scipy.linalg.lapack.dpotrs(c, g, lower=0)
+        if info != 0:
             out.lam = max(out.lam * 10, 1e-8)
             continue
+        out.step = -x
         step = out.step
         As = A @ step
         # the decrease the quadratic model promises; below tol the pass has converged
