@@ -242,6 +242,21 @@ def bench_refit(robot, quick: bool) -> None:
     _refits(cal.model, train, cands, prior_deg=0.05)
 
 
+def _ik_batch(truth, T, seed, threads: int, reps: int = 3):
+    """compensated_ik of the batch ``reps`` times on ``threads`` kernel threads: (result, best wall, best CPU) [s]."""
+    from kinematics.tape import parallel_kernels
+
+    walls, cpus = [], []
+    with parallel_kernels(threads):
+        compensated_ik(truth, T[:300], seed[:300], ["e1"])  # the parallel kernels loaded too
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = compensated_ik(truth, T, seed, ["e1"])
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+    return res, min(walls), min(cpus)
+
+
 def bench_ik(robot, n: int) -> None:
     import pinocchio as pin
 
@@ -255,22 +270,25 @@ def bench_ik(robot, n: int) -> None:
     T = make_T(nom.R_tcp, nom.points[:, -1])
     seed = ps.q * np.eye(robot.dof)[0]  # the rail position given, nothing else
     compensated_ik(truth, T[:20], seed[:20], ["e1"])  # compiled code loaded (numba's disk cache) before timing
-    print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; one thread")
-    t0, c0 = time.perf_counter(), time.process_time()
-    res = compensated_ik(truth, T, seed, ["e1"])
-    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; best of 3 runs each")
+    res, dt, dc = _ik_batch(truth, T, seed, 1)
     ok = res.reached
     e, _ = tcp_error(truth, res.q, T)  # independent check of the returned joints
-    print(f"batch (closed-form nominal IK on the nearest branch, then Newton on the calibrated model): "
+    print(f"batch (closed-form nominal IK on the nearest branch, then Newton on the calibrated model), one thread: "
           f"{n / dt:,.0f} poses/s, {ok.mean() * 100:.2f} % within tolerance and limits, max error "
           f"{np.linalg.norm(e[ok, :3], axis=1).max() * 1e6:.4f} µm / {np.linalg.norm(e[ok, 3:], axis=1).max() * 1e6:.4f}"
           f" µrad; {res.evaluations} batched model evaluations (aim ≥ 100 000 poses/s); CPU {dc * 1e3:.0f} ms "
           f"({n / dc:,.0f} poses/s of CPU time)")
+    res2, dt2, dc2 = _ik_batch(truth, T, seed, 2)
+    same = np.array_equal(res2.q, res.q)
+    print(f"  the same batch with the pose-parallel kernels on 2 of numba's threads (parallel_kernels(2); the "
+          f"product's default is one): {n / dt2:,.0f} poses/s wall, CPU {dc2 * 1e3:.0f} ms over both threads; "
+          f"{'the same joints bit for bit' if same else 'DIFFERENT joints'}")
     t0 = time.perf_counter()
     truth.predict(ps.q, frame="world", joint_jacobian=True)
     t_eval = time.perf_counter() - t0
     print(f"  one batched evaluation of the calibrated model with its joint Jacobian: {t_eval * 1e3:.1f} ms "
-          f"({n / t_eval:,.0f} poses/s): the IK loop is {dt / t_eval:.1f} evaluations' worth")
+          f"({n / t_eval:,.0f} poses/s): the IK batch is {dt / t_eval:.1f} evaluations' worth")
     lat, cpu, evals = [], [], []
     for k in range(50):
         t0, c0 = time.perf_counter(), time.process_time()

@@ -130,22 +130,24 @@ def solve_branches(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Ar
 
     Compiled (one pass over the poses) when numba is there, else :func:`solve_branches_numpy` (the reference;
     a test proves them equal)."""
-    from .tape import numba_enabled
+    from .tape import chunks_for, numba_enabled
 
     if not numba_enabled():
         return solve_branches_numpy(robot, arm, T_world_flange, q_pre, ref)
-    from .tape_kernel import branches
+    from . import tape_kernel as tk
 
     n, js = len(T_world_flange), robot.joints
     f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
     ref = np.zeros((n, robot.dof)) if ref is None else ref
     pre = js[:arm.n_pre]
-    kernel: Any = branches
-    q, ex, sg, lm = kernel(
+    c = chunks_for(n)
+    args: tuple[Any, ...] = (
         f(T_world_flange), f(np.reshape(q_pre, (n, arm.n_pre))), f(ref), f(robot.T_world_base[:3, :3]),
         f(robot.T_world_base[:3, 3]), f(js[arm.n_pre].t_prev_joint), f(np.reshape([j.t_prev_joint for j in pre], (-1, 3))),
         f(np.reshape([j.axis for j in pre], (-1, 3))), f(arm.t2), f(arm.t3), f(arm.s), f(arm.t6), f(BRANCHES),
         np.array([j.kind == "revolute" for j in js]), f(robot.lower), f(robot.upper), SINGULAR_TOL)
+    kernel: Any = tk.branches if c == 1 else tk.branches_parallel
+    q, ex, sg, lm = kernel(*args, *((c,) if c > 1 else ()))
     return Branches(q, ex, sg, lm)
 
 

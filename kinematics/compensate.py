@@ -147,8 +147,8 @@ def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot
                    clamp: bool) -> Callable[..., tuple[Array, Array, np.ndarray]]:
     """One round of :func:`solve_ik`: ``(model, q, T, ctx, frame, steps) → (q, exact error at the given q,
     iterations; negative where the frozen iteration got stuck or ran out of steps)``."""
-    from .tape import freeze, freeze_linear
-    from .tape_kernel import newton
+    from . import tape_kernel as tk
+    from .tape import chunks_for, freeze, freeze_linear
 
     free = np.flatnonzero(~_held_mask(robot, hold)).astype(np.int64)
     w = np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])
@@ -162,9 +162,10 @@ def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot
             fr = freeze_linear(model.tape(q_all, _tiled(ctx, len(free) + 1), x, frame), x, q, free, FD_STEP)
         else:
             fr = freeze(model.tape(q, ctx or Context(), x, frame), x, q)
-        q_new, e0, _, it, status = newton(fr.SR, fr.St, fr.v0, fr.dSR, fr.dSt, fr.dv, fr.djoint, fr.q0, fr.kind,
-                                          fr.axis, fr.joint, T, free, lo, hi, w, tol_pos, tol_rot,
-                                          steps.astype(np.int64), damping, clamp)
+        args = (fr.SR, fr.St, fr.v0, fr.dSR, fr.dSt, fr.dv, fr.djoint, fr.q0, fr.kind, fr.axis, fr.joint, T, free,
+                lo, hi, w, tol_pos, tol_rot, steps.astype(np.int64), damping, clamp)
+        c = chunks_for(len(q))
+        q_new, e0, _, it, status = tk.newton(*args) if c == 1 else tk.newton_parallel(*args, c)
         return q_new, e0, np.where(status == 0, it, -1 - it)
 
     return run

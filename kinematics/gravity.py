@@ -130,16 +130,18 @@ def gravity_load(robot: Robot, q: Array, payload_mass: Array | float, payload_co
     """``gravity_wrench(robot, nominal_chain(robot, q), …)`` in one compiled pass over the poses when numba is
     there (:func:`kinematics.tape.numba_enabled`), else by those two functions (the reference; a test proves
     them equal)."""
-    from .tape import numba_enabled
+    from .tape import chunks_for, numba_enabled
 
     q = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
     if not numba_enabled():
         return gravity_wrench(robot, nominal_chain(robot, q), payload_mass, payload_com, derivatives)
-    from .tape_kernel import gravity_kernel
+    from . import tape_kernel as tk
 
     mp = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_mass, dtype=float), (len(q),)))
-    kernel: Any = gravity_kernel
-    F, dFm, dFc = kernel(q, *_joint_arrays(robot), mp, np.ascontiguousarray(payload_com, dtype=float), derivatives)
+    args: tuple[Any, ...] = (q, *_joint_arrays(robot), mp, np.ascontiguousarray(payload_com, dtype=float), derivatives)
+    c = chunks_for(len(q))
+    kernel: Any = tk.gravity_kernel if c == 1 else tk.gravity_parallel
+    F, dFm, dFc = kernel(*args, *((c,) if c > 1 else ()))
     if not derivatives:
         return Wrench(F, np.zeros_like(F), np.zeros(F.shape + (3,)))
     return Wrench(F, dFm, dFc)

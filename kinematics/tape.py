@@ -26,8 +26,9 @@ kernel (the default when numba is importable; ``COCKPIT_NUMBA=0`` turns it off).
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -291,6 +292,35 @@ def _build_kernel():  # pragma: no cover - compiled; exercised through evaluate(
     return tape_kernel.kernel
 
 
+_THREADS = [1]
+
+
+def kernel_threads() -> int:
+    """How many of numba's threads the pose-parallel kernels (frozen tape, its Newton, gravity load, closed-form
+    IK) split a batch over (:func:`parallel_kernels`; default 1: the product runs one thread per process, see
+    :mod:`kinematics.threads`)."""
+    return _THREADS[0]
+
+
+@contextlib.contextmanager
+def parallel_kernels(threads: int) -> Iterator[None]:
+    """Within the block, those kernels split batches of poses over ``threads`` of numba's threads (the same
+    results: each pose is computed alone)."""
+    import numba
+
+    old = _THREADS[0]
+    _THREADS[0] = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        _THREADS[0] = old
+
+
+def chunks_for(n: int) -> int:
+    """How many chunks a batch of ``n`` poses is split into (1: the serial kernel)."""
+    return kernel_threads() if n >= 64 * kernel_threads() else 1
+
+
 def numba_enabled() -> bool:
     """Whether :func:`evaluate` runs the compiled kernel (numba importable, ``COCKPIT_NUMBA`` not ``0``)."""
     global _KERNEL, _KERNEL_FAILED
@@ -381,7 +411,7 @@ def freeze(tape: Tape, x: Array, q0: Array) -> Frozen:
     """The :class:`Frozen` form of ``tape`` (built for joint values ``q0`` (N, dof)) at parameter values ``x``."""
     if not numba_enabled():
         raise RuntimeError("the frozen tape needs numba (COCKPIT_NUMBA=0 or numba missing)")
-    from .tape_kernel import freeze as freeze_kernel
+    from . import tape_kernel as tk
 
     x = np.ascontiguousarray(x, dtype=float)
     joints = np.flatnonzero(tape.joint_op >= 0)
@@ -391,8 +421,10 @@ def freeze(tape: Tape, x: Array, q0: Array) -> Frozen:
     seg_of = np.full(tape.n_ops, -1, dtype=np.int64)
     seg_of[ops] = np.arange(len(ops))
     loc = _local_points(tape, x)
-    SR, St, v0 = freeze_kernel(tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param,
-                               tape.basis, x, seg_of, len(ops), np.ascontiguousarray(loc[-1]), tape.R_tool)
+    args = (tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param, tape.basis, x, seg_of,
+            len(ops), np.ascontiguousarray(loc[-1]), tape.R_tool)
+    c = chunks_for(tape.n)
+    SR, St, v0 = tk.freeze(*args) if c == 1 else tk.freeze_parallel(*args, c)
     n, m = len(q0), len(ops)
     return Frozen(SR, St, v0, np.ascontiguousarray(q0, dtype=float), tape.kind[ops].astype(np.int64),
                   np.ascontiguousarray(tape.axis[ops]), joints.astype(np.int64), np.zeros((n, 0, m + 1, 3, 3)),

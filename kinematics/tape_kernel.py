@@ -223,18 +223,37 @@ def wrench_pose(Rs, ps, mass, com, g, mp, cp_local, want_d, F, dFm, dFc, w):
 
 
 @jit
-def gravity_kernel(q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d):
-    """F (N, n, 6) and its payload derivatives (N, n, 6), (N, n, 6, 3) of every pose (one row of zeros unless want_d)."""
-    N, nl = q.shape
-    nd = N if want_d else 1
-    F = np.empty((N, nl, 6))
-    dFm = np.zeros((nd, nl, 6))
-    dFc = np.zeros((nd, nl, 6, 3))
+def gravity_range(a, b, q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d, F, dFm, dFc):
+    """The gravity wrench of poses a … b − 1 into F, dFm, dFc (their first row when not want_d)."""
+    nl = q.shape[1]
     Rs, ps, w = np.zeros((nl, 3, 3)), np.zeros((nl, 3)), np.zeros((5, 3))
     R, p, Rn = np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3))
-    for n in range(N):
+    for n in range(a, b):
         nominal_pose(q[n], R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn)
-        wrench_pose(Rs, ps, mass, com, g, mp[n], cp_local, want_d, F[n], dFm[min(n, nd - 1)], dFc[min(n, nd - 1)], w)
+        d = n if want_d else 0
+        wrench_pose(Rs, ps, mass, com, g, mp[n], cp_local, want_d, F[n], dFm[d], dFc[d], w)
+
+
+@jit
+def gravity_kernel(q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d):
+    """F (N, n, 6) and its payload derivatives (N, n, 6), (N, n, 6, 3) of every pose (one row of zeros unless
+    want_d)."""
+    N, nl = q.shape
+    nd = N if want_d else 1
+    F, dFm, dFc = np.empty((N, nl, 6)), np.zeros((nd, nl, 6)), np.zeros((nd, nl, 6, 3))
+    gravity_range(0, N, q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d, F, dFm, dFc)
+    return F, dFm, dFc
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def gravity_parallel(q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d, chunks):
+    """:func:`gravity_kernel` with the poses split in ``chunks`` run by numba's threads (the same result)."""
+    N, nl = q.shape
+    nd = N if want_d else 1
+    F, dFm, dFc = np.empty((N, nl, 6)), np.zeros((nd, nl, 6)), np.zeros((nd, nl, 6, 3))
+    for c in numba.prange(chunks):
+        gravity_range(c * N // chunks, (c + 1) * N // chunks, q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g,
+                      mp, cp_local, want_d, F, dFm, dFc)
     return F, dFm, dFc
 
 
@@ -251,44 +270,63 @@ def _identity(R, p):
 
 
 @jit
-def freeze_op(k, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn):
-    """Factor k of every pose (the poses inner: the tape's rows are read in order); a motion factor ends a
+def freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn):
+    """Factor k of poses a … b − 1 (the poses inner: the tape's rows are read in order); a motion factor ends a
     segment: the chain so far goes into SR, St (N, m + 1, …), its value into v0, the chain restarts."""
     kd, s = kind[k], seg_of[k]
-    for n in range(base.shape[1]):
+    for n in range(a, b):
+        r = n - a
         if kd == 0:
-            place(R[n], p[n], const_R[k], const_t[k], Rn)
+            place(R[r], p[r], const_R[k], const_t[k], Rn)
             continue
         v = base[k, n]
         for t in range(ptr[k], ptr[k + 1]):
             v += basis[t, n] * x[param[t]]
         if s >= 0:
-            SR[n, s] = R[n]
-            St[n, s] = p[n]
+            SR[n, s] = R[r]
+            St[n, s] = p[r]
             v0[n, s] = v
-            _identity(R[n], p[n])
+            _identity(R[r], p[r])
         elif kd == 2:
             for i in range(3):
-                p[n, i] += (R[n, i, 0] * axis[k, 0] + R[n, i, 1] * axis[k, 1] + R[n, i, 2] * axis[k, 2]) * v
+                p[r, i] += (R[r, i, 0] * axis[k, 0] + R[r, i, 1] * axis[k, 1] + R[r, i, 2] * axis[k, 2]) * v
         else:
-            turn(R[n], axis[k], v)
+            turn(R[r], axis[k], v)
+
+
+@jit
+def freeze_range(a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St,
+                 v0):
+    """The segments SR, St and motion values v0 of poses a … b − 1; the last segment ends at the TCP."""
+    n_seg = v0.shape[1]
+    R, p, Rn = np.zeros((b - a, 3, 3)), np.zeros((b - a, 3)), np.zeros((3, 3))
+    for r in range(b - a):
+        _identity(R[r], p[r])
+    for k in range(base.shape[0]):
+        freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn)
+    for r in range(b - a):
+        place(R[r], p[r], R_tool, loc_tcp, Rn)
+        SR[a + r, n_seg] = R[r]
+        St[a + r, n_seg] = p[r]
 
 
 @jit
 def freeze(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, n_seg, loc_tcp, R_tool):
-    """The segments SR (N, m + 1, 3, 3), St (N, m + 1, 3) and motion values v0 (N, m) of every pose; the last
-    segment ends at the TCP."""
-    K, N = base.shape
+    """The segments SR (N, m + 1, 3, 3), St (N, m + 1, 3) and motion values v0 (N, m) of every pose."""
+    N = base.shape[1]
     SR, St, v0 = np.zeros((N, n_seg + 1, 3, 3)), np.zeros((N, n_seg + 1, 3)), np.zeros((N, n_seg))
-    R, p, Rn = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros((3, 3))
-    for n in range(N):
-        _identity(R[n], p[n])
-    for k in range(K):
-        freeze_op(k, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn)
-    for n in range(N):
-        place(R[n], p[n], R_tool, loc_tcp, Rn)
-        SR[n, n_seg] = R[n]
-        St[n, n_seg] = p[n]
+    freeze_range(0, N, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St, v0)
+    return SR, St, v0
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def freeze_parallel(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, n_seg, loc_tcp, R_tool, chunks):
+    """:func:`freeze` with the poses split in ``chunks`` run by numba's threads (the same result)."""
+    N = base.shape[1]
+    SR, St, v0 = np.zeros((N, n_seg + 1, 3, 3)), np.zeros((N, n_seg + 1, 3)), np.zeros((N, n_seg))
+    for c in numba.prange(chunks):
+        freeze_range(c * N // chunks, (c + 1) * N // chunks, kind, axis, const_R, const_t, base, ptr, param, basis,
+                     x, seg_of, loc_tcp, R_tool, SR, St, v0)
     return SR, St, v0
 
 
@@ -310,7 +348,12 @@ def segment(SR, St, dSR, dSt, djoint, q, q0, s, Rs, ts):
 def frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts):
     """TCP R, p of one frozen pose at joint values q (frozen at q0); the motion axes A (m, 3) and their origins
     O (m, 3) in the root frame; Rn, Rs, ts scratch."""
-    segment(SR, St, dSR, dSt, djoint, q, q0, 0, R, p)
+    lin = djoint.shape[0] > 0
+    if lin:
+        segment(SR, St, dSR, dSt, djoint, q, q0, 0, R, p)
+    else:
+        R[:] = SR[0]
+        p[:] = St[0]
     for s in range(v0.shape[0]):
         for i in range(3):
             A[s, i] = R[i, 0] * maxis[s, 0] + R[i, 1] * maxis[s, 1] + R[i, 2] * maxis[s, 2]
@@ -323,8 +366,11 @@ def frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, 
                 p[i] += A[s, i] * v
         else:
             turn(R, maxis[s], v)
-        segment(SR, St, dSR, dSt, djoint, q, q0, s + 1, Rs, ts)
-        place(R, p, Rs, ts, Rn)
+        if lin:
+            segment(SR, St, dSR, dSt, djoint, q, q0, s + 1, Rs, ts)
+            place(R, p, Rs, ts, Rn)
+        else:
+            place(R, p, SR[s + 1], St[s + 1], Rn)
 
 
 @jit
@@ -401,34 +447,51 @@ def solve_small(A, b, out):
 
 
 @jit
+def normal_equations(J, e, w, free, mu, blocked, A, b):
+    """A = JᵀJ + μI, b = Jᵀe over the free joints (rows weighted by w); a blocked joint's column is left out
+    (its row and column of A: the identity's, its entry of b: 0)."""
+    nf = free.shape[0]
+    for a in range(nf):
+        b[a] = 0.0
+        for c in range(nf):
+            A[a, c] = 0.0
+        if blocked[a]:
+            A[a, a] = 1.0 + mu
+            continue
+        ja = free[a]
+        for i in range(6):
+            b[a] += J[i, ja] * w[i] * w[i] * e[i]
+        for c in range(a + 1):
+            if blocked[c]:
+                continue
+            acc = 0.0
+            jc = free[c]
+            for i in range(6):
+                acc += J[i, ja] * J[i, jc] * w[i] * w[i]
+            A[a, c] = acc
+            A[c, a] = acc
+        A[a, a] += mu
+
+
+@jit
 def lm_step(J, e, w, free, mu, q, lo, hi, clamp, step, A, b, blocked):
     """The damped Gauss–Newton step on the free joints (kinematics.compensate.solve_ik), at most 0.3 a joint;
     ``clamp``: a joint at a limit the step pushes outward is held (active set). A, b, blocked scratch."""
     nf = free.shape[0]
     blocked[:] = False
-    for rep in range(2):
-        for a in range(nf):
-            ja = free[a]
-            b[a] = 0.0
-            for i in range(6):
-                b[a] += J[i, ja] * w[i] * e[i] * w[i] * (not blocked[a])
-            for c in range(nf):
-                acc = 0.0
-                if not (blocked[a] or blocked[c]):
-                    for i in range(6):
-                        acc += J[i, ja] * J[i, free[c]] * w[i] * w[i]
-                A[a, c] = acc + (mu + blocked[a]) * (a == c)
-        solve_small(A, b, step)
-        if not clamp or rep:
-            break
+    normal_equations(J, e, w, free, mu, blocked, A, b)
+    solve_small(A, b, step)
+    if clamp:
         for a in range(nf):
             qa = q[free[a]]
             blocked[a] = (qa <= lo[free[a]] + 1e-12 and step[a] < 0) or (qa >= hi[free[a]] - 1e-12 and step[a] > 0)
-        if not blocked.any():
-            break
+        if blocked.any():
+            normal_equations(J, e, w, free, mu, blocked, A, b)
+            solve_small(A, b, step)
     big = 0.0
     for a in range(nf):
-        step[a] *= not blocked[a]
+        if blocked[a]:
+            step[a] = 0.0
         big = max(big, abs(step[a]))
     scale = min(1.0, 0.3 / max(big, 1e-300))
     for a in range(nf):
@@ -545,11 +608,11 @@ def nearest_turn_pose(q, ref, is_rev, lo, hi):
 
 
 @jit
-def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref):
-    """q4, q5, q6 of one branch from q1, q2, q3 (kinematics.analytic_ik.solve_branches); returns sin q5."""
+def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref, Z, W):
+    """q4, q5, q6 of one branch from q1, q2, q3 (kinematics.analytic_ik.solve_branches); returns sin q5 (Z, W
+    scratch)."""
     c1, s1 = np.cos(q[n_pre]), np.sin(q[n_pre])
     c23, s23 = np.cos(q[n_pre + 1] + q[n_pre + 2]), np.sin(q[n_pre + 1] + q[n_pre + 2])
-    Z, W = np.empty((3, 3)), np.empty((3, 3))
     Z[0, 0], Z[0, 1], Z[0, 2] = c1 * c23, -s1, c1 * s23  # Rz(q1) Ry(q2 + q3)
     Z[1, 0], Z[1, 1], Z[1, 2] = s1 * c23, c1, s1 * s23
     Z[2, 0], Z[2, 1], Z[2, 2] = -s23, 0.0, c23
@@ -575,15 +638,15 @@ def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref):
 
 @jit
 def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q,
-                  exists, singular, lim):
+                  exists, singular, lim, ws):
     """The eight branches of one flange pose (kinematics.analytic_ik.solve_branches) into q (8, dof) and the
-    flags (8,)."""
+    flags (8,); ws (3, 3, 3) scratch."""
     n_pre = q_pre.shape[0]
-    loc = o1.copy()  # the q1 frame's origin in the base frame
+    loc, d, cb, Z, W = ws[0, 0], ws[0, 1], ws[0, 2], ws[1], ws[2]
+    loc[:] = o1  # the q1 frame's origin in the base frame
     for k in range(n_pre):
         for i in range(3):
             loc[i] += pre_t[k, i] + pre_axis[k, i] * q_pre[k]
-    d, cb = np.empty(3), np.empty(3)
     for i in range(3):  # wrist centre minus the q1 origin, in the world
         d[i] = Tf[i, 3] - (Tf[i, 0] * t6[0] + Tf[i, 1] * t6[1] + Tf[i, 2] * t6[2]) - ob[i] \
             - (Rb[i, 0] * loc[0] + Rb[i, 1] * loc[1] + Rb[i, 2] * loc[2])
@@ -603,7 +666,7 @@ def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, si
         ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
         uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
         q[b, n_pre], q[b, n_pre + 1], q[b, n_pre + 2] = q1, np.arctan2(uz, ux) - np.arctan2(wz, wx), q3
-        s5 = wrist_pose(q[b], n_pre, Rb, Tf, wr, ref[n_pre + 3])
+        s5 = wrist_pose(q[b], n_pre, Rb, Tf, wr, ref[n_pre + 3], Z, W)
         singular[b] = abs(s5) < tol or np.sqrt(max(1 - cosd**2, 0.0)) < tol or r < tol
         lim[b] = exists[b]
         if not exists[b]:
@@ -620,7 +683,22 @@ def branches(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, 
     N, dof = ref.shape
     q = np.empty((N, 8, dof))
     ex, sg, lm = np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_)
+    ws = np.zeros((3, 3, 3))
     for n in range(N):
         branches_pose(Tf[n], q_pre[n], ref[n], Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi,
-                      tol, q[n], ex[n], sg[n], lm[n])
+                      tol, q[n], ex[n], sg[n], lm[n], ws)
+    return q, ex, sg, lm
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def branches_parallel(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, chunks):
+    """:func:`branches` with the poses split in ``chunks`` run by numba's threads (the same result)."""
+    N, dof = ref.shape
+    q = np.empty((N, 8, dof))
+    ex, sg, lm = np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_)
+    for c in numba.prange(chunks):
+        ws = np.zeros((3, 3, 3))
+        for n in range(c * N // chunks, (c + 1) * N // chunks):
+            branches_pose(Tf[n], q_pre[n], ref[n], Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo,
+                          hi, tol, q[n], ex[n], sg[n], lm[n], ws)
     return q, ex, sg, lm

@@ -386,6 +386,14 @@ def test_numerical_path_reaches_regular_targets(robot_name):
     assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7
 
 
+def _seed_truth_and_targets(robot, seed, n):
+    """(rng, a drawn `seed` truth, n random poses in the volume, their nominal TCP poses as targets)."""
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(robot, effects_for(robot, "seed"), rng)
+    ps = random_pose_set(robot, VOLUME, n, np.radians(40), rng)
+    return rng, truth, ps, _nominal_targets(robot, ps.q)
+
+
 @pytest.mark.parametrize("clamp", [False, True])
 def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
     """solve_ik's compiled rounds on the frozen chain and the reference (a full evaluation every step, the path
@@ -395,10 +403,7 @@ def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
 
     if not numba_enabled():
         pytest.skip("the compiled rounds need numba")
-    rng = np.random.default_rng(8)
-    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
-    ps = random_pose_set(kr360, VOLUME, 40, np.radians(40), rng)
-    T = _nominal_targets(kr360, ps.q)
+    rng, truth, ps, T = _seed_truth_and_targets(kr360, 8, 40)
     q0 = ps.q + rng.normal(size=ps.q.shape) * 0.02 * np.r_[0, np.ones(6)]
     ctx = Context(payload_kg=np.full(len(T), 120.0))
     ref = cp._solve_ik_reference(truth, T, q0, ["e1"], ctx, 1e-7, 1e-7, clamp=clamp)
@@ -418,3 +423,20 @@ def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
     bad = cp.solve_ik(truth, far, q0[:1], ["e1"], None, 1e-7, 1e-7)
     assert not bad.converged[0] and bad.pos_err[0] > 1.0
     assert np.isclose(np.linalg.norm(tcp_error(truth, bad.q, far)[0][0, :3]), bad.pos_err[0], atol=1e-12)
+
+
+def test_pose_parallel_kernels_give_the_same_bits(kr360):
+    """Two of numba's threads split the batch (frozen tape, its Newton, gravity load, closed form): each pose is
+    computed alone, so the result is the one-thread result, bit for bit."""
+    from kinematics.tape import chunks_for, kernel_threads, numba_enabled, parallel_kernels
+
+    if not numba_enabled():
+        pytest.skip("the parallel kernels need numba")
+    _, truth, ps, T = _seed_truth_and_targets(kr360, 12, 200)
+    seed = ps.q * np.eye(kr360.dof)[0]
+    one = compensated_ik(truth, T, seed, ["e1"], Context(payload_kg=np.full(len(T), 90.0)))
+    with parallel_kernels(2):
+        assert chunks_for(len(T)) == kernel_threads() and chunks_for(10) == 1  # 2 where numba has 2 threads
+        two = compensated_ik(truth, T, seed, ["e1"], Context(payload_kg=np.full(len(T), 90.0)))
+    assert one.reached.all() and np.array_equal(one.q, two.q) and np.array_equal(one.pos_err, two.pos_err)
+    assert chunks_for(len(T)) == 1
