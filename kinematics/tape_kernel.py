@@ -295,15 +295,65 @@ def freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x,
 
 
 @jit
+def _uniform(k, kind, base, ptr, basis, seg_of):
+    """Whether factor k has one value at every pose (a placement, or no term that varies with the pose) and is
+    no joint's motion."""
+    if kind[k] == 0:
+        return True
+    if seg_of[k] >= 0:
+        return False
+    N = base.shape[1]
+    for n in range(1, N):
+        if base[k, n] != base[k, 0]:
+            return False
+    for t in range(ptr[k], ptr[k + 1]):
+        for n in range(1, N):
+            if basis[t, n] != basis[t, 0]:
+                return False
+    return True
+
+
+@jit
+def freeze_plan(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of):
+    """The factors to run per pose: ``prog`` (P,) a factor's index, or −1 − r for run r of consecutive factors
+    with one value at every pose, composed once into run_R (r, 3, 3), run_t (r, 3)."""
+    K = base.shape[0]
+    prog = np.empty(K, np.int64)
+    run_R, run_t, Rn = np.zeros((K, 3, 3)), np.zeros((K, 3)), np.zeros((3, 3))
+    no_SR, no_St, no_v0 = np.zeros((1, 1, 3, 3)), np.zeros((1, 1, 3)), np.zeros((1, 1))  # no motion in a run
+    P = nr = 0
+    k = 0
+    while k < K:
+        if not _uniform(k, kind, base, ptr, basis, seg_of):
+            prog[P] = k
+            P, k = P + 1, k + 1
+            continue
+        _identity(run_R[nr], run_t[nr])
+        while k < K and _uniform(k, kind, base, ptr, basis, seg_of):
+            freeze_op(k, 0, 1, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, no_SR, no_St, no_v0,
+                      run_R[nr:nr + 1], run_t[nr:nr + 1], Rn)
+            k += 1
+        prog[P] = -1 - nr
+        P, nr = P + 1, nr + 1
+    return prog[:P], run_R[:nr], run_t[:nr]
+
+
+@jit
 def freeze_range(a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St,
-                 v0):
-    """The segments SR, St and motion values v0 of poses a … b − 1; the last segment ends at the TCP."""
+                 v0, prog, run_R, run_t):
+    """The segments SR, St and motion values v0 of poses a … b − 1 (the factors of ``prog``, see
+    :func:`freeze_plan`); the last segment ends at the TCP."""
     n_seg = v0.shape[1]
     R, p, Rn = np.zeros((b - a, 3, 3)), np.zeros((b - a, 3)), np.zeros((3, 3))
     for r in range(b - a):
         _identity(R[r], p[r])
-    for k in range(base.shape[0]):
-        freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p, Rn)
+    for k in prog:
+        if k < 0:
+            for r in range(b - a):
+                place(R[r], p[r], run_R[-1 - k], run_t[-1 - k], Rn)
+        else:
+            freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p,
+                      Rn)
     for r in range(b - a):
         place(R[r], p[r], R_tool, loc_tcp, Rn)
         SR[a + r, n_seg] = R[r]
@@ -315,7 +365,9 @@ def freeze(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, n_s
     """The segments SR (N, m + 1, 3, 3), St (N, m + 1, 3) and motion values v0 (N, m) of every pose."""
     N = base.shape[1]
     SR, St, v0 = np.zeros((N, n_seg + 1, 3, 3)), np.zeros((N, n_seg + 1, 3)), np.zeros((N, n_seg))
-    freeze_range(0, N, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St, v0)
+    plan = freeze_plan(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of)
+    freeze_range(0, N, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St, v0,
+                 *plan)
     return SR, St, v0
 
 
@@ -324,9 +376,10 @@ def freeze_parallel(kind, axis, const_R, const_t, base, ptr, param, basis, x, se
     """:func:`freeze` with the poses split in ``chunks`` run by numba's threads (the same result)."""
     N = base.shape[1]
     SR, St, v0 = np.zeros((N, n_seg + 1, 3, 3)), np.zeros((N, n_seg + 1, 3)), np.zeros((N, n_seg))
+    prog, run_R, run_t = freeze_plan(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of)
     for c in numba.prange(chunks):
         freeze_range(c * N // chunks, (c + 1) * N // chunks, kind, axis, const_R, const_t, base, ptr, param, basis,
-                     x, seg_of, loc_tcp, R_tool, SR, St, v0)
+                     x, seg_of, loc_tcp, R_tool, SR, St, v0, prog, run_R, run_t)
     return SR, St, v0
 
 
