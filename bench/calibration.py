@@ -142,7 +142,7 @@ def bench_speed(robot) -> None:
         return residuals(m2, data, values=v, jacobian=False).r
 
     t_ref = c_ref = np.inf
-    for _ in range(3):
+    for _ in range(5):
         t0, c0 = time.perf_counter(), time.process_time()
         sol = scipy.optimize.least_squares(fun, x0, jac="2-point", method="trf", x_scale="jac")
         t_ref, c_ref = min(t_ref, time.perf_counter() - t0), min(c_ref, time.process_time() - c0)
@@ -164,14 +164,14 @@ def bench_speed(robot) -> None:
         residuals(m3, data)
         t_ev = min(t_ev, time.perf_counter() - t0)
     print(f"{int(act.sum())} parameters fitted of {len(m3.registry)}, {data.n_obs} readings")
-    print(f"ours: {t_ours * 1e3:.0f} ms, CPU {c_ours * 1e3:.0f} ms ({r1.iterations} iterations, {r1.evaluations} "
+    print(f"ours: {t_ours * 1e3:.1f} ms, CPU {c_ours * 1e3:.1f} ms ({r1.iterations} iterations, {r1.evaluations} "
           f"evaluations, {r1.passes} pass(es), RMS {r1.rms * 1e3:.4f} mm; one residual + Jacobian evaluation "
           f"{t_ev * 1e3:.1f} ms, identifiability {t_id * 1e3:.1f} ms with JᵀJ, by QR {t_qr * 1e3:.1f} ms)")
     print(f"scipy least_squares 2-point: {t_ref * 1e3:.0f} ms, CPU {c_ref * 1e3:.0f} ms ({sol.nfev} iterations of "
           f"{int(act.sum()) + 1} residual evaluations, RMS {rms_ref * 1e3:.4f} mm)")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"speed ratio: {t_ref / t_ours:.1f}× (CPU time {c_ref / c_ours:.1f}×; aim ≥ 20×; load average {load:.1f} "
-          f"on {os.cpu_count()} CPUs, best of 10 / 3 runs)")
+          f"on {os.cpu_count()} CPUs, best of 10 / 5 runs)")
 
 
 def _refits(base, data, cands: list[str], prior_deg: float | None = None) -> list[int]:
