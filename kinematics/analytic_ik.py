@@ -136,19 +136,33 @@ def solve_branches(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Ar
         return solve_branches_numpy(robot, arm, T_world_flange, q_pre, ref)
     from . import tape_kernel as tk
 
-    n, js = len(T_world_flange), robot.joints
+    n = len(T_world_flange)
     f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
     ref = np.zeros((n, robot.dof)) if ref is None else ref
-    pre = js[:arm.n_pre]
     c = chunks_for(n)
-    args: tuple[Any, ...] = (
-        f(T_world_flange), f(np.reshape(q_pre, (n, arm.n_pre))), f(ref), f(robot.T_world_base[:3, :3]),
-        f(robot.T_world_base[:3, 3]), f(js[arm.n_pre].t_prev_joint), f(np.reshape([j.t_prev_joint for j in pre], (-1, 3))),
-        f(np.reshape([j.axis for j in pre], (-1, 3))), f(arm.t2), f(arm.t3), f(arm.s), f(arm.t6), f(BRANCHES),
-        np.array([j.kind == "revolute" for j in js]), f(robot.lower), f(robot.upper), SINGULAR_TOL)
+    args: tuple[Any, ...] = (f(T_world_flange), f(np.reshape(q_pre, (n, arm.n_pre))), f(ref)) + _kernel_geometry(
+        robot, arm)
     kernel: Any = tk.branches if c == 1 else tk.branches_parallel
     q, ex, sg, lm = kernel(*args, *((c,) if c > 1 else ()))
     return Branches(q, ex, sg, lm)
+
+
+_GEOMETRY: dict[int, tuple[object, WristArm, tuple]] = {}
+
+
+def _kernel_geometry(robot: Robot, arm: WristArm) -> tuple:
+    """The robot and arm as the compiled closed form reads them (kept per joint list)."""
+    hit = _GEOMETRY.get(id(robot.joints))
+    if hit is not None and hit[0] is robot.joints and hit[1] is arm:
+        return hit[2]
+    js, f = robot.joints, (lambda a: np.ascontiguousarray(a, dtype=float))
+    pre = js[:arm.n_pre]
+    out = (f(robot.T_world_base[:3, :3]), f(robot.T_world_base[:3, 3]), f(js[arm.n_pre].t_prev_joint),
+           f(np.reshape([j.t_prev_joint for j in pre], (-1, 3))), f(np.reshape([j.axis for j in pre], (-1, 3))),
+           f(arm.t2), f(arm.t3), f(arm.s), f(arm.t6), f(BRANCHES), np.array([j.kind == "revolute" for j in js]),
+           f(robot.lower), f(robot.upper), SINGULAR_TOL)
+    _GEOMETRY[id(robot.joints)] = (robot.joints, arm, out)
+    return out
 
 
 def solve_branches_numpy(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Array,

@@ -263,14 +263,13 @@ def _sub_context(ctx: Context | None, idx: np.ndarray) -> Context | None:
 
 def wrap_to_limits(robot: Robot, q: Array) -> Array:
     """Revolute joints shifted by whole turns into their limits where that is possible."""
+    rev = np.array([j.kind == "revolute" for j in robot.joints])
+    lo, hi = robot.lower, robot.upper
     q = q.copy()
-    for k, j in enumerate(robot.joints):
-        if j.kind != "revolute":
-            continue
-        for shift in (-2 * np.pi, 2 * np.pi):
-            cand = q[:, k] + shift
-            fix = ((q[:, k] < j.lower) | (q[:, k] > j.upper)) & (cand >= j.lower) & (cand <= j.upper)
-            q[fix, k] = cand[fix]
+    for shift in (-2 * np.pi, 2 * np.pi):  # every joint at once; −2π is tried first, then +2π
+        cand = q + shift
+        fix = rev & ((q < lo) | (q > hi)) & (cand >= lo) & (cand <= hi)
+        q = np.where(fix, cand, q)
     return q
 
 

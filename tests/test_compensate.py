@@ -440,3 +440,16 @@ def test_pose_parallel_kernels_give_the_same_bits(kr360):
         two = compensated_ik(truth, T, seed, ["e1"], Context(payload_kg=np.full(len(T), 90.0)))
     assert one.reached.all() and np.array_equal(one.q, two.q) and np.array_equal(one.pos_err, two.pos_err)
     assert chunks_for(len(T)) == 1
+
+
+def test_wrap_to_limits_moves_revolute_joints_by_whole_turns_into_their_limits(kr360):
+    from kinematics.compensate import wrap_to_limits
+
+    rng = np.random.default_rng(13)
+    q = rng.uniform(-12, 12, size=(2000, kr360.dof))
+    w = wrap_to_limits(kr360, q)
+    turns = (w - q) / (2 * np.pi)
+    assert np.allclose(turns, np.round(turns), atol=1e-12) and np.array_equal(w[:, 0], q[:, 0])  # the rail stays
+    inside = (w >= kr360.lower) & (w <= kr360.upper)
+    could = np.any([(q + 2 * np.pi * s >= kr360.lower) & (q + 2 * np.pi * s <= kr360.upper) for s in (-1, 0, 1)], 0)
+    assert np.array_equal(inside[:, 1:], could[:, 1:]) and (np.abs(turns) <= 1 + 1e-12).all()
