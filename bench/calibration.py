@@ -14,8 +14,9 @@
 - refit: iterations per refit of a converged model with one candidate effect added, as the diagnosis does it
   (aim ≤ 8): a simulated cell of the default robot, and the real UR10 (series C, seeded half, rigid baseline)
   when ../shared/data is there.
-- IK: compensated IK (closed-form nominal branch + Newton on the calibrated model) poses per second in batch,
-  model evaluations, single-call latency, beside one nominal pinocchio FK call.
+- IK: compensated IK (closed-form nominal branch + Newton rounds on the frozen calibrated chain) poses per second
+  in batch (wall and CPU time, best of 3, one thread and the opt-in two kernel threads), model evaluations,
+  single-call latency and CPU time, beside one nominal pinocchio FK call; the load average is printed.
 """
 
 from __future__ import annotations
