@@ -22,7 +22,7 @@ import scipy.linalg
 
 from .measurements import Dataset
 from .model import FlexibleModel
-from .residuals import residuals
+from .residuals import Residuals, residuals
 from .transforms import Array
 from .validation import gross_errors
 
@@ -37,31 +37,58 @@ def pose_folds(data: Dataset, k: int = 5, seed: int = 0) -> np.ndarray:
 
 
 @dataclass
-class _System:
-    J: Array
-    """(R, P) weighted measurement Jacobian of the kept readings."""
+class System:
+    """The linearised least-squares problem at a model's values (:func:`linearise`): what the cross-validation,
+    the whole-data step and the effective parameters of any prior weights are computed from."""
+
     r: Array
-    """(R,) weighted residuals."""
-    fold: np.ndarray
-    """(R,) fold of each row."""
+    """(R,) residuals of the kept readings."""
+    fold_gram: list[tuple[Array, Array, float]]
+    """Per fold: (J_fᵀJ_f, J_fᵀr_f, |r_f|²) of its rows."""
+    JtJ: Array
+    Jtr: Array
     A: Array
+    """The normal matrix with the model's own priors: JᵀJ + σ_ref² GᵀG."""
     g: Array
+    """The gradient with them: Jᵀr + σ_ref² Gᵀp."""
+
+    @property
+    def n(self) -> int:
+        return len(self.g)
+
+    def rss(self, d: Array) -> float:
+        """Residual sum of squares of the kept readings after the step ``d``, as the linearisation promises."""
+        return float(self.r @ self.r + 2.0 * d @ self.Jtr + d @ self.JtJ @ d)
+
+    def step(self, A: Array, g: Array, damping: float = 0.0) -> Array:
+        """The Gauss–Newton step of the system (A, g); ``damping`` λ: Marquardt's, (A + λ diag A) δ = −g."""
+        return -_solve(A + damping * np.diag(np.diag(A)), g) if self.n else np.zeros(0)
 
 
-def _system(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float) -> _System:
-    res = residuals(model, data)
+def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
+              res: Residuals | None = None) -> System:
+    """The system at the model's values (``res``: its residuals and Jacobian, when at hand). Gross errors (beyond
+    6 robust σ) are left out; each fold's Gram matrix is formed once, the whole matrix is their sum."""
+    res = residuals(model, data) if res is None else res
     assert res.J is not None
     e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
     keep = np.repeat(~gross_errors(e3), 3)
     J, r = res.J[keep], res.r[keep]
     fold = np.repeat(folds[data.obs_pose], 3)[keep]
-    A = J.T @ J
-    g = J.T @ r
+    grams = []
+    for f in np.unique(fold):
+        m = fold == f
+        Jf, rf = J[m], r[m]
+        grams.append((Jf.T @ Jf, Jf.T @ rf, float(rf @ rf)))
+    n = J.shape[1]
+    JtJ = np.sum([G for G, _, _ in grams], axis=0) if grams else np.zeros((n, n))
+    Jtr = np.sum([h for _, h, _ in grams], axis=0) if grams else np.zeros(n)
+    A, g = JtJ.copy(), Jtr.copy()
     pr, G = model.registry.prior_rows()
     if len(pr):
         A = A + sigma_ref**2 * (G.T @ G)
         g = g + sigma_ref**2 * (G.T @ pr)
-    return _System(J, r, fold, A, g)
+    return System(r, grams, JtJ, Jtr, A, g)
 
 
 def _solve(A: Array, b: Array) -> Array:
@@ -74,15 +101,14 @@ def _solve(A: Array, b: Array) -> Array:
         return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
 
 
-def _cv_ms(s: _System, A: Array, g: Array) -> float:
-    """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows)."""
+def _cv_ms(s: System, A: Array, g: Array) -> float:
+    """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows): each fold's residuals after the
+    step fitted without it, |r_f + J_f δ_f|², from the fold's Gram matrix."""
     sq = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
-        for f in np.unique(s.fold):
-            m = s.fold == f
-            Jf, rf = s.J[m], s.r[m]
-            d = -_solve(A - Jf.T @ Jf, g - Jf.T @ rf)
-            sq += float(np.sum((rf + Jf @ d) ** 2))
+        for Gf, hf, rrf in s.fold_gram:
+            d = -_solve(A - Gf, g - hf)
+            sq += rrf + 2.0 * float(d @ hf) + float(d @ Gf @ d)
     # a fold whose parameters only it determines predicts nothing: its error is huge or not finite (inf)
     return 3.0 * sq / max(len(s.r), 1) if np.isfinite(sq) else float("inf")
 
@@ -92,8 +118,8 @@ def cv_rms(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: fl
 
     ``sigma_ref`` [m] weighs the registry's priors as the solver did. Gross errors (beyond 6 robust σ) are left
     out, as in the held-out statistics."""
-    s = _system(model, data, folds, sigma_ref)
-    if not s.J.shape[1]:
+    s = linearise(model, data, folds, sigma_ref)
+    if not s.n:
         return float(np.sqrt(3.0 * np.mean(s.r**2))) if len(s.r) else float("nan")
     return float(np.sqrt(_cv_ms(s, s.A, s.g)))
 
@@ -113,22 +139,23 @@ class WeightFit:
 
 
 def fit_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
-                weights: list[dict[str, float]]) -> list[WeightFit]:
+                weights: list[dict[str, float]], res: Residuals | None = None,
+                system: System | None = None) -> list[WeightFit]:
     """For each set of penalty weights (name → weight; ``{}``: the model's own): the cross-validated RMS, the
     whole-data step to the fit at those weights, its residual sum of squares and effective parameters — all from
-    one Jacobian at the model's current (fitted) values."""
-    s = _system(model, data, folds, sigma_ref)
+    one Jacobian at the model's current (fitted) values (``res``: the residuals and Jacobian there, ``system``:
+    their :func:`linearise`, when at hand)."""
+    s = linearise(model, data, folds, sigma_ref, res) if system is None else system
     out = []
-    JtJ = s.J.T @ s.J
     for w in weights:
-        A, g = _with_weights(model, s, sigma_ref, w)
-        d = -_solve(A, g) if s.J.shape[1] else np.zeros(0)
-        cv = float(np.sqrt(_cv_ms(s, A, g))) if s.J.shape[1] else float(np.sqrt(3.0 * np.mean(s.r**2)))
+        A, g = with_weights(model, s, sigma_ref, w)
+        d = s.step(A, g)
+        cv = float(np.sqrt(_cv_ms(s, A, g))) if s.n else float(np.sqrt(3.0 * np.mean(s.r**2)))
         try:
-            n_eff = float(np.trace(np.linalg.solve(A, JtJ))) if s.J.shape[1] else 0.0
+            n_eff = float(np.trace(np.linalg.solve(A, s.JtJ))) if s.n else 0.0
         except np.linalg.LinAlgError:
-            n_eff = float(s.J.shape[1])
-        out.append(WeightFit(cv, d, float(np.sum((s.r + s.J @ d) ** 2)), n_eff))
+            n_eff = float(s.n)
+        out.append(WeightFit(cv, d, s.rss(d), n_eff))
     return out
 
 
@@ -139,11 +166,11 @@ def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma
     One Jacobian at the fitted values serves every set: the problem being linear there, each fold's fit with other
     weights is one Gauss–Newton step from the same point, with those weights in A and g.
     """
-    s = _system(model, data, folds, sigma_ref)
-    return [float(np.sqrt(_cv_ms(s, *_with_weights(model, s, sigma_ref, w)))) for w in weights]
+    s = linearise(model, data, folds, sigma_ref)
+    return [float(np.sqrt(_cv_ms(s, *with_weights(model, s, sigma_ref, w)))) for w in weights]
 
 
-def _with_weights(model: FlexibleModel, s: _System, sigma_ref: float, weights: dict[str, float]) -> tuple[Array, Array]:
+def with_weights(model: FlexibleModel, s: System, sigma_ref: float, weights: dict[str, float]) -> tuple[Array, Array]:
     """A and g of the system with the named penalties at the given weights instead of their own."""
     reg = model.registry
     A, g = s.A.copy(), s.g.copy()

@@ -39,16 +39,17 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 import scipy.special
 import scipy.stats
 
 from .breakdown import describe, remaining_breakdown
 from .calibrate import Calibration, calibrate, refit_tracker
-from .crossval import WeightFit, cv_rms, fit_weights, pose_folds
+from .crossval import WeightFit, cv_rms, fit_weights, linearise, pose_folds, with_weights
 from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
 from .model import FlexibleModel
-from .residuals import residuals
+from .residuals import Residuals, residuals
 from .robot import Robot
 from .solver import Cancelled, SolveOptions, solve
 from .spec import EFFECTS, EffectInstance, locations, make_instance, parse_spec, sort_instances
@@ -343,9 +344,11 @@ def _candidate_columns(sm: FlexibleModel, c: Candidate) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
-def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float) -> list[dict]:
-    """Score (Lagrange-multiplier) test of every candidate at the fitted ``model``; best first."""
-    res = residuals(model, train)
+def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float,
+                     res: Residuals | None = None) -> list[dict]:
+    """Score (Lagrange-multiplier) test of every candidate at the fitted ``model`` (``res``: its residuals and
+    Jacobian on ``train``, when at hand); best first."""
+    res = residuals(model, train) if res is None else res
     assert res.J is not None
     e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
     w = np.repeat(~gross_errors(e3), 3)
@@ -398,9 +401,13 @@ def _rms(model: FlexibleModel, data: Dataset) -> float:
 
 
 def _rss(model: FlexibleModel, data: Dataset) -> float:
-    e = residuals(model, data, jacobian=False).r.reshape(-1, 3)
-    n = np.linalg.norm(e, axis=1)
-    return float(np.sum(e[~gross_errors(n)] ** 2))
+    return _rss_of(residuals(model, data, jacobian=False).r)
+
+
+def _rss_of(r: Array) -> float:
+    """Residual sum of squares [m²] of stacked residuals (K·3,), gross errors left out."""
+    e = r.reshape(-1, 3)
+    return float(np.sum(e[~gross_errors(np.linalg.norm(e, axis=1))] ** 2))
 
 
 @dataclass
@@ -429,50 +436,148 @@ def _penalty_weights(robot: Robot, insts: list[EffectInstance], m: FlexibleModel
     return {p.name: p.weight for inst in insts for p in inst.kind.penalties(robot, inst, m.indices(inst))}
 
 
-def _tune_prior(m2: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray,
-                should_stop: Callable[[], bool] | None = None) -> tuple[FlexibleModel, Candidate, WeightFit]:
-    """The fitted candidate scored by cross-validation over the training poses; for an effect whose prior has a
-    weight to choose (:attr:`Effect.prior_grid`), the weight of lowest cross-validated RMS, the model refitted with
-    that weight (the solver's damped steps: an undamped Gauss–Newton step would move directions the training
-    poses hardly see)."""
+GN_STEPS = 8
+"""Cap on the Gauss–Newton steps of a candidate's fit."""
+DAMPING = (1e-6, 1e-4, 1e-2, 1.0)
+"""Marquardt's λ (on diag of the normal matrix) a candidate's step tries in turn until it lowers the objective."""
+LINEAR_TOL = 1e-3
+"""A candidate's fit has converged when the training RSS a step reaches is within this fraction of the RSS its
+linearisation promised: the model is linear over the step, so that linearisation's figures describe the model
+reached."""
+
+
+@dataclass
+class _Base:
+    """The step's calibrated model linearised once at its values: what every candidate's fit starts from."""
+
+    model: FlexibleModel
+    res: Residuals
+    """Its training residuals and Jacobian (active columns)."""
+    rss: float
+    """Its training residual sum of squares [m²] (gross errors left out)."""
+    k: float
+    """Its effective number of parameters."""
+
+
+def _linearise(model: FlexibleModel, train: Dataset, sigma: float) -> _Base:
+    res = residuals(model, train)
+    assert res.J is not None
+    return _Base(model, res, _rss_of(res.r), _effective(model, res.J, sigma))
+
+
+def _start(base: _Base, m: FlexibleModel, train: Dataset) -> Residuals:
+    """``m`` (the base with a candidate's effects, its new parameters at their start values) linearised at its
+    values: the base's Jacobian columns as they are, only the new parameters' columns evaluated. When the new
+    effects move the targets at their start (the residuals differ from the base's), the full evaluation."""
+    reg, breg = m.registry, base.model.registry
+    act = reg.active.copy()
+    old = np.array([p.name in breg for p in reg.params], dtype=bool)
+    reg.active[:] = act & ~old
+    try:
+        own = residuals(m, train)
+    finally:
+        reg.active[:] = act
+    assert own.J is not None and base.res.J is not None
+    if not np.allclose(own.r, base.res.r, rtol=0.0, atol=1e-12):
+        return residuals(m, train)
+    col = np.cumsum(act) - 1
+    bcol = np.cumsum(breg.active) - 1
+    shared = np.flatnonzero(act & old)
+    J = np.empty((len(own.r), int(act.sum())))
+    J[:, col[act & ~old]] = own.J
+    J[:, col[shared]] = base.res.J[:, bcol[[breg.index(reg.params[i].name) for i in shared]]]
+    return Residuals(base.res.r, J)
+
+
+def _prior_alternatives(m: FlexibleModel, c: Candidate) -> tuple[list[Candidate], list[dict[str, float]]]:
+    """The candidate at each prior weight its effect offers (:attr:`Effect.prior_grid`), with the penalty weights
+    each sets; the candidate alone (its own weights) when there is none."""
     eff = BY_NAME[c.effect]
     if eff.prior_grid is None:
-        return m2, c, fit_weights(m2, train, folds, sigma, [{}])[0]
+        return [c], [{}]
     key, grid = eff.prior_grid
     alts = [replace(c, options={**c.options, key: v},
                     per_location={loc: {**o, key: v} for loc, o in c.per_location.items()}) for v in grid]
-    weights = [_penalty_weights(m2.robot, a.instances, m2) for a in alts]
-    fits = fit_weights(m2, train, folds, sigma, weights)
-    best = int(np.argmin([f.cv_rms for f in fits]))
-    if weights[best] == {p.name: p.weight for p in m2.registry.penalties if p.name in weights[best]}:
-        return m2, alts[best], fits[best]
-    m3 = m2.with_effects(alts[best].instances)
-    for pen in m3.registry.penalties:
-        pen.weight = weights[best].get(pen.name, pen.weight)
-    solve(m3, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
-    return m3, alts[best], fit_weights(m3, train, folds, sigma, [{}])[0]
+    return alts, [_penalty_weights(m.robot, a.instances, m) for a in alts]
 
 
-def _fit_candidate(model: FlexibleModel, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
+def _set_weights(m: FlexibleModel, weights: dict[str, float]) -> None:
+    for pen in m.registry.penalties:
+        pen.weight = weights.get(pen.name, pen.weight)
+
+
+def _objective(m: FlexibleModel, r: Array, sigma: float) -> float:
+    """The MAP least-squares objective at ``m``'s values whose residuals are ``r``: RSS + σ² |prior rows|²."""
+    pr = m.registry.prior_rows()[0]
+    return _rss_of(r) + sigma**2 * float(pr @ pr)
+
+
+def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
                    ) -> tuple[FlexibleModel, Candidate, WeightFit, float]:
-    """One candidate refitted by the solver, its prior weight chosen by cross-validation; and its training RSS
-    (module level: what an executor's workers run)."""
+    """One candidate fitted from the base model's values by Gauss–Newton steps on the MAP least squares (its
+    prior's penalties in it), the prior weight chosen at every linearisation by k-fold cross-validation over the
+    training poses (:func:`kinematics.crossval.fit_weights`); until an undamped step reaches the RSS its
+    linearisation promised (:data:`LINEAR_TOL`: the fit of a model linear over the step). A step that would raise
+    the objective is damped (Marquardt, :data:`DAMPING`) — a large table far from linear from the base moves
+    near-dependent directions the training poses hardly see. The first linearisation reuses the base's Jacobian
+    (:func:`_start`): a candidate that enters linearly costs its own columns and one evaluation without Jacobian.
+    Returns the fitted model (the candidate's effects at the chosen weight), the candidate, the figures of the last
+    linearisation and the training RSS at the model's values. Module level: what an executor's workers run."""
     limit_blas_threads()
-    m2 = model.with_effects(c.instances)
-    solve(m2, train, SolveOptions(sigma_ref=sigma))
-    m2, c, fit = _tune_prior(m2, c, train, sigma, folds)
-    return m2, c, fit, _rss(m2, train)  # RSS at the model's values (the fit's step is only the figures' basis)
+    m = base.model.with_effects(c.instances)
+    alts, weights = _prior_alternatives(m, c)
+    own = {p.name: p.weight for p in m.registry.penalties if p.name in weights[0]}
+    reg, res, rss = m.registry, _start(base, m, train), base.rss
+    for _ in range(GN_STEPS):
+        sys_ = linearise(m, train, folds, sigma, res)
+        fits = fit_weights(m, train, folds, sigma, weights, system=sys_)
+        b = int(np.argmin([f.cv_rms for f in fits]))
+        A, g = with_weights(m, sys_, sigma, weights[b])
+        _set_weights(m, weights[b])
+        x0, f0 = reg.get_active(), _objective(m, res.r, sigma)
+        for lam in DAMPING:
+            d = sys_.step(A, g, lam)
+            reg.set_active(x0 + d)
+            r1 = residuals(m, train, jacobian=False).r
+            if _objective(m, r1, sigma) <= f0:
+                break
+        else:  # no step lowers the objective: the values are the fit
+            reg.set_active(x0)
+            break
+        rss = _rss_of(r1)
+        if abs(rss - sys_.rss(d)) <= LINEAR_TOL * rss:
+            break
+        res = residuals(m, train)
+    if weights[b] != own:  # the model with the chosen weight's effects (its options in the labels)
+        m = m.with_effects(alts[b].instances)
+        _set_weights(m, weights[b])
+    return m, alts[b], fits[b], rss
 
 
-def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
+def _record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: float, base: _Base, train: Dataset,
+            hold: Callable[[FlexibleModel], float], sigma: float) -> dict:
+    """What a fitted candidate gives: its likelihood ratio against the base (effective parameters), BIC, the
+    cross-validated RMS over the training poses (what the choice uses) and, for the report only, the held-out RMS."""
+    k = max(fit.n_effective - base.k, 1.0)
+    mlogp = -log10_chi2_sf(max(base.rss - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
+    n_res = 3 * train.n_obs
+    bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
+    reg = m2.registry
+    n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
+    return {"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
+            "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
+            "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
+            "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
+            "_model": m2, "_candidate": c, "_score": s}
+
+
+def _refit_best(base: _Base, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
                 sigma: float, opts: DiagnoseOptions, folds: np.ndarray,
                 should_stop: Callable[[], bool] | None) -> list[dict]:
-    """Refit the best-scored candidates (one per effect and location, at most ``refit_top``) for real, each with
-    its prior weight chosen by cross-validation — on ``opts.engine`` when one is given (they are independent);
-    their cross-validated RMS over the training poses is what the choice uses. The held-out RMS is computed for
-    the report only."""
-    rss0 = _rss(model, train)
-    k0 = _effective(model, train, sigma)
+    """Fit the best-scored candidates (one per effect and location, at most ``refit_top``), each with its prior
+    weight chosen by cross-validation (:func:`_fit_candidate`) — on ``opts.engine`` when one is given (they are
+    independent); their cross-validated RMS over the training poses is what the choice uses. The held-out RMS is
+    computed for the report only."""
     picked: list[dict] = []
     seen: set[tuple[str, str]] = set()
     for s in scored:
@@ -482,36 +587,91 @@ def _refit_best(model: FlexibleModel, train: Dataset, hold: Callable[[FlexibleMo
             picked.append(s)
     if should_stop and should_stop():
         raise Cancelled("diagnosis cancelled")
-    items = [(model, s["candidate"], train, sigma, folds) for s in picked]
+    items = [(base, s["candidate"], train, sigma, folds) for s in picked]
     if opts.engine is None:
         fits = [_fit_candidate(*it) for it in items]
     else:
         got = dict(opts.engine.map_unordered(_fit_candidate, items))
         fits = [got[i] for i in range(len(items))]
-    tried: list[dict] = []
-    for s, (m2, c, fit, rss1) in zip(picked, fits, strict=True):
-        k = max(fit.n_effective - k0, 1.0)
-        mlogp = -log10_chi2_sf(max(rss0 - rss1, 0.0) / sigma**2, max(int(round(k)), 1))
-        n_res = 3 * train.n_obs
-        bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
-        reg = m2.registry
-        n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
-        tried.append({"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
-                      "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
-                      "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
-                      "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
-                      "_model": m2, "_candidate": c})
-    return tried
+    return [_record(s, *fit, base, train, hold, sigma) for s, fit in zip(picked, fits, strict=True)]
 
 
-def _effective(model: FlexibleModel, data: Dataset, sigma: float) -> float:
-    """Effective number of fitted parameters (the active count, less what priors pin: trace of the hat matrix)."""
+WALK_STEPS = 60
+"""Cap on the accelerated Levenberg–Marquardt steps of the chosen candidate's fit."""
+WALK_TOL = 1e-6
+"""The chosen candidate's fit has converged when a step lowers the objective by less than this fraction."""
+
+
+def _chol(A: Array) -> Callable[[Array], Array]:
+    """A solver of the symmetric positive (semi-)definite system A x = b, A scaled to unit diagonal first."""
+    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    As = A / scale[:, None] / scale[None, :]
+    As[np.diag_indices_from(As)] += 1e-10
+    try:
+        cf = scipy.linalg.cho_factor(As, check_finite=False)
+        return lambda b: np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False)) / scale
+    except (np.linalg.LinAlgError, ValueError):
+        return lambda b: np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0]) / scale
+
+
+def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> None:
+    """``m`` fitted in place (the MAP least squares of :func:`_fit_candidate`) from its values, whose residuals
+    and Jacobian are ``res``, by Levenberg–Marquardt with geodesic acceleration (Transtrum, Machta & Sethna,
+    Phys. Rev. E 83, 036701, 2011): the step v of the damped normal equations plus half the second-order
+    correction a = −(A + λD)⁻¹ Jᵀ r_vv, r_vv the residuals' second directional derivative along v (one evaluation
+    without Jacobian at x + h v), kept while |a| ≤ |v| · 3/8 (D-norms). A curved valley of near-dependent
+    parameters — a table whose mean and slope trade against joint offsets and link geometry — is then followed
+    in a dozen steps, where plain damping crawls it in fifty."""
+    reg, lam, h = m.registry, 1e-6, 0.1
+    whole = np.zeros(train.n_poses, dtype=int)
+    for _ in range(WALK_STEPS):
+        keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
+        assert res.J is not None
+        J, r = res.J[keep], res.r[keep]
+        lin = linearise(m, train, whole, sigma, res)
+        x0, f0, dn = reg.get_active(), _objective(m, res.r, sigma), np.sqrt(np.diag(lin.A))
+        for _inner in range(20):
+            solve_ = _chol(lin.A + lam * np.diag(np.diag(lin.A)))
+            v = -solve_(lin.g)
+            reg.set_active(x0 + h * v)
+            r_vv = (2.0 / h) * ((residuals(m, train, jacobian=False).r[keep] - r) / h - J @ v)
+            a = -solve_(J.T @ r_vv)
+            reg.set_active(x0 + v + 0.5 * a)
+            r1 = residuals(m, train, jacobian=False).r
+            f1 = _objective(m, r1, sigma)
+            if f1 < f0 and 2.0 * np.linalg.norm(a * dn) <= 0.75 * np.linalg.norm(v * dn):
+                lam = max(lam / 3.0, 1e-15)
+                break
+            reg.set_active(x0)
+            lam *= 4.0
+        else:
+            return
+        if f0 - f1 < WALK_TOL * f1:
+            return
+        res = residuals(m, train)
+
+
+def _solve_chosen(t: dict, base: _Base, train: Dataset, hold: Callable[[FlexibleModel], float], sigma: float,
+                  folds: np.ndarray, should_stop: Callable[[], bool] | None) -> dict:
+    """The chosen candidate's model fitted by the solver from the base model's values (robust, identifiability
+    first, damping that follows a curved valley of near-dependent parameters as far as it goes: a Gauss–Newton fit
+    stops short), and its figures again at that fit: the model the next step starts from and the report
+    describes."""
+    keys = {(i.effect, i.location) for i in t["_candidate"].instances}
+    m2 = base.model.with_effects([e for e in t["_model"].effects if (e.effect, e.location) in keys])
+    _accelerated_fit(m2, train, sigma, _start(base, m2, train))
+    solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
+    fit = fit_weights(m2, train, folds, sigma, [{}])[0]
+    return _record(t["_score"], m2, t["_candidate"], fit, _rss(m2, train), base, train, hold, sigma)
+
+
+def _effective(model: FlexibleModel, J: Array, sigma: float) -> float:
+    """Effective number of fitted parameters (the active count, less what priors pin: trace of the hat matrix)
+    from the model's Jacobian ``J``."""
     reg = model.registry
     n_act = int(reg.active.sum())
     if not reg.has_prior:
         return float(n_act)
-    J = residuals(model, data).J
-    assert J is not None
     _, G = reg.prior_rows()
     D = J.T @ J / sigma**2
     try:
@@ -609,13 +769,15 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
         if should_stop and should_stop():
             break
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
-        tried = _refit_best(model, train, hold_rms, score_candidates(model, train, cands, sigma), sigma, opts,
-                            folds, should_stop)
+        lin = _linearise(model, train, sigma)
+        tried = _refit_best(lin, train, hold_rms, score_candidates(model, train, cands, sigma, lin.res), sigma,
+                            opts, folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
         ok = [t for t in tried if t["log10_p"] < threshold and t["cv_rms_mm"] / 1e3 < current_cv * (1 - opts.min_gain)]
         if not ok:
             break
-        best = _choose(ok)
+        best = _solve_chosen(_choose(ok), lin, train, hold_rms, sigma, folds, should_stop)
+        tried[:] = [best if t["label"] == best["label"] else t for t in tried]
         steps.append(_step_record(best, current_cv, current_hold, base_hold, floor))
         model = best["_model"]
         current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
