@@ -16,9 +16,11 @@ and k small solves — and the same Jacobian serves every prior weight tried (:f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -73,32 +75,73 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     assert res.J is not None
     e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
     keep = np.repeat(~gross_errors(e3), 3)
-    J, r = res.J[keep], res.r[keep]
+    J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
     fold = np.repeat(folds[data.obs_pose], 3)[keep]
+    Js = sparse(J)
     grams = []
     for f in np.unique(fold):
-        m = fold == f
-        Jf, rf = J[m], r[m]
-        grams.append((Jf.T @ Jf, Jf.T @ rf, float(rf @ rf)))
+        rows = np.flatnonzero(fold == f)
+        Jf, rf = Js[rows], r[rows]
+        grams.append((gram(Jf), np.asarray(Jf.T @ rf), float(rf @ rf)))
     n = J.shape[1]
     JtJ = np.sum([G for G, _, _ in grams], axis=0) if grams else np.zeros((n, n))
     Jtr = np.sum([h for _, h, _ in grams], axis=0) if grams else np.zeros(n)
     A, g = JtJ.copy(), Jtr.copy()
     pr, G = model.registry.prior_rows()
     if len(pr):
-        A = A + sigma_ref**2 * (G.T @ G)
+        A = A + sigma_ref**2 * gram(sparse(G))
         g = g + sigma_ref**2 * (G.T @ pr)
     return System(r, grams, JtJ, Jtr, A, g)
+
+
+SPARSE_DENSITY = 0.2
+"""A matrix with fewer non-zero entries than this share (a fine table's Jacobian: two knots of each joint per
+pose; a smoothness prior's rows) is multiplied as a sparse one."""
+
+
+def sparse(M: Array) -> Any:
+    """``M`` as a sparse (CSR) matrix when it is large and mostly zeros, else as it is."""
+    if M.size > 100_000 and np.count_nonzero(M) < SPARSE_DENSITY * M.size:
+        return scipy.sparse.csr_matrix(M)
+    return M
+
+
+def gram(M: Any) -> Array:
+    """MᵀM as a dense array (``M`` dense, or sparse from :func:`sparse`)."""
+    P = M.T @ M
+    return np.asarray(P.toarray() if scipy.sparse.issparse(P) else P)
 
 
 def _solve(A: Array, b: Array) -> Array:
     scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
     As = A / scale[:, None] / scale[None, :]
-    As[np.diag_indices_from(As)] += 1e-10
+    As[np.diag_indices_from(As)] += RIDGE
     try:
         return np.asarray(scipy.linalg.solve(As, b / scale, assume_a="pos"), dtype=float) / scale
     except (np.linalg.LinAlgError, ValueError):
         return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
+
+
+RIDGE = 1e-10
+"""Ridge on the normal matrix scaled to unit diagonal: directions neither the data nor the priors determine
+(exactly dependent parameters) take no step and count for no effective parameter."""
+
+
+def hat_trace(A: Array, D: Array) -> float:
+    """tr(A⁻¹ D): the effective number of parameters of a fit with normal matrix ``A`` = D + σ²GᵀG (D = JᵀJ), A
+    scaled to unit diagonal with :data:`RIDGE` — dependent parameters, not fixed, then count for nothing instead
+    of for the noise of a singular solve."""
+    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    As = A / scale[:, None] / scale[None, :]
+    As[np.diag_indices_from(As)] += RIDGE
+    Ds = D / scale[:, None] / scale[None, :]
+    try:
+        return float(np.trace(scipy.linalg.cho_solve(scipy.linalg.cho_factor(As, check_finite=False), Ds,
+                                                     check_finite=False)))
+    except (np.linalg.LinAlgError, ValueError):
+        w, V = np.linalg.eigh(As)
+        ok = w > RIDGE * max(float(w.max()), 1e-300)
+        return float(np.sum((V[:, ok].T @ Ds @ V[:, ok]).diagonal() / w[ok]))
 
 
 def _cv_ms(s: System, A: Array, g: Array) -> float:
@@ -151,11 +194,7 @@ def fit_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_re
         A, g = with_weights(model, s, sigma_ref, w)
         d = s.step(A, g)
         cv = float(np.sqrt(_cv_ms(s, A, g))) if s.n else float(np.sqrt(3.0 * np.mean(s.r**2)))
-        try:
-            n_eff = float(np.trace(np.linalg.solve(A, s.JtJ))) if s.n else 0.0
-        except np.linalg.LinAlgError:
-            n_eff = float(s.n)
-        out.append(WeightFit(cv, d, s.rss(d), n_eff))
+        out.append(WeightFit(cv, d, s.rss(d), hat_trace(A, s.JtJ) if s.n else 0.0))
     return out
 
 

@@ -45,7 +45,7 @@ import scipy.stats
 
 from .breakdown import describe, remaining_breakdown
 from .calibrate import Calibration, calibrate, refit_tracker
-from .crossval import WeightFit, cv_rms, fit_weights, linearise, pose_folds, with_weights
+from .crossval import System, WeightFit, cv_rms, fit_weights, gram, hat_trace, linearise, pose_folds, sparse, with_weights
 from .effects import BY_NAME, REGISTRY
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -436,8 +436,6 @@ def _penalty_weights(robot: Robot, insts: list[EffectInstance], m: FlexibleModel
     return {p.name: p.weight for inst in insts for p in inst.kind.penalties(robot, inst, m.indices(inst))}
 
 
-GN_STEPS = 8
-"""Cap on the Gauss–Newton steps of a candidate's fit."""
 DAMPING = (1e-6, 1e-4, 1e-2, 1.0)
 """Marquardt's λ (on diag of the normal matrix) a candidate's step tries in turn until it lowers the objective."""
 LINEAR_TOL = 1e-3
@@ -514,44 +512,62 @@ def _objective(m: FlexibleModel, r: Array, sigma: float) -> float:
 
 def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, folds: np.ndarray
                    ) -> tuple[FlexibleModel, Candidate, WeightFit, float]:
-    """One candidate fitted from the base model's values by Gauss–Newton steps on the MAP least squares (its
-    prior's penalties in it), the prior weight chosen at every linearisation by k-fold cross-validation over the
-    training poses (:func:`kinematics.crossval.fit_weights`); until an undamped step reaches the RSS its
-    linearisation promised (:data:`LINEAR_TOL`: the fit of a model linear over the step). A step that would raise
-    the objective is damped (Marquardt, :data:`DAMPING`) — a large table far from linear from the base moves
-    near-dependent directions the training poses hardly see. The first linearisation reuses the base's Jacobian
-    (:func:`_start`): a candidate that enters linearly costs its own columns and one evaluation without Jacobian.
-    Returns the fitted model (the candidate's effects at the chosen weight), the candidate, the figures of the last
-    linearisation and the training RSS at the model's values. Module level: what an executor's workers run."""
+    """One candidate fitted from the base model's values on the MAP least squares (its prior's penalties in it),
+    the prior weight chosen by k-fold cross-validation over the training poses
+    (:func:`kinematics.crossval.fit_weights`). First one Gauss–Newton step from the base's linearisation, which
+    reuses the base's Jacobian (:func:`_start`: only the candidate's own columns are evaluated); a step that would
+    raise the objective is damped (Marquardt, :data:`DAMPING`). When the step reaches the RSS it promised
+    (:data:`LINEAR_TOL`), the candidate enters linearly and that is its fit. Otherwise (a large table, a missing
+    rigid transform: far from linear from the base) the fit is walked to convergence (:func:`_accelerated_fit`)
+    and the weight chosen again there, until it stays. Returns the fitted model (the candidate's effects at the
+    chosen weight), the candidate, the figures of the last linearisation and the training RSS at the model's
+    values. Module level: what an executor's workers run."""
     limit_blas_threads()
     m = base.model.with_effects(c.instances)
     alts, weights = _prior_alternatives(m, c)
     own = {p.name: p.weight for p in m.registry.penalties if p.name in weights[0]}
-    reg, res, rss = m.registry, _start(base, m, train), base.rss
-    for _ in range(GN_STEPS):
-        sys_ = linearise(m, train, folds, sigma, res)
-        fits = fit_weights(m, train, folds, sigma, weights, system=sys_)
-        b = int(np.argmin([f.cv_rms for f in fits]))
-        A, g = with_weights(m, sys_, sigma, weights[b])
-        _set_weights(m, weights[b])
-        x0, f0 = reg.get_active(), _objective(m, res.r, sigma)
-        for lam in DAMPING:
-            d = sys_.step(A, g, lam)
-            reg.set_active(x0 + d)
-            r1 = residuals(m, train, jacobian=False).r
-            if _objective(m, r1, sigma) <= f0:
-                break
-        else:  # no step lowers the objective: the values are the fit
-            reg.set_active(x0)
+    res = _start(base, m, train)
+    sys_ = linearise(m, train, folds, sigma, res)
+    fits = fit_weights(m, train, folds, sigma, weights, system=sys_)
+    b = int(np.argmin([f.cv_rms for f in fits]))
+    A, g = with_weights(m, sys_, sigma, weights[b])
+    _set_weights(m, weights[b])
+    rss = _damped_step(m, train, sigma, sys_, (A, g), res)
+    for _ in range(3):
+        if rss is not None:
             break
-        rss = _rss_of(r1)
-        if abs(rss - sys_.rss(d)) <= LINEAR_TOL * rss:
-            break
+        _accelerated_fit(m, train, sigma, residuals(m, train))
         res = residuals(m, train)
+        fits = fit_weights(m, train, folds, sigma, weights, res)
+        b_new = int(np.argmin([f.cv_rms for f in fits]))
+        if b_new == b:
+            rss = _rss_of(res.r)
+        b = b_new
+        _set_weights(m, weights[b])
+    if rss is None:
+        rss = _rss(m, train)
     if weights[b] != own:  # the model with the chosen weight's effects (its options in the labels)
         m = m.with_effects(alts[b].instances)
         _set_weights(m, weights[b])
     return m, alts[b], fits[b], rss
+
+
+def _damped_step(m: FlexibleModel, train: Dataset, sigma: float, sys_: System, normal: tuple[Array, Array],
+                 res: Residuals) -> float | None:
+    """One Gauss–Newton step of ``m`` on its linearisation ``sys_`` (normal matrix and gradient ``normal``),
+    damped as far as needed to lower the objective. The training RSS reached when the step was linear (or no step
+    helps: the values are the fit); None when it was not (``m`` moved there: the fit is to be walked on)."""
+    reg = m.registry
+    x0, f0 = reg.get_active(), _objective(m, res.r, sigma)
+    for lam in DAMPING:
+        d = sys_.step(*normal, lam)
+        reg.set_active(x0 + d)
+        r1 = residuals(m, train, jacobian=False).r
+        if _objective(m, r1, sigma) <= f0:
+            rss = _rss_of(r1)
+            return rss if abs(rss - sys_.rss(d)) <= LINEAR_TOL * rss else None
+    reg.set_active(x0)
+    return _rss_of(res.r)
 
 
 def _record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: float, base: _Base, train: Dataset,
@@ -627,7 +643,7 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
     for _ in range(WALK_STEPS):
         keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
         assert res.J is not None
-        J, r = res.J[keep], res.r[keep]
+        J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
         lin = linearise(m, train, whole, sigma, res)
         x0, f0, dn = reg.get_active(), _objective(m, res.r, sigma), np.sqrt(np.diag(lin.A))
         for _inner in range(20):
@@ -653,13 +669,12 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
 
 def _solve_chosen(t: dict, base: _Base, train: Dataset, hold: Callable[[FlexibleModel], float], sigma: float,
                   folds: np.ndarray, should_stop: Callable[[], bool] | None) -> dict:
-    """The chosen candidate's model fitted by the solver from the base model's values (robust, identifiability
-    first, damping that follows a curved valley of near-dependent parameters as far as it goes: a Gauss–Newton fit
-    stops short), and its figures again at that fit: the model the next step starts from and the report
-    describes."""
-    keys = {(i.effect, i.location) for i in t["_candidate"].instances}
-    m2 = base.model.with_effects([e for e in t["_model"].effects if (e.effect, e.location) in keys])
-    _accelerated_fit(m2, train, sigma, _start(base, m2, train))
+    """The chosen candidate's model walked on from its fit to convergence (:func:`_accelerated_fit`: a fit that
+    stopped after one linear step may sit in a curved valley of near-dependent parameters) and fitted by the solver
+    from there (robust, identifiability first), its figures again at that fit: the model the next step starts from
+    and the report describes."""
+    m2 = t["_model"]
+    _accelerated_fit(m2, train, sigma, residuals(m2, train))
     solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
     fit = fit_weights(m2, train, folds, sigma, [{}])[0]
     return _record(t["_score"], m2, t["_candidate"], fit, _rss(m2, train), base, train, hold, sigma)
@@ -673,11 +688,8 @@ def _effective(model: FlexibleModel, J: Array, sigma: float) -> float:
     if not reg.has_prior:
         return float(n_act)
     _, G = reg.prior_rows()
-    D = J.T @ J / sigma**2
-    try:
-        return float(np.trace(np.linalg.solve(D + G.T @ G, D)))
-    except np.linalg.LinAlgError:
-        return float(n_act)
+    D = gram(sparse(J)) / sigma**2
+    return hat_trace(D + gram(sparse(G)), D)
 
 
 def _choose(ok: list[dict]) -> dict:

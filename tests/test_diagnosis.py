@@ -125,3 +125,57 @@ def test_candidate_refits_on_an_executor_give_the_same_diagnosis(kr360):
     assert there["verdict"]["remaining_rms_mm"] == pytest.approx(here["verdict"]["remaining_rms_mm"], rel=1e-9)
     assert [c["cv_rms_mm"] for c in there["candidates"]] == pytest.approx([c["cv_rms_mm"] for c in here["candidates"]],
                                                                           rel=1e-9)
+
+
+def _linearised_step(kr360, truth: str, model: str, seed: int):
+    """A calibrated model, its linearisation, the pose folds and σ on a simulated cell."""
+    from kinematics.calibrate import calibrate
+    from kinematics.crossval import pose_folds
+    from kinematics.diagnosis import _linearise
+
+    train, _ = _cell(kr360, truth, seed)
+    sigma = noise_floor(train)[0]
+    assert sigma is not None
+    cal = calibrate(FlexibleModel(kr360, model), train, None)
+    return train, _linearise(cal.model, train, sigma), pose_folds(train, 5, 0), sigma
+
+
+def _solver_fit(base, c, train, sigma):
+    from kinematics.solver import SolveOptions, solve
+
+    ref = base.model.with_effects(c.instances)
+    solve(ref, train, SolveOptions(sigma_ref=sigma, robust=False))
+    return ref
+
+
+def test_candidate_fit_from_the_shared_linearisation_equals_the_solvers(kr360):
+    from kinematics.crossval import cv_rms
+    from kinematics.diagnosis import Candidate, _fit_candidate, _rss, _start
+    from kinematics.residuals import residuals
+
+    train, base, folds, sigma = _linearised_step(kr360, "rigid+joint_compliance@q3", "rigid", 3)
+    c = Candidate("joint_compliance", "q3")
+    m2 = base.model.with_effects(c.instances)
+    shared, full = _start(base, m2, train), residuals(m2, train)
+    # the base's columns reused, the candidate's evaluated alone: the full Jacobian of the candidate model
+    assert np.allclose(shared.J, full.J, rtol=0, atol=1e-12 * np.abs(full.J).max())
+    m, _, fit, rss = _fit_candidate(base, c, train, sigma, folds)
+    ref = _solver_fit(base, c, train, sigma)
+    assert rss == pytest.approx(_rss(ref, train), rel=1e-3) and rss < 0.2 * base.rss
+    assert fit.cv_rms == pytest.approx(cv_rms(ref, train, folds, sigma), rel=1e-3)
+    k = m.registry.index("joint_compliance.q3.c")
+    assert m.registry.values[k] == pytest.approx(ref.registry.values[k], rel=1e-3)
+
+
+def test_candidate_far_from_linear_is_walked_to_the_solvers_fit(kr360):
+    from kinematics.crossval import cv_rms
+    from kinematics.diagnosis import Candidate, _fit_candidate, _rss
+
+    # the tracker frame withheld: a rigid transform at the root of millimetres and milliradians, which a first
+    # Gauss–Newton step from the base does not reach (the fit is walked on, the figures taken there)
+    train, base, folds, sigma = _linearised_step(kr360, "rigid", "smr_offset+link_geometry+joint_offset", 5)
+    c = Candidate("rail_geometry", "e1")
+    _, _, fit, rss = _fit_candidate(base, c, train, sigma, folds)
+    ref = _solver_fit(base, c, train, sigma)
+    assert rss == pytest.approx(_rss(ref, train), rel=1e-3) and rss < 0.01 * base.rss
+    assert fit.cv_rms == pytest.approx(cv_rms(ref, train, folds, sigma), rel=1e-3)

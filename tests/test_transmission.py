@@ -98,3 +98,17 @@ def test_without_the_table_cv_sees_the_gap(kr360):
     solve(with_table, data, SolveOptions(sigma_ref=15e-6))
     folds = pose_folds(data, 5)
     assert cv_rms(with_table, data, folds, 15e-6) < 0.8 * cv_rms(rigid, data, folds, 15e-6)
+
+
+def test_effective_parameters_count_dependent_ones_for_nothing():
+    from kinematics.crossval import hat_trace
+
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(60, 4))
+    J = np.column_stack([J, 3.0 * J[:, 0]])  # five parameters, four directions: one exactly dependent
+    D = J.T @ J
+    assert hat_trace(D, D) == pytest.approx(4.0, abs=1e-4)
+    G = np.zeros((1, 5))
+    G[0, 2] = 10.0  # a prior on the third: it counts for less than one
+    k = hat_trace(D + G.T @ G, D)
+    assert 3.0 < k < 4.0 - 1e-3
