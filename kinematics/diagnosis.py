@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 import scipy.special
 import scipy.stats
 
@@ -344,6 +345,17 @@ def _candidate_columns(sm: FlexibleModel, c: Candidate) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
+def _projected_drop(X: Array, r: Array) -> tuple[float, int]:
+    """|Qᵀr|² over the columns of the QR of ``X`` (unit-norm columns) whose pivot exceeds 1e-6, and their number —
+    from the triangular factor of [X r] alone (its last column holds Qᵀr), Q never formed."""
+    qr, _tau, _work, info = scipy.linalg.lapack.dgeqrf(np.asfortranarray(np.column_stack([X, r])), overwrite_a=True)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"QR failed (LAPACK info {info})")
+    n = min(qr.shape[0], X.shape[1])
+    ok = np.abs(np.diag(qr)[:n]) > 1e-6
+    return float(np.sum(qr[:n, X.shape[1]][ok] ** 2)), int(ok.sum())
+
+
 def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float,
                      res: Residuals | None = None) -> list[dict]:
     """Score (Lagrange-multiplier) test of every candidate at the fitted ``model`` (``res``: its residuals and
@@ -359,7 +371,7 @@ def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate
     if Rb is not None:
         Q = Q[:, np.abs(np.diag(Rb)) > 1e-9]
     r_perp = r - Q @ (Q.T @ r)
-    out = []
+    out: list[dict[str, Any]] = []
     for sm, mem in _super_models(model, cands):
         reg = sm.registry
         reg.active[:] = False
@@ -380,12 +392,9 @@ def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate
             X = X[:, nrm > 1e-12 * max(float(np.linalg.norm(Jn[:, cols])), 1e-300)]
             if X.shape[1] == 0:
                 continue
-            Qx, Rx = np.linalg.qr(X / np.linalg.norm(X, axis=0))
-            Qx = Qx[:, np.abs(np.diag(Rx)) > 1e-6]
-            if Qx.shape[1] == 0:
+            drop, k = _projected_drop(X / np.linalg.norm(X, axis=0), r_perp)
+            if k == 0:
                 continue
-            drop = float(np.sum((Qx.T @ r_perp) ** 2))
-            k = Qx.shape[1]
             mlogp = -log10_chi2_sf(drop / sigma**2, k)
             out.append({"candidate": c, "score": drop / sigma**2, "dof": k, "log10_p": -mlogp})
     # exactly equivalent columns score the same: then fewer parameters, then the earlier effect of the vocabulary
