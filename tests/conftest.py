@@ -4,6 +4,7 @@ real data is read from ../shared/data when it is there."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,17 @@ limit_blas_threads()  # one BLAS thread, as in the product (kinematics/threads.p
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """Workers for ``-n auto`` (pyproject's addopts): the whole suite (or a folder of it) runs on one pytest-xdist
+    worker per CPU, at most 4; a run of named files or tests stays in this process (no workers to start, ``-x`` and
+    ``--pdb`` as usual). ``-n N`` or $PYTEST_XDIST_AUTO_NUM_WORKERS choose for themselves."""
+    if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
+        return int(os.environ["PYTEST_XDIST_AUTO_NUM_WORKERS"])
+    named = [a for a in config.args if "::" in a or not Path(a.split("::")[0]).is_dir()]
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return 0 if named or cpus < 2 else min(cpus, 4)
 
 
 @pytest.fixture(scope="session")
