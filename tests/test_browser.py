@@ -2,9 +2,10 @@
 
 One server (with a token) and one browser page are shared by the tests of this module, which run in order and
 build on each other: the operator's path, reload, history, comparison, diagnosis and recalibration, robot switch,
-a radians file, compensation, duplicates and a hostile CSV. Skipped with a reason where no chromium is installed
-(a user's machine), never in CI (CI=true): there it fails. Screenshots go to out/screenshots/ (or
-$COCKPIT_SCREENSHOTS) — look at them.
+a radians file, compensation, duplicates, a hostile CSV and the study card. They run on one pytest-xdist worker
+(one group), in order. Skipped with a reason where no chromium is installed (a user's machine), never in CI
+(CI=true): there it fails. Screenshots go to out/screenshots/ (or $COCKPIT_SCREENSHOTS) — look at them (the tests
+that do not look at the 3D scene leave its frame empty: ``no_scene``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -32,7 +34,7 @@ TOKEN = "browser-test-token-7f3a"
 SHOTS = Path(os.environ.get("COCKPIT_SCREENSHOTS", REPO / "out" / "screenshots"))
 HOSTILE = "<img src=x onerror=window.__pwned=location.search>"
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]  # one server, one page: one worker, in order
 
 
 def _wait(page, expr: str, timeout: float = 180000) -> None:
@@ -89,14 +91,18 @@ def server(tmp_path_factory):
                              "--data-dir", str(data), "--token", TOKEN], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"
-    for _ in range(160):
+    t_end = time.time() + 300  # a first start on a fresh clone compiles the numba kernels: tens of s under load
+    while True:
         try:
             urllib.request.urlopen(urllib.request.Request(url + "/api/health", headers={"X-Cockpit-Token": TOKEN}),
-                                   timeout=1)
+                                   timeout=5)
             break
         except OSError:
             if proc.poll() is not None:
                 raise RuntimeError(proc.stdout.read() if proc.stdout else "server died") from None
+            if time.time() > t_end:
+                proc.kill()
+                raise RuntimeError("the server did not answer /api/health within 300 s") from None
             time.sleep(0.25)
     yield Server(url)
     proc.terminate()
@@ -119,6 +125,25 @@ def page(server):
         pg.set_default_timeout(180000)
         yield pg
         browser.close()
+
+
+def _scene_frame(url: str) -> bool:
+    return urllib.parse.urlsplit(url).path.startswith("/scene/")  # the viser client, not /api/scene/...
+
+
+def _empty_scene(route) -> None:
+    route.fulfill(status=200, content_type="text/html", body="<!doctype html><title>scene not loaded</title>")
+
+
+@pytest.fixture()
+def no_scene(page):
+    """The 3D scene's frame left empty in a test that looks at no part of it. Its WebGL client, software-rendered
+    here, costs seconds of CPU on every page load and renders on while the page is open: most of the browser's CPU
+    time in this module. The tests that look at the scene (the operator's path, the robot switch, the hostile CSV,
+    whose pose ids the scene labels) load it; the rest of the page, the server and its scene state are the same."""
+    page.route(_scene_frame, _empty_scene)
+    yield page
+    page.unroute(_scene_frame, _empty_scene)
 
 
 def _open(page, server, fragment: str = "") -> None:
@@ -191,7 +216,7 @@ def test_operator_path_and_labelled_plots(page, server):
     assert page.errors == []  # type: ignore[attr-defined]
 
 
-def test_reload_restores_the_open_calibration(page, server):
+def test_reload_restores_the_open_calibration(page, server, no_scene):
     cal = _hash(page)["cal"]
     page.reload()
     _wait(page, "document.body.dataset.ready === '1'")
@@ -202,6 +227,7 @@ def test_reload_restores_the_open_calibration(page, server):
     assert "PARAMS.json" in _text(page, "#exports")
     # the same link in a fresh tab shows the same
     other = page.context.browser.new_page(viewport={"width": 1200, "height": 900})
+    other.route(_scene_frame, _empty_scene)
     other.goto(f"{server.url}/?token={TOKEN}#" + page.evaluate("location.hash.slice(1)"))
     _wait(other, "document.body.dataset.ready === '1'")
     assert cal in other.inner_text("#inspect-title")
@@ -209,7 +235,7 @@ def test_reload_restores_the_open_calibration(page, server):
     _shot(page, "03_reloaded")
 
 
-def test_compare_two_calibrations(page, server):
+def test_compare_two_calibrations(page, server, no_scene):
     first = _hash(page)["cal"]
     second = _calibrate(page, "seed")
     assert second and second != first
@@ -231,7 +257,7 @@ def test_compare_two_calibrations(page, server):
     _shot(page, "04_compare")
 
 
-def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server):
+def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server, no_scene):
     page.click("#btn-compare-close")
     page.fill("#diag-model", "rigid")
     page.click("#btn-diag")
@@ -262,7 +288,7 @@ def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server):
         _shot(page, "06_recalibrated_compare")
 
 
-def test_open_an_old_diagnosis_from_the_history(page, server):
+def test_open_an_old_diagnosis_from_the_history(page, server, no_scene):
     diag = _hash(page)["diag"]
     _open(page, server, "#robot=kr360-rail")
     assert page.is_hidden("#diag-body")
@@ -273,7 +299,7 @@ def test_open_an_old_diagnosis_from_the_history(page, server):
     _shot(page, "07_old_diagnosis")
 
 
-def test_compensation_round_trip(page, server):
+def test_compensation_round_trip(page, server, no_scene):
     from kinematics.compensate import model_for_tcp
     from kinematics.measurements import read_poses
     from kinematics.params_io import load_params
@@ -319,7 +345,7 @@ def test_compensation_round_trip(page, server):
     _shot(page, "08_compensation")
 
 
-def test_same_file_twice_is_one_entry(page, server):
+def test_same_file_twice_is_one_entry(page, server, no_scene):
     ds = server.call("/datasets")[0]  # type: ignore[index]
     csv = server.call(f"/datasets/{ds['id']}/csv")
     f = SHOTS.parent / "compensation" / "same.csv"
@@ -336,7 +362,7 @@ def test_same_file_twice_is_one_entry(page, server):
     assert len(server.call("/datasets")) == n + 2  # type: ignore[arg-type]  # stored, but listed once
 
 
-def test_radians_file_is_a_failed_fit_with_the_unit_hint(page, server):
+def test_radians_file_is_a_failed_fit_with_the_unit_hint(page, server, no_scene):
     ds = server.call("/datasets")[0]  # type: ignore[index]
     lines = str(server.call(f"/datasets/{ds['id']}/csv")).splitlines()
     head_at = next(i for i, ln in enumerate(lines) if not ln.startswith("#"))
@@ -434,4 +460,25 @@ def test_hostile_csv_runs_no_script_and_the_token_stays_unreadable(page, server)
     assert TOKEN not in page.evaluate("document.cookie") and TOKEN not in page.evaluate("location.href")
     assert TOKEN not in page.content()
     _shot(page, "11_hostile_csv")
+    assert page.errors == []  # type: ignore[attr-defined]
+
+
+def test_study_card(page, server, no_scene):
+    """A small study from the page: its table row, the accuracy map's legend, the curve as a plotly chart."""
+    _open(page, server, "#robot=kr360-rail")
+    page.fill("#study-counts", "12")
+    page.fill("#study-runs", "2")
+    page.fill("#study-model", "rigid")
+    page.fill("#study-truth", "rigid")
+    page.uncheck("#study-optimal")
+    page.click("#btn-study")
+    _wait(page, "document.querySelectorAll('#study-table tr').length === 2")
+    cells = page.locator("#study-table tr").nth(1).locator("td").all_text_contents()
+    assert cells[:3] == ["random-12", "2", "0"] and float(cells[5]) > 0
+    page.click("#btn-study-map")
+    _wait(page, "document.getElementById('study-legend').textContent.includes('test poses')")
+    assert page.text_content("#study-legend").startswith("random-12, p95 per test pose: ")
+    # the page serves plotly.js from the installed package: the curve is a plotly chart
+    _wait(page, "!!window.Plotly && !!document.querySelector('#plot-study svg')")
+    page.locator("#study-card").screenshot(path=str(SHOTS / "study.png"))
     assert page.errors == []  # type: ignore[attr-defined]
