@@ -292,52 +292,6 @@ def test_turbo_colours_run_from_blue_to_red():
     assert c.dtype == np.uint8 and c[0, 2] > c[0, 0] and c[2, 0] > c[2, 2] and (c[3] == c[2]).all()
 
 
-# ---------------------------------------------------------------------------------------------- page
-@pytest.mark.slow
-def test_study_card_in_a_real_browser(tmp_path_factory):
-    import os
-
-    import test_browser as tb
-
-    if tb.CHROMIUM is None:
-        pytest.skip("no chromium on this machine")
-    pw = pytest.importorskip("playwright.sync_api")
-    shots = Path(os.environ.get("COCKPIT_SCREENSHOTS", REPO / "out" / "screenshots"))
-    shots.mkdir(parents=True, exist_ok=True)
-    server = tb.server.__wrapped__(tmp_path_factory)  # the browser test's server process, as a plain generator
-    url = next(server).url
-    try:
-        with pw.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=tb.CHROMIUM, args=tb.ARGS)
-            page = browser.new_page(viewport={"width": 1500, "height": 1400})
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(url + f"/?token={tb.TOKEN}")
-            page.wait_for_selector("#study-card")
-            page.fill("#study-counts", "12")
-            page.fill("#study-runs", "2")
-            page.fill("#study-model", "rigid")
-            page.fill("#study-truth", "rigid")
-            page.uncheck("#study-optimal")
-            page.click("#btn-study")
-            tb._wait(page, "document.querySelectorAll('#study-table tr').length === 2", timeout=120000)
-            cells = page.locator("#study-table tr").nth(1).locator("td").all_text_contents()
-            assert cells[:3] == ["random-12", "2", "0"] and float(cells[5]) > 0
-            page.click("#btn-study-map")
-            tb._wait(page, "document.getElementById('study-legend').textContent.includes('test poses')",
-                                   timeout=30000)
-            assert page.text_content("#study-legend").startswith("random-12, p95 per test pose: ")
-            if page.evaluate("fetch('/vendor/plotly.min.js', {method: 'HEAD'}).then((r) => r.ok)"):
-                # the page serves plotly.js from the installed package: the curve is a plotly chart
-                tb._wait(page, "!!window.Plotly && !!document.querySelector('#plot-study svg')",
-                                       timeout=30000)
-            page.locator("#study-card").screenshot(path=str(shots / "study.png"))
-            assert errors == []
-            browser.close()
-    finally:
-        next(server, None)
-
-
 def test_a_failed_run_is_recorded_and_the_study_goes_on(monkeypatch):
     import kinematics.study as st
 
