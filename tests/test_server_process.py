@@ -24,14 +24,15 @@ def _free_port() -> int:
 def _start(data: Path, port: int) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--headless", "--port", str(port),
                              "--data-dir", str(data)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    for _ in range(120):
+    t_end = time.time() + 300  # a first start on a fresh clone compiles the numba kernels: tens of s under load
+    while time.time() < t_end and proc.poll() is None:
         try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=5)
             return proc
         except OSError:
             time.sleep(0.25)
     proc.kill()
-    raise RuntimeError("server did not start")
+    raise RuntimeError(f"server did not start (exit code {proc.wait()})")
 
 
 def _call(port: int, path: str, body: dict | None = None) -> dict:
@@ -47,17 +48,19 @@ def _measured_and_a_long_job(port: int) -> tuple[dict, dict, dict]:
     long job)."""
     ps = _call(port, "/posesets", {"count": 40, "seed": 2})
     job = _call(port, "/measurements", {"poseset": ps["id"]})
-    for _ in range(200):
-        m = _call(port, f"/measurements/{job['id']}")
-        if m["status"] == "done":
-            break
-        time.sleep(0.1)
+    m = _until(port, f"/measurements/{job['id']}", ("done", "failed", "cancelled"))
     long = _call(port, "/poseset-jobs", {"count": 600, "method": "optimal"})  # minutes of work
-    for _ in range(200):
-        if _call(port, f"/poseset-jobs/{long['id']}")["status"] == "running":
-            break
-        time.sleep(0.05)
+    _until(port, f"/poseset-jobs/{long['id']}", ("running",))
     return ps, m, long
+
+
+def _until(port: int, path: str, statuses: tuple[str, ...], timeout: float = 300) -> dict:
+    """The job at ``path`` once its status is one of ``statuses`` (a loaded machine may take long: no tight limit)."""
+    t_end = time.time() + timeout
+    while (j := _call(port, path))["status"] not in statuses:
+        assert time.time() < t_end, f"{path} still {j['status']} after {timeout:.0f} s"
+        time.sleep(0.05)
+    return j
 
 
 @pytest.mark.slow
