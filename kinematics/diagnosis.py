@@ -18,11 +18,14 @@
    enough poses per knot), at one joint or at every joint at once. A score (Lagrange-multiplier) test ranks them
    cheaply: the drop of the training residual sum of squares that a linearised refit on the candidate's
    Jacobian columns, made orthogonal to the model's, would give, as a χ² against the floor. The best few are
-   refitted for real, the weight of a candidate's prior (a table's smoothness) chosen by k-fold
-   cross-validation over the training poses (:mod:`kinematics.crossval`). One is kept when its likelihood-ratio
-   χ² (on its effective parameters) beats a Bonferroni-corrected threshold *and* it lowers the cross-validated
-   RMS by ``min_gain``, so noise never "finds" an effect; among those within 2 % of the best, the lowest BIC,
-   then the fewest parameters. Repeat until the cross-validated residual sits at the floor or nothing
+   fitted (the MAP least squares, from the model's values: one Gauss–Newton step on the model's Jacobian, which
+   the candidates share, with only their own columns evaluated; walked to convergence by geodesic-accelerated
+   Levenberg–Marquardt when that step is not linear), the weight of a candidate's prior (a table's smoothness)
+   chosen by k-fold cross-validation over the training poses (:mod:`kinematics.crossval`); the chosen one is
+   walked to convergence and refitted by the solver (robust, identifiability first). One is kept when its
+   likelihood-ratio χ² (on its effective parameters) beats a Bonferroni-corrected threshold *and* it lowers the
+   cross-validated RMS by ``min_gain``, so noise never "finds" an effect; among those within 2 % of the best,
+   the lowest BIC, then the fewest parameters. Repeat until the cross-validated residual sits at the floor or nothing
    significant helps. **Only training poses choose**: the held-out poses are scored for the report, never used
    for a decision, so the reported shrink is what the diagnosis would deliver on new poses.
 4. **How far** — held-out RMS before and after each added effect, the share of the gap it closes, and what
