@@ -39,7 +39,7 @@ from .errors import SpecError
 from .params import Parameter, Registry
 from .robot import Robot
 from .spec import EffectInstance, parse_spec, sort_instances
-from .tape import Tape, evaluate
+from .tape import Rows, Tape, evaluate, evaluate_rows
 from .transforms import Array
 
 
@@ -145,6 +145,27 @@ class FlexibleModel:
         ``joint_jacobian``: also return the TCP's joint Jacobian (joint axes only: the slope of Θ(θ) and the
         pose dependence of the gravity load are left out — Newton steps on the full model converge with it).
         """
+        q, x = self._inputs(q, values, frame)
+        if len(q) == 0:
+            return self._empty(jacobian, joint_jacobian)
+        tape = self.tape(q, ctx or Context(), x, frame)
+        ev = evaluate(tape, x, self.registry.active, jacobian=jacobian, joint_jacobian=joint_jacobian)
+        return Prediction(ev.points, tape.names, ev.R_tcp, ev.J, ev.J_rot, ev.Jq)
+
+    def observed(self, q: Array, ctx: Context | None, obs_pose: np.ndarray, obs_target: np.ndarray, *,
+                 frame: str = "tracker", values: Array | None = None) -> Rows:
+        """The points of poses ``q`` and the Jacobian (active parameters) at the observations (pose
+        ``obs_pose[k]``, point ``obs_target[k]``) only, stacked as the residuals: (3·K, A). What a solver
+        iterates on; equal to ``predict(..., jacobian=True).J[obs_pose, obs_target]``."""
+        q, x = self._inputs(q, values, frame)
+        a = int(self.registry.active.sum())
+        if len(q) == 0:
+            return Rows(np.zeros((0, len(self.robot.targets) + 1, 3)), np.zeros((3 * len(obs_pose), a)))
+        tape = self.tape(q, ctx or Context(), x, frame)
+        return evaluate_rows(tape, x, self.registry.active, obs_pose, obs_target)
+
+    def _inputs(self, q: Array, values: Array | None, frame: str) -> tuple[Array, Array]:
+        """Checked joint values (N, dof) and full parameter vector."""
         if frame not in ("tracker", "world"):
             raise ValueError(f"frame must be 'tracker' or 'world', got {frame!r}")
         r = self.robot
@@ -155,11 +176,7 @@ class FlexibleModel:
         x = reg.values if values is None else np.asarray(values, dtype=float)
         if x.shape != (len(reg),):
             raise ValueError(f"values must have shape ({len(reg)},), got {x.shape}")
-        if len(q) == 0:
-            return self._empty(jacobian, joint_jacobian)
-        tape = self.tape(q, ctx or Context(), x, frame)
-        ev = evaluate(tape, x, reg.active, jacobian=jacobian, joint_jacobian=joint_jacobian)
-        return Prediction(ev.points, tape.names, ev.R_tcp, ev.J, ev.J_rot, ev.Jq)
+        return q, x
 
     def _empty(self, jacobian: bool, joint_jacobian: bool) -> Prediction:
         """The prediction of no poses."""

@@ -25,13 +25,11 @@ class Residuals(NamedTuple):
 
 def residuals(model: FlexibleModel, data: Dataset, values: Array | None = None, jacobian: bool = True) -> Residuals:
     """Model minus measurement for every observation of ``data`` (tracker frame)."""
-    pred = model.predict(data.q, data.context(), frame="tracker", values=values, jacobian=jacobian)
-    r = (pred.points[data.obs_pose, data.obs_target] - data.xyz).reshape(-1)
     if not jacobian:
-        return Residuals(r, None)
-    assert pred.J is not None
-    J = pred.J[data.obs_pose, data.obs_target].reshape(len(r), -1)
-    return Residuals(r, J)
+        pred = model.predict(data.q, data.context(), frame="tracker", values=values)
+        return Residuals((pred.points[data.obs_pose, data.obs_target] - data.xyz).reshape(-1), None)
+    rows = model.observed(data.q, data.context(), data.obs_pose, data.obs_target, values=values)
+    return Residuals((rows.points[data.obs_pose, data.obs_target] - data.xyz).reshape(-1), rows.J)
 
 
 def rms_3d(r: Array) -> float:

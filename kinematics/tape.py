@@ -350,6 +350,44 @@ def evaluate_numba(tape: Tape, x: Array, active: np.ndarray | None = None, *, ja
     return Evaluation(pts, R_tcp, J if jacobian else None, Jr if jacobian else None, Jq if joint_jacobian else None)
 
 
+class Rows(NamedTuple):
+    """What a tape gives at observed points: :func:`evaluate_rows`."""
+
+    points: Array
+    """(N, M, 3) [m] in the root frame."""
+    J: Array
+    """(3·K, A): row 3k + i is ∂(coordinate i of observation k)/∂(active parameters)."""
+
+
+def _observation_index(n: int, obs_pose: np.ndarray, obs_target: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Observations grouped by pose: (N + 1,) pointers, their targets and their row numbers."""
+    order = np.argsort(obs_pose, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(obs_pose, minlength=n), out=ptr[1:])
+    return ptr, np.ascontiguousarray(obs_target[order], dtype=np.int64), order.astype(np.int64)
+
+
+def evaluate_rows(tape: Tape, x: Array, active: np.ndarray | None, obs_pose: np.ndarray,
+                  obs_target: np.ndarray) -> Rows:
+    """The points and the parameter Jacobian at observation k = (pose ``obs_pose[k]``, point ``obs_target[k]``)
+    only, stacked as the residuals are (3k + x/y/z): what a solver needs, without the (N, M, 3, A) array.
+    The same values as ``evaluate(..., jacobian=True).J[obs_pose, obs_target]`` (a test proves it)."""
+    obs_pose, obs_target = np.asarray(obs_pose, dtype=np.int64), np.asarray(obs_target, dtype=np.int64)
+    if not numba_enabled():
+        ev = evaluate_numpy(tape, x, active, jacobian=True)
+        assert ev.J is not None
+        return Rows(ev.points, ev.J[obs_pose, obs_target].reshape(3 * len(obs_pose), -1))
+    x = np.ascontiguousarray(x, dtype=float)
+    col, n_act = _columns(len(x), active, True)
+    from . import tape_kernel
+
+    pts, _, J = tape_kernel.kernel_rows(
+        tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param, tape.basis, col, n_act,
+        _local_points(tape, x), tape.local_param, tape.local_point, tape.local_axis, tape.R_tool, x,
+        *_observation_index(tape.n, obs_pose, obs_target))
+    return Rows(pts, J)
+
+
 def evaluate(tape: Tape, x: Array, active: np.ndarray | None = None, *, jacobian: bool = False,
              joint_jacobian: bool = False) -> Evaluation:
     """Points, TCP orientation and (optionally) the parameter and joint Jacobians of a tape at ``x`` [SI].

@@ -154,6 +154,50 @@ def kernel(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, lo
     return pts, R_tcp, J, Jr, Jq
 
 
+@jit
+def rows_pose(n, R, loc, xi, n_act, col, l_param, l_point, l_axis, lo, hi, obs_target, obs_row, pts, Jrows):
+    """The Jacobian rows of pose n's observations lo:hi (their targets and row numbers) from its chain's result."""
+    for k in range(lo, hi):
+        m, r = obs_target[k], 3 * obs_row[k]
+        P0, P1, P2 = pts[n, m, 0], pts[n, m, 1], pts[n, m, 2]
+        for c in range(n_act):
+            w0, w1, w2 = xi[c, 0], xi[c, 1], xi[c, 2]
+            Jrows[r, c] = w1 * P2 - w2 * P1 + xi[c, 3]
+            Jrows[r + 1, c] = w2 * P0 - w0 * P2 + xi[c, 4]
+            Jrows[r + 2, c] = w0 * P1 - w1 * P0 + xi[c, 5]
+        for ll in range(l_param.shape[0]):
+            c = col[l_param[ll]]
+            if c >= 0 and l_point[ll] == m:
+                for i in range(3):
+                    Jrows[r + i, c] += R[i, l_axis[ll]]
+
+
+@jit
+def kernel_rows(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point, l_axis,
+                R_tool, x, obs_ptr, obs_target, obs_row):
+    """:func:`kernel`'s points and TCP orientation, and the parameter Jacobian only at the observed points, as
+    the rows of the stacked residuals (observation ``obs_row[k]`` of pose n, k in ``obs_ptr[n]:obs_ptr[n+1]``,
+    is of target ``obs_target[k]``): no (N, M, 3, A) array, nothing for the unobserved TCP."""
+    K, N = base.shape
+    M = loc.shape[0]
+    pts, R_tcp = np.zeros((N, M, 3)), np.zeros((N, 3, 3))
+    Jrows = np.empty((3 * obs_row.shape[0], n_act))
+    J0, J3 = np.zeros((1, 1, 1, 0)), np.zeros((1, 1, 0))
+    joint_of = np.full(K, -1, np.int64)
+    xi = np.zeros((max(n_act, 1), 6))
+    JA, JO = np.zeros((1, 3)), np.zeros((1, 3))
+    R, Rn, p, a = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3), np.zeros(3)
+    no_joint = np.zeros(0, np.int64)
+    for n in range(N):
+        chain_pose(n, kind, axis, const_R, const_t, base, ptr, param, basis, col, x, True, joint_of, R, p, a,
+                   Rn, xi, JA, JO)
+        outputs_pose(n, R, p, loc, R_tool, xi, n_act, col, l_param, l_point, l_axis, no_joint, no_joint == 0,
+                     JA, JO, False, False, pts, R_tcp, J0, J3, J3)
+        rows_pose(n, R, loc, xi, n_act, col, l_param, l_point, l_axis, obs_ptr[n], obs_ptr[n + 1], obs_target,
+                  obs_row, pts, Jrows)
+    return pts, R_tcp, Jrows
+
+
 # ---------------------------------------------------------------------------------------------- gravity load
 @jit
 def nominal_pose(q_n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn):

@@ -74,6 +74,44 @@ def test_numba_equals_numpy(seed):
     np.testing.assert_allclose(c.points, a.points, atol=1e-13)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_at_the_observations_equal_the_full_jacobian_there(seed):
+    """evaluate_rows (what the solver iterates on) = evaluate(...).J at the observed points, rows in the order
+    of the observations (unsorted, repeated and missing targets, the TCP unobserved), numba and numpy."""
+    rng = np.random.default_rng(seed)
+    t = random_tape(rng, n=9)
+    x = rng.normal(size=12) * 0.1
+    active = rng.random(12) < 0.7
+    obs_pose = rng.integers(0, 9, size=20)
+    obs_target = rng.integers(0, 2, size=20)
+    full = tp.evaluate_numpy(t, x, active, jacobian=True)
+    want = full.J[obs_pose, obs_target].reshape(60, -1)
+    got = tp.evaluate_rows(t, x, active, obs_pose, obs_target)
+    np.testing.assert_allclose(got.J, want, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got.points, full.points, rtol=0, atol=1e-13)
+    assert got.J.shape == (60, int(active.sum()))
+
+
+def test_residuals_use_the_rows_and_equal_the_prediction(kr360):
+    """residuals() (rows only) = predict(jacobian=True) indexed at the observations, bit for bit."""
+    from kinematics.measurements import Dataset
+    from kinematics.model import FlexibleModel
+    from kinematics.residuals import residuals
+
+    rng = np.random.default_rng(4)
+    model = FlexibleModel(kr360, "seed")
+    model.registry.values[:] += rng.normal(size=len(model.registry)) * 1e-4
+    q = rng.uniform(kr360.lower, kr360.upper, size=(6, kr360.dof)) * 0.5
+    obs_pose, obs_target = np.repeat(np.arange(6), 2), np.tile([2, 0], 6)
+    data = Dataset(robot=kr360.name, joint_names=[j.name for j in kr360.joints], pose_ids=[str(i) for i in range(6)],
+                   q=q, target_names=[*kr360.target_names, "TCP"], obs_pose=obs_pose, obs_target=obs_target,
+                   xyz=rng.normal(size=(12, 3)))
+    pred = model.predict(q, frame="tracker", jacobian=True)
+    res = residuals(model, data)
+    np.testing.assert_array_equal(res.r, (pred.points[obs_pose, obs_target] - data.xyz).reshape(-1))
+    np.testing.assert_array_equal(res.J, pred.J[obs_pose, obs_target].reshape(36, -1))
+
+
 def _vee_skew(W: np.ndarray) -> np.ndarray:
     return np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]], -1) / 2
 
