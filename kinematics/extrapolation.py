@@ -27,6 +27,7 @@ import scipy.linalg
 from .calibrate import calibrate
 from .effects.geometry import LinkGeometry, RailGeometry
 from .effects.joint_offset import JointOffset
+from .errors import NotEnoughData
 from .identifiability import RANK_TOL, _priority
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -192,7 +193,13 @@ def fix_uncovered(model: FlexibleModel, data: Dataset, ratio: float | str) -> di
     scores = None
     if ratio == "auto":
         folds = range_folds(data.q, N_END)
-        best, scores = choose({f"{r:g}": _covered_make(model, r) for r in COVERAGE_RATIOS}, data, folds)
+        try:
+            best, scores = choose({f"{r:g}": _covered_make(model, r) for r in COVERAGE_RATIOS}, data, folds)
+        except NotEnoughData as exc:
+            n = data.n_poses
+            raise NotEnoughData(f"coverage 'auto' refits the model without each fold of its leave-range-out "
+                                f"cross-validation ({N_END} poses), on {n - N_END} of the {n} training poses: too few "
+                                f"({exc}); give a ratio (--coverage R) or measure more poses") from None
         ratio = float(best)
     ratio = float(ratio)
     if not ratio >= 0:

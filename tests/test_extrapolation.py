@@ -183,3 +183,16 @@ def test_cli_coverage_auto_on_real_tiago(tiago, tmp_path):
     cov = json.loads(rep.read_text())["coverage"]
     assert set(cov["cv_rms_mm"]) == {"0", "0.03", "0.1", "0.2", "0.3", "0.5", "0.7"}
     assert cov["ratio"] == float(min(cov["cv_rms_mm"], key=cov["cv_rms_mm"].get))
+
+
+def test_coverage_auto_with_too_few_poses_for_its_folds_says_so(tiago):
+    """14 training poses fit the rigid TIAGo (a fixed ratio works), but auto's refits without each fold (3 poses)
+    have 11: the error names the cross-validation and its pose counts, not a fold's count as if it were the data's."""
+    from kinematics.errors import NotEnoughData
+    from kinematics.extrapolation import fix_uncovered
+
+    q = np.random.default_rng(11).uniform(tiago.lower, tiago.upper, size=(14, tiago.dof))
+    data = _measured(tiago, q, seed=12, noise=10e-6)
+    fix_uncovered(FlexibleModel(tiago, "rigid"), data, 0.3)  # a fixed ratio: no cross-validation, fine
+    with pytest.raises(NotEnoughData, match=r"coverage 'auto'.*11 of the 14 training poses.*--coverage R"):
+        fix_uncovered(FlexibleModel(tiago, "rigid"), data, "auto")
