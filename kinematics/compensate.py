@@ -123,7 +123,7 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
             break
         steps = np.where(last[todo] | (rnd == MAX_ROUNDS - 1), 0, max_iter)
         q_new, e0, it = newton(model, q[todo], T[todo], _sub_context(ctx, todo), frame, steps)
-        evals, iters = evals + 1, iters + int(it.max())
+        evals, iters = evals + 1, iters + int(np.where(it < 0, -1 - it, it).max())  # (stuck: −1 − iterations)
         pe[todo], re[todo] = np.linalg.norm(e0[:, :3], axis=1), np.linalg.norm(e0[:, 3:], axis=1)
         ok = (pe[todo] <= tol_pos) & (re[todo] <= tol_rot)
         conv[todo] = ok

@@ -421,7 +421,7 @@ def test_frozen_rounds_agree_with_full_evaluations_every_step(kr360, clamp):
     far = T[:1].copy()
     far[0, :3, 3] += [0.0, 0.0, 9.0]
     bad = cp.solve_ik(truth, far, q0[:1], ["e1"], None, 1e-7, 1e-7)
-    assert not bad.converged[0] and bad.pos_err[0] > 1.0
+    assert not bad.converged[0] and bad.pos_err[0] > 1.0 and 0 < bad.iterations <= cp.MAX_ROUNDS * 30
     assert np.isclose(np.linalg.norm(tcp_error(truth, bad.q, far)[0][0, :3]), bad.pos_err[0], atol=1e-12)
 
 
