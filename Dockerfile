@@ -10,10 +10,9 @@ COPY kinematics ./kinematics
 COPY app ./app
 COPY static ./static
 RUN pip install --no-cache-dir .
-# compile the chain kernel once at build time (numba caches its machine code; the server then loads it)
+# compile every numba kernel once at build time (numba caches its machine code; the server and its jobs load it)
 ENV NUMBA_CACHE_DIR=/opt/cockpit/numba-cache
-RUN python -c "import numpy as np; from kinematics.model import FlexibleModel; from kinematics.robot import load_robot; \
-r = load_robot('kr360-rail'); FlexibleModel(r, 'seed').predict(np.zeros((2, r.dof)), jacobian=True, joint_jacobian=True)"
+RUN python -c "from kinematics.warmup import compile_kernels; print(f'kernels compiled in {compile_kernels():.0f} s')"
 ENV COCKPIT_DATA_DIR=/data
 VOLUME /data
 EXPOSE 8000

@@ -30,6 +30,17 @@ def pytest_xdist_auto_num_workers(config) -> int:
     return 0 if named or cpus < 2 else min(cpus, 4)
 
 
+def pytest_configure(config) -> None:
+    """Before the xdist workers start (in the controller, once): compile every numba kernel into the on-disk cache
+    (:func:`kinematics.warmup.compile_kernels`), so that the workers and the servers they start load the kernels
+    instead of each compiling the same ones at the same time on a fresh clone."""
+    n = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not n:
+        return
+    from kinematics.warmup import compile_kernels
+    compile_kernels(parallel=False)
+
+
 @pytest.fixture(scope="session")
 def kr360():
     return load_robot("kr360-rail")
