@@ -376,7 +376,7 @@ def evaluate_rows(tape: Tape, x: Array, active: np.ndarray | None, obs_pose: np.
     if not numba_enabled():
         ev = evaluate_numpy(tape, x, active, jacobian=True)
         assert ev.J is not None
-        return Rows(ev.points, ev.J[obs_pose, obs_target].reshape(3 * len(obs_pose), -1))
+        return Rows(ev.points, ev.J[obs_pose, obs_target].reshape(3 * len(obs_pose), ev.J.shape[-1]))  # (K = 0 too)
     x = np.ascontiguousarray(x, dtype=float)
     col, n_act = _columns(len(x), active, True)
     from . import tape_kernel

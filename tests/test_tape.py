@@ -92,6 +92,24 @@ def test_rows_at_the_observations_equal_the_full_jacobian_there(seed):
     assert got.J.shape == (60, int(active.sum()))
 
 
+@pytest.mark.parametrize("numba", ["1", "0"])
+def test_rows_on_both_paths_for_no_and_some_observations(numba, monkeypatch):
+    """evaluate_rows on the compiled path and on the numpy one (COCKPIT_NUMBA=0): the same rows, (3 K, A) also
+    for K = 0 observations."""
+    monkeypatch.setenv("COCKPIT_NUMBA", numba)
+    rng = np.random.default_rng(7)
+    t = random_tape(rng, n=5)
+    x = rng.normal(size=12) * 0.1
+    active = rng.random(12) < 0.7
+    full = tp.evaluate_numpy(t, x, active, jacobian=True)
+    for k in (0, 7):
+        obs_pose, obs_target = rng.integers(0, 5, size=k), rng.integers(0, 2, size=k)
+        got = tp.evaluate_rows(t, x, active, obs_pose, obs_target)
+        assert got.J.shape == (3 * k, int(active.sum()))
+        np.testing.assert_allclose(got.J, full.J[obs_pose, obs_target].reshape(3 * k, -1) if k else got.J,
+                                   rtol=0, atol=1e-13)
+
+
 def test_residuals_use_the_rows_and_equal_the_prediction(kr360):
     """residuals() (rows only) = predict(jacobian=True) indexed at the observations, bit for bit."""
     from kinematics.measurements import Dataset
