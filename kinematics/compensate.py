@@ -415,6 +415,26 @@ def _numerical_starts(robot: Robot, T_world: Array, q_seed: Array | None, hold: 
     return nom.q
 
 
+def _wrap_and_resolve(model: FlexibleModel, res: IKResult, T: Array, hold: list[str] | None, ctx: Context | None,
+                      tol: float, max_iter: int, frame: str, clamp: bool) -> None:
+    """Revolute joints outside their limits shifted by whole turns into them (in ``res``). Whole turns move the TCP
+    of the rigid chain by nothing, but not that of a model whose effects depend on the angle itself (an error map,
+    a transmission table): a shifted pose is solved again from there and its error is the one at the returned
+    joints."""
+    robot = model.robot
+    q = wrap_to_limits(robot, res.q)
+    moved = np.flatnonzero(np.any(q != res.q, axis=1))
+    res.q = q
+    if len(moved):
+        again = solve_ik(model, T[moved], q[moved], hold, _sub_context(ctx, moved), tol_pos=tol, tol_rot=tol,
+                         max_iter=max_iter, frame=frame, clamp=clamp)
+        res.q[moved], res.pos_err[moved], res.rot_err[moved] = again.q, again.pos_err, again.rot_err
+        res.converged[moved] = again.converged
+        res.iterations += again.iterations
+        res.evaluations += again.evaluations
+    res.within_limits = _within(robot, res.q)
+
+
 def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None = None, hold: list[str] | None = None,
                    ctx: Context | None = None, tol: float = 1e-7, frame: str = "world") -> IKResult:
     """Joint commands putting the calibrated model's TCP at ``T_target`` (N, 4, 4): nominal IK, then Newton.
@@ -452,8 +472,7 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
             return
         res = solve_ik(model, T_target[idx], q0, hold, _sub_context(ctx, idx), tol_pos=tol, tol_rot=tol,
                        max_iter=max_iter, frame=frame, clamp=clamp)
-        res.q = wrap_to_limits(robot, res.q)  # whole turns of a revolute joint do not move the TCP
-        res.within_limits = _within(robot, res.q)
+        _wrap_and_resolve(model, res, T_target[idx], hold, _sub_context(ctx, idx), tol, max_iter, frame, clamp)
         iters, evals = iters + res.iterations, evals + res.evaluations
         ok = res.converged & res.within_limits
         # keep the best attempt so far for targets never reached (its error is reported)

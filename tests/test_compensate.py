@@ -453,3 +453,36 @@ def test_wrap_to_limits_moves_revolute_joints_by_whole_turns_into_their_limits(k
     inside = (w >= kr360.lower) & (w <= kr360.upper)
     could = np.any([(q + 2 * np.pi * s >= kr360.lower) & (q + 2 * np.pi * s <= kr360.upper) for s in (-1, 0, 1)], 0)
     assert np.array_equal(inside[:, 1:], could[:, 1:]) and (np.abs(turns) <= 1 + 1e-12).all()
+
+
+def test_a_pose_shifted_by_a_whole_turn_is_solved_again_where_the_model_is_not_periodic(ur10, monkeypatch):
+    """Newton ends outside the limits (seeded a turn beyond them); whole turns bring it back, where an error map
+    has another value: the returned joints must still put the TCP on the target (evaluated independently)."""
+    import kinematics.compensate as comp
+
+    model = FlexibleModel(ur10, "rigid+joint_error_map@wrist_3_joint(knots=9)")
+    idx = [i for i, n in enumerate(model.registry.names) if n.startswith("joint_error_map")]
+    model.registry.values[idx] = np.random.default_rng(3).normal(size=len(idx)) * np.radians(0.05)
+    q_true = np.array([[0.3, -1.2, 1.1, -1.4, 1.2, 5.9]])  # wrist_3 5.9 rad: inside ±2π, shifted 6.6 is not
+    pred = model.predict(q_true, frame="world")
+    T = make_T(pred.R_tcp, pred.points[:, -1])
+    real = comp.solve_ik
+
+    calls = []
+
+    def beyond(m, T_, q0, *a, **k):  # the first Newton from a seed a turn beyond the limit: converges out there
+        q0 = np.array(q0, dtype=float)
+        if m is not model:  # the nominal IK that gives the start
+            return real(m, T_, q0, *a, **k)
+        if not calls:
+            q0[:, 5] = np.where(q0[:, 5] > 0, q0[:, 5] + 2 * np.pi, q0[:, 5])
+        calls.append(q0.copy())
+        return real(m, T_, q0, *a, **k)
+
+    monkeypatch.setattr(comp, "solve_ik", beyond)
+    res = compensated_ik(model, T, q_true + 1e-3)
+    monkeypatch.undo()
+    assert calls[0][0, 5] > ur10.upper[5]  # the first Newton did start (and end) beyond the limit
+    assert res.reached[0] and ur10.lower[5] <= res.q[0, 5] <= ur10.upper[5]
+    e, _ = tcp_error(model, res.q, T, frame="world")
+    assert np.linalg.norm(e[0, :3]) <= 1e-7 and np.linalg.norm(e[0, 3:]) <= 1e-7
