@@ -54,15 +54,24 @@ def _header() -> None:
     print(f"{'model':<42}{'fitted':>6}{'train':>10}{'held-out':>10}{'no gross':>10}{'s':>8}   reference")
 
 
-def ur10(root: Path, quick: bool) -> None:
+def _series_c_split(root: Path):
+    """(robot, training, held-out) of series C: 1,000 seeded random training poses, the rest held out; None (said)
+    when the file is not there."""
     path = root / "ur10-ipa" / "series_C.csv"
     if not path.is_file():
         print(f"skipped: {path} is not present")
-        return
+        return None
     robot = load_robot("ur10-tmac")
     data = read_measurements(path, robot)
     idx = np.random.default_rng(0).permutation(data.n_poses)
-    train, hold = data.subset(np.sort(idx[:1000])), data.subset(np.sort(idx[1000:]))
+    return robot, data.subset(np.sort(idx[:1000])), data.subset(np.sort(idx[1000:]))
+
+
+def ur10(root: Path, quick: bool) -> None:
+    split = _series_c_split(root)
+    if split is None:
+        return
+    robot, train, hold = split
     print(f"== ur10-ipa series C: {train.n_poses} training poses, {hold.n_poses} held out (RMS 3D, mm)")
     _header()
     specs = [("rigid", "none", "0.49 (rigid)"), ("seed", "none", ""), ("full", "none", "")]
@@ -198,14 +207,10 @@ def coverage_check(root: Path) -> None:
     help). CPU and wall seconds of `auto`, with the load."""
     from kinematics.extrapolation import covered, fix_uncovered
 
-    path = root / "ur10-ipa" / "series_C.csv"
-    if not path.is_file():
-        print(f"skipped: {path} is not present")
+    split = _series_c_split(root)
+    if split is None:
         return
-    robot = load_robot("ur10-tmac")
-    data = read_measurements(path, robot)
-    idx = np.random.default_rng(0).permutation(data.n_poses)
-    train, hold = data.subset(np.sort(idx[:1000])), data.subset(np.sort(idx[1000:]))
+    robot, train, hold = split
     print(f"== ur10-ipa series C, rigid, --coverage: {train.n_poses} training poses, {hold.n_poses} held out")
     for ratio in (None, 0.5, "auto"):
         load0, t0, c0 = os.getloadavg()[0], time.perf_counter(), time.process_time()
