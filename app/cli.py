@@ -224,6 +224,23 @@ def _coverage(args: argparse.Namespace, model: FlexibleModel, train: Dataset) ->
     return cov
 
 
+def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Dataset) -> dict | None:
+    """``--extrapolation auto``: the model family chosen for extrapolation by a leave-block-out cross-validation
+    over the training poses (kinematics/extrapolation.py)."""
+    if args.extrapolation is None:
+        return None
+    from kinematics.extrapolation import extrapolate
+
+    if args.from_params or args.coverage is not None:
+        raise CockpitError("--extrapolation starts from the nominal model and chooses the coverage itself: it cannot "
+                           "be combined with --from or --coverage")
+    ext = extrapolate(model, train)
+    cv = ext["cv_rms_mm"]
+    print(f"extrapolation: chose {ext['chosen']} (leave-block-out CV RMS {cv[ext['chosen']]:.4f} mm over "
+          f"{ext['folds']} folds of {ext['fold_poses']} poses; none {cv['none']:.4f} mm)")
+    return ext
+
+
 def _coverage_arg(text: str) -> float | str:
     """``--coverage``: ``auto`` or a ratio ≥ 0."""
     if text == "auto":
@@ -259,6 +276,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         model = FlexibleModel(robot, spec)
     given = _load_data(args.holdout, robot) if args.holdout else None
     train, hold, hold_ids = train_holdout(data, given, args.holdout_fraction, args.seed)
+    extrapolation = _extrapolation(args, model, train)
     coverage = _coverage(args, model, train)
 
     def progress(it: int, cost: float, step: float) -> None:
@@ -275,6 +293,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     rep = cal.report
     if coverage is not None:
         rep["coverage"] = coverage
+    if extrapolation is not None:
+        rep["extrapolation"] = extrapolation
     rep["data"] = args.data
     rep["holdout_file"] = args.holdout
     save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
@@ -578,6 +598,10 @@ def _calibrate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="fix the geometric parameters whose coverage ratio (training poses / poses over the joint "
                         "limits) is below R, or choose R by a leave-range-out cross-validation (auto); for models that "
                         "must extrapolate beyond the training joint ranges")
+    s.add_argument("--extrapolation", choices=("auto",),
+                   help="auto: choose among none, priors towards nominal and coverage ratios by a leave-block-out "
+                        "cross-validation (a quarter of the training poses at each end of each joint's range held "
+                        "back); for models that must extrapolate beyond the training joint ranges")
     s.add_argument("--from", dest="from_params", help="start from an earlier PARAMS.json; refit only --model's effects")
     s.add_argument("--out", required=True, help="PARAMS.json to write")
     s.add_argument("--report", help="REPORT.json to write")

@@ -11,9 +11,13 @@
   Beside them: rigid with 4 markers in the fit (scored on BL); rigid without arm_7's axis tilt (FIGAROH's parameter
   set, to compare); rigid with a prior towards nominal, σ a priori or chosen by a leave-range-out cross-validation
   inside the 37 training postures (folds: the 3 lowest / highest postures of each joint); rigid with the geometric
-  parameters of poor coverage fixed (kinematics/extrapolation.py), the ratio chosen by the same cross-validation.
+  parameters of poor coverage fixed (kinematics/extrapolation.py), the ratio chosen by the same cross-validation;
+  `--extrapolation auto`: one of all those, chosen by a leave-block-out cross-validation (a quarter of the
+  training postures at each end of each joint's range held back).
   The validation postures never choose anything.
 
+- extrapolation check (only with --extrapolation-check): `--extrapolation auto` on the UR10 (rigid), series C's
+  split (well spread: no harm) and series C → D (tracker refitted), vs rigid.
 - coverage check (only with --coverage-check): `--coverage` 0.5 and auto on the UR10 (series C, rigid) vs none.
 - diagnosis time (not with --quick; alone with --diagnosis-time): `cockpit diagnose --model rigid` on series C
   half held out, and on series C whole with series D held out (tracker refitted): CPU and wall seconds, load.
@@ -31,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics.calibrate import calibrate
-from kinematics.extrapolation import COVERAGE_RATIOS, N_END
+from kinematics.extrapolation import COVERAGE_RATIOS, N_END, extrapolate
 from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.registration import register
@@ -158,6 +162,27 @@ def _tiago_rows(robot, train, train4, chosen_p, chosen_c) -> list[tuple]:
              "(ratio chosen on train)")]
 
 
+def _extrapolation(robot, train, quick: bool) -> tuple:
+    """``--extrapolation auto`` on the training postures (BL): the rigid model made the chosen candidate, the
+    report entry, wall and CPU seconds (``quick``: two candidates, a smoke run)."""
+    from kinematics.extrapolation import extrapolation_candidates
+
+    cands = extrapolation_candidates()
+    t0, c0 = time.perf_counter(), time.process_time()
+    model = FlexibleModel(robot, "rigid")
+    ext = extrapolate(model, train, cands=[cands[0], cands[6]] if quick else None)
+    return model, ext, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _print_extrapolation(ext: dict, wall: float, cpu: float) -> None:
+    cv = ext["cv_rms_mm"]
+    reach = [r["beyond"] for r in ext["fold_reach"] if r["unit"] == "deg"]
+    print(f"   --extrapolation auto: leave-block-out CV ({ext['folds']} folds of {ext['fold_poses']} postures, a "
+          f"quarter at each end of each joint; they lie {np.median(reach):.0f}° (median), up to {max(reach):.0f}° "
+          f"beyond the fold's range; {wall:.0f} s wall, {cpu:.0f} s CPU, load {os.getloadavg()[0]:.1f}): chose "
+          f"{ext['chosen']}; CV RMS " + ", ".join(f"{k}: {v:.2f}" for k, v in sorted(cv.items(), key=lambda kv: kv[1])))
+
+
 def tiago(root: Path, quick: bool = False) -> None:
     """Like for like with FIGAROH: fitted and scored on ONE marker, BL (position), train / validation (``quick``:
     the cross-validated choices from two values each)."""
@@ -176,6 +201,7 @@ def tiago(root: Path, quick: bool = False) -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     cp, cc = _choices(robot, train, quick)
     t_cv, c_cv = time.perf_counter() - t0, time.process_time() - c0
+    ext_model, ext, t_ext, c_ext = _extrapolation(robot, train, quick)
     print(f"== tiago-figaroh, marker BL only (like for like with FIGAROH): train {train.n_poses} postures, "
           f"validation {hold.n_poses} ({', '.join(f'{int(g.sum())} {k}' for k, g in groups.items())}); RMS 3D, mm")
     print(f"   leave-range-out CV over the training postures ({2 * train.q.shape[1]} folds of the {N_END} lowest / "
@@ -186,7 +212,11 @@ def tiago(root: Path, quick: bool = False) -> None:
           + ", ".join(f"{r:g}: {v * 1e3:.2f}" for r, v in cc["scores"].items()) + ")")
     print(f"{'model':<46}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
           f"{'out (9)':>9}   FIGAROH (train / valid. / groups)")
-    for label, data, make, ref in _tiago_rows(robot, train, train4, cp["best"], cc["best"]):
+    _print_extrapolation(ext, t_ext, c_ext)
+    rows = _tiago_rows(robot, train, train4, cp["best"], cc["best"])
+    rows.append((f"rigid, --extrapolation auto ({ext['chosen']})", train, lambda _d: ext_model,
+                 "(chosen on train, block CV)"))
+    for label, data, make, ref in rows:
         model = make(data)
         cal = calibrate(model, data, None)
         g = [_bl_rms(model, hold, m) for m in groups.values()]
@@ -225,6 +255,36 @@ def coverage_check(root: Path) -> None:
         print(f"   coverage {label:<28} fitted {cal.report['n_parameters_fitted']:>3}   held-out "
               f"{cal.report['holdout']['calibrated']['all_targets']['rms_mm']:.3f} mm   {time.perf_counter() - t0:.0f} s "
               f"wall, {time.process_time() - c0:.0f} s CPU, load {(load0 + os.getloadavg()[0]) / 2:.1f}", flush=True)
+
+
+def extrapolation_check(root: Path) -> None:
+    """`--extrapolation auto` on the UR10 (rigid): series C's seeded 1,000 / 1,773 split (well spread: it must do
+    no harm) and series C → series D (another day, the tracker frame refitted: D's joints go beyond C's ranges),
+    beside rigid. CPU and wall seconds of auto, with the load."""
+    split = _series_c_split(root)
+    d_path = root / "ur10-ipa" / "series_D.csv"
+    if split is None or not d_path.is_file():
+        print(f"skipped: {d_path} is not present")
+        return
+    robot, train, hold = split
+    c = read_measurements(root / "ur10-ipa" / "series_C.csv", robot)
+    d = read_measurements(d_path, robot)
+    print("== ur10-ipa, rigid, --extrapolation auto (leave-block-out CV over the training poses) vs none")
+    for case, tr, ho, tracker in (("series C 1,000 → 1,773 (well spread)", train, hold, "same"),
+                                  ("series C → series D, tracker refitted", c, d, "refit")):
+        for auto in (False, True):
+            load0, t0, c0 = os.getloadavg()[0], time.perf_counter(), time.process_time()
+            model = FlexibleModel(robot, "rigid")
+            label = "rigid"
+            if auto:
+                ext = extrapolate(model, tr)
+                cv = ext["cv_rms_mm"]
+                label = f"auto: {ext['chosen']} (CV {cv[ext['chosen']]:.3f}; none {cv['none']:.3f} mm)"
+            cal = calibrate(model, tr, ho, holdout_tracker=tracker)
+            print(f"   {case:<40}{label:<52} fitted {cal.report['n_parameters_fitted']:>3}   held-out "
+                  f"{cal.report['holdout']['calibrated']['all_targets']['rms_mm']:.3f} mm   "
+                  f"{time.perf_counter() - t0:.0f} s wall, {time.process_time() - c0:.0f} s CPU, load "
+                  f"{(load0 + os.getloadavg()[0]) / 2:.1f}", flush=True)
 
 
 def diagnosis_time(root: Path) -> None:
@@ -266,9 +326,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="only the UR10 diagnosis timing (series C half split, and C → D)")
     ap.add_argument("--coverage-check", action="store_true",
                     help="only `--coverage` on the UR10 (series C, rigid): fixed ratio and auto vs none")
+    ap.add_argument("--extrapolation-check", action="store_true",
+                    help="only `--extrapolation auto` on the UR10 (series C split, series C → D) vs rigid")
     args = ap.parse_args(argv)
     if args.coverage_check:
         coverage_check(args.data)
+        return
+    if args.extrapolation_check:
+        extrapolation_check(args.data)
         return
     if args.diagnosis_time:
         diagnosis_time(args.data)

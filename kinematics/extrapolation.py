@@ -14,6 +14,10 @@ it extrapolates — chosen on the training poses alone.
 - :func:`restrict` fixes (at their current values) the parameters that are dependent over the joint limits and,
   optionally, the geometric ones of coverage ratio below a threshold; :func:`choose` picks among candidate models
   by :func:`cv_rms`.
+- :func:`extrapolate` (``cockpit calibrate --extrapolation auto``) chooses among every family here (none, priors
+  towards nominal, coverage ratios) by a leave-block-out CV (:func:`block_folds`: a quarter of the poses at each
+  end of each joint's range held back, so each fold extrapolates by tens of degrees, as the use over the joint
+  limits does).
 """
 
 from __future__ import annotations
@@ -209,3 +213,105 @@ def fix_uncovered(model: FlexibleModel, data: Dataset, ratio: float | str) -> di
     fixed = restrict(model, cov, ratio)
     return {"ratio": ratio, "cv_rms_mm": None if scores is None else {k: v * 1e3 for k, v in scores.items()},
             "fixed": fixed, "uncovered": cov.uncovered(ratio), "lowest": cov.to_json()}
+
+
+EXTRAPOLATION_FRACTION = 0.25
+"""The share of the training poses each leave-block-out fold of :func:`block_folds` holds back at one end of one
+joint's range: a quarter, so the fold's fit spans the middle of that joint's range and its held-back poses lie
+tens of degrees beyond it (as a calibration used over the joint limits extrapolates), while the fit keeps 3/4 of
+the poses."""
+PRIOR_MM = (0.3, 1.0, 3.0, 10.0)
+PRIOR_DEG = (0.03, 0.1, 0.3, 1.0)
+"""The prior σ (lengths [mm] × angles [deg], towards nominal) among the candidates of :func:`extrapolation_candidates`."""
+
+
+def block_folds(q: Array, fraction: float = EXTRAPOLATION_FRACTION) -> list[np.ndarray]:
+    """Leave-block-out folds over poses ``q`` (P, dof): per joint, its ⌊fraction·P⌋ lowest and its ⌊fraction·P⌋
+    highest poses (:func:`range_folds` with large blocks: each fold's fit has that joint's range shrunk from one end
+    by the block's width)."""
+    if not 0 < fraction < 0.5:
+        raise ValueError(f"block fraction must be in (0, 0.5), got {fraction}")
+    return range_folds(q, max(1, int(fraction * len(q))))
+
+
+def fold_reach(q: Array, folds: list[np.ndarray]) -> np.ndarray:
+    """Per fold of :func:`range_folds` (joint k = i // 2; low end, then high end), how far its farthest pose lies
+    beyond the range of the other poses on that joint [rad or m] (0 where they overlap)."""
+    out = np.zeros(len(folds))
+    for i, f in enumerate(folds):
+        k, rest = i // 2, np.setdiff1d(np.arange(len(q)), f)
+        out[i] = q[rest, k].min() - q[f, k].min() if i % 2 == 0 else q[f, k].max() - q[rest, k].max()
+    return np.maximum(out, 0.0)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A model of the same effects: as specified, with a prior towards nominal (σ length [m], angle [rad]) on the
+    geometry, or with the geometric parameters of coverage ratio below ``ratio`` fixed."""
+
+    label: str
+    prior: tuple[float, float] | None = None
+    ratio: float | None = None
+
+    def apply(self, model: FlexibleModel, data: Dataset) -> list[str]:
+        """Make ``model`` this candidate for the training poses ``data`` (in place); the names fixed."""
+        if self.prior is not None:
+            geometric_prior(model, *self.prior)
+        if self.ratio is None:
+            return []
+        register(model, data)
+        return restrict(model, coverage(model, data), self.ratio)
+
+    def make(self, model: FlexibleModel) -> Make:
+        """A fresh model of ``model``'s robot and effects made this candidate, for each fold's poses."""
+        def build(d: Dataset) -> FlexibleModel:
+            m = FlexibleModel(model.robot, model.effects)
+            self.apply(m, d)
+            return m
+        return build
+
+
+def extrapolation_candidates() -> list[Candidate]:
+    """``none``, every prior of :data:`PRIOR_MM` × :data:`PRIOR_DEG`, every coverage ratio of
+    :data:`COVERAGE_RATIOS` (the model families of this module, in that order: the first wins ties)."""
+    out = [Candidate("none")]
+    out += [Candidate(f"prior {mm:g} mm, {dg:g}°", prior=(mm * 1e-3, float(np.radians(dg))))
+            for mm in PRIOR_MM for dg in PRIOR_DEG]
+    return out + [Candidate(f"coverage {r:g}", ratio=r) for r in COVERAGE_RATIOS]
+
+
+def _reach_json(robot: Robot, reach: np.ndarray, n_poses: int) -> list[dict]:
+    out = []
+    for i, r in enumerate(reach):
+        joint = robot.joints[i // 2]
+        rev = joint.kind == "revolute"
+        out.append({"joint": joint.name, "end": "high" if i % 2 else "low", "poses": n_poses,
+                    "beyond": float(np.degrees(r) if rev else r * 1e3), "unit": "deg" if rev else "mm"})
+    return out
+
+
+def extrapolate(model: FlexibleModel, data: Dataset, fraction: float = EXTRAPOLATION_FRACTION,
+                score: Callable[[Dataset], Dataset] | None = None, cands: list[Candidate] | None = None) -> dict:
+    """``cockpit calibrate --extrapolation auto``: choose, among :func:`extrapolation_candidates`, the model of
+    lowest RMS on the held-back poses of the leave-block-out folds (:func:`block_folds`: each fold extrapolates
+    beyond the joint range its refit saw), on the training poses ``data`` alone; make ``model`` that candidate (in
+    place; registered on ``data`` when the candidate fixes by coverage). Returns the report's ``extrapolation``
+    entry (``cv_rms_mm`` per candidate, ``chosen`` its argmin). ``cands``: another candidate list (a smoke run)."""
+    folds = block_folds(data.q, fraction)
+    n_fold = len(folds[0])
+    cands = extrapolation_candidates() if cands is None else cands
+    try:
+        best, scores = choose({c.label: c.make(model) for c in cands}, data, folds, score)
+    except NotEnoughData as exc:
+        n = data.n_poses
+        raise NotEnoughData(f"extrapolation 'auto' refits the model without each fold of its leave-block-out "
+                            f"cross-validation ({n_fold} poses), on {n - n_fold} of the {n} training poses: too few "
+                            f"({exc}); measure more poses") from None
+    chosen = next(c for c in cands if c.label == best)
+    fixed = chosen.apply(model, data)
+    return {"procedure": "leave-block-out", "fraction": fraction, "folds": len(folds), "fold_poses": n_fold,
+            "fold_reach": _reach_json(model.robot, fold_reach(data.q, folds), n_fold),
+            "cv_rms_mm": {k: v * 1e3 for k, v in scores.items()}, "chosen": best,
+            "prior_sigma": None if chosen.prior is None else
+            {"length_mm": chosen.prior[0] * 1e3, "angle_deg": float(np.degrees(chosen.prior[1]))},
+            "coverage_ratio": chosen.ratio, "fixed": fixed}

@@ -196,3 +196,75 @@ def test_coverage_auto_with_too_few_poses_for_its_folds_says_so(tiago):
     fix_uncovered(FlexibleModel(tiago, "rigid"), data, 0.3)  # a fixed ratio: no cross-validation, fine
     with pytest.raises(NotEnoughData, match=r"coverage 'auto'.*11 of the 14 training poses.*--coverage R"):
         fix_uncovered(FlexibleModel(tiago, "rigid"), data, "auto")
+
+
+def test_block_folds_hold_back_a_quarter_beyond_the_rest_of_each_joint():
+    from kinematics.extrapolation import block_folds, fold_reach
+
+    q = np.random.default_rng(21).uniform(-np.pi, np.pi, size=(37, 3))
+    folds = block_folds(q)
+    assert len(folds) == 6 and all(len(f) == 9 for f in folds)  # ⌊37 / 4⌋ at each end of each joint
+    reach = fold_reach(q, folds)
+    for i, f in enumerate(folds):
+        k, rest = i // 2, np.setdiff1d(np.arange(37), f)
+        if i % 2 == 0:
+            assert q[f, k].max() <= q[rest, k].min()
+            beyond = q[rest, k].min() - q[f, k]
+        else:
+            assert q[f, k].min() >= q[rest, k].max()
+            beyond = q[f, k] - q[rest, k].max()
+        assert reach[i] == pytest.approx(beyond.max())
+    assert np.degrees(reach.min()) > 40  # a quarter of a uniform 360° range: tens of degrees of extrapolation
+    assert np.all(fold_reach(q, range_folds(q, 3)) < reach)  # the 3-pose folds extrapolate far less
+    with pytest.raises(ValueError, match="fraction"):
+        block_folds(q, 0.5)
+
+
+def test_candidates_apply_a_prior_or_fix_by_coverage(tiago):
+    from kinematics.extrapolation import extrapolation_candidates
+
+    cands = {c.label: c for c in extrapolation_candidates()}
+    assert len(cands) == 1 + 16 + 7 and list(cands)[0] == "none"
+    q = np.random.default_rng(22).uniform(tiago.lower, tiago.upper, size=(30, tiago.dof))
+    q[:, 7] = np.radians(10) + np.radians(1.0) * np.sin(np.arange(30))  # arm_7 within ±1°
+    data = _measured(tiago, q, seed=23)
+    m = FlexibleModel(tiago, "rigid")
+    assert cands["prior 1 mm, 0.1°"].apply(m, data) == []
+    reg = m.registry
+    assert reg.prior_sigma[reg.index("link_geometry.arm_3_joint.x")] == pytest.approx(1e-3)
+    m = FlexibleModel(tiago, "rigid")
+    fixed = cands["coverage 0.1"].apply(m, data)
+    assert any("arm_7" in n for n in fixed) and not any(m.registry.active[m.registry.index(n)] for n in fixed)
+    assert not np.isfinite(m.registry.prior_sigma).any()
+
+
+def test_cli_extrapolation_auto_chooses_the_argmin_and_does_no_harm_on_a_well_spread_cell(tiago, tmp_path, capsys):
+    """A simulated cell measured over the whole joint limits (rigid truth, 10 µm noise): ``--extrapolation auto``
+    reports the CV RMS of every candidate, chooses its argmin, and its held-out error is no worse than rigid's."""
+    from app.cli import main
+    from kinematics.measurements import format_measurements
+
+    q = np.random.default_rng(24).uniform(tiago.lower, tiago.upper, size=(100, tiago.dof))
+    data = _measured(tiago, q, seed=25, noise=10e-6)
+    names = [data.target_names[t] for t in data.obs_target]
+    path = tmp_path / "meas.csv"
+    path.write_text(format_measurements(tiago, data.pose_ids, q, data.obs_pose, names, data.xyz))
+    args = ["calibrate", str(path), "--robot", "tiago-hand", "--model", "rigid", "--out", str(tmp_path / "p.json"),
+            "--holdout-fraction", "0.4"]
+    assert main([*args, "--report", str(tmp_path / "r0.json")]) == 0
+    assert main([*args, "--extrapolation", "auto", "--report", str(tmp_path / "r1.json")]) == 0
+    out = capsys.readouterr().out
+    r0, r1 = (json.loads((tmp_path / f"r{i}.json").read_text()) for i in (0, 1))
+    assert "extrapolation" not in r0
+    ext = r1["extrapolation"]
+    cv = ext["cv_rms_mm"]
+    assert len(cv) == 24 and ext["chosen"] == min(cv, key=cv.get)
+    assert f"extrapolation: chose {ext['chosen']} (leave-block-out CV RMS {cv[ext['chosen']]:.4f} mm" in out
+    assert ext["folds"] == 16 and ext["fold_poses"] == 15  # ⌊60 training poses / 4⌋
+    assert {r["joint"] for r in ext["fold_reach"]} == set(tiago.joint_names)
+    assert all(r["beyond"] >= 0 for r in ext["fold_reach"])
+    assert cv["none"] < 0.05  # the true model family extrapolates at the noise (10 µm per axis)
+    held = [r["holdout"]["calibrated"]["all_targets"]["rms_mm"] for r in (r0, r1)]
+    assert held[1] <= 1.1 * held[0]
+    assert main([*args, "--extrapolation", "auto", "--coverage", "0.1"]) != 0
+    assert "cannot be combined with --from or --coverage" in capsys.readouterr().err
