@@ -125,10 +125,13 @@ def _dependencies(names: list[str], kept: list[int], dep: list[int], coefs: Arra
     """Each dependent column with its largest coefficients on the kept ones (``coefs`` (len(kept), len(dep)))."""
     if not kept:
         return [Dependency(names[col], []) for col in dep]
-    top = np.argsort(-np.round(np.abs(coefs), 9), axis=0, kind="stable")[:4]  # ties (symmetric targets) by order
-    idx, val = top.T.tolist(), np.take_along_axis(coefs, top, axis=0).T.tolist()
-    return [Dependency(names[col], [(names[kept[i]], v) for i, v in zip(idx[j], val[j], strict=True) if abs(v) > 1e-3])
-            for j, col in enumerate(dep)]
+    ct = coefs.T  # one row per dependent column
+    top = np.argsort(-np.round(np.abs(ct), 9), axis=1, kind="stable")[:, :4]  # ties (symmetric targets) by order
+    val = np.take_along_axis(ct, top, axis=1)
+    big = np.abs(val) > 1e-3
+    kn = [names[i] for i in kept]
+    return [Dependency(names[col], [(kn[i], v) for i, v, b in zip(ti, vi, bi, strict=True) if b])
+            for col, ti, vi, bi in zip(dep, top.tolist(), val.tolist(), big.tolist(), strict=True)]
 
 
 def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
@@ -145,14 +148,15 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
     """
     m = J.shape[0]
     G = J.T @ J if gram is None else gram
-    sq = np.diag(G).copy()
+    sq = G.diagonal().copy()
     zero = _zero_columns(J, sq)
     order = _order(names, zero)
     if not order:
         return None
     o = np.array(order)
     norms = np.sqrt(sq[o])
-    Gs = G[o[:, None], o] / np.outer(norms, norms)
+    Gs = G.take(o, axis=0).take(o, axis=1)
+    Gs /= np.outer(norms, norms)
     n = len(o)
     S = Gs.copy()
     S.flat[:: n + 1] += GRAM_SHIFT
@@ -167,7 +171,7 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
     kp, dp = np.flatnonzero(is_kept), np.flatnonzero(~is_kept)
     if not len(kp):
         return None
-    GK = Gs[kp[:, None], kp]
+    GK = Gs.take(kp, axis=0).take(kp, axis=1)
     L, info = scipy.linalg.lapack.dpotrf(GK, lower=1, clean=1)
     Li, info_i = scipy.linalg.lapack.dtrtri(L, lower=1) if info == 0 else (L, 1)
     # the kept columns' smallest squared singular value is at least 1/tr(GK⁻¹) = 1/|L⁻¹|²; it must clear tol² and
@@ -180,7 +184,7 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
     if len(dp):
         # each dependent column against the kept columns before it: the leading block of L is their factor
         before = kp[:, None] < dp[None, :]
-        Y = scipy.linalg.lapack.dtrtrs(L, Gs[kp[:, None], dp], lower=1)[0] * before
+        Y = scipy.linalg.lapack.dtrtrs(L, Gs.take(kp, axis=0).take(dp, axis=1), lower=1)[0] * before
         coefs = scipy.linalg.lapack.dtrtrs(L, Y, lower=1, trans=1)[0]
         coefs = _dependent_coefficients(J, L, before, coefs, kept, dep, norms[kp], norms[dp], len(kp) * inv_tr,
                                         tol)
@@ -200,7 +204,7 @@ def _dependent_coefficients(J: Array, L: Array, before: np.ndarray, coefs: Array
     W[kept] = -coefs / n_kept[:, None]
     W[dep, np.arange(len(dep))] = 1.0 / n_dep
     E = J @ W  # the residuals Js_dep − Js_kept · coefs
-    if not np.all(np.linalg.norm(E, axis=0) < tol):
+    if not np.all(np.sqrt(np.add.reduce(E * E, axis=0)) < tol):  # np.linalg.norm(E, axis=0) < tol
         return None
     if cond2 > 4e6:  # (ε·cond2 > 1e-9) one step of refinement (semi-normal equations) on the kept columns before each
         g = (J[:, kept].T @ E) / n_kept[:, None]
@@ -275,14 +279,27 @@ def _exact_split(R: Array, kp: list[int], tol: float) -> tuple[list[int], list[i
     raise np.linalg.LinAlgError("identifiability: the split of the columns did not settle")
 
 
+@functools.lru_cache(maxsize=16)
+def upper_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i < j) of an n × n matrix, row by row: ``np.triu_indices(n, 1)``, read-only (shared)."""
+    iu = np.triu_indices(n, 1)
+    for a in iu:
+        a.setflags(write=False)
+    return iu[0], iu[1]
+
+
 def correlations(cov: Array, names: list[str], top: int = 10) -> list[dict]:
-    """The ``top`` strongest parameter correlations of a covariance matrix."""
+    """The ``top`` strongest parameter correlations of a covariance matrix (ties in the order of the pairs)."""
     sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
-    C = cov / np.outer(sd, sd)
-    iu = np.triu_indices(len(names), 1)
-    vals = C[iu]
-    order = np.argsort(-np.abs(vals))[:top]
-    return [{"a": names[iu[0][k]], "b": names[iu[1][k]], "correlation": round(float(vals[k]), 4)} for k in order]
+    ia, ib = upper_pairs(len(names))
+    vals = cov[ia, ib] / (sd[ia] * sd[ib])
+    key = -np.abs(vals)
+    if 0 < top < len(key):  # the strongest few, then sorted (a full sort of all P²/2 pairs costs more)
+        cand = np.flatnonzero(key <= np.partition(key, top - 1)[top - 1])
+        order = cand[np.argsort(key[cand], kind="stable")][:top]
+    else:
+        order = np.argsort(key, kind="stable")[:top]
+    return [{"a": names[ia[k]], "b": names[ib[k]], "correlation": round(float(vals[k]), 4)} for k in order.tolist()]
 
 
 def fix_dependent(reg: Registry, ident: Identifiability) -> list[str]:

@@ -38,7 +38,7 @@ import scipy.linalg
 import scipy.linalg.lapack
 
 from .errors import CockpitError
-from .identifiability import Identifiability, analyse, correlations, fix_dependent
+from .identifiability import Identifiability, analyse, correlations, fix_dependent, upper_pairs
 from .measurements import Dataset
 from .model import FlexibleModel
 from .params import Registry
@@ -114,6 +114,12 @@ def _median(x: Array) -> float:
     return float((p[h - 1] + p[h]) / 2)
 
 
+def _norms3(r: Array) -> Array:
+    """The 3D error norm of each reading from the stacked residuals (K·3,)."""
+    r3 = r.reshape(-1, 3)
+    return np.sqrt(np.add.reduce(r3 * r3, axis=1))  # np.linalg.norm(r3, axis=1), the same sums without its checks
+
+
 def _robust_scale(e3: Array) -> float:
     """A robust σ per axis from 3D error norms (median of a χ₃ variable is 1.538 σ)."""
     return _median(e3) / CHI3_MEDIAN if len(e3) else 0.0
@@ -124,6 +130,7 @@ class _Objective:
 
     def __init__(self, reg: Registry, opts: SolveOptions, mask: np.ndarray, scale: float, sigma_ref: float):
         self.reg, self.mask, self.s_ref = reg, mask, sigma_ref
+        self.flagged = bool(mask.any())
         self.robust = opts.robust
         self.k = opts.huber_k * max(scale, 1e-12) * CHI3_MEDIAN  # threshold on the 3D error norm [m]
         self.has_prior = reg.has_prior
@@ -131,15 +138,20 @@ class _Objective:
     def weights(self, e3: Array) -> Array:
         """IRLS weights per reading: ρ'(e)/e (1 inside the Huber threshold), 0 for flagged outliers."""
         w = np.where(e3 <= self.k, 1.0, self.k / np.maximum(e3, 1e-300)) if self.robust else np.ones(len(e3))
-        w[self.mask] = 0.0
+        if self.flagged:
+            w[self.mask] = 0.0
         return w
+
+    def inliers(self, e3: Array) -> Array:
+        """The 3D errors of the readings not flagged."""
+        return e3[~self.mask] if self.flagged else e3
 
     def cost(self, e3: Array, pr: Array) -> float:
         if self.robust:
             rho = np.where(e3 <= self.k, 0.5 * e3**2, self.k * e3 - 0.5 * self.k**2)
         else:
             rho = 0.5 * e3**2
-        return float(np.sum(rho[~self.mask])) + 0.5 * self.s_ref**2 * float(pr @ pr)
+        return float(np.sum(self.inliers(rho))) + (0.5 * self.s_ref**2 * float(pr @ pr) if len(pr) else 0.0)
 
 
 def _noise_sigma(r: Array, inl: np.ndarray, p_eff: float) -> float:
@@ -158,9 +170,11 @@ def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> t
     D = (J.T @ J if JtJ is None else JtJ) / sigma_n**2
     H = D + G.T @ G if len(G) else D
     c, info = scipy.linalg.lapack.dpotrf(H, lower=0, clean=0)
-    inv, info_i = scipy.linalg.lapack.dpotri(c, lower=0) if info == 0 else (c, 1)
-    if info_i == 0:  # the inverse from the Cholesky factor (its upper triangle)
-        cov = np.triu(inv) + np.triu(inv, 1).T
+    inv, info_i = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1) if info == 0 else (c, 1)
+    if info_i == 0:  # the inverse from the Cholesky factor (its upper triangle, mirrored)
+        iu, ju = upper_pairs(len(inv))
+        inv[ju, iu] = inv[iu, ju]
+        cov = inv
     else:  # numerically semi-definite: the general inverse, as it comes
         cov = np.asarray(np.linalg.inv(H), dtype=float)
     return cov, float(np.sum(cov * D))  # tr(cov·D), both symmetric
@@ -192,27 +206,27 @@ def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
     return A, g, D
 
 
-def _identify(model: FlexibleModel, data: Dataset,
-              opts: SolveOptions) -> tuple[Identifiability | None, list[str], tuple[Array, Array, Array | None] | None]:
-    """solve's rank analysis at the start point: the analysis, the parameters it fixed, the start's (r, J, JᵀJ)
+def _identify(model: FlexibleModel, data: Dataset, opts: SolveOptions) -> tuple[Identifiability | None, list[str],
+                                                                              _Run | None]:
+    """solve's rank analysis at the start point: the analysis, the parameters it fixed, the start point (r, J, JᵀJ)
     reduced to the parameters that stay."""
     reg = model.registry
     ident = None
     fixed: list[str] = []
-    first = None
+    first: _Run | None = None
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
         Ja, JtJ = res0.J, res0.J.T @ res0.J  # the normal matrix serves the analysis and the first step
         gram = JtJ
         if reg.has_prior:
-            s0 = opts.sigma_ref or max(_robust_scale(np.linalg.norm(res0.r.reshape(-1, 3), axis=1)), 1e-9)
+            s0 = opts.sigma_ref or max(_robust_scale(_norms3(res0.r)), 1e-9)
             P = s0 * reg.prior_rows()[1]
             Ja, gram = np.vstack([res0.J, P]), JtJ + P.T @ P  # a prior makes a parameter determined
         ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol, gram=gram)
         fixed = fix_dependent(reg, ident)
         k = ident.keep
-        first = (res0.r, res0.J[:, k], JtJ[np.ix_(k, k)])  # the start point's, reduced to what stays
+        first = _Run(res0.r, res0.J[:, k], _norms3(res0.r), JtJ.take(k, axis=0).take(k, axis=1))  # what stays
     return ident, fixed, first
 
 
@@ -222,13 +236,10 @@ class _Step:
     step: Array
     lam: float
     nu: float
-    improved: bool = False
     mahal: float = 0.0
     evaluations: int = 0
-    r: Array = field(default_factory=lambda: np.zeros(0))
-    J: Array = field(default_factory=lambda: np.zeros((0, 0)))
-    e3: Array = field(default_factory=lambda: np.zeros(0))
-    pr: Array = field(default_factory=lambda: np.zeros(0))
+    new: tuple[Array, Array, Array, Array] | None = None
+    """The new point when the step lowered the cost: residuals, Jacobian, 3D errors, prior rows."""
     cost: float = float("nan")
     rel: float = float("nan")
 
@@ -237,7 +248,7 @@ def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: Sol
                  dA: Array, lam: float, nu: float, cost: float, pr: Array, sigma_now: float) -> _Step:
     """Levenberg-Marquardt: raise the damping until a step lowers the cost (kept in the registry), or converge."""
     reg = model.registry
-    out = _Step(step=np.zeros_like(g), lam=lam, nu=nu)
+    out = _Step(step=np.zeros(len(g)), lam=lam, nu=nu)
     n = len(g)
     for _inner in range(20):
         M = A.copy()
@@ -262,7 +273,7 @@ def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: Sol
         out.evaluations += 1
         new = residuals(model, data)
         assert new.J is not None
-        e3n = np.linalg.norm(new.r.reshape(-1, 3), axis=1)
+        e3n = _norms3(new.r)
         prn = reg.prior_rows()[0] if len(pr) else pr
         new_cost = obj.cost(e3n, prn)
         if np.isfinite(new_cost) and new_cost < cost:
@@ -271,8 +282,7 @@ def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: Sol
             out.lam = max(out.lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
             out.nu = 2.0
             out.rel = actual / max(cost, 1e-300)
-            out.r, out.J, out.e3, out.pr, out.cost = new.r, new.J, e3n, prn, new_cost
-            out.improved = True
+            out.new, out.cost = (new.r, new.J, e3n, prn), new_cost
             break
         reg.set_active(x_old)
         out.lam = max(out.lam * out.nu, 1e-4)  # a rejected step: damp for real
@@ -367,20 +377,20 @@ def _pass(model: FlexibleModel, data: Dataset, opts: SolveOptions, obj: _Objecti
         if should_stop is not None and should_stop():
             raise Cancelled("calibration cancelled")
         run.iterations += 1
-        dA = np.diag(A).copy()
+        dA = A.diagonal().copy()
         dA[dA <= 0] = 1.0
         st = _damped_step(model, data, obj, opts, A, g, dA, run.lam, nu, run.cost, pr,
-                          max(_robust_scale(run.e3[~obj.mask]), 1e-9))
+                          max(_robust_scale(obj.inliers(run.e3)), 1e-9))
         run.lam, nu, run.evaluations = st.lam, st.nu, run.evaluations + st.evaluations
-        if st.improved:
-            run.r, run.J, run.e3, run.JtJ, pr, run.cost = st.r, st.J, st.e3, None, st.pr, st.cost
+        if st.new is not None:
+            (run.r, run.J, run.e3, pr), run.JtJ, run.cost = st.new, None, st.cost
             run.w = w = obj.weights(run.e3)
             A, g, run.D = _normal(run.J, run.r, w, G, pr, obj.s_ref)
-        step_norm = float(np.linalg.norm(st.step * np.sqrt(dA))) if st.improved else 0.0
+        step_norm = float(np.linalg.norm(st.step * np.sqrt(dA))) if st.new is not None else 0.0
         run.history.append((run.iterations, run.cost, step_norm))
         if progress is not None:
             progress(run.iterations, run.cost, step_norm)
-        if not st.improved or st.mahal < opts.step_tol or st.rel < opts.tol:
+        if st.new is None or st.mahal < opts.step_tol or st.rel < opts.tol:
             run.converged = True
             break
 
@@ -392,17 +402,17 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
     reg = model.registry
     saved = (reg.values.copy(), reg.active.copy())
     n_obs = data.n_obs
-    ident, fixed, start = _identify(model, data, opts)
+    ident, fixed, run0 = _identify(model, data, opts)
     mask = np.zeros(n_obs, dtype=bool)
     passes = 0
     s_ref_used = float("nan")
     n_eff = float(reg.active.sum())
     try:
-        if start is None:
+        if run0 is None:
             res = residuals(model, data)
             assert res.J is not None
-            start = (res.r, res.J, None)
-        run = _Run(start[0], start[1], np.linalg.norm(start[0].reshape(-1, 3), axis=1), start[2])
+            run0 = _Run(res.r, res.J, _norms3(res.r))
+        run = run0
         scale = max(_robust_scale(run.e3), 1e-9)
         s_ref = opts.sigma_ref or _noise_sigma(run.r, ~mask, n_eff)
         while passes < opts.max_passes and run.iterations < opts.max_iterations:
