@@ -210,9 +210,9 @@ def tiago(root: Path, quick: bool = False) -> None:
           f"{cp['scores'][None] * 1e3:.2f}; 1 mm, 0.1°: {cp['scores'][(1e-3, np.radians(0.1))] * 1e3:.2f}); "
           f"coverage ratio {cc['best']:g} (CV RMS "
           + ", ".join(f"{r:g}: {v * 1e3:.2f}" for r, v in cc["scores"].items()) + ")")
+    _print_extrapolation(ext, t_ext, c_ext)
     print(f"{'model':<46}{'fitted':>7}{'train':>8}{'valid.':>8}{'repeated':>10}{'new in':>8}{'out of':>8}"
           f"{'out (9)':>9}   FIGAROH (train / valid. / groups)")
-    _print_extrapolation(ext, t_ext, c_ext)
     rows = _tiago_rows(robot, train, train4, cp["best"], cc["best"])
     rows.append((f"rigid, --extrapolation auto ({ext['chosen']})", train, lambda _d: ext_model,
                  "(chosen on train, block CV)"))

@@ -268,3 +268,16 @@ def test_cli_extrapolation_auto_chooses_the_argmin_and_does_no_harm_on_a_well_sp
     assert held[1] <= 1.1 * held[0]
     assert main([*args, "--extrapolation", "auto", "--coverage", "0.1"]) != 0
     assert "cannot be combined with --from or --coverage" in capsys.readouterr().err
+
+
+def test_real_tiago_block_folds_extrapolate_tens_of_degrees(tiago):
+    """On the 37 training postures the leave-block-out folds lie tens of degrees beyond their refit's range, each at
+    least as far as the 3-pose leave-range-out fold at the same end (a superset; training postures only)."""
+    from kinematics.extrapolation import block_folds, fold_reach
+
+    q = read_measurements(data_file("tiago-figaroh/train.csv"), tiago).q
+    rev = np.repeat([j.kind == "revolute" for j in tiago.joints], 2)
+    block, end = (np.degrees(fold_reach(q, f)[rev]) for f in (block_folds(q), range_folds(q, 3)))
+    assert len(block_folds(q)[0]) == 9
+    assert np.median(block) > 20 and block.max() > 60
+    assert np.all(block >= end - 1e-9) and np.median(block) > np.median(end)
