@@ -18,41 +18,89 @@ def place(R, p, Rc, tc, Rn):
     for i in range(3):
         p[i] += R[i, 0] * tc[0] + R[i, 1] * tc[1] + R[i, 2] * tc[2]
     for i in range(3):
-        for c in range(3):
-            Rn[i, c] = R[i, 0] * Rc[0, c] + R[i, 1] * Rc[1, c] + R[i, 2] * Rc[2, c]
-    R[:] = Rn
+        b0, b1, b2 = R[i, 0], R[i, 1], R[i, 2]
+        R[i, 0] = b0 * Rc[0, 0] + b1 * Rc[1, 0] + b2 * Rc[2, 0]
+        R[i, 1] = b0 * Rc[0, 1] + b1 * Rc[1, 1] + b2 * Rc[2, 1]
+        R[i, 2] = b0 * Rc[0, 2] + b1 * Rc[1, 2] + b2 * Rc[2, 2]
+
+
+@jit
+def row_times(b0, b1, b2, Rc, k):
+    """The row (b0, b1, b2) times Rc[k] (3, 3)."""
+    return (b0 * Rc[k, 0, 0] + b1 * Rc[k, 1, 0] + b2 * Rc[k, 2, 0], b0 * Rc[k, 0, 1] + b1 * Rc[k, 1, 1] + b2 * Rc[k, 2, 1],
+            b0 * Rc[k, 0, 2] + b1 * Rc[k, 1, 2] + b2 * Rc[k, 2, 2])
+
+
+@jit
+def place_at(R, p, Rc, tc, k):
+    """:func:`place` with the factor ``Rc[k]``, ``tc[k]`` read in place (no views: they cost more than the
+    arithmetic in the per-pose loops)."""
+    for i in range(3):
+        p[i] += R[i, 0] * tc[k, 0] + R[i, 1] * tc[k, 1] + R[i, 2] * tc[k, 2]
+    for i in range(3):
+        R[i, 0], R[i, 1], R[i, 2] = row_times(R[i, 0], R[i, 1], R[i, 2], Rc, k)
+
+
+@jit
+def place_rk(R, p, r, Rc, tc, k):
+    """:func:`place_at` on pose r of stacked R (B, 3, 3), p (B, 3)."""
+    for i in range(3):
+        p[r, i] += R[r, i, 0] * tc[k, 0] + R[r, i, 1] * tc[k, 1] + R[r, i, 2] * tc[k, 2]
+    for i in range(3):
+        R[r, i, 0], R[r, i, 1], R[r, i, 2] = row_times(R[r, i, 0], R[r, i, 1], R[r, i, 2], Rc, k)
+
+
+@jit
+def rodrigues(ux, uy, uz, v):
+    """The nine entries (row by row) of Rot(u, v), the unit axis u as three numbers."""
+    cv, sv = np.cos(v), np.sin(v)
+    C = 1.0 - cv
+    return (cv + ux * ux * C, ux * uy * C - uz * sv, ux * uz * C + uy * sv,
+            uy * ux * C + uz * sv, cv + uy * uy * C, uy * uz * C - ux * sv,
+            uz * ux * C - uy * sv, uz * uy * C + ux * sv, cv + uz * uz * C)
+
+
+@jit
+def rotate(R, ux, uy, uz, v):
+    """R = R · Rot(u, v) (Rodrigues)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rodrigues(ux, uy, uz, v)
+    for i in range(3):
+        b0, b1, b2 = R[i, 0], R[i, 1], R[i, 2]
+        R[i, 0], R[i, 1], R[i, 2] = b0 * r00 + b1 * r10 + b2 * r20, b0 * r01 + b1 * r11 + b2 * r21, \
+            b0 * r02 + b1 * r12 + b2 * r22
+
+
+@jit
+def rotate_r(R, r, ux, uy, uz, v):
+    """:func:`rotate` on pose r of stacked R (B, 3, 3)."""
+    m = rodrigues(ux, uy, uz, v)
+    for i in range(3):
+        b0, b1, b2 = R[r, i, 0], R[r, i, 1], R[r, i, 2]
+        R[r, i, 0] = b0 * m[0] + b1 * m[3] + b2 * m[6]
+        R[r, i, 1] = b0 * m[1] + b1 * m[4] + b2 * m[7]
+        R[r, i, 2] = b0 * m[2] + b1 * m[5] + b2 * m[8]
 
 
 @jit
 def turn(R, u, v):
     """R = R · Rot(u, v) (Rodrigues)."""
-    ux, uy, uz = u[0], u[1], u[2]
-    cv, sv = np.cos(v), np.sin(v)
-    C = 1.0 - cv
-    r00, r01, r02 = cv + ux * ux * C, ux * uy * C - uz * sv, ux * uz * C + uy * sv
-    r10, r11, r12 = uy * ux * C + uz * sv, cv + uy * uy * C, uy * uz * C - ux * sv
-    r20, r21, r22 = uz * ux * C - uy * sv, uz * uy * C + ux * sv, cv + uz * uz * C
-    for i in range(3):
-        b0, b1, b2 = R[i, 0], R[i, 1], R[i, 2]
-        R[i, 0] = b0 * r00 + b1 * r10 + b2 * r20
-        R[i, 1] = b0 * r01 + b1 * r11 + b2 * r21
-        R[i, 2] = b0 * r02 + b1 * r12 + b2 * r22
+    rotate(R, u[0], u[1], u[2], v)
 
 
 @jit
-def twist(kd, a, p, g, xi_c):
-    """Add g · (twist of the factor) to one parameter's twist: ROT (a, p × a), TRANS (0, a)."""
+def twist(kd, a, p, g, xi, c):
+    """Add g · (twist of the factor) to parameter column c's twist xi[c]: ROT (a, p × a), TRANS (0, a)."""
     if kd == 1:
-        xi_c[0] += g * a[0]
-        xi_c[1] += g * a[1]
-        xi_c[2] += g * a[2]
-        xi_c[3] += g * (p[1] * a[2] - p[2] * a[1])
-        xi_c[4] += g * (p[2] * a[0] - p[0] * a[2])
-        xi_c[5] += g * (p[0] * a[1] - p[1] * a[0])
+        xi[c, 0] += g * a[0]
+        xi[c, 1] += g * a[1]
+        xi[c, 2] += g * a[2]
+        xi[c, 3] += g * (p[1] * a[2] - p[2] * a[1])
+        xi[c, 4] += g * (p[2] * a[0] - p[0] * a[2])
+        xi[c, 5] += g * (p[0] * a[1] - p[1] * a[0])
     else:
-        xi_c[3] += g * a[0]
-        xi_c[4] += g * a[1]
-        xi_c[5] += g * a[2]
+        xi[c, 3] += g * a[0]
+        xi[c, 4] += g * a[1]
+        xi[c, 5] += g * a[2]
 
 
 @jit
@@ -67,7 +115,7 @@ def chain_pose(n, kind, axis, const_R, const_t, base, ptr, param, basis, col, x,
     for k in range(base.shape[0]):
         kd = kind[k]
         if kd == 0:
-            place(R, p, const_R[k], const_t[k], Rn)
+            place_at(R, p, const_R, const_t, k)
             continue
         v = base[k, n]
         for t in range(ptr[k], ptr[k + 1]):
@@ -82,12 +130,12 @@ def chain_pose(n, kind, axis, const_R, const_t, base, ptr, param, basis, col, x,
             for t in range(ptr[k], ptr[k + 1]):
                 c = col[param[t]]
                 if c >= 0:
-                    twist(kd, a, p, basis[t, n], xi[c])
+                    twist(kd, a, p, basis[t, n], xi, c)
         if kd == 2:
             for i in range(3):
                 p[i] += a[i] * v
         else:
-            turn(R, axis[k], v)
+            rotate(R, axis[k, 0], axis[k, 1], axis[k, 2], v)
 
 
 @jit
@@ -206,9 +254,9 @@ def nominal_pose(q_n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn):
     R[:] = R0
     p[:] = p0
     for k in range(t_prev.shape[0]):
-        place(R, p, R_prev[k], t_prev[k], Rn)
+        place_at(R, p, R_prev, t_prev, k)
         if is_rev[k]:
-            turn(R, axis[k], q_n[k])
+            rotate(R, axis[k, 0], axis[k, 1], axis[k, 2], q_n[k])
         else:
             for i in range(3):
                 p[i] += (R[i, 0] * axis[k, 0] + R[i, 1] * axis[k, 1] + R[i, 2] * axis[k, 2]) * q_n[k]
@@ -321,21 +369,24 @@ def freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x,
     for n in range(a, b):
         r = n - a
         if kd == 0:
-            place(R[r], p[r], const_R[k], const_t[k], Rn)
+            place_rk(R, p, r, const_R, const_t, k)
             continue
         v = base[k, n]
         for t in range(ptr[k], ptr[k + 1]):
             v += basis[t, n] * x[param[t]]
         if s >= 0:
-            SR[n, s] = R[r]
-            St[n, s] = p[r]
+            for i in range(3):
+                St[n, s, i] = p[r, i]
+                p[r, i] = 0.0
+                for c in range(3):
+                    SR[n, s, i, c] = R[r, i, c]
+                    R[r, i, c] = 1.0 if i == c else 0.0
             v0[n, s] = v
-            _identity(R[r], p[r])
         elif kd == 2:
             for i in range(3):
                 p[r, i] += (R[r, i, 0] * axis[k, 0] + R[r, i, 1] * axis[k, 1] + R[r, i, 2] * axis[k, 2]) * v
         else:
-            turn(R[r], axis[k], v)
+            rotate_r(R, r, axis[k, 0], axis[k, 1], axis[k, 2], v)
 
 
 @jit
@@ -394,7 +445,7 @@ def freeze_range(a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x,
     for k in prog:
         if k < 0:
             for r in range(b - a):
-                place(R[r], p[r], run_R[-1 - k], run_t[-1 - k], Rn)
+                place_rk(R, p, r, run_R, run_t, -1 - k)
         else:
             freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p,
                       Rn)
@@ -428,46 +479,56 @@ def freeze_parallel(kind, axis, const_R, const_t, base, ptr, param, basis, x, se
 
 
 @jit
-def segment(SR, St, dSR, dSt, djoint, q, q0, s, Rs, ts):
-    """Segment s into Rs, ts: frozen, plus its first-order change Σ_d (q − q0)[djoint[d]] · (dSR, dSt)[d, s]
-    where the frozen form carries one (no directions: as frozen)."""
-    Rs[:] = SR[s]
-    ts[:] = St[s]
+def segment(SR, St, dSR, dSt, djoint, q, q0, n, s, Rs, ts):
+    """Segment s of pose n into Rs, ts: frozen, plus its first-order change Σ_d (q − q0[n])[djoint[d]] ·
+    (dSR, dSt)[n, d, s] where the frozen form carries one (no directions: as frozen)."""
+    for i in range(3):
+        ts[i] = St[n, s, i]
+        for c in range(3):
+            Rs[i, c] = SR[n, s, i, c]
     for d in range(djoint.shape[0]):
-        dq = q[djoint[d]] - q0[djoint[d]]
+        dq = q[djoint[d]] - q0[n, djoint[d]]
         for i in range(3):
-            ts[i] += dSt[d, s, i] * dq
+            ts[i] += dSt[n, d, s, i] * dq
             for c in range(3):
-                Rs[i, c] += dSR[d, s, i, c] * dq
+                Rs[i, c] += dSR[n, d, s, i, c] * dq
 
 
 @jit
-def frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts):
-    """TCP R, p of one frozen pose at joint values q (frozen at q0); the motion axes A (m, 3) and their origins
-    O (m, 3) in the root frame; Rn, Rs, ts scratch."""
+def frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, n, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts):
+    """TCP R, p of frozen pose n at joint values q (dof,) (frozen at q0[n]); the motion axes A (m, 3) and their
+    origins O (m, 3) in the root frame; Rn, Rs, ts scratch. The frozen arrays are indexed in place (no views:
+    they cost more than the arithmetic)."""
     lin = djoint.shape[0] > 0
     if lin:
-        segment(SR, St, dSR, dSt, djoint, q, q0, 0, R, p)
+        segment(SR, St, dSR, dSt, djoint, q, q0, n, 0, R, p)
     else:
-        R[:] = SR[0]
-        p[:] = St[0]
-    for s in range(v0.shape[0]):
+        for i in range(3):
+            p[i] = St[n, 0, i]
+            for c in range(3):
+                R[i, c] = SR[n, 0, i, c]
+    for s in range(v0.shape[1]):
         for i in range(3):
             A[s, i] = R[i, 0] * maxis[s, 0] + R[i, 1] * maxis[s, 1] + R[i, 2] * maxis[s, 2]
             O[s, i] = p[i]
-        v = v0[s] + q[mjoint[s]] - q0[mjoint[s]]
+        v = v0[n, s] + q[mjoint[s]] - q0[n, mjoint[s]]
         for d in range(djoint.shape[0]):
-            v += dv[d, s] * (q[djoint[d]] - q0[djoint[d]])
+            v += dv[n, d, s] * (q[djoint[d]] - q0[n, djoint[d]])
         if mkind[s] == 2:
             for i in range(3):
                 p[i] += A[s, i] * v
         else:
-            turn(R, maxis[s], v)
+            rotate(R, maxis[s, 0], maxis[s, 1], maxis[s, 2], v)
         if lin:
-            segment(SR, St, dSR, dSt, djoint, q, q0, s + 1, Rs, ts)
+            segment(SR, St, dSR, dSt, djoint, q, q0, n, s + 1, Rs, ts)
             place(R, p, Rs, ts, Rn)
         else:
-            place(R, p, SR[s + 1], St[s + 1], Rn)
+            for i in range(3):
+                p[i] += R[i, 0] * St[n, s + 1, 0] + R[i, 1] * St[n, s + 1, 1] + R[i, 2] * St[n, s + 1, 2]
+            for i in range(3):
+                b0, b1, b2 = R[i, 0], R[i, 1], R[i, 2]
+                for c in range(3):
+                    R[i, c] = b0 * SR[n, s + 1, 0, c] + b1 * SR[n, s + 1, 1, c] + b2 * SR[n, s + 1, 2, c]
 
 
 @jit
@@ -495,20 +556,20 @@ def frozen_batch(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, 
     P, Rt, J = np.zeros((N, 3)), np.zeros((N, 3, 3)), np.zeros((N, 6, dof))
     Rn, A, O, Rs, ts = np.zeros((3, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((3, 3)), np.zeros(3)
     for n in range(N):
-        frozen_fk(SR[n], St[n], v0[n], dSR[n], dSt[n], dv[n], djoint, q[n], q0[n], mkind, maxis, mjoint, Rt[n], P[n],
-                  Rn, A, O, Rs, ts)
+        frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q[n], q0, n, mkind, maxis, mjoint, Rt[n], P[n], Rn, A, O, Rs, ts)
         frozen_jacobian(P[n], mkind, mjoint, A, O, J[n])
     return P, Rt, J
 
 
 # ---------------------------------------------------------------------------------------------- Newton on it
 @jit
-def tcp_error_pose(Tt, R, p, e, M):
-    """e (6,) = (p_target − p, log(R_target Rᵀ)) (world axis-angle, as kinematics.compensate._log_rot); M scratch."""
+def tcp_error_pose(T, n, R, p, e, M):
+    """e (6,) = (p_target − p, log(R_target Rᵀ)) of target T[n] (world axis-angle, as
+    kinematics.compensate._log_rot); M scratch."""
     for i in range(3):
-        e[i] = Tt[i, 3] - p[i]
+        e[i] = T[n, i, 3] - p[i]
         for c in range(3):
-            M[i, c] = Tt[i, 0] * R[c, 0] + Tt[i, 1] * R[c, 1] + Tt[i, 2] * R[c, 2]
+            M[i, c] = T[n, i, 0] * R[c, 0] + T[n, i, 1] * R[c, 1] + T[n, i, 2] * R[c, 2]
     c = min(1.0, max(-1.0, (M[0, 0] + M[1, 1] + M[2, 2] - 1.0) / 2.0))
     th = np.arccos(c)
     s = np.sin(th)
@@ -609,17 +670,19 @@ def _reached(e, tol_pos, tol_rot):
 
 
 @jit
-def newton_pose(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, Tt, free, lo, hi, w, tol_pos, tol_rot,
-                max_iter, damping, clamp, q, e0, e, ws):
-    """Levenberg–Marquardt on one frozen pose from q0 (kinematics.compensate.solve_ik): q, the error e0 at q0
-    (exact: the pose is frozen there) and e at q. Returns (iterations, 0 reached | 1 stuck | 2 out of steps)."""
+def newton_pose(SR, St, v0, dSR, dSt, dv, djoint, q0, n, mkind, maxis, mjoint, T, free, lo, hi, w, tol_pos, tol_rot,
+                max_iter, damping, clamp, q_out, e0, e_out, ws):
+    """Levenberg–Marquardt on frozen pose n from q0[n] (kinematics.compensate.solve_ik): q_out[n], the error
+    e0[n] at q0[n] (exact: the pose is frozen there) and e_out[n] at q_out[n]. Returns (iterations, 0 reached |
+    1 stuck | 2 out of steps). The arrays of the poses are indexed in place (no per-pose views)."""
     R, p, Rn, A, O, J, J_t, e_t, q_t, step, LA, Lb, blocked, M, Rs, ts = ws
     nf = free.shape[0]
-    q[:] = q0
-    frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
+    q, e = q_out[n], e_out[n]
+    q[:] = q0[n]
+    frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q, q0, n, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
     frozen_jacobian(p, mkind, mjoint, A, O, J)
-    tcp_error_pose(Tt, R, p, e, M)
-    e0[:] = e
+    tcp_error_pose(T, n, R, p, e, M)
+    e0[n] = e
     cost, mu, it = _cost(e, w), damping, 0
     if _reached(e, tol_pos, tol_rot):
         return 0, 0
@@ -632,8 +695,8 @@ def newton_pose(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, Tt, 
             q_t[j] += step[a]
             if clamp:
                 q_t[j] = min(max(q_t[j], lo[j]), hi[j])
-        frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q_t, q0, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
-        tcp_error_pose(Tt, R, p, e_t, M)
+        frozen_fk(SR, St, v0, dSR, dSt, dv, djoint, q_t, q0, n, mkind, maxis, mjoint, R, p, Rn, A, O, Rs, ts)
+        tcp_error_pose(T, n, R, p, e_t, M)
         c_t = _cost(e_t, w)
         if np.isfinite(c_t) and c_t < cost:
             frozen_jacobian(p, mkind, mjoint, A, O, J_t)
@@ -657,9 +720,8 @@ def newton_range(a, b, SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoin
           np.zeros((6, dof)), np.zeros(6), np.zeros(dof), np.zeros(nf), np.zeros((nf, nf)), np.zeros(nf),
           np.zeros(nf, np.bool_), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3))
     for n in range(a, b):
-        it[n], status[n] = newton_pose(SR[n], St[n], v0[n], dSR[n], dSt[n], dv[n], djoint, q0[n], mkind, maxis,
-                                       mjoint, T[n], free, lo, hi, w, tol_pos, tol_rot, max_iter[n], damping, clamp,
-                                       q[n], e0[n], e[n], ws)
+        it[n], status[n] = newton_pose(SR, St, v0, dSR, dSt, dv, djoint, q0, n, mkind, maxis, mjoint, T, free, lo,
+                                       hi, w, tol_pos, tol_rot, max_iter[n], damping, clamp, q, e0, e, ws)
 
 
 @jit
