@@ -13,6 +13,7 @@ solve — σ and the strongest correlations.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,12 +47,21 @@ class Identifiability:
 
     keep: np.ndarray
     """Indices (into the active columns) of the identifiable parameters."""
-    dependent: list[Dependency]
+    _dependent: list[Dependency] | Callable[[], list[Dependency]] = field(repr=False)
+    """The dependent parameters, or what works them out when first asked for (:attr:`dependent`)."""
     factor: Array = field(repr=False)
     """What the condition number comes from: R of the kept scaled columns, or their normal matrix (``squared``)."""
     unobservable: list[str] = field(default_factory=list)
     """Parameters whose column is zero (the data does not see them at all)."""
     squared: bool = False
+
+    @property
+    def dependent(self) -> list[Dependency]:
+        """The parameters the data cannot tell apart from others, each with its aliases (worked out when first
+        asked for: a solve needs only which columns stay)."""
+        if callable(self._dependent):
+            self._dependent = self._dependent()
+        return self._dependent
 
     @functools.cached_property
     def condition(self) -> float:
@@ -121,7 +131,7 @@ def _zero_columns(J: Array, sq: Array) -> np.ndarray:
     return zero
 
 
-def _dependencies(names: list[str], kept: list[int], dep: list[int], coefs: Array) -> list[Dependency]:
+def _dependencies(names: Sequence[str], kept: list[int], dep: list[int], coefs: Array) -> list[Dependency]:
     """Each dependent column with its largest coefficients on the kept ones (``coefs`` (len(kept), len(dep)))."""
     if not kept:
         return [Dependency(names[col], []) for col in dep]
@@ -190,8 +200,9 @@ def analyse_normal(J: Array, names: list[str], tol: float = RANK_TOL,
                                         tol)
     if coefs is None:
         return None
-    return Identifiability(np.array(sorted(kept), dtype=int), _dependencies(names, kept, dep, coefs), GK,
-                           [names[i] for i in np.flatnonzero(zero)], squared=True)
+    aliases = functools.partial(_dependencies, tuple(names), kept, dep, coefs)  # worked out when asked for
+    return Identifiability(np.array(sorted(kept), dtype=int), aliases, GK, [names[i] for i in np.flatnonzero(zero)],
+                           squared=True)
 
 
 def _dependent_coefficients(J: Array, L: Array, before: np.ndarray, coefs: Array, kept: list[int], dep: list[int],

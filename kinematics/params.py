@@ -179,12 +179,14 @@ class Registry:
         """
         v = self.values if values is None else values
         act = self.active
-        col = np.full(len(self), -1)
-        col[act] = np.arange(int(act.sum()))
         n_act = int(act.sum())
+        pi = np.flatnonzero(np.isfinite(self.prior_sigma) & act)
+        if not len(pi) and not self.penalties:
+            return np.zeros(0), np.zeros((0, n_act))
+        col = np.full(len(self), -1)
+        col[act] = np.arange(n_act)
         rows: list[Array] = []
         jac: list[Array] = []
-        pi = np.flatnonzero(np.isfinite(self.prior_sigma) & act)
         if len(pi):
             rows.append((v[pi] - self.prior_mean[pi]) / self.prior_sigma[pi])
             G = np.zeros((len(pi), n_act))

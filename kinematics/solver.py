@@ -116,8 +116,8 @@ def _median(x: Array) -> float:
 
 def _norms3(r: Array) -> Array:
     """The 3D error norm of each reading from the stacked residuals (K·3,)."""
-    r3 = r.reshape(-1, 3)
-    return np.sqrt(np.add.reduce(r3 * r3, axis=1))  # np.linalg.norm(r3, axis=1), the same sums without its checks
+    x, y, z = r[0::3], r[1::3], r[2::3]
+    return np.sqrt(x * x + y * y + z * z)  # np.linalg.norm(r.reshape(-1, 3), axis=1): the same sums, in its order
 
 
 def _robust_scale(e3: Array) -> float:
@@ -156,8 +156,10 @@ class _Objective:
 
 def _noise_sigma(r: Array, inl: np.ndarray, p_eff: float) -> float:
     """σ per axis [m] from the inlier residuals over their degrees of freedom."""
-    dof = max(3 * int(inl.sum()) - p_eff, 1.0)
-    return float(np.sqrt(np.sum(r.reshape(-1, 3)[inl] ** 2) / dof))
+    n_in = int(inl.sum())
+    dof = max(3 * n_in - p_eff, 1.0)
+    r3 = r.reshape(-1, 3)
+    return float(np.sqrt(np.sum((r3 if n_in == len(r3) else r3[inl]) ** 2) / dof))
 
 
 def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> tuple[Array, float]:
@@ -251,7 +253,7 @@ def _damped_step(model: FlexibleModel, data: Dataset, obj: _Objective, opts: Sol
     out = _Step(step=np.zeros(len(g)), lam=lam, nu=nu)
     n = len(g)
     for _inner in range(20):
-        M = A.copy()
+        M = A.copy(order="F")  # the layout LAPACK works in (else the wrapper copies it once more)
         M.flat[:: n + 1] += out.lam * dA
         c, info = scipy.linalg.lapack.dpotrf(M, lower=0, clean=0, overwrite_a=1)  # what cho_factor runs
         if info == 0:
@@ -317,7 +319,8 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
     """solve's statistics on the inliers (σ of each parameter into the registry, from the posterior): RMS, noise
     σ, effective parameter count, strongest correlations. ``JtJ``: the inliers' ``JᵀJ`` when the caller has it."""
     inl = ~mask
-    rms = float(np.sqrt(np.mean(e3[inl] ** 2))) if inl.any() else float("nan")
+    e_in = e3 if not mask.any() else e3[inl]
+    rms = float(np.sqrt(np.mean(e_in**2))) if len(e_in) else float("nan")
     n_par = int(reg.active.sum())
     pr, G = reg.prior_rows()
     corr: list[dict] = []
@@ -386,7 +389,8 @@ def _pass(model: FlexibleModel, data: Dataset, opts: SolveOptions, obj: _Objecti
             (run.r, run.J, run.e3, pr), run.JtJ, run.cost = st.new, None, st.cost
             run.w = w = obj.weights(run.e3)
             A, g, run.D = _normal(run.J, run.r, w, G, pr, obj.s_ref)
-        step_norm = float(np.linalg.norm(st.step * np.sqrt(dA))) if st.new is not None else 0.0
+        sd = st.step * np.sqrt(dA)
+        step_norm = float(np.sqrt(sd.dot(sd))) if st.new is not None else 0.0  # np.linalg.norm(sd)
         run.history.append((run.iterations, run.cost, step_norm))
         if progress is not None:
             progress(run.iterations, run.cost, step_norm)
@@ -432,7 +436,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
         raise
     # Statistics on the inliers; σ from the posterior (the last normal matrix is theirs when every inlier weighed 1)
     w = run.w
-    same = w is not None and bool(np.all(w[~mask] == 1.0)) and bool(np.all(w[mask] == 0.0))
+    same = w is not None and bool(np.array_equal(w, np.where(mask, 0.0, 1.0)))
     rms, sig, n_eff, corr = _statistics(reg, opts, run.r, run.J, run.e3, mask, s_ref, n_obs,
                                         run.D if same else None)
     outliers = [(data.pose_ids[data.obs_pose[k]], data.target_names[data.obs_target[k]], float(run.e3[k]))
