@@ -143,7 +143,7 @@ def bench_speed(robot) -> None:
         return residuals(m2, data, values=v, jacobian=False).r
 
     t_ref = c_ref = np.inf
-    for _ in range(5):
+    for _ in range(10):  # as many runs as ours: the best of each is as likely to have found a quiet moment
         t0, c0 = time.perf_counter(), time.process_time()
         sol = scipy.optimize.least_squares(fun, x0, jac="2-point", method="trf", x_scale="jac")
         t_ref, c_ref = min(t_ref, time.perf_counter() - t0), min(c_ref, time.process_time() - c0)
@@ -172,7 +172,7 @@ def bench_speed(robot) -> None:
           f"{int(act.sum()) + 1} residual evaluations, RMS {rms_ref * 1e3:.4f} mm)")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"speed ratio: {t_ref / t_ours:.1f}× (CPU time {c_ref / c_ours:.1f}×; aim ≥ 20×; load average {load:.1f} "
-          f"on {os.cpu_count()} CPUs, best of 10 / 5 runs)")
+          f"on {os.cpu_count()} CPUs, best of 10 runs each)")
 
 
 def _refits(base, data, cands: list[str], prior_deg: float | None = None) -> list[int]:

@@ -30,6 +30,7 @@ Minimises, over the active parameters x [SI],
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -93,7 +94,8 @@ class SolveResult:
     """(pose, target, 3D error [m]) of flagged readings."""
     identifiability: Identifiability | None
     fixed: list[str]
-    correlations: list[dict] = field(default_factory=list)
+    _correlations: list[dict] | Callable[[], list[dict]] = field(default_factory=list, repr=False)
+    """The strongest correlations, or what works them out from the posterior when first read (:attr:`correlations`)."""
     history: list[tuple[int, float, float]] = field(default_factory=list)
     n_effective: float = 0.0
     """Effective number of fitted parameters: trace of the hat matrix (= the active count without priors)."""
@@ -103,6 +105,14 @@ class SolveResult:
     """Passes run (each: a fit with frozen weights' threshold, outlier set and σ_ref)."""
     evaluations: int = 0
     """Residual + Jacobian evaluations (the start point's included)."""
+
+    @property
+    def correlations(self) -> list[dict]:
+        """The strongest correlations of the fitted parameters (``a``, ``b``, ``correlation``), from the posterior
+        covariance (worked out when first read: the diagnosis' refits never ask)."""
+        if callable(self._correlations):
+            self._correlations = self._correlations()
+        return self._correlations
 
 
 def _median(x: Array) -> float:
@@ -315,7 +325,7 @@ def _rescale(opts: SolveOptions, obj: _Objective, r: Array, J: Array, G: Array, 
 
 
 def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array, mask: np.ndarray, s_ref: float,
-                n_obs: int, JtJ: Array | None = None) -> tuple[float, float, float, list[dict]]:
+                n_obs: int, JtJ: Array | None = None) -> tuple[float, float, float, Callable[[], list[dict]] | list[dict]]:
     """solve's statistics on the inliers (σ of each parameter into the registry, from the posterior): RMS, noise
     σ, effective parameter count, strongest correlations. ``JtJ``: the inliers' ``JᵀJ`` when the caller has it."""
     inl = ~mask
@@ -323,7 +333,7 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
     rms = float(np.sqrt(np.mean(e_in**2))) if len(e_in) else float("nan")
     n_par = int(reg.active.sum())
     pr, G = reg.prior_rows()
-    corr: list[dict] = []
+    corr: Callable[[], list[dict]] | list[dict] = []
     reg.sigma[:] = np.nan
     n_eff = float(n_par)
     sig = _noise_sigma(r, inl, n_eff)
@@ -340,7 +350,7 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
             else:
                 cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig, D)
             reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
-            corr = correlations(cov, [reg.params[i].name for i in reg.active_indices])
+            corr = functools.partial(correlations, cov, [reg.params[i].name for i in reg.active_indices])
         except np.linalg.LinAlgError:
             pass
     return rms, sig, n_eff, corr

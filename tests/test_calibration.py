@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from kinematics.calibrate import calibrate, select_terms
-from kinematics.identifiability import RANK_TOL, _priority, analyse, analyse_normal, analyse_qr
+from kinematics.identifiability import RANK_TOL, _priority, analyse, analyse_normal, analyse_qr, correlations
 from kinematics.model import FlexibleModel
 from kinematics.poses import random_pose_set
 from kinematics.residuals import residuals
@@ -137,6 +137,24 @@ def test_normal_matrix_from_jtj_less_the_downweighted_rows():
     direct = _normal(J, r, w, G, pr, 0.3)
     for got, want in zip(_normal(J, r, w, G, pr, 0.3, J.T @ J), direct, strict=True):
         assert np.allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_correlations_are_the_strongest_pairs_of_the_covariance():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(60, 14))
+    A[:, 5] = 0.9 * A[:, 2] + 0.1 * A[:, 5]  # two strongly correlated pairs among weak ones
+    A[:, 9] = -0.8 * A[:, 1] + 0.2 * A[:, 9]
+    cov = np.linalg.inv(A.T @ A)
+    names = [f"p{i}" for i in range(14)]
+    sd = np.sqrt(np.diag(cov))
+    C = cov / np.outer(sd, sd)
+    pairs = sorted((-abs(C[i, j]), i, j) for i in range(14) for j in range(i + 1, 14))
+    for top in (1, 5, 10, 91, 200):
+        got = correlations(cov, names, top)
+        want = pairs[:top]
+        assert [(g["a"], g["b"]) for g in got] == [(names[i], names[j]) for _, i, j in want]
+        assert [g["correlation"] for g in got] == [round(float(C[i, j]), 4) for _, i, j in want]
+    assert correlations(cov, names, 0) == []
 
 
 def test_outliers_flagged_and_do_not_bend_the_fit(kr360):
