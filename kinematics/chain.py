@@ -26,10 +26,53 @@ from .transforms import Array
 
 if TYPE_CHECKING:
     from .model import Context, FlexibleModel
-    from .robot import Joint
+    from .robot import Joint, Robot
     from .spec import EffectInstance
 
 Key = tuple[int, int]
+
+R_CONST, R_SIN, R_COS, R_LOAD, R_JOINT = 0, 1, 2, 3, 4
+"""How a value of the tape follows from the joint values q: a number ``val``; sin / cos(``val`` · q_j); the gravity
+wrench of link j dotted with ``coef``; q_j itself (a motion factor's base)."""
+Term = tuple[int, int, float, np.ndarray | None]
+"""(kind, j, val, coef) of one value (see :data:`R_CONST`)."""
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Every value of a tape as a function of the joint values, so that the tape of new joint values is computed
+    in one compiled pass (:meth:`tape_at`) instead of by the effects' Python: the same numbers as
+    :func:`build` (a test proves it). Only for chains whose every factor says how it depends on the pose (the
+    rigid effects, the encoders' harmonics, compliance under the robot's own payload) and without per-pose
+    conditions; else :attr:`Built.recipe` is None."""
+
+    tape: Tape
+    """The tape it was recorded with (its structure; base and basis of the poses it was built for)."""
+    b_kind: np.ndarray
+    b_joint: np.ndarray
+    b_val: Array
+    """(K,) each factor's base: kind (R_CONST or R_JOINT), joint, number."""
+    t_kind: np.ndarray
+    t_joint: np.ndarray
+    t_val: Array
+    t_coef: Array
+    """(T,) each term's basis: kind, joint or link, number; (T, 6) its wrench coefficients."""
+    robot: Robot
+    mass: float
+    com: Array
+
+    def tape_at(self, q: Array) -> Tape:
+        """The tape of joint values ``q`` (N, dof)."""
+        from dataclasses import replace
+
+        from . import tape_kernel as tk
+
+        q = np.ascontiguousarray(q, dtype=float)
+        F = (gravity_load(self.robot, q, self.mass, self.com, derivatives=False).F if np.any(self.t_kind == R_LOAD)
+             else np.zeros((len(q), 0, 6)))
+        base, basis = tk.retape(q, self.b_kind, self.b_joint, self.b_val, self.t_kind, self.t_joint, self.t_val,
+                                self.t_coef, F)
+        return replace(self.tape, base=base, basis=basis)
 
 
 @dataclass
@@ -39,6 +82,9 @@ class Built:
     """Indices of the parameters whose values the tape was built with (payload × compliance), else empty."""
     depends_values: np.ndarray
     """Their values [SI]."""
+    recipe: Recipe | None = None
+    """How every value of the tape follows from the joint values, when the chain knows it for each of them
+    (:class:`Recipe`; None: some factor depends on the pose in a way only its effect's Python computes)."""
 
 
 @dataclass
@@ -83,17 +129,30 @@ class Stage:
     def _op(self, key: Key, is_rot: bool | None, axis: Array | None) -> list:
         if key not in self.ops:
             assert is_rot is not None and axis is not None, f"factor {key} needs its kind and axis"
-            self.ops[key] = [is_rot, np.asarray(axis, float), 0.0, []]
+            self.ops[key] = [is_rot, np.asarray(axis, float), 0.0, [], []]
         return self.ops[key]
 
-    def term(self, key: Key, is_rot: bool | None, axis: Array | None, param: int, basis: Array | float) -> None:
+    def term(self, key: Key, is_rot: bool | None, axis: Array | None, param: int, basis: Array | float,
+             recipe: Term | None = None) -> None:
         """Add ``basis · x[param]`` to the value of factor ``key`` (a rotation about / translation along ``axis``
-        of the moving frame; factors with one key share one value, factors are applied in key order)."""
-        self._op(key, is_rot, axis)[3].append((int(param), basis))
+        of the moving frame; factors with one key share one value, factors are applied in key order).
+        ``recipe``: how ``basis`` follows from the joint values (:data:`Term`; a number needs none)."""
+        op = self._op(key, is_rot, axis)
+        op[3].append((int(param), basis))
+        if recipe is None and np.ndim(basis) == 0:
+            recipe = (R_CONST, 0, float(basis), None)
+        op[4].append(recipe)
+        self._c.known = self._c.known and recipe is not None
 
     def motion_term(self, param: int, basis: Array | float) -> None:
         """Add ``basis · x[param]`` to the joint's motion value θ."""
         self.term(self.MOTION, None, None, param, basis)
+
+    def motion_harmonic(self, param: int, order: int, cosine: bool) -> None:
+        """Add ``sin(order · θ) · x[param]`` (``cosine``: cos) to the joint's motion value θ."""
+        th = order * self.th
+        self.term(self.MOTION, None, None, param, np.cos(th) if cosine else np.sin(th),
+                  (R_COS if cosine else R_SIN, self.k, float(order), None))
 
     def load(self) -> Wrench:
         """The gravity wrench link ``k`` carries: F (N, 6) [N, N·m] and its payload derivatives."""
@@ -106,7 +165,7 @@ class Stage:
         w = self.load()
         total = np.zeros(6)
         for i, coef in pairs:
-            self.term(key, is_rot, axis, i, w.F @ coef)
+            self.term(key, is_rot, axis, i, w.F @ coef, (R_LOAD, self.k, 0.0, np.asarray(coef, dtype=float)))
             total = total + self.x[i] * coef
         pl = self._c.payload
         if pl is None:
@@ -116,7 +175,9 @@ class Stage:
             (c, w.dF_dcom[:, :, m] @ total) for m, c in enumerate(pl.com)]
         for i, b in tangent:
             op[3].append((i, b))
+            op[4].append(None)
             op[2] = op[2] - b * self.x[i]
+        self._c.known = False
         self._c.depends.update([i for i, _ in pairs] + [i for i, _ in tangent])
 
     def local(self, point: int, axis: int, param: int) -> None:
@@ -127,12 +188,18 @@ class Stage:
         """Record the stage's factors in key order; returns the index of the motion factor (or -1)."""
         out = -1
         for key in sorted(self.ops):
-            is_rot, axis, base, terms = self.ops[key]
+            is_rot, axis, base, terms, recipes = self.ops[key]
+            known = np.ndim(base) == 0
+            from_base: Term = (R_CONST, 0, float(base) if known else 0.0, None)
             if key == self.MOTION and motion_base is not None:
+                from_base = (R_JOINT, self.k, 0.0, None)
+                known = known and base == 0.0
                 base = base + motion_base
             elif not terms and not np.any(base):
                 continue
+            self._c.known = self._c.known and known
             k = (tb.rot if is_rot else tb.trans)(axis, base, terms)
+            tb.recipes(from_base, recipes)
             out = k if key == self.MOTION else out
         self._c.locals += self.locals
         return out
@@ -151,11 +218,28 @@ class _Recorder:
         self.ptr = [0]
         self.param: list[int] = []
         self.basis: list[Array | float] = []
+        self.b_recipe: list[Term] = []
+        self.t_recipe: list[Term | None] = []
 
     def fixed(self, R: Array | None = None, t: Array | None = None) -> None:
         """A fixed placement: ``p += R_cur · t`` then ``R_cur = R_cur · R``."""
         self.const.append((len(self.kind), R, t))
         self._push(CONST, _ZERO3, 0.0, [])
+        self.b_recipe.append((R_CONST, 0, 0.0, None))
+
+    def recipes(self, base: Term, terms: list[Term | None]) -> None:
+        """How the last factor's base and terms follow from the joint values."""
+        self.b_recipe.append(base)
+        self.t_recipe += terms
+
+    def recipe(self, tape: Tape, robot: Robot, mass: float, com: Array) -> Recipe:
+        """The :class:`Recipe` of the recorded chain (every term known)."""
+        def cols(rs: list) -> tuple[np.ndarray, np.ndarray, Array, Array]:
+            return (np.array([r[0] for r in rs], dtype=np.int64), np.array([r[1] for r in rs], dtype=np.int64),
+                    np.array([r[2] for r in rs], dtype=float),
+                    np.array([np.zeros(6) if r[3] is None else r[3] for r in rs], dtype=float).reshape(-1, 6))
+        bk, bj, bv, _ = cols(self.b_recipe)
+        return Recipe(tape, bk, bj, bv, *cols(self.t_recipe), robot, float(mass), np.asarray(com, dtype=float))
 
     def rot(self, axis: Array, base: Array | float, terms: list[tuple[int, Array | float]]) -> int:
         return self._push(ROT, axis, base, terms)
@@ -210,6 +294,8 @@ class _Chain:
         self.temp = np.full(n, 20.0) if ctx.temp_c is None else np.asarray(ctx.temp_c, dtype=float)
         self.depends: set[int] = set()
         self.locals: list[tuple[int, int, int]] = []
+        self.known = ctx.payload_kg is None
+        """Whether every value is known as a function of the joint values (:class:`Recipe`)."""
         self._wrench: Wrench | None = None
         self._loads: dict[int, Wrench] = {}
         r = model.robot
@@ -285,4 +371,5 @@ def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) ->
     tape = tb.finish(local, ch.locals, r.T_flange_tcp[:3, :3], joint_op,
                      [j.kind == "revolute" for j in r.joints], r.target_names + ["TCP"])
     depends = np.array(sorted(ch.depends), dtype=np.int64)
-    return Built(tape, depends, x[depends].copy())
+    recipe = tb.recipe(tape, r, r.payload_mass, ch.com) if ch.known and ch.payload is None else None
+    return Built(tape, depends, x[depends].copy(), recipe)

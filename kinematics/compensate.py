@@ -159,9 +159,9 @@ def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot
         x = model.registry.values
         if len(q) * (len(free) + 1) <= LINEAR_POSES and steps.any():
             q_all = np.concatenate([q] + [q + FD_STEP * np.eye(robot.dof)[j] for j in free])
-            fr = freeze_linear(model.tape(q_all, _tiled(ctx, len(free) + 1), x, frame), x, q, free, FD_STEP)
+            fr = freeze_linear(model.pose_tape(q_all, _tiled(ctx, len(free) + 1), x, frame), x, q, free, FD_STEP)
         else:
-            fr = freeze(model.tape(q, ctx or Context(), x, frame), x, q)
+            fr = freeze(model.pose_tape(q, ctx, x, frame), x, q)
         args = (fr.SR, fr.St, fr.v0, fr.dSR, fr.dSt, fr.dv, fr.djoint, fr.q0, fr.kind, fr.axis, fr.joint, T, free,
                 lo, hi, w, tol_pos, tol_rot, steps.astype(np.int64), damping, clamp)
         c = chunks_for(len(q))

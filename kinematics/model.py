@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import Built, build
+from .chain import Built, Recipe, build
 from .effects import Decl
 from .errors import SpecError
 from .params import Parameter, Registry
@@ -105,6 +105,8 @@ class FlexibleModel:
                 self.registry.add_penalty(pen)
         self._tapes: list[tuple[tuple, Built]] = []
         """The last few tapes built (most recent first), with their keys."""
+        self._recipes: dict[str, Recipe | None] = {}
+        """Per frame: how the chain's tape follows from the joint values (None: it does not say)."""
 
     def has(self, effect: str, location: str = "-") -> bool:
         return (effect, location) in self._index
@@ -201,6 +203,20 @@ class FlexibleModel:
         kept = (frame,) + tuple(None if a is None else np.array(a, dtype=float) for a in key[1:])
         self._tapes = [(kept, built)] + self._tapes[:KEPT_TAPES - 1]
         return built.tape
+
+    def pose_tape(self, q: Array, ctx: Context | None, x: Array, frame: str = "tracker") -> Tape:
+        """The tape of poses ``q`` for one use (an inverse kinematics' step): from the chain's
+        :class:`~kinematics.chain.Recipe` in one compiled pass when the chain has one and no per-pose conditions
+        are given, else built by the effects (:func:`kinematics.chain.build`); not kept."""
+        from .tape import numba_enabled
+
+        empty = ctx is None or (ctx.time_s is None and ctx.temp_c is None and ctx.payload_kg is None)
+        if not (empty and numba_enabled()):
+            return build(self, q, ctx or Context(), x, frame).tape
+        if frame not in self._recipes:
+            self._recipes[frame] = build(self, q[:1], Context(), x, frame).recipe
+        recipe = self._recipes[frame]
+        return build(self, q, Context(), x, frame).tape if recipe is None else recipe.tape_at(q)
 
     def clear_cache(self) -> None:
         """Forget the kept tapes (benchmarks that time a cold evaluation)."""

@@ -246,6 +246,34 @@ def kernel_rows(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_ac
     return pts, R_tcp, Jrows
 
 
+# ---------------------------------------------------------------------------------------------- tape of new poses
+@jit
+def retape(q, b_kind, b_joint, b_val, t_kind, t_joint, t_val, t_coef, F):
+    """base (K, N) and basis (T, N) of the tape of joint values q (N, dof) from its recipe
+    (kinematics.chain.Recipe: kinds 0 a number, 1 sin(val · q_j), 2 cos(val · q_j), 3 the wrench F (N, links, 6)
+    of link j dotted with coef, 4 q_j)."""
+    N, K, T = q.shape[0], b_kind.shape[0], t_kind.shape[0]
+    base, basis = np.empty((K, N)), np.empty((T, N))
+    for k in range(K):
+        for n in range(N):
+            base[k, n] = q[n, b_joint[k]] if b_kind[k] == 4 else b_val[k]
+    for t in range(T):
+        kd, j, v = t_kind[t], t_joint[t], t_val[t]
+        for n in range(N):
+            if kd == 1:
+                basis[t, n] = np.sin(v * q[n, j])
+            elif kd == 2:
+                basis[t, n] = np.cos(v * q[n, j])
+            elif kd == 3:
+                acc = 0.0
+                for c in range(6):
+                    acc += F[n, j, c] * t_coef[t, c]
+                basis[t, n] = acc
+            else:
+                basis[t, n] = v
+    return base, basis
+
+
 # ---------------------------------------------------------------------------------------------- gravity load
 @jit
 def nominal_pose(q_n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn):

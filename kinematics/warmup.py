@@ -22,7 +22,8 @@ def _ik_targets(model, q: np.ndarray) -> np.ndarray:
 
 def compile_kernels(parallel: bool = True) -> float:
     """Runs every compiled path on a few poses: the chain with its Jacobians (all points, the observed rows, the
-    joint Jacobian), the gravity load, the closed-form IK, the frozen tape and its Newton (plain and first-order),
+    joint Jacobian), the gravity load, the closed-form IK, the tape of new poses from the chain's recipe, the frozen
+    tape and its Newton (plain and first-order),
     the numerical IK of an arm without a closed form, and (``parallel``) the pose-parallel variants. Returns the
     seconds spent (0 without numba)."""
     from .compensate import compensated_ik

@@ -246,3 +246,44 @@ def test_compiled_gravity_load_equals_the_numpy_reference(kr360, tiago):
             ref = gravity_wrench(robot, nominal_chain(robot, q), mass, com, deriv)
             for a, b in zip(got, ref, strict=True):
                 assert a.shape == b.shape and np.allclose(a, b, rtol=1e-12, atol=1e-9 * np.abs(b).max(initial=1))
+
+
+def _same_tape(a: tp.Tape, b: tp.Tape) -> bool:
+    """Every field of two tapes equal (base and basis to 1e-12 of their size)."""
+    from dataclasses import fields
+
+    for f in fields(tp.Tape):
+        u, v = getattr(a, f.name), getattr(b, f.name)
+        if f.name in ("base", "basis"):
+            if u.shape != v.shape or not np.allclose(u, v, rtol=1e-12, atol=1e-12 * (1 + np.abs(v).max(initial=0))):
+                return False
+        elif not np.array_equal(np.asarray(u), np.asarray(v)):
+            return False
+    return True
+
+
+@needs_numba
+@pytest.mark.parametrize("frame", ["world", "tracker"])
+def test_tape_of_new_poses_from_the_recipe_equals_the_effects_build(kr360, frame):
+    from kinematics.chain import build
+    from kinematics.model import Context, FlexibleModel
+    from kinematics.simulate import draw_truth, effects_for
+
+    rng = np.random.default_rng(6)
+    q0 = rng.uniform(kr360.lower, kr360.upper, size=(3, kr360.dof))
+    q = rng.uniform(kr360.lower, kr360.upper, size=(25, kr360.dof))
+    compiled = ["seed", "rigid", "seed+joint_harmonic@q2,q5(orders=2,3,30)+link_compliance@q3(entries=all)"]
+    for spec in compiled + ["seed+payload", "seed+joint_error_map@q3", "full"]:
+        truth = draw_truth(kr360, effects_for(kr360, spec), rng)
+        x = truth.registry.values
+        recipe = build(truth, q0, Context(), x, frame).recipe
+        assert (recipe is not None) == (spec in compiled), spec
+        ref = build(truth, q, Context(), x, frame).tape
+        if recipe is not None:  # recorded at other poses: the structure does not depend on them
+            assert _same_tape(recipe.tape_at(q), ref), spec
+        assert _same_tape(truth.pose_tape(q, None, x, frame), ref), spec
+    # per-pose conditions: the effects' build
+    ctx = Context(temp_c=np.full(len(q), 25.0))
+    model = FlexibleModel(kr360, "seed+thermal_expansion")
+    x = model.registry.values
+    assert _same_tape(model.pose_tape(q, ctx, x, frame), build(model, q, ctx, x, frame).tape)
