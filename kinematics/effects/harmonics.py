@@ -37,8 +37,8 @@ class _Harmonics(Effect):
     def emit(self, chain: Stage, inst: EffectInstance) -> None:
         idx = chain.index(inst)
         for n, k in enumerate(self.orders(inst)):
-            chain.motion_term(idx[2 * n], np.sin(k * chain.th))
-            chain.motion_term(idx[2 * n + 1], np.cos(k * chain.th))
+            chain.motion_harmonic(idx[2 * n], k, False)
+            chain.motion_harmonic(idx[2 * n + 1], k, True)
 
 
 class EncoderEccentricity(_Harmonics):
