@@ -795,9 +795,9 @@ def nearest_turn_pose(q, ref, is_rev, lo, hi):
 
 
 @jit
-def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref, Z, W):
-    """q4, q5, q6 of one branch from q1, q2, q3 (kinematics.analytic_ik.solve_branches); returns sin q5 (Z, W
-    scratch)."""
+def wrist_matrix(q, n_pre, Rb, Tf, Z, W):
+    """W = R3ᵀ R_flange of one arm branch (q1, q2, q3 in q; kinematics.analytic_ik.solve_branches): what the
+    wrist turns; Z scratch. The two wrist branches of an arm branch share it."""
     c1, s1 = np.cos(q[n_pre]), np.sin(q[n_pre])
     c23, s23 = np.cos(q[n_pre + 1] + q[n_pre + 2]), np.sin(q[n_pre + 1] + q[n_pre + 2])
     Z[0, 0], Z[0, 1], Z[0, 2] = c1 * c23, -s1, c1 * s23  # Rz(q1) Ry(q2 + q3)
@@ -810,6 +810,11 @@ def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref, Z, W):
                 r3 = Rb[a, 0] * Z[0, i] + Rb[a, 1] * Z[1, i] + Rb[a, 2] * Z[2, i]  # R3[a, i]
                 acc += r3 * Tf[a, c]
             W[i, c] = acc
+
+
+@jit
+def wrist_pose(q, n_pre, W, wr, q4_ref):
+    """q4, q5, q6 of one branch into q from its arm branch's :func:`wrist_matrix` W; returns sin q5."""
     c5 = min(1.0, max(-1.0, W[0, 0]))
     q5 = wr * np.arccos(c5)
     if np.hypot(W[1, 0], W[2, 0]) < 1e-12:  # q5 = 0 or π: only q4 ± q6 is fixed
@@ -827,7 +832,8 @@ def wrist_pose(q, n_pre, Rb, Tf, wr, q4_ref, Z, W):
 def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q,
                   exists, singular, lim, ws):
     """The eight branches of one flange pose (kinematics.analytic_ik.solve_branches) into q (8, dof) and the
-    flags (8,); ws (3, 3, 3) scratch."""
+    flags (8,); ws (3, 3, 3) scratch. The wrist's two branches (the last sign, fastest in the order) share
+    their arm branch's q1, q2, q3 and wrist matrix."""
     n_pre = q_pre.shape[0]
     loc, d, cb, Z, W = ws[0, 0], ws[0, 1], ws[0, 2], ws[1], ws[2]
     loc[:] = o1  # the q1 frame's origin in the base frame
@@ -842,18 +848,23 @@ def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, si
     r, phi = np.hypot(cb[0], cb[1]), np.arctan2(cb[1], cb[0])
     A, B = t3[0] * s[0] + t3[2] * s[2], t3[0] * s[2] - t3[2] * s[0]
     hyp = np.hypot(A, B)
+    cosd = q1 = q2 = q3 = 0.0
     for b in range(8):
         sh, el, wr = signs[b, 0], signs[b, 1], signs[b, 2]
         q[b, :n_pre] = q_pre
-        q1 = phi + (np.pi if sh < 0 else 0.0)
-        wx, wz = sh * r - t2[0], cb[2] - t2[2]
-        cosd = ((wx**2 + wz**2 - (t3 @ t3) - (s @ s)) / 2) / hyp
+        if b % 2 == 0:  # a new arm branch
+            q1 = phi + (np.pi if sh < 0 else 0.0)
+            wx, wz = sh * r - t2[0], cb[2] - t2[2]
+            cosd = ((wx**2 + wz**2 - (t3 @ t3) - (s @ s)) / 2) / hyp
+            q3 = np.arctan2(B, A) + el * np.arccos(min(1.0, max(-1.0, cosd)))
+            ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
+            uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
+            q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
+        q[b, n_pre], q[b, n_pre + 1], q[b, n_pre + 2] = q1, q2, q3
+        if b % 2 == 0:
+            wrist_matrix(q[b], n_pre, Rb, Tf, Z, W)
         exists[b] = abs(cosd) <= 1.0
-        q3 = np.arctan2(B, A) + el * np.arccos(min(1.0, max(-1.0, cosd)))
-        ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
-        uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
-        q[b, n_pre], q[b, n_pre + 1], q[b, n_pre + 2] = q1, np.arctan2(uz, ux) - np.arctan2(wz, wx), q3
-        s5 = wrist_pose(q[b], n_pre, Rb, Tf, wr, ref[n_pre + 3], Z, W)
+        s5 = wrist_pose(q[b], n_pre, W, wr, ref[n_pre + 3])
         singular[b] = abs(s5) < tol or np.sqrt(max(1 - cosd**2, 0.0)) < tol or r < tol
         lim[b] = exists[b]
         if not exists[b]:
