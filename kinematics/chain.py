@@ -277,7 +277,7 @@ class _Recorder:
                     const_R=const_R, const_t=const_t, base=base, ptr=np.array(self.ptr, dtype=np.int64),
                     param=np.array(self.param, dtype=np.int64), basis=basis, local=np.asarray(local, float),
                     local_param=lt[:, 0].copy(), local_point=lt[:, 1].copy(), local_axis=lt[:, 2].copy(),
-                    R_tool=np.asarray(R_tool, float), joint_op=np.array(joint_op, dtype=np.int64),
+                    R_tool=np.array(R_tool, dtype=float, order="C"), joint_op=np.array(joint_op, dtype=np.int64),
                     joint_is_rot=np.array(joint_is_rot, dtype=bool), names=list(names))
 
 

@@ -138,7 +138,7 @@ def gravity_load(robot: Robot, q: Array, payload_mass: Array | float, payload_co
     from . import tape_kernel as tk
 
     mp = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_mass, dtype=float), (len(q),)))
-    args: tuple[Any, ...] = (q, *_joint_arrays(robot), mp, np.ascontiguousarray(payload_com, dtype=float), derivatives)
+    args: tuple[Any, ...] = (q, *_joint_arrays(robot), mp, np.array(payload_com, dtype=float), derivatives)
     c = chunks_for(len(q))
     kernel: Any = tk.gravity_kernel if c == 1 else tk.gravity_parallel
     F, dFm, dFc = kernel(*args, *((c,) if c > 1 else ()))
