@@ -143,5 +143,10 @@ def gravity_load(robot: Robot, q: Array, payload_mass: Array | float, payload_co
     kernel: Any = tk.gravity_kernel if c == 1 else tk.gravity_parallel
     F, dFm, dFc = kernel(*args, *((c,) if c > 1 else ()))
     if not derivatives:
-        return Wrench(F, np.zeros_like(F), np.zeros(F.shape + (3,)))
+        return Wrench(F, _zeros(F.shape), _zeros(F.shape + (3,)))
     return Wrench(F, dFm, dFc)
+
+
+def _zeros(shape: tuple[int, ...]) -> Array:
+    """Read-only zeros of ``shape`` without their memory (the derivatives a caller did not ask for)."""
+    return np.broadcast_to(np.zeros(()), shape)

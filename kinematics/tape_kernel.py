@@ -276,82 +276,74 @@ def retape(q, b_kind, b_joint, b_val, t_kind, t_joint, t_val, t_coef, F):
 
 # ---------------------------------------------------------------------------------------------- gravity load
 @jit
-def nominal_pose(q_n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn):
-    """Nominal link frames of one pose (:func:`kinematics.gravity.nominal_chain`) into Rs (n, 3, 3), ps (n, 3)
-    (R, p, Rn scratch)."""
-    R[:] = R0
-    p[:] = p0
+def nominal_pose(q, n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p):
+    """Nominal link frames of pose n (:func:`kinematics.gravity.nominal_chain`) into Rs (links, 3, 3), ps (links,
+    3) (R, p scratch)."""
+    for i in range(3):
+        p[i] = p0[i]
+        for c in range(3):
+            R[i, c] = R0[i, c]
     for k in range(t_prev.shape[0]):
         place_at(R, p, R_prev, t_prev, k)
         if is_rev[k]:
-            rotate(R, axis[k, 0], axis[k, 1], axis[k, 2], q_n[k])
+            rotate(R, axis[k, 0], axis[k, 1], axis[k, 2], q[n, k])
         else:
             for i in range(3):
-                p[i] += (R[i, 0] * axis[k, 0] + R[i, 1] * axis[k, 1] + R[i, 2] * axis[k, 2]) * q_n[k]
-        Rs[k, :, :] = R
-        ps[k, :] = p
+                p[i] += (R[i, 0] * axis[k, 0] + R[i, 1] * axis[k, 1] + R[i, 2] * axis[k, 2]) * q[n, k]
+        for i in range(3):
+            ps[k, i] = p[i]
+            for c in range(3):
+                Rs[k, i, c] = R[i, c]
 
 
 @jit
-def cross_into(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-
-
-@jit
-def rt_mul(R, v, out, off):
-    """out[off:off + 3] = Rᵀ v."""
+def rt_mul(Rs, i, v0, v1, v2, out, n, row, off, scale):
+    """out[n, row, off:off + 3] = scale · (Rs[i]ᵀ v) (written in place: no views)."""
     for a in range(3):
-        out[off + a] = R[0, a] * v[0] + R[1, a] * v[1] + R[2, a] * v[2]
+        out[n, row, off + a] = (Rs[i, 0, a] * v0 + Rs[i, 1, a] * v1 + Rs[i, 2, a] * v2) * scale
 
 
 @jit
-def wrench_pose(Rs, ps, mass, com, g, mp, cp_local, want_d, F, dFm, dFc, w):
-    """The gravity wrench of every link of one pose (:func:`kinematics.gravity.gravity_wrench`) into F (n, 6),
-    dFm (n, 6), dFc (n, 6, 3); w (5, 3) scratch."""
+def wrench_pose(Rs, ps, mass, com, g, mp, cp_local, want_d, n, d, F, dFm, dFc):
+    """The gravity wrench of every link of pose n (:func:`kinematics.gravity.gravity_wrench`) into F[n] (links, 6),
+    dFm[d] (links, 6), dFc[d] (links, 6, 3)."""
     nl = ps.shape[0]
-    Rf = Rs[nl - 1]
-    cp, S, tw, col = w[0], w[1], w[2], w[3]
-    for i in range(3):
-        cp[i] = ps[nl - 1, i] + Rf[i, 0] * cp_local[0] + Rf[i, 1] * cp_local[1] + Rf[i, 2] * cp_local[2]
-        S[i] = mp * cp[i]
+    f = nl - 1
+    g0, g1, g2 = g[0], g[1], g[2]
+    cp0 = ps[f, 0] + Rs[f, 0, 0] * cp_local[0] + Rs[f, 0, 1] * cp_local[1] + Rs[f, 0, 2] * cp_local[2]
+    cp1 = ps[f, 1] + Rs[f, 1, 0] * cp_local[0] + Rs[f, 1, 1] * cp_local[1] + Rs[f, 1, 2] * cp_local[2]
+    cp2 = ps[f, 2] + Rs[f, 2, 0] * cp_local[0] + Rs[f, 2, 1] * cp_local[1] + Rs[f, 2, 2] * cp_local[2]
+    S0, S1, S2 = mp * cp0, mp * cp1, mp * cp2
     M = mp
     for i in range(nl - 1, -1, -1):
         M += mass[i]
-        for a in range(3):
-            S[a] += mass[i] * (ps[i, a] + Rs[i, a, 0] * com[i, 0] + Rs[i, a, 1] * com[i, 1] + Rs[i, a, 2] * com[i, 2])
-            w[4, a] = S[a] - M * ps[i, a]
-        cross_into(w[4], g, tw)
-        rt_mul(Rs[i], g, F[i], 0)
-        for a in range(3):
-            F[i, a] *= M
-        rt_mul(Rs[i], tw, F[i], 3)
+        S0 += mass[i] * (ps[i, 0] + Rs[i, 0, 0] * com[i, 0] + Rs[i, 0, 1] * com[i, 1] + Rs[i, 0, 2] * com[i, 2])
+        S1 += mass[i] * (ps[i, 1] + Rs[i, 1, 0] * com[i, 0] + Rs[i, 1, 1] * com[i, 1] + Rs[i, 1, 2] * com[i, 2])
+        S2 += mass[i] * (ps[i, 2] + Rs[i, 2, 0] * com[i, 0] + Rs[i, 2, 1] * com[i, 1] + Rs[i, 2, 2] * com[i, 2])
+        a0, a1, a2 = S0 - M * ps[i, 0], S1 - M * ps[i, 1], S2 - M * ps[i, 2]
+        rt_mul(Rs, i, g0, g1, g2, F, n, i, 0, M)
+        rt_mul(Rs, i, a1 * g2 - a2 * g1, a2 * g0 - a0 * g2, a0 * g1 - a1 * g0, F, n, i, 3, 1.0)
         if not want_d:
             continue
-        rt_mul(Rs[i], g, dFm[i], 0)
-        for a in range(3):
-            w[4, a] = cp[a] - ps[i, a]
-        cross_into(w[4], g, tw)
-        rt_mul(Rs[i], tw, dFm[i], 3)
+        rt_mul(Rs, i, g0, g1, g2, dFm, d, i, 0, 1.0)
+        a0, a1, a2 = cp0 - ps[i, 0], cp1 - ps[i, 1], cp2 - ps[i, 2]
+        rt_mul(Rs, i, a1 * g2 - a2 * g1, a2 * g0 - a0 * g2, a0 * g1 - a1 * g0, dFm, d, i, 3, 1.0)
         for k in range(3):
+            a0, a1, a2 = Rs[f, 0, k], Rs[f, 1, k], Rs[f, 2, k]
+            c0, c1, c2 = a1 * g2 - a2 * g1, a2 * g0 - a0 * g2, a0 * g1 - a1 * g0
             for a in range(3):
-                w[4, a] = Rf[a, k]
-            cross_into(w[4], g, col)
-            for a in range(3):
-                dFc[i, 3 + a, k] = mp * (Rs[i, 0, a] * col[0] + Rs[i, 1, a] * col[1] + Rs[i, 2, a] * col[2])
+                dFc[d, i, 3 + a, k] = mp * (Rs[i, 0, a] * c0 + Rs[i, 1, a] * c1 + Rs[i, 2, a] * c2)
 
 
 @jit
 def gravity_range(a, b, q, R0, p0, t_prev, R_prev, axis, is_rev, mass, com, g, mp, cp_local, want_d, F, dFm, dFc):
     """The gravity wrench of poses a … b − 1 into F, dFm, dFc (their first row when not want_d)."""
     nl = q.shape[1]
-    Rs, ps, w = np.zeros((nl, 3, 3)), np.zeros((nl, 3)), np.zeros((5, 3))
-    R, p, Rn = np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3))
+    Rs, ps = np.zeros((nl, 3, 3)), np.zeros((nl, 3))
+    R, p = np.zeros((3, 3)), np.zeros(3)
     for n in range(a, b):
-        nominal_pose(q[n], R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p, Rn)
-        d = n if want_d else 0
-        wrench_pose(Rs, ps, mass, com, g, mp[n], cp_local, want_d, F[n], dFm[d], dFc[d], w)
+        nominal_pose(q, n, R0, p0, t_prev, R_prev, axis, is_rev, Rs, ps, R, p)
+        wrench_pose(Rs, ps, mass, com, g, mp[n], cp_local, want_d, n, n if want_d else 0, F, dFm, dFc)
 
 
 @jit
