@@ -120,7 +120,8 @@ def _priority_order(names: tuple[str, ...]) -> tuple[int, ...]:
 
 def _order(names: list[str], zero: np.ndarray) -> list[int]:
     """The columns in priority order, zero columns left out."""
-    return [i for i in _priority_order(tuple(names)) if not zero[i]]
+    z = zero.tolist()
+    return [i for i in _priority_order(tuple(names)) if not z[i]]
 
 
 def _zero_columns(J: Array, sq: Array) -> np.ndarray:
@@ -215,11 +216,9 @@ def _dependent_coefficients(J: Array, L: Array, before: np.ndarray, coefs: Array
     W[kept] = -coefs / n_kept[:, None]
     W[dep, np.arange(len(dep))] = 1.0 / n_dep
     E = J @ W  # the residuals Js_dep − Js_kept · coefs
-    refine = cond2 > 4e6  # (ε·cond2 > 1e-9) one step of refinement (semi-normal equations), which needs E
-    E2 = E * E if refine else np.multiply(E, E, out=E)
-    if not np.all(np.sqrt(np.add.reduce(E2, axis=0)) < tol):  # np.linalg.norm(E, axis=0) < tol
+    if not np.all(np.sqrt(np.einsum("ij,ij->j", E, E)) < tol):  # each column's norm
         return None
-    if refine:  # on the kept columns before each
+    if cond2 > 4e6:  # (ε·cond2 > 1e-9) one step of refinement (semi-normal equations) on the kept columns before each
         g = (J[:, kept].T @ E) / n_kept[:, None]
         y = scipy.linalg.lapack.dtrtrs(L, g, lower=1)[0] * before
         coefs = coefs + scipy.linalg.lapack.dtrtrs(L, y, lower=1, trans=1)[0]

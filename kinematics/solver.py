@@ -235,7 +235,7 @@ def _identify(model: FlexibleModel, data: Dataset, opts: SolveOptions) -> tuple[
             s0 = opts.sigma_ref or max(_robust_scale(_norms3(res0.r)), 1e-9)
             P = s0 * reg.prior_rows()[1]
             Ja, gram = np.vstack([res0.J, P]), JtJ + P.T @ P  # a prior makes a parameter determined
-        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices], opts.rank_tol, gram=gram)
+        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices.tolist()], opts.rank_tol, gram=gram)
         fixed = fix_dependent(reg, ident)
         k = ident.keep
         first = _Run(res0.r, res0.J[:, k], _norms3(res0.r), JtJ.take(k, axis=0).take(k, axis=1))  # what stays
@@ -349,8 +349,8 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
                     cov, n_eff = posterior(Ji, G, sig, D)
             else:
                 cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig, D)
-            reg.sigma[reg.active_indices] = np.sqrt(np.clip(np.diag(cov), 0, None))
-            corr = functools.partial(correlations, cov, [reg.params[i].name for i in reg.active_indices])
+            reg.sigma[reg.active] = np.sqrt(np.maximum(cov.diagonal(), 0.0))
+            corr = functools.partial(correlations, cov, [reg.params[i].name for i in reg.active_indices.tolist()])
         except np.linalg.LinAlgError:
             pass
     return rms, sig, n_eff, corr
