@@ -374,7 +374,7 @@ def _branch_starts(robot: Robot, arm: Any, T_world: Array, ref: Array, attempt: 
     n = len(T_world)
     T_wf = T_world @ np.linalg.inv(robot.T_flange_tcp)
     br = solve_branches(robot, arm, T_wf, ref[:, :arm.n_pre], ref)
-    d = np.abs(np.nan_to_num(br.q, nan=1e9) - ref[:, None, :]).sum(axis=-1)
+    d = np.abs(np.where(np.isnan(br.q), 1e9, br.q) - ref[:, None, :]).sum(axis=-1)  # (a missing branch: far)
     key = d + 1e6 * ~br.within_limits + 1e3 * br.singular + 1e12 * ~br.exists
     order = np.argsort(key, axis=1)
     rows = np.arange(n)
