@@ -453,26 +453,32 @@ def freeze_plan(kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of
     return prog[:P], run_R[:nr], run_t[:nr]
 
 
+FREEZE_BLOCK = 256
+"""Poses a freeze runs every factor over at a time (their chain state stays in the cache)."""
+
+
 @jit
 def freeze_range(a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, loc_tcp, R_tool, SR, St,
                  v0, prog, run_R, run_t):
     """The segments SR, St and motion values v0 of poses a … b − 1 (the factors of ``prog``, see
-    :func:`freeze_plan`); the last segment ends at the TCP."""
+    :func:`freeze_plan`, over blocks of :data:`FREEZE_BLOCK` poses); the last segment ends at the TCP."""
     n_seg = v0.shape[1]
-    R, p, Rn = np.zeros((b - a, 3, 3)), np.zeros((b - a, 3)), np.zeros((3, 3))
-    for r in range(b - a):
-        _identity(R[r], p[r])
-    for k in prog:
-        if k < 0:
-            for r in range(b - a):
-                place_rk(R, p, r, run_R, run_t, -1 - k)
-        else:
-            freeze_op(k, a, b, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0, R, p,
-                      Rn)
-    for r in range(b - a):
-        place(R[r], p[r], R_tool, loc_tcp, Rn)
-        SR[a + r, n_seg] = R[r]
-        St[a + r, n_seg] = p[r]
+    R, p, Rn = np.zeros((FREEZE_BLOCK, 3, 3)), np.zeros((FREEZE_BLOCK, 3)), np.zeros((3, 3))
+    for a0 in range(a, b, FREEZE_BLOCK):
+        b0 = min(a0 + FREEZE_BLOCK, b)
+        for r in range(b0 - a0):
+            _identity(R[r], p[r])
+        for k in prog:
+            if k < 0:
+                for r in range(b0 - a0):
+                    place_rk(R, p, r, run_R, run_t, -1 - k)
+            else:
+                freeze_op(k, a0, b0, kind, axis, const_R, const_t, base, ptr, param, basis, x, seg_of, SR, St, v0,
+                          R, p, Rn)
+        for r in range(b0 - a0):
+            place(R[r], p[r], R_tool, loc_tcp, Rn)
+            SR[a0 + r, n_seg] = R[r]
+            St[a0 + r, n_seg] = p[r]
 
 
 @jit
@@ -609,9 +615,10 @@ def solve_small(A, b, out):
         if not abs(A[piv, c]) > 1e-300:
             out[:] = 0.0
             return
-        for k in range(n):
-            A[c, k], A[piv, k] = A[piv, k], A[c, k]
-        b[c], b[piv] = b[piv], b[c]
+        if piv != c:
+            for k in range(n):
+                A[c, k], A[piv, k] = A[piv, k], A[c, k]
+            b[c], b[piv] = b[piv], b[c]
         for r in range(c + 1, n):
             f = A[r, c] / A[c, c]
             for k in range(c, n):
