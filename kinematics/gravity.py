@@ -137,7 +137,7 @@ def gravity_load(robot: Robot, q: Array, payload_mass: Array | float, payload_co
         return gravity_wrench(robot, nominal_chain(robot, q), payload_mass, payload_com, derivatives)
     from . import tape_kernel as tk
 
-    mp = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_mass, dtype=float), (len(q),)))
+    mp = np.array(np.broadcast_to(np.asarray(payload_mass, dtype=float), (len(q),)))  # writable, as one layout
     args: tuple[Any, ...] = (q, *_joint_arrays(robot), mp, np.array(payload_com, dtype=float), derivatives)
     c = chunks_for(len(q))
     kernel: Any = tk.gravity_kernel if c == 1 else tk.gravity_parallel
