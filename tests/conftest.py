@@ -4,7 +4,6 @@ real data is read from ../shared/data when it is there."""
 
 from __future__ import annotations
 
-import fcntl
 import os
 import subprocess
 import sys
@@ -16,6 +15,9 @@ import pytest
 
 from kinematics.robot import load_robot
 from kinematics.threads import limit_blas_threads
+
+if sys.platform != "win32":
+    import fcntl  # the background compile's locks (POSIX)
 
 limit_blas_threads()  # one BLAS thread, as in the product (kinematics/threads.py)
 
@@ -55,7 +57,7 @@ def pytest_configure(config) -> None:
     if hasattr(config, "workerinput"):
         _gate_kernels()
         return
-    if not getattr(config.option, "numprocesses", None):
+    if not getattr(config.option, "numprocesses", None) or sys.platform == "win32":
         return
     from kinematics.tape import numba_enabled
 
