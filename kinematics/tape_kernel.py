@@ -778,27 +778,27 @@ def newton_parallel(SR, St, v0, dSR, dSt, dv, djoint, q0, mkind, maxis, mjoint, 
 
 # ---------------------------------------------------------------------------------------------- closed-form IK
 @jit
-def nearest_turn_pose(q, ref, is_rev, lo, hi):
-    """kinematics.analytic_ik.nearest_turn of one configuration, in place."""
+def nearest_turn_pose(q, n, b, ref, is_rev, lo, hi):
+    """kinematics.analytic_ik.nearest_turn of configuration q[n, b] (reference ref[n]), in place."""
     two_pi = 2 * np.pi
-    for k in range(q.shape[0]):
+    for k in range(q.shape[2]):
         if not is_rev[k]:
             continue
-        base = q[k] + two_pi * np.rint((ref[k] - q[k]) / two_pi)
+        base = q[n, b, k] + two_pi * np.rint((ref[n, k] - q[n, b, k]) / two_pi)
         best = base
         for shift in (-two_pi, two_pi):
             cand = base + shift
             if lo[k] <= cand <= hi[k] and not (lo[k] <= best <= hi[k]):
                 best = cand
-        q[k] = best
+        q[n, b, k] = best
 
 
 @jit
-def wrist_matrix(q, n_pre, Rb, Tf, Z, W):
-    """W = R3ᵀ R_flange of one arm branch (q1, q2, q3 in q; kinematics.analytic_ik.solve_branches): what the
-    wrist turns; Z scratch. The two wrist branches of an arm branch share it."""
-    c1, s1 = np.cos(q[n_pre]), np.sin(q[n_pre])
-    c23, s23 = np.cos(q[n_pre + 1] + q[n_pre + 2]), np.sin(q[n_pre + 1] + q[n_pre + 2])
+def wrist_matrix(q1, q23, Rb, Tf, n, Z, W):
+    """W = R3ᵀ R_flange of one arm branch (q1 and q2 + q3; kinematics.analytic_ik.solve_branches) of flange pose
+    Tf[n]: what the wrist turns; Z scratch. The two wrist branches of an arm branch share it."""
+    c1, s1 = np.cos(q1), np.sin(q1)
+    c23, s23 = np.cos(q23), np.sin(q23)
     Z[0, 0], Z[0, 1], Z[0, 2] = c1 * c23, -s1, c1 * s23  # Rz(q1) Ry(q2 + q3)
     Z[1, 0], Z[1, 1], Z[1, 2] = s1 * c23, c1, s1 * s23
     Z[2, 0], Z[2, 1], Z[2, 2] = -s23, 0.0, c23
@@ -807,13 +807,13 @@ def wrist_matrix(q, n_pre, Rb, Tf, Z, W):
             acc = 0.0
             for a in range(3):
                 r3 = Rb[a, 0] * Z[0, i] + Rb[a, 1] * Z[1, i] + Rb[a, 2] * Z[2, i]  # R3[a, i]
-                acc += r3 * Tf[a, c]
+                acc += r3 * Tf[n, a, c]
             W[i, c] = acc
 
 
 @jit
-def wrist_pose(q, n_pre, W, wr, q4_ref):
-    """q4, q5, q6 of one branch into q from its arm branch's :func:`wrist_matrix` W; returns sin q5."""
+def wrist_pose(q, n, b, n_pre, W, wr, q4_ref):
+    """q4, q5, q6 of branch b of pose n into q from its arm branch's :func:`wrist_matrix` W; returns sin q5."""
     c5 = min(1.0, max(-1.0, W[0, 0]))
     q5 = wr * np.arccos(c5)
     if np.hypot(W[1, 0], W[2, 0]) < 1e-12:  # q5 = 0 or π: only q4 ± q6 is fixed
@@ -823,34 +823,42 @@ def wrist_pose(q, n_pre, W, wr, q4_ref):
     else:
         q4 = np.arctan2(wr * W[1, 0], -wr * W[2, 0])
         q6 = np.arctan2(wr * W[0, 1], wr * W[0, 2])
-    q[n_pre + 3], q[n_pre + 4], q[n_pre + 5] = q4, q5, q6
+    q[n, b, n_pre + 3], q[n, b, n_pre + 4], q[n, b, n_pre + 5] = q4, q5, q6
     return np.sin(q5)
 
 
 @jit
-def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q,
-                  exists, singular, lim, ws):
-    """The eight branches of one flange pose (kinematics.analytic_ik.solve_branches) into q (8, dof) and the
-    flags (8,); ws (3, 3, 3) scratch. The wrist's two branches (the last sign, fastest in the order) share
-    their arm branch's q1, q2, q3 and wrist matrix."""
-    n_pre = q_pre.shape[0]
-    loc, d, cb, Z, W = ws[0, 0], ws[0, 1], ws[0, 2], ws[1], ws[2]
+def wrist_centre(Tf, q_pre, n, Rb, ob, o1, pre_t, pre_axis, t6, loc, d, cb):
+    """The wrist centre of flange pose Tf[n] in the q1 frame (cb; loc, d scratch)."""
+    n_pre = q_pre.shape[1]
     loc[:] = o1  # the q1 frame's origin in the base frame
     for k in range(n_pre):
         for i in range(3):
-            loc[i] += pre_t[k, i] + pre_axis[k, i] * q_pre[k]
+            loc[i] += pre_t[k, i] + pre_axis[k, i] * q_pre[n, k]
     for i in range(3):  # wrist centre minus the q1 origin, in the world
-        d[i] = Tf[i, 3] - (Tf[i, 0] * t6[0] + Tf[i, 1] * t6[1] + Tf[i, 2] * t6[2]) - ob[i] \
+        d[i] = Tf[n, i, 3] - (Tf[n, i, 0] * t6[0] + Tf[n, i, 1] * t6[1] + Tf[n, i, 2] * t6[2]) - ob[i] \
             - (Rb[i, 0] * loc[0] + Rb[i, 1] * loc[1] + Rb[i, 2] * loc[2])
     for i in range(3):
         cb[i] = Rb[0, i] * d[0] + Rb[1, i] * d[1] + Rb[2, i] * d[2]
+
+
+@jit
+def branches_pose(Tf, q_pre, ref, n, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q,
+                  exists, singular, lim, ws):
+    """The eight branches of flange pose n (kinematics.analytic_ik.solve_branches) into q[n] (8, dof) and the
+    flags [n] (8,); ws (3, 3, 3) scratch. The wrist's two branches (the last sign, fastest in the order) share
+    their arm branch's q1, q2, q3 and wrist matrix. The arrays are indexed in place (no per-pose views)."""
+    n_pre, dof = q_pre.shape[1], q.shape[2]
+    Z, W, cb = ws[1], ws[2], ws[0, 2]
+    wrist_centre(Tf, q_pre, n, Rb, ob, o1, pre_t, pre_axis, t6, ws[0, 0], ws[0, 1], cb)
     r, phi = np.hypot(cb[0], cb[1]), np.arctan2(cb[1], cb[0])
     A, B = t3[0] * s[0] + t3[2] * s[2], t3[0] * s[2] - t3[2] * s[0]
     hyp = np.hypot(A, B)
     cosd = q1 = q2 = q3 = 0.0
     for b in range(8):
         sh, el, wr = signs[b, 0], signs[b, 1], signs[b, 2]
-        q[b, :n_pre] = q_pre
+        for k in range(n_pre):
+            q[n, b, k] = q_pre[n, k]
         if b % 2 == 0:  # a new arm branch
             q1 = phi + (np.pi if sh < 0 else 0.0)
             wx, wz = sh * r - t2[0], cb[2] - t2[2]
@@ -859,19 +867,20 @@ def branches_pose(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, si
             ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
             uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
             q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
-        q[b, n_pre], q[b, n_pre + 1], q[b, n_pre + 2] = q1, q2, q3
-        if b % 2 == 0:
-            wrist_matrix(q[b], n_pre, Rb, Tf, Z, W)
-        exists[b] = abs(cosd) <= 1.0
-        s5 = wrist_pose(q[b], n_pre, W, wr, ref[n_pre + 3])
-        singular[b] = abs(s5) < tol or np.sqrt(max(1 - cosd**2, 0.0)) < tol or r < tol
-        lim[b] = exists[b]
-        if not exists[b]:
-            q[b, :] = np.nan
-            continue
-        nearest_turn_pose(q[b], ref, is_rev, lo, hi)
-        for k in range(q.shape[1]):
-            lim[b] = lim[b] and lo[k] - 1e-9 <= q[b, k] <= hi[k] + 1e-9
+            wrist_matrix(q1, q2 + q3, Rb, Tf, n, Z, W)
+        q[n, b, n_pre], q[n, b, n_pre + 1], q[n, b, n_pre + 2] = q1, q2, q3
+        exists[n, b] = abs(cosd) <= 1.0
+        s5 = wrist_pose(q, n, b, n_pre, W, wr, ref[n, n_pre + 3])
+        singular[n, b] = abs(s5) < tol or np.sqrt(max(1 - cosd**2, 0.0)) < tol or r < tol
+        ok = exists[n, b]
+        if not ok:
+            for k in range(dof):
+                q[n, b, k] = np.nan
+        else:
+            nearest_turn_pose(q, n, b, ref, is_rev, lo, hi)
+            for k in range(dof):
+                ok = ok and lo[k] - 1e-9 <= q[n, b, k] <= hi[k] + 1e-9
+        lim[n, b] = ok
 
 
 @jit
@@ -882,8 +891,8 @@ def branches(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, 
     ex, sg, lm = np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_), np.zeros((N, 8), np.bool_)
     ws = np.zeros((3, 3, 3))
     for n in range(N):
-        branches_pose(Tf[n], q_pre[n], ref[n], Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi,
-                      tol, q[n], ex[n], sg[n], lm[n], ws)
+        branches_pose(Tf, q_pre, ref, n, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol, q, ex,
+                      sg, lm, ws)
     return q, ex, sg, lm
 
 
@@ -896,6 +905,6 @@ def branches_parallel(Tf, q_pre, ref, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6
     for c in numba.prange(chunks):
         ws = np.zeros((3, 3, 3))
         for n in range(c * N // chunks, (c + 1) * N // chunks):
-            branches_pose(Tf[n], q_pre[n], ref[n], Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo,
-                          hi, tol, q[n], ex[n], sg[n], lm[n], ws)
+            branches_pose(Tf, q_pre, ref, n, Rb, ob, o1, pre_t, pre_axis, t2, t3, s, t6, signs, is_rev, lo, hi, tol,
+                          q, ex, sg, lm, ws)
     return q, ex, sg, lm
