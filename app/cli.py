@@ -236,8 +236,11 @@ def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Datase
                            "be combined with --from or --coverage")
     ext = extrapolate(model, train)
     cv = ext["cv_rms_mm"]
+    none = "failed" if cv.get("none", 0.0) is None else f"{cv.get('none', float('nan')):.4f} mm"
     print(f"extrapolation: chose {ext['chosen']} (leave-block-out CV RMS {cv[ext['chosen']]:.4f} mm over "
-          f"{ext['folds']} folds of {ext['fold_poses']} poses; none {cv['none']:.4f} mm)")
+          f"{ext['folds']} folds of {ext['fold_poses']} poses; none {none})"
+          + (f"; {len(ext['failed'])} candidates not scored, a fold's refit failed: {', '.join(ext['failed'])}"
+             if ext["failed"] else ""))
     return ext
 
 

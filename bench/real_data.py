@@ -180,7 +180,16 @@ def _print_extrapolation(ext: dict, wall: float, cpu: float) -> None:
     print(f"   --extrapolation auto: leave-block-out CV ({ext['folds']} folds of {ext['fold_poses']} postures, a "
           f"quarter at each end of each joint; they lie {np.median(reach):.0f}° (median), up to {max(reach):.0f}° "
           f"beyond the fold's range; {wall:.0f} s wall, {cpu:.0f} s CPU, load {os.getloadavg()[0]:.1f}): chose "
-          f"{ext['chosen']}; CV RMS " + ", ".join(f"{k}: {v:.2f}" for k, v in sorted(cv.items(), key=lambda kv: kv[1])))
+          f"{ext['chosen']}; CV RMS " + ", ".join(_mm(k, v) for k, v in sorted(cv.items(), key=_by_cv)))
+
+
+def _by_cv(kv: tuple[str, float | None]) -> float:
+    """Candidates by CV RMS, those whose fold refit failed (None) last."""
+    return float("inf") if kv[1] is None else kv[1]
+
+
+def _mm(label: str, v: float | None, digits: int = 2) -> str:
+    return f"{label}: " + ("refit failed" if v is None else f"{v:.{digits}f}")
 
 
 def tiago(root: Path, quick: bool = False) -> None:
@@ -279,7 +288,7 @@ def extrapolation_check(root: Path) -> None:
             if auto:
                 ext = extrapolate(model, tr)
                 cv = ext["cv_rms_mm"]
-                label = f"auto: {ext['chosen']} (CV {cv[ext['chosen']]:.3f}; none {cv['none']:.3f} mm)"
+                label = f"auto: {ext['chosen']} (CV {cv[ext['chosen']]:.3f}; {_mm('none', cv['none'], 3)} mm)"
             cal = calibrate(model, tr, ho, holdout_tracker=tracker)
             print(f"   {case:<40}{label:<52} fitted {cal.report['n_parameters_fitted']:>3}   held-out "
                   f"{cal.report['holdout']['calibrated']['all_targets']['rms_mm']:.3f} mm   "

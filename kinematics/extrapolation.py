@@ -31,7 +31,7 @@ import scipy.linalg
 from .calibrate import calibrate
 from .effects.geometry import LinkGeometry, RailGeometry
 from .effects.joint_offset import JointOffset
-from .errors import NotEnoughData
+from .errors import FitFailed, NotEnoughData
 from .identifiability import RANK_TOL, _priority
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -290,28 +290,50 @@ def _reach_json(robot: Robot, reach: np.ndarray, n_poses: int) -> list[dict]:
     return out
 
 
+def _block_scores(cands: list[Candidate], model: FlexibleModel, data: Dataset, folds: list[np.ndarray],
+                  score: Callable[[Dataset], Dataset] | None) -> tuple[dict[str, float | None], dict[str, str]]:
+    """Each candidate's leave-block-out CV RMS [m] (None where the refit of some fold failed: that candidate has no
+    CV figure and cannot be chosen), and why each such refit failed (:class:`FitFailed`, e.g. a fold's fit that did
+    not converge). Too few poses for the folds (:class:`NotEnoughData`) is raised."""
+    scores: dict[str, float | None] = {}
+    failed: dict[str, str] = {}
+    for c in cands:
+        try:
+            scores[c.label] = cv_rms(c.make(model), data, folds, score)
+        except FitFailed as exc:
+            scores[c.label], failed[c.label] = None, str(exc)
+    return scores, failed
+
+
 def extrapolate(model: FlexibleModel, data: Dataset, fraction: float = EXTRAPOLATION_FRACTION,
                 score: Callable[[Dataset], Dataset] | None = None, cands: list[Candidate] | None = None) -> dict:
     """``cockpit calibrate --extrapolation auto``: choose, among :func:`extrapolation_candidates`, the model of
     lowest RMS on the held-back poses of the leave-block-out folds (:func:`block_folds`: each fold extrapolates
     beyond the joint range its refit saw), on the training poses ``data`` alone; make ``model`` that candidate (in
     place; registered on ``data`` when the candidate fixes by coverage). Returns the report's ``extrapolation``
-    entry (``cv_rms_mm`` per candidate, ``chosen`` its argmin). ``cands``: another candidate list (a smoke run)."""
+    entry (``cv_rms_mm`` per candidate, null where a fold's refit failed, ``failed`` why; ``chosen`` the argmin).
+    ``cands``: another candidate list (a smoke run)."""
     folds = block_folds(data.q, fraction)
     n_fold = len(folds[0])
     cands = extrapolation_candidates() if cands is None else cands
     try:
-        best, scores = choose({c.label: c.make(model) for c in cands}, data, folds, score)
+        scores, failed = _block_scores(cands, model, data, folds, score)
     except NotEnoughData as exc:
         n = data.n_poses
         raise NotEnoughData(f"extrapolation 'auto' refits the model without each fold of its leave-block-out "
                             f"cross-validation ({n_fold} poses), on {n - n_fold} of the {n} training poses: too few "
                             f"({exc}); measure more poses") from None
+    scored = {k: v for k, v in scores.items() if v is not None}
+    if not scored:
+        label, why = next(iter(failed.items()))
+        raise FitFailed(f"extrapolation 'auto': a refit of its leave-block-out cross-validation ({n_fold} poses held "
+                        f"back of {data.n_poses}) failed for every candidate, e.g. {label}: {why}")
+    best = min(scored, key=scored.__getitem__)
     chosen = next(c for c in cands if c.label == best)
     fixed = chosen.apply(model, data)
     return {"procedure": "leave-block-out", "fraction": fraction, "folds": len(folds), "fold_poses": n_fold,
             "fold_reach": _reach_json(model.robot, fold_reach(data.q, folds), n_fold),
-            "cv_rms_mm": {k: v * 1e3 for k, v in scores.items()}, "chosen": best,
-            "prior_sigma": None if chosen.prior is None else
+            "cv_rms_mm": {k: None if v is None else v * 1e3 for k, v in scores.items()}, "failed": failed,
+            "chosen": best, "prior_sigma": None if chosen.prior is None else
             {"length_mm": chosen.prior[0] * 1e3, "angle_deg": float(np.degrees(chosen.prior[1]))},
             "coverage_ratio": chosen.ratio, "fixed": fixed}

@@ -281,3 +281,29 @@ def test_real_tiago_block_folds_extrapolate_tens_of_degrees(tiago):
     assert len(block_folds(q)[0]) == 9
     assert np.median(block) > 20 and block.max() > 60
     assert np.all(block >= end - 1e-9) and np.median(block) > np.median(end)
+
+
+def test_extrapolation_auto_scores_a_candidate_whose_fold_refit_fails_as_none_not_a_failed_calibration(kr360, tmp_path):
+    """6 poses of a simulated KR360 cell: the plain rigid fit converges, but without a prior the refit of a
+    leave-block-out fold (5 poses) does not. That candidate gets no CV figure (null, and why in ``failed``) and
+    cannot be chosen; the others are scored and the argmin chosen — the command does not fail as if the user's
+    fit had. Only when every candidate's refit fails is it an error, naming the cross-validation."""
+    from app.cli import main
+    from kinematics.errors import FitFailed
+    from kinematics.extrapolation import Candidate, extrapolate
+
+    poses, meas = tmp_path / "p.csv", tmp_path / "m.csv"
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "12", "--seed", "1",
+                 "--out", str(poses)]) == 0
+    assert main(["simulate", "--poses", str(poses), "--effects", "seed", "--seed", "1", "--out", str(meas)]) == 0
+    data = read_measurements(meas, kr360)
+    data = data.subset(np.array([i for i, p in enumerate(data.pose_ids) if p in {"1", "2", "3", "4", "10r1", "10r2"}]))
+    assert data.n_poses == 6
+    calibrate(FlexibleModel(kr360, "rigid"), data, None)  # the data itself fits
+    cands = [Candidate("none"), Candidate("prior 10 mm, 0.3°", prior=(10e-3, float(np.radians(0.3))))]
+    ext = extrapolate(FlexibleModel(kr360, "rigid"), data, cands=cands)
+    assert ext["cv_rms_mm"]["none"] is None and "without converging" in ext["failed"]["none"]
+    assert ext["chosen"] == "prior 10 mm, 0.3°" and ext["cv_rms_mm"][ext["chosen"]] > 0
+    json.dumps(ext, allow_nan=False)  # the report stays valid JSON
+    with pytest.raises(FitFailed, match=r"extrapolation 'auto'.*failed for every candidate, e\.g\. none"):
+        extrapolate(FlexibleModel(kr360, "rigid"), data, cands=cands[:1])
