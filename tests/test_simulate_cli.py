@@ -26,6 +26,28 @@ def test_noise_free_simulation_is_the_truth_model(kr360):
     assert np.all(np.diff(d.time_s) > 0)
 
 
+def test_drawn_joint_compliance_is_realistic_on_axes_that_carry_no_gravity_load(kr360):
+    """The KR360's rail (along the floor), vertical q1 and flange axis q6 (through the payload's centre of mass)
+    carry ~0 typical gravity load: their drawn compliance used to be target / 1e-6 (q1, q6 400–800 rad/(N·m)),
+    twisting the TCP of a ``full`` truth by ~90° (median) under the small loads they do get (a tilted base, a
+    payload off the axis). Drawn as if they carried a tenth of their link's typical load, they deflect the TCP
+    by at most hundredths of a degree and a fraction of a millimetre."""
+    from kinematics.compensate import tcp_error
+    from kinematics.transforms import make_T
+
+    for seed in (1, 2):
+        spec = effects_for(kr360, "rigid+payload+joint_compliance@e1,q1,q6")
+        truth = draw_truth(kr360, spec, np.random.default_rng(seed))
+        q = random_poses(kr360, 100, np.random.default_rng(9))
+        p = truth.predict(q, frame="world")
+        reg = truth.registry
+        for j in ("e1", "q1", "q6"):
+            reg.values[reg.select("joint_compliance", j)] = 0.0
+        e, _ = tcp_error(truth, q, make_T(p.R_tcp, p.points[:, -1]))  # the compliance's share of the TCP pose
+        assert np.degrees(np.linalg.norm(e[:, 3:], axis=1)).max() < 0.1
+        assert np.linalg.norm(e[:, :3], axis=1).max() < 1e-3
+
+
 def test_tracker_noise_model_scatter(kr360):
     rng = np.random.default_rng(8)
     truth = draw_truth(kr360, effects_for(kr360, "none"), rng)

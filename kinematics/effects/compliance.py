@@ -56,9 +56,14 @@ class JointCompliance(Effect):
     def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
         j = joint_of(world.robot, inst.location)
         assert world.typical_wrench is not None
-        tau = float(world.typical_wrench[world.robot.joint_names.index(j.name)] @ _load_axis(j))
+        w = world.typical_wrench[world.robot.joint_names.index(j.name)]
+        tau = float(w @ _load_axis(j))
         target = 0.6e-3 if j.kind == "revolute" else 0.05 * MM  # deflection at typical load
-        return world.magnitude * rng.uniform(0.5, 1.5) * target / max(abs(tau), 1e-6)
+        # a joint whose axis carries (almost) no gravity load (a vertical first axis, a rail along the floor, a
+        # flange axis through the payload) is drawn as stiff as if it carried a tenth of its link's typical load:
+        # not target / ~0, which twisted the TCP by tens of degrees under any small load that axis did get
+        floor = 0.1 * float(np.linalg.norm(w[3:] if j.kind == "revolute" else w[:3]))
+        return world.magnitude * rng.uniform(0.5, 1.5) * target / max(abs(tau), floor, 1e-6)
 
     def fd_step(self, d: Decl) -> float:
         return 1e-3 / d.scale
