@@ -51,6 +51,7 @@ from .breakdown import describe, remaining_breakdown
 from .calibrate import Calibration, calibrate, refit_tracker
 from .crossval import System, WeightFit, cv_rms, fit_weights, gram, hat_trace, linearise, pose_folds, sparse, with_weights
 from .effects import BY_NAME, REGISTRY
+from .identifiability import analyse, fix_dependent
 from .measurements import Dataset
 from .model import FlexibleModel
 from .residuals import Residuals, residuals
@@ -755,9 +756,9 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
 
     say(0.02, "calibrating the current model")
     cal = calibrate(FlexibleModel(robot, insts), train, None, should_stop=should_stop)
-    model = cal.model
     folds = pose_folds(train, opts.folds, opts.cv_seed)
-    base_hold, base_cv = hold_rms(model), cv_rms(model, train, folds, sigma)
+    base_hold, base_cv = hold_rms(cal.model), cv_rms(cal.model, train, folds, sigma)
+    model, held = _hold_near_dependent(cal.model, train, sigma)
     say(0.15, "looking for structure in the held-out residuals")
     where_before = where(seen_by_hold(model), hold, sigma)
     cands = candidates(model, opts) + (data_candidates(model, train) if opts.data_sized else [])
@@ -773,8 +774,35 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     report = _report(robot, spec, insts, cal, (train, hold, folds), (sigma, floor, floor_source),
                      (base_cv, base_hold), (where_before, where_after), ranked_first, n_candidates, steps, verdict,
                      model, opts)
+    report["baseline"]["held_parameters"] = held
     say(1.0, "done")
     return Diagnosis(report, model, cal.model)
+
+
+NEAR_TOL = 1e-3
+"""A calibrated parameter whose Jacobian column lies within this share of its norm in the span of the columns kept
+before it (identifiability order, priors counted) is held at its value during the search (:func:`_hold_near_dependent`)."""
+
+
+def _hold_near_dependent(model: FlexibleModel, train: Dataset, sigma: float) -> tuple[FlexibleModel, list[str]]:
+    """The calibrated model for the search, with its near-dependent parameters held at their calibrated values, and
+    their names. The data determine such a parameter only through the model's curvature — on the UR10 the T-Mac
+    point sits 5.5 mm from the wrist_3 axis, so the wrist_3 offset and the point's tangential offset move it alike to
+    first order, and they are told apart only by the point's radial shift (1 − cos) — so linearised steps cannot
+    move it reliably: the candidates' fits and the solver crawl along that curved valley (60–100 steps without
+    converging) and every candidate then looks better by what the crawl gained. Held, the steps are linear again.
+    The same rank analysis as the solver's identifiability (:func:`kinematics.identifiability.analyse`), at
+    :data:`NEAR_TOL` instead of the solver's exact-dependence tolerance."""
+    out = model.with_effects([])
+    reg = out.registry
+    if not reg.active.any():
+        return out, []
+    res = residuals(out, train)
+    assert res.J is not None
+    J = res.J
+    if reg.has_prior:
+        J = np.vstack([J, sigma * reg.prior_rows()[1]])
+    return out, fix_dependent(reg, analyse(J, [reg.params[i].name for i in reg.active_indices], NEAR_TOL))
 
 
 def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],
