@@ -14,7 +14,7 @@ those values (:attr:`Built.depends`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -63,8 +63,6 @@ class Recipe:
 
     def tape_at(self, q: Array) -> Tape:
         """The tape of joint values ``q`` (N, dof)."""
-        from dataclasses import replace
-
         from . import tape_kernel as tk
 
         q = np.ascontiguousarray(q, dtype=float)
@@ -346,9 +344,7 @@ def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) ->
     ch = _Chain(model, q, ctx, x)
     tb = _Recorder(ch.n)
     if frame == "tracker":
-        T: Array = np.asarray(np.linalg.inv(r.T_world_tracker), dtype=float)
-        tb.fixed(T[:3, :3], T[:3, 3])
-        ch.stage(tb, "tracker", "-")
+        _tracker(tb, ch)
     tb.fixed(r.T_world_base[:3, :3], r.T_world_base[:3, 3])
     joint_op = []
     for k, j in enumerate(r.joints):
@@ -373,3 +369,33 @@ def build(model: FlexibleModel, q: Array, ctx: Context, x: Array, frame: str) ->
     depends = np.array(sorted(ch.depends), dtype=np.int64)
     recipe = tb.recipe(tape, r, r.payload_mass, ch.com) if ch.known and ch.payload is None else None
     return Built(tape, depends, x[depends].copy(), recipe)
+
+
+def _tracker(tb: _Recorder, ch: _Chain) -> None:
+    """The tracker's part of the chain, in front of the world's: ``T_nominal⁻¹`` and the tracker effects."""
+    T: Array = np.asarray(np.linalg.inv(ch.model.robot.T_world_tracker), dtype=float)
+    tb.fixed(T[:3, :3], T[:3, 3])
+    ch.stage(tb, "tracker", "-")
+
+
+def in_tracker_frame(model: FlexibleModel, world: Built, q: Array, ctx: Context, x: Array) -> Built:
+    """The tracker-frame tape of the poses ``q`` whose world-frame tape ``world`` is (built for the same poses,
+    conditions and :attr:`Built.depends` values): only the tracker's factors are built, then put in front of the
+    world's. The same arrays as ``build(model, q, ctx, x, "tracker")`` — the chain after the tracker does not
+    depend on the frame (a test proves it) — without its :attr:`Built.recipe`."""
+    ch = _Chain(model, q, ctx, x)
+    tb = _Recorder(ch.n)
+    _tracker(tb, ch)
+    w = world.tape
+    K, T = len(tb.kind), len(tb.param)
+    pre = tb.finish(np.zeros((0, 3)), ch.locals, w.R_tool, [], [], [])
+    tape = replace(w, kind=np.concatenate([pre.kind, w.kind]), axis=np.concatenate([pre.axis, w.axis]),
+                   const_R=np.concatenate([pre.const_R, w.const_R]), const_t=np.concatenate([pre.const_t, w.const_t]),
+                   base=np.concatenate([pre.base, w.base]), ptr=np.concatenate([pre.ptr[:-1], w.ptr + T]),
+                   param=np.concatenate([pre.param, w.param]), basis=np.concatenate([pre.basis, w.basis]),
+                   local_param=np.concatenate([pre.local_param, w.local_param]),
+                   local_point=np.concatenate([pre.local_point, w.local_point]),
+                   local_axis=np.concatenate([pre.local_axis, w.local_axis]),
+                   joint_op=np.where(w.joint_op >= 0, w.joint_op + K, w.joint_op))
+    depends = np.array(sorted(ch.depends | set(world.depends.tolist())), dtype=np.int64)
+    return Built(tape, depends, x[depends].copy())

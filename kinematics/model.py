@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import Built, Recipe, build
+from .chain import Built, Recipe, build, in_tracker_frame
 from .effects import Decl
 from .errors import SpecError
 from .params import Parameter, Registry
@@ -191,18 +191,29 @@ class FlexibleModel:
     def tape(self, q: Array, ctx: Context, x: Array, frame: str = "tracker") -> Tape:
         """The chain of poses ``q`` as a tape, kept for the next calls with the same poses and conditions (a
         solver evaluates the same poses with new values many times; a calibration or a diagnosis alternates
-        between training and held-out poses: the last :data:`KEPT_TAPES` are kept)."""
-        key = (frame, q, ctx.time_s, ctx.temp_c, ctx.payload_kg)
+        between training and held-out poses: the last :data:`KEPT_TAPES` are kept). The tracker-frame tape of
+        poses whose world-frame tape is kept (a registration's, just before the solve) is that tape with the
+        tracker's factors in front (:func:`~kinematics.chain.in_tracker_frame`; equal to a build)."""
+        key = (q, ctx.time_s, ctx.temp_c, ctx.payload_kg)
+        kept = self._kept(frame, key, x)
+        if kept is not None:
+            return kept.tape
+        world = self._kept("world", key, x) if frame == "tracker" else None
+        built = build(self, q, ctx, x, frame) if world is None else in_tracker_frame(self, world, q, ctx, x)
+        copies = (frame,) + tuple(None if a is None else np.array(a, dtype=float) for a in key)
+        self._tapes = [(copies, built)] + self._tapes[:KEPT_TAPES - 1]
+        return built.tape
+
+    def _kept(self, frame: str, key: tuple, x: Array) -> Built | None:
+        """The kept tape of ``frame`` for the poses and conditions ``key`` (compared by value) whose
+        :attr:`~kinematics.chain.Built.depends` values are those of ``x`` (moved to the front), or None."""
         for n, (k, built) in enumerate(self._tapes):
-            if k[0] == frame and all(_same(a, b) for a, b in zip(k[1:], key[1:], strict=True)) \
+            if k[0] == frame and all(_same(a, b) for a, b in zip(k[1:], key, strict=True)) \
                     and np.array_equal(built.depends_values, x[built.depends]):
                 if n:
                     self._tapes.insert(0, self._tapes.pop(n))
-                return built.tape
-        built = build(self, q, ctx, x, frame)
-        kept = (frame,) + tuple(None if a is None else np.array(a, dtype=float) for a in key[1:])
-        self._tapes = [(kept, built)] + self._tapes[:KEPT_TAPES - 1]
-        return built.tape
+                return built
+        return None
 
     def pose_tape(self, q: Array, ctx: Context | None, x: Array, frame: str = "tracker") -> Tape:
         """The tape of poses ``q`` for one use (an inverse kinematics' step): from the chain's

@@ -287,3 +287,72 @@ def test_tape_of_new_poses_from_the_recipe_equals_the_effects_build(kr360, frame
     model = FlexibleModel(kr360, "seed+thermal_expansion")
     x = model.registry.values
     assert _same_tape(model.pose_tape(q, ctx, x, frame), build(model, q, ctx, x, frame).tape)
+
+
+@pytest.mark.parametrize("spec", ["seed", "seed+tracker_drift+payload+link_compliance@q3(entries=all)"])
+def test_tracker_tape_from_the_registrations_world_tape_equals_a_fresh_build(kr360, spec, monkeypatch):
+    """register() keeps the world-frame tape of the poses; the solve's tracker-frame tape is that tape with the
+    tracker's factors in front, bit for bit a fresh build (tape, residuals, Jacobian): also after the tracker frame
+    moved; never for other poses (other values, or the same array changed in place) nor once a value the tape
+    depends on (payload × compliance) changed."""
+    from conftest import VOLUME
+
+    from kinematics import model as mod
+    from kinematics.chain import build
+    from kinematics.model import FlexibleModel
+    from kinematics.poses import random_pose_set
+    from kinematics.registration import register
+    from kinematics.residuals import residuals
+    from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+
+    rng = np.random.default_rng(8)
+    truth = draw_truth(kr360, effects_for(kr360, spec), rng)
+    data = simulate(kr360, random_pose_set(kr360, VOLUME, 30, np.radians(30), rng).q, truth, rng,
+                    SimOptions(noise=15e-6, dropout=0.0)).data
+    model = FlexibleModel(kr360, spec)
+    register(model, data)
+    frames: list[str] = []
+    monkeypatch.setattr(mod, "build", lambda *a: frames.append(a[4]) or build(*a))
+
+    def check(q: np.ndarray, reused: bool) -> None:
+        fresh = FlexibleModel(kr360, spec)
+        fresh.registry.values[:] = model.registry.values
+        ctx, x = data.context(), model.registry.values
+        frames.clear()
+        got = model.tape(q, ctx, x, "tracker")
+        assert frames == ([] if reused else ["tracker"])
+        ref = build(fresh, q, ctx, x, "tracker").tape
+        for f in ("kind", "axis", "const_R", "const_t", "base", "ptr", "param", "basis", "local", "local_param",
+                  "local_point", "local_axis", "R_tool", "joint_op", "joint_is_rot", "names"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+        a, b = model.predict(q, ctx, jacobian=True), fresh.predict(q, ctx, jacobian=True)
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.J, b.J)
+
+    check(data.q, reused=True)
+    r, f = residuals(model, data), FlexibleModel(kr360, spec)
+    f.registry.values[:] = model.registry.values
+    ref = residuals(f, data)
+    np.testing.assert_array_equal(r.r, ref.r)
+    np.testing.assert_array_equal(r.J, ref.J)
+    model.registry.values[model.registry.select("tracker_frame", "-")] += [1e-3, -2e-3, 5e-3, 1e-3, 2e-4, -1e-3]
+    model.clear_cache()
+    register(model, data)
+    model.registry.values[model.registry.select("tracker_frame", "-")] += [1e-3, -2e-3, 5e-3, 1e-3, 2e-4, -1e-3]
+    check(data.q, reused=True)  # the tracker frame moved since the registration: its values are not in the tape
+    other = data.q.copy()
+    other[4, 2] += 1e-6
+    check(other, reused=False)
+    model.clear_cache()
+    register(model, data)
+    data.q[4, 2] += 1e-6  # the registered poses changed in place
+    check(data.q, reused=False)
+    data.q[4, 2] -= 1e-6
+    if "payload" in spec:
+        model.clear_cache()
+        register(model, data)
+        assert len(model._tapes[0][1].depends)
+        pl = model.payload_indices()
+        assert pl is not None
+        model.registry.values[pl[0]] += 5.0  # a value the tape depends on
+        check(data.q, reused=False)
