@@ -179,3 +179,37 @@ def test_candidate_far_from_linear_is_walked_to_the_solvers_fit(kr360):
     ref = _solver_fit(base, c, train, sigma)
     assert rss == pytest.approx(_rss(ref, train), rel=1e-3) and rss < 0.01 * base.rss
     assert fit.cv_rms == pytest.approx(cv_rms(ref, train, folds, sigma), rel=1e-3)
+
+
+def test_near_dependent_parameters_are_held_for_the_search(ur10):
+    """On the UR10 the T-Mac point sits millimetres from the wrist_3 axis: parameters whose column lies within
+    NEAR_TOL of the span of the others (but not within the solver's exact-dependence tolerance) are held at their
+    calibrated values for the search, and the calibrated model itself is left as it was."""
+    from conftest import data_file
+
+    from kinematics.calibrate import calibrate
+    from kinematics.diagnosis import NEAR_TOL, _hold_near_dependent
+    from kinematics.measurements import read_measurements
+    from kinematics.residuals import residuals
+
+    data = read_measurements(data_file("ur10-ipa/series_C.csv"), ur10)
+    train = data.subset(np.arange(400))
+    cal = calibrate(FlexibleModel(ur10, "rigid"), train, None)
+    n_before = int(cal.model.registry.active.sum())
+    model, held = _hold_near_dependent(cal.model, train, 1e-5)
+    assert held and int(cal.model.registry.active.sum()) == n_before  # the calibration's model untouched
+    reg = model.registry
+    assert np.array_equal(reg.values, cal.model.registry.values)
+    assert not any(reg.active[reg.index(n)] for n in held) and int(reg.active.sum()) == n_before - len(held)
+    # each held column, as a unit vector, is nearly in the span of the kept ones — but not exactly (the solver's
+    # analysis keeps it)
+    full = cal.model.registry
+    J = residuals(cal.model, train).J
+    assert J is not None
+    names = [full.params[i].name for i in full.active_indices]
+    kept = J[:, [names.index(reg.params[i].name) for i in reg.active_indices]]
+    kept = kept / np.linalg.norm(kept, axis=0)
+    for n in held:
+        col = J[:, names.index(n)] / np.linalg.norm(J[:, names.index(n)])
+        part = np.linalg.norm(col - kept @ np.linalg.lstsq(kept, col, rcond=None)[0])
+        assert 1e-7 < part < NEAR_TOL, (n, part)
