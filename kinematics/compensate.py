@@ -354,13 +354,15 @@ def _failure(model: FlexibleModel, qs: list[Array], T: Array, ctx: Context | Non
     """Reasons for targets whose Newton iteration stopped short: singularity (σ_min at the start or the end of
     the iteration) or not converged."""
     free = np.flatnonzero(~_held_mask(model.robot, hold))
+    left = [f"{p * 1e3:.4f} mm / {np.degrees(r):.4f} deg left" for p, r in zip(pe, re, strict=True)]
+    if not len(free):
+        return [f"out of reach: every joint is held; {lf}" for lf in left]
     smin = np.full(len(T), np.inf)
     for q in qs:
         _, Jq = tcp_error(model, q, T, ctx, joint_jacobian=True, frame=frame)
         assert Jq is not None
         J = Jq[:, :, free] * np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])[None, :, None]
         smin = np.minimum(smin, np.linalg.svd(J, compute_uv=False)[:, -1])
-    left = [f"{p * 1e3:.4f} mm / {np.degrees(r):.4f} deg left" for p, r in zip(pe, re, strict=True)]
     return [f"singularity: the joint Jacobian's smallest singular value is {s:.2g} m/rad; {lf}"
             if s < SINGULAR_SIGMA else f"not converged: {lf}" for s, lf in zip(smin, left, strict=True)]
 
@@ -457,9 +459,12 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
     ref = np.zeros((n, robot.dof)) if q_seed is None else np.asarray(q_seed, dtype=float)
     held = _held_mask(robot, hold)
     arm = arm_of(robot)
-    if arm is not None and not held[:arm.n_pre].all():
-        arm = None  # a free rail makes the arm redundant: numerical IK
+    if arm is not None and (not held[:arm.n_pre].all() or held[arm.n_pre:].any()):
+        arm = None  # a free rail makes the arm redundant, a held arm joint leaves no closed form: numerical IK
     q_out = ref.copy()
+    if n == 0:
+        return IKResult(q_out, np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0, dtype=bool), 0, [],
+                        np.zeros(0, dtype=int), 0)
     pe, re = np.full(n, np.inf), np.full(n, np.inf)
     conv, lim = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     branch = np.full(n, -1)
@@ -486,7 +491,7 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
         q_start = _branch_starts(robot, arm, T_world, ref, attempt, conv, lim, reason)
     else:
         q_start = _numerical_starts(robot, T_world, q_seed, hold, ref, held, q_out, attempt, conv, lim, reason)
-    rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason]))
+    rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason], dtype=bool))
     if len(rest):
         whys = _failure(model, [q_start[rest], q_out[rest]], T_target[rest], _sub_context(ctx, rest), frame, hold,
                         pe[rest], re[rest])

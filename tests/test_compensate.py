@@ -486,3 +486,20 @@ def test_a_pose_shifted_by_a_whole_turn_is_solved_again_where_the_model_is_not_p
     assert res.reached[0] and ur10.lower[5] <= res.q[0, 5] <= ur10.upper[5]
     e, _ = tcp_error(model, res.q, T, frame="world")
     assert np.linalg.norm(e[0, :3]) <= 1e-7 and np.linalg.norm(e[0, 3:]) <= 1e-7
+
+
+@pytest.mark.parametrize("robot_name", ["ur10-tmac", "kr360-rail"])
+def test_no_targets_and_every_joint_held_give_results_not_exceptions(robot_name):
+    """Edge inputs of the library call: zero targets give an empty result; with every joint held, a nominal target
+    the calibrated model misses is out of reach and says so (the failure analysis took the smallest singular value
+    of a Jacobian with no column: IndexError)."""
+    from kinematics.robot import load_robot
+
+    robot = load_robot(robot_name)
+    truth = draw_truth(robot, effects_for(robot, "rigid"), np.random.default_rng(3))
+    empty = compensated_ik(truth, np.zeros((0, 4, 4)))
+    assert empty.q.shape == (0, robot.dof) and empty.reason == [] and not empty.reached.any()
+    q = np.random.default_rng(4).uniform(robot.lower, robot.upper, size=(1, robot.dof)) * 0.5
+    res = compensated_ik(truth, _nominal_targets(robot, q), q, hold=list(robot.joint_names))
+    assert not res.reached.any() and np.array_equal(res.q, q)
+    assert res.reason[0].startswith("out of reach: every joint is held; ") and res.reason[0].endswith(" deg left")
