@@ -347,12 +347,14 @@ def _params_model(args: argparse.Namespace):
 
 def cmd_compensate(args: argparse.Namespace) -> int:
     from kinematics.measurements import read_targets
+    from kinematics.tape import parallel_kernels
 
     from .services import compensate_targets
 
     robot, model = _params_model(args)
     tg = read_targets(args.targets, robot)
-    res, lines = compensate_targets(model, tg, args.frame, args.tcp, str(args.params))
+    with parallel_kernels(args.threads):
+        res, lines = compensate_targets(model, tg, args.frame, args.tcp, str(args.params))
     tcp = args.tcp or (robot.tcps[0].name if robot.tcps else "TCP")
     atomic_write(args.out, "\n".join(lines) + "\n")
     bad = np.flatnonzero(~res.reached)
@@ -621,8 +623,21 @@ def _compensate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser])
                    help="frame of the targets: the tracker (cell measurement) frame the calibration is tied to, "
                         "or the calibrated model's world frame")
     s.add_argument("--tcp", help="the named TCP of the cell file to put on the targets (default: the first, TCP)")
+    s.add_argument("--threads", type=_threads_arg, default=1,
+                   help="split batches of targets over N of numba's threads (default 1; the same joints bit for bit)")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)
+
+
+def _threads_arg(text: str) -> int:
+    """``--threads``: a whole number ≥ 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
 
 
 def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

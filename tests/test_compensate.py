@@ -122,6 +122,17 @@ def test_cli_round_trip_poses_simulate_calibrate_predict_compensate(tmp_path, ca
     tg = read_targets(d / "targets.csv", r)
     e, _ = tcp_error(truth, q, tg.T_tcp, frame="tracker")
     assert np.linalg.norm(e[:, :3], axis=1).max() < 0.1e-3  # the real robot lands within 0.1 mm
+    # --threads: a batch split over two of numba's threads gives the same file, byte for byte
+    many = FlexibleModel(r, []).predict(r.to_si(np.array([[2000, 90, 30, 30, 0, -60, 0]]))
+                                        + np.random.default_rng(5).normal(0.0, 0.05, size=(150, r.dof)), frame="tracker")
+    qm = rot_to_wxyz(many.R_tcp)
+    (d / "many.csv").write_text("pose,x,y,z,qw,qx,qy,qz\n" + "".join(
+        f"P{k},{','.join(f'{v * 1000:.6f}' for v in many.points[k, -1])},{','.join(f'{v:.12f}' for v in qm[k])}\n"
+        for k in range(150)))
+    for n, out in ((1, "one.csv"), (2, "two.csv")):
+        assert main(["compensate", str(d / "many.csv"), "--params", str(d / "params.json"), "--threads", str(n),
+                     "--out", str(d / out)]) == 0
+    assert (d / "one.csv").read_bytes() == (d / "two.csv").read_bytes()
     assert main(["export", "--params", str(d / "params.json"), "--urdf", str(d / "cal.urdf")]) == 0
     assert "not in a URDF: encoder_eccentricity, joint_compliance, link_compliance" in capsys.readouterr().out
 
