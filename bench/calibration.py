@@ -312,6 +312,27 @@ def bench_ik(robot, n: int) -> None:
           f"machine preempts a call now and then), CPU {np.median(cpu) * 1e3:.2f} ms median / "
           f"{np.min(cpu) * 1e3:.2f} ms best; {np.mean(evals):.1f} model evaluations a call, one evaluation of "
           f"one pose {np.median(t1) * 1e3:.2f} ms median; aim ≤ 1 ms); one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
+    _ik_first_call(robot, truth, T, ps.q)
+
+
+def _ik_first_call(robot, truth, T, q) -> None:
+    """The first call on a model just loaded from PARAMS.json (it records the chain's recipe then)."""
+    import tempfile
+    from pathlib import Path
+
+    from kinematics.params_io import load_params, save_params
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "params.json"
+        save_params(truth, path)
+        first = []
+        for k in range(20):
+            m, _ = load_params(path, robot)
+            t0 = time.perf_counter()
+            compensated_ik(m, T[k:k + 1], q[k:k + 1], ["e1"])
+            first.append(time.perf_counter() - t0)
+    print(f"  the first call on a model just loaded from PARAMS.json (it records the chain's recipe): "
+          f"{np.median(first) * 1e3:.2f} ms median of 20 loads")
 
 
 def main(argv: list[str] | None = None) -> None:
