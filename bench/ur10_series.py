@@ -75,17 +75,27 @@ def convert(src: Path, dst: Path, max_poses: int | None, seed: int = 0) -> int:
     return len(rows)
 
 
-def diagnose_series(csv_path: Path, out: Path) -> tuple[dict, float, float]:
-    """The README's command on one file: REPORT.json, CPU and wall seconds."""
-    t0, w0 = time.process_time(), time.perf_counter()
+def diagnose_series(csv_path: Path, out: Path, workers: int | None = None) -> tuple[dict, float, float]:
+    """The README's command on one file: REPORT.json, CPU seconds (this process and its exited children: with
+    ``workers``, the local dask workers' too) and wall seconds."""
+    t0, w0 = _cpu(), time.perf_counter()
     log = io.StringIO()
+    extra = [] if workers is None else ["--workers", str(workers)]
     with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         rc = cockpit(["diagnose", str(csv_path), "--robot", "ur10-tmac", "--model", "rigid", "--noise-mm", "0.01",
-                      "--out", str(out)])
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+                      *extra, "--out", str(out)])
+    cpu, wall = _cpu() - t0, time.perf_counter() - w0
     if rc != 0:
         raise SystemExit(f"cockpit diagnose {csv_path.name} failed (exit {rc}):\n{log.getvalue()[-2000:]}")
     return json.loads(out.read_text(encoding="utf-8")), cpu, wall
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that have exited (user + system)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -93,6 +103,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ipa", required=True, type=Path, help="a clone of christianlandgraf/ipa-robot-accuracy")
     ap.add_argument("--series", default="A,B,C,D", help="which series (A,B,C,D)")
     ap.add_argument("--max-poses", type=int, help="a seeded subset of each series")
+    ap.add_argument("--workers", type=int, help="cockpit diagnose --workers: local dask workers for the candidate "
+                                                "refits (default: in this process)")
     args = ap.parse_args(argv)
     limit_blas_threads()
     names = [s.strip().upper() for s in args.series.split(",") if s.strip()]
@@ -111,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
             csv_path = Path(tmp) / f"series_{s}.csv"
             n = convert(src, csv_path, args.max_poses)
             load0 = os.getloadavg()[0]
-            rep, cpu, wall = diagnose_series(csv_path, Path(tmp) / f"REPORT_{s}.json")
+            rep, cpu, wall = diagnose_series(csv_path, Path(tmp) / f"REPORT_{s}.json", args.workers)
             v = rep["verdict"]
             print(f"{s:<7}{n:>7}{rep['baseline']['holdout_rms_mm']:>17.3f} → {v['remaining_rms_mm']:.3f}"
                   f"{v['remaining_vs_floor']:>9.1f}{cpu:>8.1f}{wall:>8.1f}{(load0 + os.getloadavg()[0]) / 2:>6.1f}   "
