@@ -117,3 +117,20 @@ def test_cli_errors(tmp_path, capsys):
     assert "joint_harmonic cannot sit at 'q9'" in capsys.readouterr().err
     assert main(["robots"]) == 0
     assert "kr360-rail" in capsys.readouterr().out
+
+
+def test_full_truth_link_compliance_stays_physical(kr360):
+    """Link compliance is drawn from the link's typical gravity wrench; a component that load never has (the moment
+    about the flange axis through the payload) was drawn as target / 1e-6, so a `full` truth's payload turned the
+    TCP by tens of degrees (median 80°) through link compliance alone. Now it stays at a realistic size."""
+    truth = draw_truth(kr360, effects_for(kr360, "full"), np.random.default_rng(1))
+    q = np.random.default_rng(2).uniform(kr360.lower, kr360.upper, size=(100, kr360.dof))
+    q[:, 0] = np.clip(q[:, 0], 0.0, 4.0)
+    stiff = truth.with_effects([])
+    for i, p in enumerate(stiff.registry.params):
+        if p.effect == "link_compliance":
+            stiff.registry.values[i] = 0.0
+    a, b = truth.predict(q, frame="world"), stiff.predict(q, frame="world")
+    turn = np.degrees(np.arccos(np.clip((np.einsum("nij,nij->n", a.R_tcp, b.R_tcp) - 1) / 2, -1, 1)))
+    assert turn.max() < 0.5
+    assert np.linalg.norm(a.points[:, -1] - b.points[:, -1], axis=1).max() < 10e-3

@@ -128,7 +128,13 @@ class LinkCompliance(Effect):
         d_name, w_name = d.component.split("_")
         target = 0.1e-3 if DEFLECTIONS.index(d_name) >= 3 else 0.05 * MM
         k = world.robot.joint_names.index(inst.location)
-        return target / max(world.typical_wrench[k, WRENCH.index(w_name)], 1e-6)
+        w = world.typical_wrench[k]
+        c = WRENCH.index(w_name)
+        # a wrench component the nominal load never has (a moment about the flange axis through the payload, a
+        # force along a vertical first axis) is drawn as if it carried 1 % of its kind's load on that link, not
+        # target / ~0: a truth's payload or other effects give it some load, and the TCP turned by tens of degrees
+        floor = 0.01 * float(np.linalg.norm(w[3:] if c >= 3 else w[:3]))
+        return target / max(w[c], floor, 1e-6)
 
     def fd_step(self, d: Decl) -> float:
         return 1e-3 / d.scale
