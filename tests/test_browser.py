@@ -403,7 +403,11 @@ def test_robot_switch_resets_the_steps_and_reframes(page, server):
     assert "PARAMS.json" in _text(page, "#exports")
     before = server.call("/scene/state")
     assert before["robot"] == "kr360-rail"  # type: ignore[index]
-    with page.expect_response(lambda r: r.url.endswith("/api/scene/focus") and r.request.method == "POST") as resp:
+    def robot_focus(r) -> bool:  # not the calibration's focus the page may still have in flight from _open
+        return (r.url.endswith("/api/scene/focus") and r.request.method == "POST"
+                and json.loads(r.request.post_data or "{}").get("kind") == "robot")
+
+    with page.expect_response(robot_focus) as resp:
         page.select_option("#robot", "ur10-tmac")
     assert json.loads(resp.value.request.post_data or "{}") == {"kind": "robot", "id": "ur10-tmac"}
     assert resp.value.ok
