@@ -39,6 +39,16 @@ def _measured(robot, q, seed=0, noise=0.0):
     return replace(data, xyz=pts + rng.normal(0, noise, pts.shape))
 
 
+def _measurement_file(robot, q, seed, path):
+    """:func:`_measured` (10 µm noise) written as the measurement file ``path``."""
+    from kinematics.measurements import format_measurements
+
+    data = _measured(robot, q, seed=seed, noise=10e-6)
+    names = [data.target_names[t] for t in data.obs_target]
+    path.write_text(format_measurements(robot, data.pose_ids, q, data.obs_pose, names, data.xyz))
+    return path
+
+
 def _bl_only(robot):
     """A one-pose dataset observing only BL (what limit_poses copies the targets from)."""
     bl = robot.target_names.index("BL")
@@ -149,14 +159,10 @@ def test_real_tiago_without_arm_7_tilt_reproduces_figaroh(tiago):
 
 def test_cli_calibrate_coverage_fixes_what_a_narrow_pose_set_does_not_cover(tiago, tmp_path, capsys):
     from app.cli import main
-    from kinematics.measurements import format_measurements
 
     q = np.random.default_rng(11).uniform(tiago.lower, tiago.upper, size=(40, tiago.dof))
     q[:, 7] = np.radians(10) + np.radians(2.0) * np.sin(np.arange(40))  # arm_7 within ±2°
-    data = _measured(tiago, q, seed=12, noise=10e-6)
-    names = [data.target_names[t] for t in data.obs_target]
-    path = tmp_path / "meas.csv"
-    path.write_text(format_measurements(tiago, data.pose_ids, q, data.obs_pose, names, data.xyz))
+    path = _measurement_file(tiago, q, 12, tmp_path / "meas.csv")
     args = ["calibrate", str(path), "--robot", "tiago-hand", "--model", "rigid", "--out", str(tmp_path / "p.json")]
     assert main([*args, "--report", str(tmp_path / "r0.json")]) == 0
     assert main([*args, "--coverage", "0.1", "--report", str(tmp_path / "r1.json")]) == 0
@@ -242,13 +248,9 @@ def test_cli_extrapolation_auto_chooses_the_argmin_and_does_no_harm_on_a_well_sp
     """A simulated cell measured over the whole joint limits (rigid truth, 10 µm noise): ``--extrapolation auto``
     reports the CV RMS of every candidate, chooses its argmin, and its held-out error is no worse than rigid's."""
     from app.cli import main
-    from kinematics.measurements import format_measurements
 
     q = np.random.default_rng(24).uniform(tiago.lower, tiago.upper, size=(100, tiago.dof))
-    data = _measured(tiago, q, seed=25, noise=10e-6)
-    names = [data.target_names[t] for t in data.obs_target]
-    path = tmp_path / "meas.csv"
-    path.write_text(format_measurements(tiago, data.pose_ids, q, data.obs_pose, names, data.xyz))
+    path = _measurement_file(tiago, q, 25, tmp_path / "meas.csv")
     args = ["calibrate", str(path), "--robot", "tiago-hand", "--model", "rigid", "--out", str(tmp_path / "p.json"),
             "--holdout-fraction", "0.4"]
     assert main([*args, "--report", str(tmp_path / "r0.json")]) == 0
