@@ -596,8 +596,8 @@ def tcp_error_pose(T, n, R, p, e, M):
         e[i] = T[n, i, 3] - p[i]
         for c in range(3):
             M[i, c] = T[n, i, 0] * R[c, 0] + T[n, i, 1] * R[c, 1] + T[n, i, 2] * R[c, 2]
-    c = min(1.0, max(-1.0, (M[0, 0] + M[1, 1] + M[2, 2] - 1.0) / 2.0))
-    th = np.arccos(c)
+    cos_th = min(1.0, max(-1.0, (M[0, 0] + M[1, 1] + M[2, 2] - 1.0) / 2.0))
+    th = np.arccos(cos_th)
     s = np.sin(th)
     f = th / max(2.0 * s, 1e-300) if s > 1e-9 else 0.5
     e[3], e[4], e[5] = (M[2, 1] - M[1, 2]) * f, (M[0, 2] - M[2, 0]) * f, (M[1, 0] - M[0, 1]) * f
