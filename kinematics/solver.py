@@ -38,6 +38,7 @@ import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
 
+from .crossval import gram, sparse
 from .errors import CockpitError
 from .identifiability import Identifiability, analyse, correlations, fix_dependent, upper_pairs
 from .measurements import Dataset
@@ -179,7 +180,7 @@ def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> t
     per axis [m]; ``JtJ``: ``JᵀJ`` when the caller has it. The effective number is the trace of the hat matrix,
     tr(H⁻¹ JᵀJ/σ_n²) (P without priors). Raises ``np.linalg.LinAlgError`` when the normal matrix is singular.
     """
-    D = (J.T @ J if JtJ is None else JtJ) / sigma_n**2
+    D = (_gram(J) if JtJ is None else JtJ) / sigma_n**2
     H = D + G.T @ G if len(G) else D
     c, info = scipy.linalg.lapack.dpotrf(H, lower=0, clean=0)
     inv, info_i = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1) if info == 0 else (c, 1)
@@ -192,6 +193,12 @@ def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> t
     return cov, float(np.sum(cov * D))  # tr(cov·D), both symmetric
 
 
+def _gram(J: Array) -> Array:
+    """JᵀJ, as a sparse product when ``J`` is large and mostly zeros (a fine table's columns: two knots of each
+    joint per pose)."""
+    return gram(sparse(J))
+
+
 def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
             JtJ: Array | None = None) -> tuple[Array, Array, Array]:
     """Gauss–Newton normal matrix and gradient of the pass objective: (JᵀWJ + σ_ref²GᵀG, JᵀWr + σ_ref²Gᵀp), and
@@ -202,15 +209,14 @@ def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
         D = JtJ.copy()
         if len(low):
             rows = (3 * low[:, None] + np.arange(3)).reshape(-1)
-            Jb = J[rows]
-            D -= (Jb * np.repeat(1.0 - w[low], 3)[:, None]).T @ Jb
+            D -= _gram(J[rows] * np.sqrt(np.repeat(1.0 - w[low], 3))[:, None])
         g = J.T @ (r * np.repeat(w, 3)) if len(low) else J.T @ r
     elif not len(low):
-        D, g = J.T @ J, J.T @ r
+        D, g = _gram(J), J.T @ r
     else:
         sw = np.sqrt(np.repeat(w, 3))
         Jw = J * sw[:, None]
-        D, g = Jw.T @ Jw, Jw.T @ (r * sw)
+        D, g = _gram(Jw), Jw.T @ (r * sw)
     A = D
     if len(pr):
         A = D + s_ref**2 * (G.T @ G)
@@ -229,7 +235,7 @@ def _identify(model: FlexibleModel, data: Dataset, opts: SolveOptions) -> tuple[
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
-        Ja, JtJ = res0.J, res0.J.T @ res0.J  # the normal matrix serves the analysis and the first step
+        Ja, JtJ = res0.J, _gram(res0.J)  # the normal matrix serves the analysis and the first step
         gram = JtJ
         if reg.has_prior:
             s0 = opts.sigma_ref or max(_robust_scale(_norms3(res0.r)), 1e-9)

@@ -257,3 +257,25 @@ def test_cockpit_command_runs_blas_on_one_thread(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120, check=True)
     libs = ast.literal_eval(out.stdout.strip())
     assert libs and all(n == 1 for _, n in libs), libs
+
+
+def test_cockpit_command_keeps_freed_memory(tmp_path):
+    # after `cockpit` set the process up, an 80 MB array freed and made again reuses its pages instead of faulting
+    # in a fresh mapping each time (on glibc; thousands of page faults, each zeroing a page, without it)
+    import os
+    import subprocess
+    import sys
+    code = ("import io, contextlib, resource\nimport numpy as np\nfrom app.cli import main\n"
+            "a = np.ones((10_000, 1_000))\n"
+            "def churn():\n    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+            "    for _ in range(10):\n        b = a * 2.0; del b\n"
+            "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0\n"
+            "before = churn()\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n    main(['robots'])\n"
+            "churn()\nprint(before, churn())")
+    out = subprocess.run([sys.executable, "-c", code], env=dict(os.environ), capture_output=True, text=True,
+                         timeout=120, check=True)
+    before, after = map(int, out.stdout.split())
+    if before < 100:
+        pytest.skip(f"this libc reuses freed pages by itself ({before} page faults)")
+    assert after < 0.05 * before, (before, after)
