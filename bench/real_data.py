@@ -303,6 +303,7 @@ def diagnosis_time(root: Path) -> None:
     CPU seconds (this process) and wall seconds, with the load average: on a shared machine wall time says little."""
     from app.services import train_holdout
     from kinematics.diagnosis import DiagnoseOptions, diagnose
+    from kinematics.warmup import compile_kernels
 
     c_path, d_path = root / "ur10-ipa" / "series_C.csv", root / "ur10-ipa" / "series_D.csv"
     if not (c_path.is_file() and d_path.is_file()):
@@ -313,6 +314,8 @@ def diagnosis_time(root: Path) -> None:
     train, hold, _ = train_holdout(c, None, 0.5, 0)
     assert hold is not None
     print("== ur10-ipa diagnosis time (cockpit diagnose --model rigid --noise-mm 0.01; aim ≤ 60 s)")
+    print(f"numba kernels compiled, or loaded from their cache, first (once per install; not in the times below): "
+          f"{compile_kernels(parallel=False):.1f} s")
     print(f"{'case':<44}{'train':>6}{'held':>6}{'cpu s':>8}{'wall s':>8}{'load':>6}{'held-out mm':>13}   added")
     for label, tr, ho, tracker in (("series C, half held out (seeded)", train, hold, "same"),
                                    ("series C → series D, tracker refitted", c, d, "refit")):

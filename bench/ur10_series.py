@@ -37,6 +37,7 @@ import numpy as np
 
 from app.cli import main as cockpit
 from kinematics.threads import limit_blas_threads
+from kinematics.warmup import compile_kernels
 
 JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
           "wrist_3_joint")
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> None:
     if bad:
         ap.error(f"--series: unknown {', '.join(bad)} (A, B, C, D)")
     print("== UR10 (ipa-robot-accuracy), each series half held out: cockpit diagnose --model rigid --noise-mm 0.01")
+    print(f"numba kernels compiled, or loaded from their cache, first (once per install; not in the times below): "
+          f"{compile_kernels(parallel=False):.1f} s")
     print(f"{'series':<7}{'poses':>7}{'held-out rigid → after mm':>28}{'× floor':>9}{'cpu s':>8}{'wall s':>8}"
           f"{'load':>6}   added (chosen on the training half)")
     with tempfile.TemporaryDirectory(prefix="ur10-series-") as tmp:

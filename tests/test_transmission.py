@@ -112,3 +112,24 @@ def test_effective_parameters_count_dependent_ones_for_nothing():
     G[0, 2] = 10.0  # a prior on the third: it counts for less than one
     k = hat_trace(D + G.T @ G, D)
     assert 3.0 < k < 4.0 - 1e-3
+
+
+def test_sparse_jacobians_are_scipys_csr_and_their_gram_exact():
+    # crossval.sparse: a large mostly-zero matrix (a fine table's Jacobian) as CSR, the same matrix as scipy's own
+    # conversion; its Gram matrix equals the dense product; a dense one stays dense
+    import scipy.sparse
+
+    from kinematics.crossval import gram, sparse
+    rng = np.random.default_rng(3)
+    M = np.zeros((900, 130))
+    M[:, :5] = rng.normal(size=(900, 5))
+    for i in range(900):
+        M[i, 5 + rng.choice(125, 4, replace=False)] = rng.normal(size=4)
+    S = sparse(M)
+    assert scipy.sparse.issparse(S) and S.has_canonical_format
+    ref = scipy.sparse.csr_matrix(M)
+    assert S.nnz == ref.nnz and np.array_equal(S.indptr, ref.indptr) and np.array_equal(S.indices, ref.indices)
+    assert np.array_equal(S.data, ref.data)
+    assert np.allclose(gram(S), M.T @ M, rtol=1e-12, atol=1e-12)
+    D = rng.normal(size=(900, 130))
+    assert sparse(D) is D
