@@ -51,7 +51,7 @@ from .breakdown import describe, remaining_breakdown
 from .calibrate import Calibration, calibrate, refit_tracker
 from .crossval import System, WeightFit, cv_rms, fit_weights, gram, hat_trace, linearise, pose_folds, sparse, with_weights
 from .effects import BY_NAME, REGISTRY
-from .identifiability import analyse, fix_dependent
+from .identifiability import fix_unidentifiable
 from .measurements import Dataset
 from .model import FlexibleModel
 from .residuals import Residuals, residuals
@@ -797,12 +797,9 @@ def _hold_near_dependent(model: FlexibleModel, train: Dataset, sigma: float) -> 
     reg = out.registry
     if not reg.active.any():
         return out, []
-    res = residuals(out, train)
-    assert res.J is not None
-    J = res.J
-    if reg.has_prior:
-        J = np.vstack([J, sigma * reg.prior_rows()[1]])
-    return out, fix_dependent(reg, analyse(J, [reg.params[i].name for i in reg.active_indices], NEAR_TOL))
+    J = residuals(out, train).J
+    assert J is not None
+    return out, fix_unidentifiable(reg, J, sigma, NEAR_TOL)[1]
 
 
 def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],

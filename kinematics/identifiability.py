@@ -322,3 +322,16 @@ def fix_dependent(reg: Registry, ident: Identifiability) -> list[str]:
     drop = act[~stay]
     reg.active[drop] = False
     return [reg.params[i].name for i in drop.tolist()]
+
+
+def fix_unidentifiable(reg: Registry, J: Array, sigma: float, tol: float = RANK_TOL,
+                       gram: Array | None = None) -> tuple[Identifiability, list[str]]:
+    """:func:`analyse` of the registry's active parameters from the Jacobian ``J`` of the residuals (``gram``: its
+    ``JᵀJ`` when at hand), their prior rows stacked under it weighted by ``sigma`` [m] (a prior makes a parameter
+    determined), then :func:`fix_dependent`: the analysis and the names it deactivated."""
+    Ja = J
+    if reg.has_prior:
+        P = sigma * reg.prior_rows()[1]
+        Ja, gram = np.vstack([J, P]), (None if gram is None else gram + P.T @ P)
+    ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices.tolist()], tol, gram=gram)
+    return ident, fix_dependent(reg, ident)

@@ -40,7 +40,7 @@ import scipy.linalg.lapack
 
 from .crossval import gram, sparse
 from .errors import CockpitError
-from .identifiability import Identifiability, analyse, correlations, fix_dependent, upper_pairs
+from .identifiability import Identifiability, correlations, fix_unidentifiable, upper_pairs
 from .measurements import Dataset
 from .model import FlexibleModel
 from .params import Registry
@@ -235,14 +235,9 @@ def _identify(model: FlexibleModel, data: Dataset, opts: SolveOptions) -> tuple[
     if opts.identifiability and reg.active.any():
         res0 = residuals(model, data)
         assert res0.J is not None
-        Ja, JtJ = res0.J, _gram(res0.J)  # the normal matrix serves the analysis and the first step
-        gram = JtJ
-        if reg.has_prior:
-            s0 = opts.sigma_ref or max(_robust_scale(_norms3(res0.r)), 1e-9)
-            P = s0 * reg.prior_rows()[1]
-            Ja, gram = np.vstack([res0.J, P]), JtJ + P.T @ P  # a prior makes a parameter determined
-        ident = analyse(Ja, [reg.params[i].name for i in reg.active_indices.tolist()], opts.rank_tol, gram=gram)
-        fixed = fix_dependent(reg, ident)
+        JtJ = _gram(res0.J)  # the normal matrix serves the analysis and the first step
+        s0 = opts.sigma_ref or max(_robust_scale(_norms3(res0.r)), 1e-9)
+        ident, fixed = fix_unidentifiable(reg, res0.J, s0, opts.rank_tol, gram=JtJ)
         k = ident.keep
         first = _Run(res0.r, res0.J[:, k], _norms3(res0.r), JtJ.take(k, axis=0).take(k, axis=1))  # what stays
     return ident, fixed, first
