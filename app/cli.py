@@ -539,7 +539,7 @@ def _simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s = sub.add_parser("simulate", help="simulate a laser-tracker collection on a hidden 'real' robot")
     s.add_argument("--robot", default="kr360-rail", help="built-in name or cell file (.toml)")
     s.add_argument("--poses", default="200", help="a number of random poses, or a pose file (CSV) measured in order")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_count_arg, default=0)
     s.add_argument("--effects", default="seed",
                    help="effects of the hidden robot: none, a preset (rigid, seed, full) or a spec")
     s.add_argument("--noise-mm", default="tracker", help="isotropic σ [mm], or 'tracker' (15 µm + 6 µm/m)")
@@ -580,7 +580,7 @@ def _poses_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
                    help="configurations visited several times, spread over the collection (ISO 9283 repeatability; "
                         "0: none)")
     s.add_argument("--repeat-visits", type=int, default=3, help="visits of each repeated configuration in all")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_count_arg, default=0)
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_poses)
 
@@ -596,7 +596,7 @@ def _calibrate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                         "(only) is fitted again before validation")
     s.add_argument("--holdout-fraction", type=float, default=0.2,
                    help="without --holdout: fraction of poses held out at random (recorded in the report)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
+    s.add_argument("--seed", type=_count_arg, default=0, help="seed of the held-out split")
     s.add_argument("--select", choices=("none", "bic"), default="none",
                    help="automatic term selection (backward elimination by BIC)")
     s.add_argument("--coverage", metavar="R|auto", type=_coverage_arg,
@@ -629,6 +629,33 @@ def _compensate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     s.set_defaults(func=cmd_compensate)
 
 
+NOISE_MM_MAX = 10.0
+"""Largest σ per axis ``--noise-mm`` takes [mm]: the fits refuse a training RMS above 10 mm as absurd."""
+
+
+def _noise_mm_arg(text: str) -> float:
+    """``--noise-mm``: σ per axis [mm], finite, > 0 and ≤ 10 mm (0 divided by zero, a negative or NaN σ gave a
+    report with a negative or NaN floor)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= NOISE_MM_MAX:
+        raise argparse.ArgumentTypeError(f"expected σ per axis in mm, > 0 and <= {NOISE_MM_MAX:g}, got {text!r}")
+    return value
+
+
+def _count_arg(text: str) -> int:
+    """A whole number ≥ 0 (``--seed``: numpy refuses a negative seed with a traceback; ``--max-steps``)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return n
+
+
 def _threads_arg(text: str) -> int:
     """``--threads``: a whole number ≥ 1."""
     try:
@@ -646,12 +673,12 @@ def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--model", default="rigid", help="the current model: preset or spec")
     s.add_argument("--holdout", help="held-out measurement file (default: a seeded half of the poses, recorded)")
-    s.add_argument("--noise-mm", type=float, help="σ per axis of a reading [mm] when the data cannot give the floor")
+    s.add_argument("--noise-mm", type=_noise_mm_arg, help="σ per axis of a reading [mm] when the data cannot give the floor")
     s.add_argument("--holdout-tracker", choices=("same", "refit"), default="same",
                    help="refit: the held-out file was measured from another tracker station; its tracker frame (only) "
                         "is fitted again before each held-out figure")
-    s.add_argument("--seed", type=int, default=0, help="seed of the held-out split")
-    s.add_argument("--max-steps", type=int, default=6, help="most effects to add (each must pass its test)")
+    s.add_argument("--seed", type=_count_arg, default=0, help="seed of the held-out split")
+    s.add_argument("--max-steps", type=_count_arg, default=6, help="most effects to add (each must pass its test)")
     s.add_argument("--out", required=True, help="REPORT.json")
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
@@ -668,7 +695,7 @@ def _study_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     s.add_argument("--model", default="seed", help="the model calibrated in every run (preset or spec)")
     s.add_argument("--truth", default="seed", help="effects of the hidden robots (preset or spec), realistic sizes")
     s.add_argument("--runs", type=int, default=20, help="runs per design")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_count_arg, default=0)
     s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
     s.add_argument("--grid", default="5,4,3", help="test poses per axis of the volume: NX,NY,NZ")
     s.add_argument("--noise-mm", default="tracker", help="tracker σ [mm] or 'tracker' (15 µm + 6 µm/m)")

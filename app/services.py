@@ -380,20 +380,39 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
         robot = get_robot(params["robot"])
         data = load_dataset(store, params["dataset"], robot)
         given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
-        train, hold, _ = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
+        train, hold, hold_ids = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
         assert hold is not None  # a fraction > 0 always holds out
         diag = diagnose(robot, train, hold, params.get("model", "rigid"),
-                        DiagnoseOptions(noise_mm=params.get("noise_mm")),
+                        DiagnoseOptions(noise_mm=params.get("noise_mm"),
+                                        holdout_tracker=params.get("holdout_tracker", "same")),
                         progress=lambda f, m: ctx.progress(f, m), should_stop=ctx.should_stop)
         if ctx.should_stop():
             raise Cancelled("cancelled")
         rep = diag.report
+        if hold_ids is not None:  # as the CLI's report: which poses were held out
+            rep["holdout_pose_ids"] = hold_ids
         return {"report": rep}, {
             "report.json": ("application/json", json.dumps(rep, indent=1, default=float)),
             "report.html": ("text/html", render(diag, hold, f"Diagnosis of dataset {params['dataset']}")),
             "params.json": ("application/json", json.dumps(params_document(diag.model), indent=1)),
         }
     return body
+
+
+def check_diagnosis_data(store: Store, robot: Robot, params: dict) -> None:
+    """What the diagnosis job would fail on at once, refused before it is queued (a 422 naming the problem): too
+    few readings or one configuration in the training part, no noise floor in the data and no ``noise_mm``."""
+    from kinematics.diagnosis import noise_floor
+    from kinematics.sanity import check_readings
+
+    data = load_dataset(store, params["dataset"], robot)
+    given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
+    train, _, _ = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
+    check_readings(train)
+    if params.get("noise_mm") is None and noise_floor(train)[0] is None:
+        raise CockpitError(f"dataset {params['dataset']}: the noise floor cannot be estimated from these data (fewer "
+                           "than two independently measured targets per pose): give noise_mm (σ per axis of a "
+                           "reading, mm)")
 
 
 def suggested_volume(robot: Robot, n: int = 2000) -> list[float]:

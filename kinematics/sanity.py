@@ -69,8 +69,9 @@ def identifiable_count(model: FlexibleModel, data: Dataset) -> int:
     return len(analyse(J, names).keep)
 
 
-def check_enough_data(model: FlexibleModel, data: Dataset) -> None:
-    """Raise :class:`NotEnoughData` when ``data`` cannot determine ``model``'s active parameters."""
+def check_readings(data: Dataset) -> None:
+    """Raise :class:`NotEnoughData` when ``data`` cannot fit any model: fewer than 3 readings, or one configuration
+    (cheap: no model needed, so the server can refuse such data before it starts a job)."""
     w = _where(data)
     if data.n_obs < 3:
         raise NotEnoughData(f"{w}{data.n_obs} reading{'s' if data.n_obs != 1 else ''}: a calibration needs at "
@@ -80,6 +81,12 @@ def check_enough_data(model: FlexibleModel, data: Dataset) -> None:
         zero = " (all zero)" if not np.any(data.q) else ""
         raise NotEnoughData(f"{w}every pose has the same joint values{zero}: the robot never moved, so nothing "
                             "about its geometry can be told from the data (are the joint columns filled in?)")
+
+
+def check_enough_data(model: FlexibleModel, data: Dataset) -> None:
+    """Raise :class:`NotEnoughData` when ``data`` cannot determine ``model``'s active parameters."""
+    check_readings(data)
+    w = _where(data)
     n_id = identifiable_count(model, data)
     rows = 3 * data.n_obs
     if rows <= n_id:

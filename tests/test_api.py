@@ -173,6 +173,50 @@ def test_diagnosis_job(client, measured):
     assert client.get("/api/diagnoses/nope").status_code == 404
 
 
+def _upload(client, name, text):
+    r = client.post("/api/datasets", files={"file": (name, text.encode())}, data={"robot": "kr360-rail"})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def test_diagnosis_refuses_bad_input_with_a_4xx_not_a_failed_job(client, measured):
+    """Review of issue 10: what the diagnosis cannot take is a 422 naming the problem at the POST, as the CLI's
+    exit 2 — an infinite σ ran to a report with a null floor, a negative seed failed the job with numpy's
+    'expected non-negative integer', a 1-pose file or one of a single target without noise_mm a failed job."""
+    _, ds = measured
+    for body in ('{"dataset": "%s", "noise_mm": Infinity}', '{"dataset": "%s", "noise_mm": NaN}',
+                 '{"dataset": "%s", "noise_mm": 1e308}', '{"dataset": "%s", "seed": -5}',
+                 '{"dataset": "%s", "holdout_tracker": "other"}'):
+        r = client.post("/api/diagnoses", content=body % ds, headers={"Content-Type": "application/json"})
+        assert r.status_code == 422, (body, r.text)
+    assert client.post("/api/calibrations", json={"dataset": ds, "seed": -1}).status_code == 422
+    csv = client.get(f"/api/datasets/{ds}/csv").text
+    lines = [ln for ln in csv.splitlines() if ln and not ln.startswith("#")]
+    one = _upload(client, "one.csv", "\n".join(lines[:2]) + "\n")
+    r = client.post("/api/diagnoses", json={"dataset": one, "noise_mm": 0.02})
+    assert r.status_code == 422 and "1 reading" in r.json()["detail"], r.text
+    smr = lines[0].split(",").index("smr")
+    single = _upload(client, "s1.csv", "\n".join([lines[0]] + [ln for ln in lines[1:] if ln.split(",")[smr] == "S1"]))
+    r = client.post("/api/diagnoses", json={"dataset": single})
+    assert r.status_code == 422 and "noise_mm" in r.json()["detail"], r.text
+    assert "Traceback" not in r.text
+
+
+def test_diagnosis_holdout_tracker_and_recorded_split(client, measured):
+    """The REST diagnosis takes holdout_tracker (C -> D on another tracker station, as the CLI) and records the
+    ids of the poses it held out, as the CLI's report does."""
+    _, ds = measured
+    r = client.post("/api/diagnoses", json={"dataset": ds, "holdout": ds, "holdout_tracker": "refit", "noise_mm": 0.02})
+    assert r.status_code == 202, r.text
+    j = _wait(client, "diagnoses", r.json()["id"])
+    assert j["status"] == "done", j
+    assert j["result"]["report"]["data"]["holdout_tracker"] == "refit"
+    r = client.post("/api/diagnoses", json={"dataset": ds, "noise_mm": 0.02})
+    j = _wait(client, "diagnoses", r.json()["id"])
+    rep = j["result"]["report"]
+    assert len(rep["holdout_pose_ids"]) == rep["data"]["holdout_poses"] > 0
+
+
 def test_measurement_errors_and_scene_headless(client):
     assert client.post("/api/measurements", json={"poseset": "nope"}).status_code == 404
     assert client.get("/api/measurements/nope").status_code == 404
@@ -356,8 +400,15 @@ def test_no_job_message_carries_a_traceback(client):
     store = client.app.state.cockpit.store  # inputs that pass the checks up front but fail in the job
     broken = store.add_poseset("kr360-rail", {}, {"count": 1}, "pose,e1,q1,q2,q3,q4,q5,q6\n1,abc,0,0,0,0,0,0\n")
     bad = store.add_dataset("kr360-rail", "bad.csv", 1, 1, "upload", "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n1,0,0\n")
+    # a stored file the parser refuses is a 422 for the diagnosis before any job (check_diagnosis_data)
+    r = client.post("/api/diagnoses", json={"dataset": bad})
+    assert r.status_code == 422 and "3 fields, but the header has 12" in r.json()["detail"], r.text
+    rows = "".join(f"{p},{p * 100},{p},{-p},{2 * p},0,{p},0,{t},{p + k},{k},{p}\n" for p in range(1, 5)
+                   for k, t in enumerate(("S1", "S2", "S3")))
+    few = store.add_dataset("kr360-rail", "few.csv", 4, 12, "upload", "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n" + rows)
     runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": bad, "model": "seed"}),
-            ("diagnoses", {"dataset": bad}), ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
+            ("diagnoses", {"dataset": few, "model": "seed", "noise_mm": 0.02}),
+            ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
     for path, body in runs:
         r = client.post(f"/api/{path}", json=body)
         assert r.status_code == 202, (path, r.text)

@@ -179,3 +179,26 @@ def test_cli_on_garbage_and_on_a_valid_40_pose_file(kr360, sim, tmp_path, capsys
     good = _write(tmp_path, "good.csv", text)
     assert main(["diagnose", good, "--noise-mm", "0.02", "--max-steps", "1", "--out", str(tmp_path / "d.json")]) == 0
     assert json.loads((tmp_path / "d.json").read_text())["verdict"]["status"]
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["diagnose", "D.csv", "--noise-mm", "0", "--out", "d.json"], "--noise-mm"),
+    (["diagnose", "D.csv", "--noise-mm", "-1", "--out", "d.json"], "--noise-mm"),
+    (["diagnose", "D.csv", "--noise-mm", "nan", "--out", "d.json"], "--noise-mm"),
+    (["diagnose", "D.csv", "--noise-mm", "inf", "--out", "d.json"], "--noise-mm"),
+    (["diagnose", "D.csv", "--noise-mm", "1e9", "--out", "d.json"], "--noise-mm"),
+    (["diagnose", "D.csv", "--noise-mm", "0.02", "--max-steps", "-1", "--out", "d.json"], "--max-steps"),
+    (["diagnose", "D.csv", "--noise-mm", "0.02", "--seed", "-5", "--out", "d.json"], "--seed"),
+    (["calibrate", "D.csv", "--seed", "-1", "--out", "p.json"], "--seed"),
+    (["simulate", "--poses", "3", "--seed", "-1", "--out", "s.csv"], "--seed"),
+    (["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "3", "--seed", "-1", "--out", "p.csv"], "--seed"),
+])
+def test_bad_numeric_flags_are_usage_errors(argv, what, tmp_path, capsys, monkeypatch):
+    """A σ of 0 crashed the diagnosis (ZeroDivisionError), a negative or NaN one gave a report with a negative or
+    NaN floor, a negative seed a numpy traceback: each is refused by the parser, naming the flag."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "D.csv").write_text("pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n")
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and what in err and "Traceback" not in err

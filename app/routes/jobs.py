@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 from kinematics.spec import parse_spec
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
-from ..services import check_dataset_robot, measure_job
+from ..services import check_dataset_robot, check_diagnosis_data, measure_job
 from ..store import Store
 from .deps import CockpitDep, JobsDep, StoreDep
 
@@ -31,7 +31,7 @@ class CalibrationCreate(BaseModel):
     holdout: str | None = None
     select: str = Field(default="none", pattern="^(none|bic)$")
     holdout_tracker: str = Field(default="same", pattern="^(same|refit)$")
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=2**63 - 1)
 
 
 class DiagnosisCreate(BaseModel):
@@ -39,8 +39,11 @@ class DiagnosisCreate(BaseModel):
     robot: str = "kr360-rail"
     model: str = "rigid"
     holdout: str | None = None
-    noise_mm: float | None = Field(default=None, gt=0)
-    seed: int = 0
+    holdout_tracker: str = Field(default="same", pattern="^(same|refit)$",
+                                 description="refit: the held-out dataset was measured from another tracker station")
+    noise_mm: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False,
+                                   description="σ per axis of a reading [mm] when the data cannot give the floor")
+    seed: int = Field(default=0, ge=0, le=2**63 - 1)
 
 
 class JobAccepted(BaseModel):
@@ -107,6 +110,7 @@ def create_diagnosis(cockpit: CockpitDep, body: DiagnosisCreate) -> JobAccepted:
     robot = cockpit.registry.get(body.robot)
     _check_datasets(cockpit.store, robot.name, body.dataset, body.holdout)
     parse_spec(robot, body.model)
+    check_diagnosis_data(cockpit.store, robot, body.model_dump())
     jid = cockpit.jobs.submit_process("diagnosis", body.model_dump(), "diagnosis_job")
     return JobAccepted(id=jid, status="queued")
 
