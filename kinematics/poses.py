@@ -66,26 +66,27 @@ def add_repeats(robot: Robot, ps: PoseSet, configs: int = 3, visits: int = 3) ->
     while len(chosen) < configs:
         chosen.append(int(np.argmax(dist)))
         dist = np.minimum(dist, np.abs(z - z[chosen[-1]]).max(axis=1))
-    # slot of each revisit in the new order: evenly over the collection, staggered per configuration
+    # slot of each revisit: the configuration's visits evenly over the collection, counted from its own place
+    # (round the end: a visit may come before the pose's own place, which then is a revisit — the first visit in
+    # time carries the plain id). Fixed slots for the revisits put 1 configuration in 10 twice in a row.
     inserts: list[tuple[float, int]] = []
-    for c, i in enumerate(chosen):
+    for i in chosen:
         for v in range(1, visits):
-            inserts.append(((v + c / configs) / visits * n, i))
+            inserts.append(((i + v * n / visits) % n, i))
     order: list[int] = []
-    rep: list[int] = []
     slots = sorted(inserts)
     k = 0
     for pos in range(n + 1):
         while k < len(slots) and slots[k][0] <= pos:
             order.append(slots[k][1])
-            rep.append(slots[k][1])
             k += 1
         if pos < n:
             order.append(pos)
-            rep.append(-1)
     idx = np.array(order)
-    new_pos = {int(i): p for p, (i, r) in enumerate(zip(idx, rep, strict=True)) if r < 0}
-    repeat_of = np.array([-1 if r < 0 else new_pos[r] for r in rep])
+    first: dict[int, int] = {}  # configuration (its index in ps) → its first visit in the new order
+    for p, i in enumerate(order):
+        first.setdefault(i, p)
+    repeat_of = np.array([-1 if first[i] == p else first[i] for p, i in enumerate(order)])
     q, vis = ps.q[idx], ps.visible[idx]
     return PoseSet(q, vis, collection_time(robot, q, vis.sum(axis=1)), ps.condition_number, ps.log_det, ps.method,
                    repeat_of)

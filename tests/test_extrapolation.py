@@ -299,7 +299,7 @@ def test_extrapolation_auto_scores_a_candidate_whose_fold_refit_fails_as_none_no
                  "--out", str(poses)]) == 0
     assert main(["simulate", "--poses", str(poses), "--effects", "seed", "--seed", "1", "--out", str(meas)]) == 0
     data = read_measurements(meas, kr360)
-    data = data.subset(np.array([i for i, p in enumerate(data.pose_ids) if p in {"1", "2", "3", "4", "10r1", "10r2"}]))
+    data = data.subset(np.array([i for i, p in enumerate(data.pose_ids) if p in {"1", "4", "5", "7", "3r1", "3r2"}]))
     assert data.n_poses == 6
     calibrate(FlexibleModel(kr360, "rigid"), data, None)  # the data itself fits
     cands = [Candidate("none"), Candidate("prior 10 mm, 0.3°", prior=(10e-3, float(np.radians(0.3))))]

@@ -36,6 +36,25 @@ def test_repeats_are_spread_and_named(kr360):
     assert pos.min() < 30 < pos.max()
 
 
+@pytest.mark.parametrize("n", [20, 60, 200])
+def test_visits_of_a_configuration_are_spread_never_back_to_back(kr360, n):
+    """Review of issue 10: the original visit stayed at its own place while the revisits went to fixed slots, so
+    1 configuration in 10 was visited twice in a row (the robot did not move between: that measures the tracker, not
+    the repeatability, ISO 9283 approaches from elsewhere). Now the visits of each configuration are ~n/visits apart
+    and the first in time carries the plain id."""
+    for seed in range(30):
+        ps = add_repeats(kr360, _set(n, seed=seed), configs=3, visits=3)
+        rep = ps.repeat_of
+        assert rep is not None
+        ids = pose_ids(ps)
+        for o in np.flatnonzero(rep < 0):
+            at = np.sort(np.r_[o, np.flatnonzero(rep == o)])
+            if len(at) == 1:
+                continue
+            assert at[0] == o and "r" not in ids[o]  # the first visit is the plain pose
+            assert np.diff(at).min() >= n // 3 - 1, (seed, at)
+
+
 def test_no_repeats_and_bad_counts(kr360):
     ps = _set(10)
     assert add_repeats(kr360, ps, configs=0) is ps
