@@ -37,11 +37,31 @@ class Calibration:
 
 
 def split_holdout(data: Dataset, fraction: float = 0.2, seed: int = 0) -> tuple[Dataset, Dataset, list[str]]:
-    """Split poses at random: (training, held-out, held-out pose ids)."""
+    """Split poses at random: (training, held-out, held-out pose ids).
+
+    The visits of a configuration (joint values within 0.05° — 0.87 mm for a prismatic joint, the breakdown's
+    ISO 9283 tolerance in radians) stay on one side: a held-out pose whose very configuration was trained on is not
+    held out. Of the repeated configurations a ``fraction`` (at least one) is held out, so the held-out part can
+    measure the robot's repeatability; single poses fill up to ``fraction`` of the poses. Without repeats, the
+    seeded choice of poses it always was."""
+    from .breakdown import repeat_groups
+
     rng = np.random.default_rng(seed)
     n = data.n_poses
     k = max(1, int(round(fraction * n))) if n > 4 else 0
-    hold = np.sort(rng.choice(n, size=k, replace=False)) if k else np.array([], dtype=int)
+    groups = repeat_groups(data, np.ones(data.q.shape[1], dtype=bool)) if k else np.arange(n)
+    _, first, inv, size = np.unique(groups, return_index=True, return_inverse=True, return_counts=True)
+    if not k:
+        hold = np.array([], dtype=int)
+    elif np.all(size == 1):
+        hold = np.sort(rng.choice(n, size=k, replace=False))
+    else:  # groups in order of their first pose; repeated ones and single poses drawn apart
+        order = np.argsort(first)
+        rep, one = order[size[order] > 1], order[size[order] == 1]
+        take_rep = rep[rng.choice(len(rep), size=max(1, int(round(fraction * len(rep)))), replace=False)]
+        k_one = min(max(k - int(size[take_rep].sum()), 0), len(one))
+        take_one = one[rng.choice(len(one), size=k_one, replace=False)] if k_one else one[:0]
+        hold = np.flatnonzero(np.isin(inv, np.r_[take_rep, take_one]))
     train = np.setdiff1d(np.arange(n), hold)
     return data.subset(train), data.subset(hold), [data.pose_ids[i] for i in hold]
 

@@ -279,3 +279,32 @@ def test_cockpit_command_keeps_freed_memory(tmp_path):
     if before < 100:
         pytest.skip(f"this libc reuses freed pages by itself ({before} page faults)")
     assert after < 0.05 * before, (before, after)
+
+
+def test_seeded_split_keeps_a_configurations_visits_together(kr360):
+    """Review of issue 10: the seeded split drew poses one by one, so a revisited configuration landed on both sides
+    (series D, half held out: 34 of 316 held-out poses had their very configuration in training — not poses that
+    played no part) or never twice in the held-out half (the breakdown's repeatability then null: 1 split in 8 of a
+    `cockpit poses` set). Now visits stay together and at least one repeated configuration is held out; without
+    repeats the split is the one it always was."""
+    from kinematics.calibrate import split_holdout
+    from kinematics.poses import add_repeats
+
+    rng = np.random.default_rng(0)
+    ps = add_repeats(kr360, random_pose_set(kr360, VOLUME, 60, np.radians(30), rng), configs=3, visits=3)
+    data = simulate(kr360, ps.q, draw_truth(kr360, effects_for(kr360, "rigid"), rng), rng, SimOptions()).data
+    key = [tuple(np.round(q, 9)) for q in data.q]
+    for seed in range(40):
+        train, hold, ids = split_holdout(data, 0.5, seed)
+        held = set(ids)
+        side = {}
+        for pid, k in zip(data.pose_ids, key, strict=True):
+            side.setdefault(k, set()).add(pid in held)
+        assert all(len(s) == 1 for s in side.values()), seed  # no configuration on both sides
+        assert sum(1 for k in set(key) if key.count(k) > 1 and True in side[k]) >= 1, seed
+        assert abs(hold.n_poses - data.n_poses / 2) <= 3 and train.n_poses + hold.n_poses == data.n_poses
+    q1 = random_pose_set(kr360, VOLUME, 40, np.radians(30), rng).q
+    single = simulate(kr360, q1, draw_truth(kr360, effects_for(kr360, "rigid"), rng), rng, SimOptions()).data
+    rng = np.random.default_rng(7)
+    want = np.sort(rng.choice(single.n_poses, size=int(round(0.2 * single.n_poses)), replace=False))
+    assert split_holdout(single, 0.2, 7)[2] == [single.pose_ids[i] for i in want]
