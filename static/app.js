@@ -447,7 +447,7 @@ async function openDiagnosis(id) {
 function closeDiagnosis() {
   state.diag = null; $("diag-body").hidden = true; $("diag-title").textContent = "";
   for (const id of ["plot-shrink", "plot-breakdown"]) purge($(id));
-  clear("diag-where"); clear("diag-steps"); clear("diag-breakdown"); show("diag-actions", "");
+  clear("diag-where"); clear("diag-steps"); clear("diag-breakdown"); show("diag-actions", ""); show("diag-remaining", "");
 }
 function showDiagnosis(j) {
   if (j.params && j.params.robot && j.params.robot !== state.robot) { show("diag-out", `diagnosis ${j.id} is of ${j.params.robot}: switch the robot to open it`, true); return; }
@@ -458,6 +458,7 @@ function showDiagnosis(j) {
   $("diag-title").textContent = `diagnosis ${j.id} · ${j.params.model} · ${datasetName(j.params.dataset)}`;
   show("diag-out", `${v.status}: held-out ${fmt(r.baseline.holdout_rms_mm)} → ${fmt(v.remaining_rms_mm)} mm; noise floor ${fmt(r.noise_floor_mm)} mm `
     + `(${r.noise_floor_source || "?"}); remaining ${fmt(v.remaining_vs_floor, 2)}× the floor`, v.status === "unexplained");
+  if (typeof v.remaining_text === "string") show("diag-remaining", v.remaining_text);  // "0.12 mm left: 0.03 repeatability, …"
   $("diag-body").hidden = false;
   shrinkChart($("plot-shrink"), r);
   const bd = v.remaining_breakdown;

@@ -64,23 +64,36 @@ export function errorHistogram(div, series, title = "Histogram of the 3D error o
 export function shrinkChart(div, rep) {
   const labels = ["baseline: " + plain(rep.baseline.model)], rms = [rep.baseline.holdout_rms_mm];
   for (const s of rep.steps) { labels.push("+ " + plain(`${s.effect}@${s.location}`)); rms.push(s.holdout_rms_mm_after); }
+  const floor = `noise floor ${rep.noise_floor_mm.toFixed(4)} mm`;
   const traces = [
-    { type: "bar", name: "held-out RMS [mm]", x: labels, y: rms, marker: { color: "#1f77b4" }, hovertemplate: "%{x}<br>%{y:.4f} mm<extra></extra>" },
-    { type: "scatter", mode: "lines", name: `noise floor ${rep.noise_floor_mm.toFixed(4)} mm`, x: labels, y: labels.map(() => rep.noise_floor_mm),
+    { type: "bar", name: "held-out RMS [mm]", x: labels, y: rms, marker: { color: "#1f77b4" }, hovertemplate: "%{x}<br>%{y:.4f} mm<extra></extra>",
+      text: rms.map((v) => v.toFixed(3)), textposition: "outside", cliponaxis: false },
+    { type: "scatter", mode: "lines", name: floor, x: labels, y: labels.map(() => rep.noise_floor_mm),
       line: { color: "#d62728", dash: "dash" }, hoverinfo: "skip" }];
+  // no legend: in the half-width card it wrapped onto the plot and its box hid the top of the last bars (a step that
+  // raised the held-out RMS 0.455 -> 0.500 mm read as 0.445); the floor is named above the plot, each bar carries its value
   P().react(div, traces, base("The gap shrinking with each added effect", "model (effects added in order)", "held-out RMS [mm]",
-    { height: 260 }), CONFIG);
+    { height: 260, showlegend: false,
+      // short tick labels (a step's full name in its hover and in the table below): long rotated ones squeezed the plot
+      xaxis: { title: { text: "model (effects added in order)" }, automargin: true, tickvals: labels,
+        ticktext: labels.map((l, k) => (k === 0 ? l : `${k}: ${l.slice(2).length > 22 ? l.slice(2, 21) + "…" : l.slice(2)}`)) },
+      annotations: [{ xref: "paper", x: 1, xanchor: "right", yref: "paper", y: 1, yanchor: "bottom",
+      text: `– – ${floor}`, showarrow: false, font: { size: 11, color: "#d62728" } }] }), CONFIG);
 }
 
 /** What the remaining gap is made of (``verdict.remaining_breakdown``: parts that add up in quadrature) [mm]. */
 export const BREAKDOWN_PARTS = [["noise_mm", "measurement noise"], ["repeatability_mm", "repeatability"],
   ["time_temperature_mm", "time / temperature (upper bound)"], ["pose_dependent_mm", "pose-dependent"], ["other_mm", "other"]];
+/** The remaining held-out RMS by source; a part the data cannot measure (repeatability where no configuration
+ * repeats: null) is named "not measured" with no bar, never left out without a word. */
 export function breakdownChart(div, bd) {
-  const parts = BREAKDOWN_PARTS.filter(([k]) => typeof bd[k] === "number");
-  const total = typeof bd.remaining_rms_mm === "number" ? ` (${bd.remaining_rms_mm.toFixed(4)} mm held-out RMS left)` : "";
-  P().react(div, [{ type: "bar", name: "RMS [mm]", x: parts.map(([, l]) => l), y: parts.map(([k]) => bd[k]), marker: { color: "#ff7f0e" },
-    hovertemplate: "%{x}<br>%{y:.4f} mm<extra></extra>" }],
-  base("What the remaining gap is made of" + total, "source (parts add up in quadrature)", "RMS [mm]", { height: 260, showlegend: false }), CONFIG);
+  const parts = BREAKDOWN_PARTS.filter(([k]) => typeof bd[k] === "number" || bd[k] === null);
+  const label = ([k, l]) => (bd[k] === null ? `${l}: not measured` : l);
+  const total = typeof bd.remaining_rms_mm === "number" ? ` to ${bd.remaining_rms_mm.toFixed(4)} mm` : "";
+  P().react(div, [{ type: "bar", name: "RMS [mm]", x: parts.map(label), y: parts.map(([k]) => bd[k] ?? 0), marker: { color: "#ff7f0e" },
+    customdata: parts.map(([k]) => (bd[k] === null ? "not measured: no configuration repeats in the held-out poses" : "")),
+    hovertemplate: "%{x}<br>%{y:.4f} mm %{customdata}<extra></extra>" }],
+  base("What the remaining gap is made of", `source (parts add up in quadrature${total})`, "RMS [mm]", { height: 260, showlegend: false }), CONFIG);
 }
 
 /** Compensation: the TCP position error each target reaches [µm]. */

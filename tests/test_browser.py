@@ -267,10 +267,22 @@ def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server, no_scene
     diag = _hash(page)["diag"]
     x, y = _plot_axes(page, "#plot-shrink")
     assert "RMS [mm]" in y and x
+    # no legend box over the bars (it hid the top of the last ones); the floor named on its line
+    assert page.evaluate("document.getElementById('plot-shrink').layout.showlegend") is False
+    assert "noise floor" in page.evaluate("document.getElementById('plot-shrink').layout.annotations[0].text")
     assert "factor" in _text(page, "#diag-where")
-    if not page.is_hidden("#plot-breakdown"):  # the diagnosis gives verdict.remaining_breakdown
-        x, y = _plot_axes(page, "#plot-breakdown")
-        assert x and y == "RMS [mm]"
+    # the remaining gap's breakdown: the verdict's sentence, every part named, repeatability said as not measured
+    # where no configuration repeats (it was left out without a word), the title short enough for its half card
+    rep = server.call(f"/diagnoses/{diag}")["result"]["report"]  # type: ignore[index]
+    bd = rep["verdict"]["remaining_breakdown"]
+    assert rep["verdict"]["remaining_text"] in _text(page, "#diag-remaining")
+    x, y = _plot_axes(page, "#plot-breakdown")
+    assert x and y == "RMS [mm]" and str(round(bd["remaining_rms_mm"], 4)) in x
+    labels = page.evaluate("document.getElementById('plot-breakdown').data[0].x")
+    assert len(labels) == 5 and labels[0] == "measurement noise"
+    assert ("not measured" in labels[1]) == (bd["repeatability_mm"] is None)
+    assert page.evaluate("document.getElementById('plot-breakdown').layout.title.text") == \
+        "What the remaining gap is made of"
     assert "diagnosis REPORT.json" in _text(page, "#exports")
     _shot(page, "05_diagnosis")
     if page.locator("#btn-adopt").count():
