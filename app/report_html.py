@@ -225,6 +225,8 @@ def _breakdown(v: dict) -> list[str]:
     if isinstance(total, int | float):
         out.append(f"<p>{float(total):.4f} mm held-out RMS left, split into parts that add up in quadrature"
                    + (f" ({_esc(br['method'])})" if br.get("method") else "") + ".</p>")
+    if v.get("remaining_text"):
+        out.append(f"<p><b>{_esc(v['remaining_text'])}</b></p>")
     if known:
         out.append("<figure>" + bars("Remaining held-out RMS by source [mm]", [lab for lab, _ in known],
                                      [x for _, x in known]) + "</figure>")
@@ -252,6 +254,10 @@ def _breakdown(v: dict) -> list[str]:
                           {1, 3}))
     out.append("</section>")
     return out
+
+
+def _mm(v: object) -> str:
+    return f"{float(v):.4f}" if isinstance(v, int | float) else "–"
 
 
 def _num(v: float, unit: str) -> str:
@@ -313,10 +319,36 @@ def _summary(rep: dict[str, Any], robot_name: str, title: str, floor: float) -> 
                                                  f"{v['remaining_vs_floor']:.2f}"]]
     if isinstance(d, dict) and d:
         kv.append(["data", ", ".join(f"{k.replace('_', ' ')} {x}" for k, x in d.items())])
+    held = _held_out_data(rep)
+    if held:
+        kv.append(["held-out data", held])
     if rep.get("n_candidates"):
         kv.append(["candidates scored", str(rep["n_candidates"])])
     parts.append(_table(["", ""], kv, cls="kv").replace("<thead><tr><th></th><th></th></tr></thead>", ""))
     return parts
+
+
+def _held_out_data(rep: dict[str, Any]) -> str:
+    """Which data the held-out figures come from: the held-out file, or the seeded part of the training file."""
+    d = rep.get("data")
+    d = d if isinstance(d, dict) else {}
+    refit = " (its tracker frame fitted again on it)" if d.get("holdout_tracker") == "refit" else ""
+    if rep.get("holdout_file"):
+        return f"{rep['holdout_file']}{refit}"
+    if rep.get("holdout_pose_ids") is not None:
+        return (f"a seeded part of the file's poses ({len(rep['holdout_pose_ids'])} poses, their ids in REPORT.json), "
+                f"never used for a choice{refit}")
+    return ""
+
+
+def _sources(rep: dict[str, Any]) -> list[str]:
+    """REPORT.json's ``sources``: which data each figure comes from."""
+    src = rep.get("sources")
+    if not isinstance(src, dict) or not src:
+        return []
+    return ["<section><h2>Which data each figure comes from</h2><ul>"
+            + "".join(f"<li><b>{_esc(str(k).replace('_', ' '))}</b>: {_esc(v)}</li>" for k, v in src.items())
+            + "</ul></section>"]
 
 
 def _how_far(rep: dict[str, Any], floor: float) -> list[str]:
@@ -329,12 +361,15 @@ def _how_far(rep: dict[str, Any], floor: float) -> list[str]:
     parts.append("<figure>" + bars("Held-out RMS [mm]", labels, values, line=floor, line_label="noise floor")
                  + "</figure>")
     if rep["steps"]:
-        parts.append(_table(["step", "effect", "location", "options", "before [mm]", "after [mm]", "gap closed [%]",
-                             "p"],
+        # cross-validated over the training poses: what chose the step; held-out: what it delivers (reported only)
+        parts.append(_table(["step", "effect", "location", "options", "cross-validated before [mm]",
+                             "cross-validated after [mm]", "held-out before [mm]", "held-out after [mm]",
+                             "gap closed [%]", "p"],
                             [[k + 1, s["effect"], s["location"], _opts(s.get("options") or {}),
+                              _mm(s.get("cv_rms_mm_before")), _mm(s.get("cv_rms_mm_after")),
                               f"{s['holdout_rms_mm_before']:.4f}", f"{s['holdout_rms_mm_after']:.4f}",
                               f"{100 * s['gap_closed']:.0f}" if s.get("gap_closed") is not None else "–", _p(s)]
-                             for k, s in enumerate(rep["steps"])], {0, 4, 5, 6, 7}))
+                             for k, s in enumerate(rep["steps"])], {0, 4, 5, 6, 7, 8, 9}))
     else:
         parts.append("<p>No effect passed its test: nothing was added.</p>")
     parts.append("</section>")
@@ -409,6 +444,7 @@ def render(diag: Diagnosis, hold: Dataset, title: str) -> str:
     rep = diag.report
     floor = float(rep["noise_floor_mm"])
     parts = _summary(rep, diag.model.robot.name, title, floor)
+    parts.extend(_sources(rep))
     parts.extend(_how_far(rep, floor))
     parts.extend(_breakdown(rep["verdict"]))
     parts.extend(_where(rep))

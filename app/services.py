@@ -391,6 +391,8 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
         rep = diag.report
         if hold_ids is not None:  # as the CLI's report: which poses were held out
             rep["holdout_pose_ids"] = hold_ids
+        rep["data"]["file"] = f"dataset {params['dataset']}"
+        rep["holdout_file"] = f"dataset {params['holdout']}" if params.get("holdout") else None
         return {"report": rep}, {
             "report.json": ("application/json", json.dumps(rep, indent=1, default=float)),
             "report.html": ("text/html", render(diag, hold, f"Diagnosis of dataset {params['dataset']}")),

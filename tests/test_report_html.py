@@ -220,3 +220,34 @@ def test_nice_ticks():
     assert nice_ticks(-0.17, 0.17, 8) == [-0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15]
     assert nice_ticks(0, 4000, 5) == [0, 1000, 2000, 3000, 4000]
     assert nice_ticks(3, 3) == [3]
+
+
+def test_says_which_data_each_figure_comes_from(diag_hold, page):
+    """Review of issue 10: the page named the training file only (a C -> D report read as if D played no part), gave
+    the held-out figures of each step but not the cross-validated ones that chose it, and left out the verdict's
+    sentence and REPORT.json's ``sources``."""
+    diag, hold = diag_hold
+    rep = diag.report
+    steps = next(t for t in parse(page).tables if t[0][:3] == ["step", "effect", "location"])
+    head = steps[0]
+    assert "cross-validated before [mm]" in head and "held-out after [mm]" in head
+    s = rep["steps"][0]
+    row = dict(zip(head, steps[1], strict=True))
+    assert row["cross-validated before [mm]"] == f"{s['cv_rms_mm_before']:.4f}"
+    assert row["cross-validated after [mm]"] == f"{s['cv_rms_mm_after']:.4f}"
+    assert row["held-out after [mm]"] == f"{s['holdout_rms_mm_after']:.4f}"
+    for text in rep["sources"].values():
+        assert text in page
+    assert rep["verdict"]["remaining_text"] in page
+    d2 = copy.copy(diag)
+    d2.report = copy.deepcopy(rep)
+    d2.report["holdout_file"] = "<b>series_D.csv</b>"
+    d2.report["data"]["holdout_tracker"] = "refit"
+    out = render(d2, hold, "C -> D")
+    kv = {r[0]: r[1] for r in parse(out).tables[0] if len(r) == 2}
+    assert kv["held-out data"] == "<b>series_D.csv</b> (its tracker frame fitted again on it)"
+    assert "<b>series_D" not in out  # escaped
+    d2.report.pop("holdout_file")
+    d2.report["holdout_pose_ids"] = ["1", "2"]
+    kv = {r[0]: r[1] for r in parse(render(d2, hold, "split")).tables[0] if len(r) == 2}
+    assert kv["held-out data"].startswith("a seeded part of the file's poses")
