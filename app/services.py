@@ -403,7 +403,8 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
 
 def check_diagnosis_data(store: Store, robot: Robot, params: dict) -> None:
     """What the diagnosis job would fail on at once, refused before it is queued (a 422 naming the problem): too
-    few readings or one configuration in the training part, no noise floor in the data and no ``noise_mm``."""
+    few readings or one configuration in the training part (or in a held-out dataset whose tracker frame is refitted),
+    no noise floor in the data and no ``noise_mm``."""
     from kinematics.diagnosis import noise_floor
     from kinematics.sanity import check_readings
 
@@ -411,6 +412,8 @@ def check_diagnosis_data(store: Store, robot: Robot, params: dict) -> None:
     given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
     train, _, _ = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
     check_readings(train)
+    if given is not None and params.get("holdout_tracker") == "refit":
+        check_readings(given)  # the tracker frame fitted again on it needs more than one place
     if params.get("noise_mm") is None and noise_floor(train)[0] is None:
         raise CockpitError(f"dataset {params['dataset']}: the noise floor cannot be estimated from these data (fewer "
                            "than two independently measured targets per pose): give noise_mm (σ per axis of a "

@@ -17,7 +17,7 @@ from .measurements import Dataset
 from .model import FlexibleModel
 from .registration import register
 from .residuals import residuals
-from .sanity import check_enough_data, check_fit
+from .sanity import check_enough_data, check_fit, check_readings
 from .solver import Progress, SolveOptions, SolveResult, solve
 from .tcp_uncertainty import tcp_uncertainty
 from .tcps import apply_nest_priors
@@ -135,7 +135,11 @@ def select_terms(model: FlexibleModel, data: Dataset, progress: Progress | None 
 
 
 def refit_tracker(model: FlexibleModel, data: Dataset) -> FlexibleModel:
-    """A copy of ``model`` with only its tracker frame fitted to ``data`` (measured from another station)."""
+    """A copy of ``model`` with only its tracker frame fitted to ``data`` (measured from another station).
+
+    ``data`` must hold at least 3 readings and more than one configuration: a frame fitted onto one place leaves
+    nothing to validate (it reported 0.0000 mm, verdict 'none')."""
+    check_readings(data)
     out = model.with_effects([])
     reg = out.registry
     reg.values[:] = model.registry.values

@@ -195,6 +195,8 @@ def test_diagnosis_refuses_bad_input_with_a_4xx_not_a_failed_job(client, measure
     one = _upload(client, "one.csv", "\n".join(lines[:2]) + "\n")
     r = client.post("/api/diagnoses", json={"dataset": one, "noise_mm": 0.02})
     assert r.status_code == 422 and "1 reading" in r.json()["detail"], r.text
+    r = client.post("/api/diagnoses", json={"dataset": ds, "holdout": one, "holdout_tracker": "refit", "noise_mm": 0.02})
+    assert r.status_code == 422 and "1 reading" in r.json()["detail"], r.text
     smr = lines[0].split(",").index("smr")
     single = _upload(client, "s1.csv", "\n".join([lines[0]] + [ln for ln in lines[1:] if ln.split(",")[smr] == "S1"]))
     r = client.post("/api/diagnoses", json={"dataset": single})

@@ -202,3 +202,22 @@ def test_bad_numeric_flags_are_usage_errors(argv, what, tmp_path, capsys, monkey
         main(argv)
     err = capsys.readouterr().err
     assert exc.value.code == 2 and what in err and "Traceback" not in err
+
+
+def test_refit_on_one_held_out_configuration_is_refused(kr360, sim, tmp_path, capsys):
+    """Review of issue 10: `diagnose --holdout SAME.csv --holdout-tracker refit` with every held-out pose the same
+    configuration fitted the tracker frame onto that one place and reported held-out 0.0000 mm, verdict 'none'."""
+    from kinematics.calibrate import refit_tracker
+
+    one = np.tile(kr360.to_file(sim.q[:1]), (sim.n_poses, 1))
+    same = read_measurements("same.csv", kr360, text=_text(kr360, sim, one))
+    model = calibrate(FlexibleModel(kr360, "rigid"), sim, None).model
+    with pytest.raises(NotEnoughData, match=r"same.csv: every pose has the same joint values"):
+        refit_tracker(model, same)
+    good = tmp_path / "good.csv"
+    good.write_text(_text(kr360, sim))
+    (tmp_path / "same.csv").write_text(_text(kr360, sim, one))
+    code = main(["diagnose", str(good), "--holdout", str(tmp_path / "same.csv"), "--holdout-tracker", "refit",
+                 "--noise-mm", "0.02", "--max-steps", "0", "--out", str(tmp_path / "d.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "every pose has the same joint values" in err and "Traceback" not in err
