@@ -15,7 +15,7 @@ and k small solves — and the same Jacobian serves every prior weight tried (:f
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,8 @@ class System:
     """The normal matrix with the model's own priors: JᵀJ + σ_ref² GᵀG."""
     g: Array
     """The gradient with them: Jᵀr + σ_ref² Gᵀp."""
+    fold_rows: list[tuple[Any, Array]] = field(default_factory=list)
+    """Per fold: (J_f, r_f), its rows (J_f sparse when J is): the out-of-fold errors are computed on them."""
 
     @property
     def n(self) -> int:
@@ -78,11 +80,12 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
     fold = np.repeat(folds[data.obs_pose], 3)[keep]
     Js = sparse(J)
-    grams = []
+    grams, fold_rows = [], []
     for f in np.unique(fold):
         rows = np.flatnonzero(fold == f)
         Jf, rf = Js[rows], r[rows]
         grams.append((gram(Jf), np.asarray(Jf.T @ rf), float(rf @ rf)))
+        fold_rows.append((Jf, rf))
     n = J.shape[1]
     JtJ = np.sum([G for G, _, _ in grams], axis=0) if grams else np.zeros((n, n))
     Jtr = np.sum([h for _, h, _ in grams], axis=0) if grams else np.zeros(n)
@@ -91,7 +94,7 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     if len(pr):
         A = A + sigma_ref**2 * gram(sparse(G))
         g = g + sigma_ref**2 * (G.T @ pr)
-    return System(r, grams, JtJ, Jtr, A, g)
+    return System(r, grams, JtJ, Jtr, A, g, fold_rows)
 
 
 SPARSE_DENSITY = 0.2
@@ -156,12 +159,15 @@ def hat_trace(A: Array, D: Array) -> float:
 
 def _cv_ms(s: System, A: Array, g: Array) -> float:
     """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows): each fold's residuals after the
-    step fitted without it, |r_f + J_f δ_f|², from the fold's Gram matrix."""
+    step fitted without it, |r_f + J_f δ_f|², on the fold's rows — not expanded as |r_f|² + 2 δᵀJ_fᵀr_f +
+    δᵀJ_fᵀJ_f δ from its Gram matrix, which cancels to nothing when δ is large in a direction the other folds
+    barely determine (a 246-parameter map on TIAGo's 37 postures: 0.0001 mm for what is 24 mm)."""
     sq = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
-        for Gf, hf, rrf in s.fold_gram:
+        for (Gf, hf, _rrf), (Jf, rf) in zip(s.fold_gram, s.fold_rows, strict=True):
             d = -_solve(A - Gf, g - hf)
-            sq += rrf + 2.0 * float(d @ hf) + float(d @ Gf @ d)
+            e = rf + np.asarray(Jf @ d).reshape(-1)
+            sq += float(e @ e)
     # a fold whose parameters only it determines predicts nothing: its error is huge or not finite (inf)
     return 3.0 * sq / max(len(s.r), 1) if np.isfinite(sq) else float("inf")
 

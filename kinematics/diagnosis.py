@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -597,6 +598,7 @@ def _record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: floa
             "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
             "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
             "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
+            "rss_over_noise": float(rss1 / max((n_res - fit.n_effective) * sigma**2, 1e-300)),
             "_model": m2, "_candidate": c, "_score": s}
 
 
@@ -763,8 +765,8 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     where_before = where(seen_by_hold(model), hold, sigma)
     cands = candidates(model, opts) + (data_candidates(model, train) if opts.data_sized else [])
     n_candidates = len(cands)
-    model, steps, ranked_first, current_hold = _search(model, train, hold_rms, cands, sigma, floor, opts, folds,
-                                                       (base_cv, base_hold), say, should_stop)
+    model, steps, ranked_first, current_hold, rejected = _search(model, train, hold_rms, cands, sigma, floor, opts,
+                                                                 folds, (base_cv, base_hold), say, should_stop)
     say(0.93, "final residual structure and what is left")
     final_hold = seen_by_hold(model)
     where_after = where(final_hold, hold, sigma)
@@ -775,6 +777,7 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
                      (base_cv, base_hold), (where_before, where_after), ranked_first, n_candidates, steps, verdict,
                      model, opts)
     report["baseline"]["held_parameters"] = held
+    report["rejected_after_fit"] = rejected
     say(1.0, "done")
     return Diagnosis(report, model, cal.model)
 
@@ -805,14 +808,15 @@ def _hold_near_dependent(model: FlexibleModel, train: Dataset, sigma: float) -> 
 def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],
             sigma: float, floor: float, opts: DiagnoseOptions, folds: np.ndarray, base: tuple[float, float],
             say: Progress, should_stop: Callable[[], bool] | None
-            ) -> tuple[FlexibleModel, list[dict], list[dict], float]:
+            ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict]]:
     """The forward search: add the best significant candidate until the cross-validated RMS sits at the floor or
-    nothing significant helps. Returns the final model, the steps, the first step's refitted candidates and the
-    held-out RMS of the final model."""
+    nothing significant helps. Returns the final model, the steps, the first step's refitted candidates, the
+    held-out RMS of the final model and the candidates rejected once fitted to convergence (:func:`_confirm`)."""
     base_cv, base_hold = base
     current_cv, current_hold = base
     steps: list[dict] = []
     ranked_first: list[dict] = []
+    rejected_all: list[dict] = []
     threshold = np.log10(opts.alpha / max(len(cands), 1))
     for step in range(opts.max_steps):
         if should_stop and should_stop():
@@ -822,11 +826,13 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
         tried = _refit_best(lin, train, hold_rms, score_candidates(model, train, cands, sigma, lin.res), sigma,
                             opts, folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
-        ok = [t for t in tried if t["log10_p"] < threshold and t["cv_rms_mm"] / 1e3 < current_cv * (1 - opts.min_gain)]
-        if not ok:
+        bar = (threshold, current_cv * (1 - opts.min_gain))
+        best, rejected = _confirm([t for t in tried if _passes(t, bar)], tried, bar,
+                                  partial(_solve_chosen, base=lin, train=train, hold=hold_rms, sigma=sigma,
+                                          folds=folds, should_stop=should_stop))
+        rejected_all += [{"step": step + 1, **r} for r in rejected]
+        if best is None:
             break
-        best = _solve_chosen(_choose(ok), lin, train, hold_rms, sigma, folds, should_stop)
-        tried[:] = [best if t["label"] == best["label"] else t for t in tried]
         steps.append(_step_record(best, current_cv, current_hold, base_hold, floor))
         model = best["_model"]
         current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
@@ -835,7 +841,46 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
             c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
         if current_cv <= AT_FLOOR * floor:
             break
-    return model, steps, ranked_first, current_hold
+    return model, steps, ranked_first, current_hold, rejected_all
+
+
+INTERPOLATES = 1e-4
+"""A fit whose training RSS is below this share of what the noise leaves ((residuals − effective parameters) σ²)
+interpolates its data — its RMS is 1 % of the noise —, and its linearised cross-validation cannot see it: at such a
+fit each fold's residuals are ~0 already, so leaving the fold out moves nothing. It never passes a step's test."""
+
+
+def _passes(t: dict, bar: tuple[float, float]) -> bool:
+    """Whether a fitted candidate passes a step's test: significant (log10 p below ``bar[0]``), a cross-validated
+    RMS below ``bar[1]`` [m] (the current one less the least gain a step must bring), and not interpolating its
+    training data (:data:`INTERPOLATES`)."""
+    return bool(t["log10_p"] < bar[0] and t["cv_rms_mm"] / 1e3 < bar[1] and t["rss_over_noise"] >= INTERPOLATES)
+
+
+def _confirm(ok: list[dict], tried: list[dict], bar: tuple[float, float],
+             solve_: Callable[[dict], dict]) -> tuple[dict | None, list[dict]]:
+    """The step's candidate: the choice (:func:`_choose`) among those that passed at their linear fit, fitted to
+    convergence (``solve_``) and tested again there — a large table can pass from its linear start and fail once
+    fitted (TIAGo's 37 postures: a 246-parameter torso map, cross-validated 6.0 → 24 mm); then the next choice.
+    Returns it (None: none passed) and the rejected ones; ``tried`` gets the fitted figures."""
+    rejected: list[dict] = []
+    while ok:
+        pick = _choose(ok)
+        solved = solve_(pick)
+        tried[:] = [solved if t["label"] == solved["label"] else t for t in tried]
+        if _passes(solved, bar):
+            return solved, rejected
+        rejected.append(_rejected_record(pick, solved))
+        ok = [t for t in ok if t is not pick]
+    return None, rejected
+
+
+def _rejected_record(pick: dict, solved: dict) -> dict:
+    """A chosen candidate that passed the test at its linear fit but not once fitted to convergence (REPORT.json
+    ``rejected_after_fit``): both cross-validated RMS and p-values."""
+    return {"label": solved["label"], "cv_rms_mm_linear": pick["cv_rms_mm"], "cv_rms_mm_fitted": solved["cv_rms_mm"],
+            "log10_p_linear": pick["log10_p"], "log10_p_fitted": solved["log10_p"],
+            "rss_over_noise_linear": pick["rss_over_noise"], "rss_over_noise_fitted": solved["rss_over_noise"]}
 
 
 def _report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectInstance], cal: Calibration,

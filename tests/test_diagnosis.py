@@ -213,3 +213,45 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
         col = J[:, names.index(n)] / np.linalg.norm(J[:, names.index(n)])
         part = np.linalg.norm(col - kept @ np.linalg.lstsq(kept, col, rcond=None)[0])
         assert 1e-7 < part < NEAR_TOL, (n, part)
+
+
+def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
+    """The step's test is made again at the fit the step would keep: a candidate that passed at its linear fit and
+    fails once fitted to convergence is recorded as rejected and the next choice is fitted; none passing, none."""
+    from kinematics.diagnosis import INTERPOLATES, _confirm, _passes
+
+    def cand(label, cv, n=10, rss=1.0):
+        return {"label": label, "cv_rms_mm": cv, "bic": 0.0, "n_parameters": n, "effect": "joint_offset",
+                "log10_p": -20.0, "rss_over_noise": rss}
+
+    bar = (-5.0, 1.0e-3)  # significant, and cross-validated below 1 mm
+    assert _passes(cand("a", 0.5), bar) and not _passes(cand("a", 1.5), bar)
+    assert not _passes(cand("a", 0.5, rss=0.1 * INTERPOLATES), bar)  # interpolates its data: never passes
+    a, b = cand("a", 0.5, n=5), cand("b", 0.6, n=50)
+    fitted = {"a": cand("a", 24.0, n=5), "b": cand("b", 0.55, n=50)}
+    tried = [a, b]
+    best, rejected = _confirm([a, b], tried, bar, lambda t: fitted[t["label"]])
+    assert best is fitted["b"] and tried == [fitted["a"], fitted["b"]]
+    assert rejected == [{"label": "a", "cv_rms_mm_linear": 0.5, "cv_rms_mm_fitted": 24.0, "log10_p_linear": -20.0,
+                         "log10_p_fitted": -20.0, "rss_over_noise_linear": 1.0, "rss_over_noise_fitted": 1.0}]
+    best, rejected = _confirm([a], [a], bar, lambda t: cand("a", 2.0))
+    assert best is None and [r["label"] for r in rejected] == ["a"]
+
+
+def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
+    """TIAGo's 37 postures (four markers of one body: 6 independent numbers each): a 246-parameter torso map
+    interpolates them (training RSS ~1e-7 of the noise's), where the linearised cross-validation sees nothing left
+    out of fold (0.0001 mm). It must not be chosen; every step added lowers the cross-validated RMS and fits above
+    the noise."""
+    from conftest import data_file
+
+    from kinematics.diagnosis import INTERPOLATES
+    from kinematics.measurements import read_measurements
+
+    train, hold = (read_measurements(data_file(f"tiago-figaroh/{n}.csv"), tiago) for n in ("train", "validation"))
+    rep = diagnose(tiago, train, hold, "rigid", DiagnoseOptions(noise_mm=0.1)).report
+    assert any(c["rss_over_noise"] < INTERPOLATES for c in rep["candidates"])  # what the guard is for
+    assert rep["steps"] and not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
+    for s in rep["steps"]:
+        assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]
+    assert all(r["cv_rms_mm_fitted"] >= r["cv_rms_mm_linear"] for r in rep["rejected_after_fit"])
