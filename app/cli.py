@@ -183,8 +183,9 @@ def cmd_poses(args: argparse.Namespace) -> int:
         lines.append(",".join([ids[k], *(f"{v:.6f}" for v in q_file[k]), vis]))
     atomic_write(args.out, "\n".join(lines) + "\n")
     n_rev = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
+    n_conf = 0 if ps.repeat_of is None else len(np.unique(ps.repeat_of[ps.repeat_of >= 0]))
     msg = f"{args.out}: {len(ids) - n_rev} poses ({args.method})" \
-          + (f" + {n_rev} revisits of {args.repeats} configurations (repeatability)" if n_rev else "") \
+          + (f" + {n_rev} revisits of {n_conf} configurations (repeatability)" if n_rev else "") \
           + f", {int(ps.visible.sum())} targets visible, " \
           f"estimated collection time {ps.collection_time_s / 3600:.2f} h"
     if ps.condition_number is not None:

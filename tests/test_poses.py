@@ -73,3 +73,11 @@ def test_cli_poses_adds_repeats_by_default(tmp_path, capsys):
     assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "20", "--seed", "3", "--repeats", "0",
                  "--out", str(out)]) == 0
     assert len([r for r in out.read_text().splitlines() if r and not r.startswith("#")]) == 21
+
+
+def test_cli_poses_names_the_configurations_it_repeated(tmp_path, capsys):
+    """More --repeats than poses: every pose is repeated, and the line says how many were ('of 1000' before)."""
+    out = tmp_path / "p.csv"
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "4", "--seed", "3", "--repeats", "1000",
+                 "--out", str(out)]) == 0
+    assert "+ 8 revisits of 4 configurations" in capsys.readouterr().out
