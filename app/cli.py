@@ -263,7 +263,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from kinematics.registration import register
     from kinematics.validation import table
 
-    from .services import train_holdout
+    from .services import seen_holdout, train_holdout
 
     robot = load_robot(args.robot)
     data = _load_data(args.data, robot)
@@ -280,6 +280,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         model = FlexibleModel(robot, spec)
     given = _load_data(args.holdout, robot) if args.holdout else None
     train, hold, hold_ids = train_holdout(data, given, args.holdout_fraction, args.seed)
+    if given is not None and hold is not None and (seen := seen_holdout(train, hold, args.holdout)[1]):
+        _warn([seen])
     extrapolation = _extrapolation(args, model, train)
     coverage = _coverage(args, model, train)
 
@@ -382,7 +384,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     from kinematics.diagnosis import DiagnoseOptions, NoNoiseFloor, diagnose
 
     from .report_html import render
-    from .services import train_holdout
+    from .services import note_seen_holdout, train_holdout
 
     robot = load_robot(args.robot)
     data = _load_data(args.data, robot)
@@ -403,6 +405,9 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CockpitError(str(exc)) from None
     rep = diag.report
+    seen = note_seen_holdout(rep, train, hold, args.holdout or args.data)
+    if seen:
+        _warn([seen])
     rep["data"]["file"] = args.data
     rep["holdout_file"] = args.holdout
     if hold_ids is not None:

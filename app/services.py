@@ -281,6 +281,25 @@ def train_holdout(data: Dataset, holdout: Dataset | None, fraction: float, seed:
     return split_holdout(data, fraction, seed)
 
 
+def seen_holdout(train: Dataset, hold: Dataset, name: str) -> tuple[int, str | None]:
+    """How many held-out poses repeat a training configuration, and the warning to give when any do (``name``: the
+    held-out file)."""
+    from kinematics.calibrate import poses_in_training
+
+    n = poses_in_training(train, hold)
+    if not n:
+        return 0, None
+    return n, (f"{name}: {n} of its {hold.n_poses} held-out poses repeat a training configuration (joint values "
+               "within 0.05°): their figures are not held out")
+
+
+def note_seen_holdout(rep: dict, train: Dataset, hold: Dataset, name: str) -> str | None:
+    """:func:`seen_holdout` recorded in a diagnosis report (``data.holdout_poses_in_training``); the warning."""
+    n, msg = seen_holdout(train, hold, name)
+    rep["data"]["holdout_poses_in_training"] = n
+    return msg
+
+
 def measure_job(cell_for: Callable[[str], CellAdapter], store: Store,
                 show_live: Callable[[list[list[float]]], None] | None = None) -> JobBody:
     """Measure a pose set on the cell pose by pose; the result is a new dataset. ``show_live`` (the 3D scene)
@@ -389,6 +408,7 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
         if ctx.should_stop():
             raise Cancelled("cancelled")
         rep = diag.report
+        note_seen_holdout(rep, train, hold, f"dataset {params.get('holdout') or params['dataset']}")
         if hold_ids is not None:  # as the CLI's report: which poses were held out
             rep["holdout_pose_ids"] = hold_ids
         rep["data"]["file"] = f"dataset {params['dataset']}"

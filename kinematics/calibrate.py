@@ -66,6 +66,19 @@ def split_holdout(data: Dataset, fraction: float = 0.2, seed: int = 0) -> tuple[
     return data.subset(train), data.subset(hold), [data.pose_ids[i] for i in hold]
 
 
+def poses_in_training(train: Dataset, hold: Dataset) -> int:
+    """How many held-out poses repeat a training configuration (every joint within the tolerance of
+    :func:`split_holdout`): those are not held out (the same file given twice gives all of them)."""
+    from scipy.spatial import cKDTree
+
+    from .breakdown import REPEAT_TOL_RAD
+
+    if not train.n_poses or not hold.n_poses or train.q.shape[1] != hold.q.shape[1]:
+        return 0
+    dist, _ = cKDTree(train.q / REPEAT_TOL_RAD).query(hold.q / REPEAT_TOL_RAD, p=np.inf)
+    return int(np.sum(dist <= 1.0))
+
+
 def _terms(model: FlexibleModel) -> list[tuple[str, np.ndarray]]:
     """Removable terms of a model: each non-rigid effect instance, each link-compliance entry on its own."""
     reg = model.registry

@@ -213,6 +213,8 @@ def test_diagnosis_holdout_tracker_and_recorded_split(client, measured):
     j = _wait(client, "diagnoses", r.json()["id"])
     assert j["status"] == "done", j
     assert j["result"]["report"]["data"]["holdout_tracker"] == "refit"
+    data = j["result"]["report"]["data"]  # the same dataset held out: every pose said to repeat a training one
+    assert data["holdout_poses_in_training"] == data["holdout_poses"] > 0
     r = client.post("/api/diagnoses", json={"dataset": ds, "noise_mm": 0.02})
     j = _wait(client, "diagnoses", r.json()["id"])
     rep = j["result"]["report"]

@@ -221,3 +221,20 @@ def test_refit_on_one_held_out_configuration_is_refused(kr360, sim, tmp_path, ca
                  "--noise-mm", "0.02", "--max-steps", "0", "--out", str(tmp_path / "d.json")])
     err = capsys.readouterr().err
     assert code == 2 and "every pose has the same joint values" in err and "Traceback" not in err
+
+
+def test_held_out_poses_that_repeat_training_configurations_are_said(kr360, sim, tmp_path, capsys):
+    """Review of issue 10: `diagnose A.csv --holdout A.csv` reported 'held-out' figures on the training poses
+    themselves (UR10 series C, 400 poses: held-out 0.127 mm beside a cross-validated 0.229) without a word."""
+    good = tmp_path / "good.csv"
+    good.write_text(_text(kr360, sim))
+    rep = tmp_path / "d.json"
+    assert main(["diagnose", str(good), "--holdout", str(good), "--noise-mm", "0.02", "--max-steps", "0",
+                 "--out", str(rep), "--html", str(tmp_path / "d.html")]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {good}: 40 of its 40 held-out poses repeat a training configuration" in err
+    assert json.loads(rep.read_text())["data"]["holdout_poses_in_training"] == 40
+    assert "40 of its 40 poses repeat a training configuration" in (tmp_path / "d.html").read_text()
+    assert main(["diagnose", str(good), "--noise-mm", "0.02", "--max-steps", "0", "--out", str(rep)]) == 0
+    assert "repeat a training configuration" not in capsys.readouterr().err
+    assert json.loads(rep.read_text())["data"]["holdout_poses_in_training"] == 0
