@@ -335,8 +335,8 @@ def _held_out_data(rep: dict[str, Any]) -> str:
     refit = " (its tracker frame fitted again on it)" if d.get("holdout_tracker") == "refit" else ""
     seen = d.get("holdout_poses_in_training")
     if isinstance(seen, int) and seen > 0:
-        refit += (f"; {seen} of its {d.get('holdout_poses', '?')} poses repeat a training configuration: their "
-                  "figures are not held out")
+        refit += (f"; {seen} of its {d.get('holdout_poses', '?')} poses repeat a training configuration (a new "
+                  "measurement of a configuration the model was fitted on)")
     if rep.get("holdout_file"):
         return f"{rep['holdout_file']}{refit}"
     if rep.get("holdout_pose_ids") is not None:

@@ -290,7 +290,8 @@ def seen_holdout(train: Dataset, hold: Dataset, name: str) -> tuple[int, str | N
     if not n:
         return 0, None
     return n, (f"{name}: {n} of its {hold.n_poses} held-out poses repeat a training configuration (joint values "
-               "within 0.05°): their figures are not held out")
+               "within 0.05°, 0.87 mm on a prismatic joint): they test a new measurement of a configuration the model "
+               "was fitted on, not a new configuration")
 
 
 def note_seen_holdout(rep: dict, train: Dataset, hold: Dataset, name: str) -> str | None:
