@@ -68,7 +68,8 @@ def split_holdout(data: Dataset, fraction: float = 0.2, seed: int = 0) -> tuple[
 
 def poses_in_training(train: Dataset, hold: Dataset) -> int:
     """How many held-out poses repeat a training configuration (every joint within the tolerance of
-    :func:`split_holdout`): new measurements of configurations the model was fitted on, not new configurations (the same file given twice: all of them; TIAGo validation.csv: 37 of 62, FIGAROH's repeated group)."""
+    :func:`split_holdout`): new measurements of configurations the model was fitted on, not new configurations
+    (the same file given twice: all of them; TIAGo's validation.csv: 37 of 62, FIGAROH's repeated group)."""
     from scipy.spatial import cKDTree
 
     from .breakdown import REPEAT_TOL_RAD
