@@ -434,7 +434,12 @@ $("btn-diag").onclick = async () => {
   startLine("diag-out", "diag-progress", "queued");
   try {
     const body = { dataset: $("dataset").value, robot: state.robot, model: $("diag-model").value };
-    if ($("diag-noise").value.trim()) body.noise_mm = Number($("diag-noise").value);
+    const noise = $("diag-noise").value.trim();
+    if (noise) {  // "abc" went as NaN → null: silently "from the data"
+      const v = Number(noise);
+      if (!(v > 0 && v <= 10)) throw new Error(`noise σ: give mm per axis, > 0 and ≤ 10 (or leave it empty: from the data), not ${JSON.stringify(noise)}`);
+      body.noise_mm = v;
+    }
     const job = await post("/diagnoses", body);
     const j = await poll("diagnoses", job.id, "diag-progress", "diag-out", $("btn-diag-cancel"));
     if (j && gen === state.robotGen) { await refreshHistory(); showDiagnosis(j); }

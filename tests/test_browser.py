@@ -260,6 +260,10 @@ def test_compare_two_calibrations(page, server, no_scene):
 def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server, no_scene):
     page.click("#btn-compare-close")
     page.fill("#diag-model", "rigid")
+    page.fill("#diag-noise", "abc")  # not a σ: said, nothing sent (it went as null: "from the data")
+    page.click("#btn-diag")
+    _wait(page, "/noise σ: give mm per axis/.test(document.getElementById('diag-out').textContent)", timeout=10000)
+    page.fill("#diag-noise", "")
     page.click("#btn-diag")
     _wait(page, "!document.getElementById('diag-body').hidden || /failed/.test("
                            "document.getElementById('diag-out').textContent)", timeout=600000)
