@@ -409,9 +409,11 @@ def _which(rep: dict[str, Any], floor: float) -> list[str]:
                      + bars("Held-out RMS [mm]", [_clip(c["label"], 56) for c in cands[:12]],
                             [c["holdout_rms_mm"] for c in cands[:12]], line=floor, line_label="noise floor")
                      + "</figure>")
-        parts.append(_table(["candidate", "held-out RMS [mm]", "parameters", "p"],
-                            [[c["label"], f"{c['holdout_rms_mm']:.4f}", c.get("n_parameters", ""), _p(c)]
-                             for c in cands], {1, 2, 3}) + "</section>")
+        parts.append(_table(["candidate", "cross-validated RMS [mm]", "held-out RMS [mm]", "parameters", "p"],
+                            [[c["label"], _mm(c.get("cv_rms_mm")), f"{c['holdout_rms_mm']:.4f}",
+                              c.get("n_parameters", ""), _p(c)] for c in cands], {1, 2, 3, 4})
+                     + "<p class=meta>The cross-validated RMS over the training poses chose; the held-out RMS is "
+                       "reported only.</p></section>")
     return parts
 
 

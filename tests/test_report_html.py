@@ -239,6 +239,9 @@ def test_says_which_data_each_figure_comes_from(diag_hold, page):
     for text in rep["sources"].values():
         assert text in page
     assert rep["verdict"]["remaining_text"] in page
+    cands = next(t for t in parse(page).tables if t[0][0] == "candidate")
+    assert cands[0][:3] == ["candidate", "cross-validated RMS [mm]", "held-out RMS [mm]"]
+    assert cands[1][1] == f"{rep['candidates'][0]['cv_rms_mm']:.4f}"
     d2 = copy.copy(diag)
     d2.report = copy.deepcopy(rep)
     d2.report["holdout_file"] = "<b>series_D.csv</b>"
