@@ -493,9 +493,11 @@ def poseset_limits(robot: Robot, count: int, method: str, model: str, form: str)
 
 def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: str, orientation_deg: float,
                  rail_mm: Sequence[float] | None, model: str, seed: int,
-                 progress: Callable[[float], None] | None = None) -> tuple[dict, str, np.ndarray]:
-    """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m])."""
-    from kinematics.poses import optimal_pose_set, random_pose_set
+                 progress: Callable[[float], None] | None = None, repeats: int = 0
+                 ) -> tuple[dict, str, np.ndarray]:
+    """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m]); ``repeats``
+    configurations visited 3 times in all, spread over the collection (``cockpit poses --repeats``)."""
+    from kinematics.poses import add_repeats, optimal_pose_set, pose_ids, random_pose_set
 
     vol = np.array(volume_mm, dtype=float) / 1000.0
     if np.any(np.abs(vol[3:] - vol[:3]) < 1e-6):
@@ -508,20 +510,24 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
                                   pool_factor=POOL_FACTOR, progress=progress)
         else:
             ps = random_pose_set(robot, vol, count, np.radians(orientation_deg), rng, rail)
+        ps = add_repeats(robot, ps, repeats, 3)
     except ValueError as exc:  # the library's argument checks ("only 0 of 50 poses …")
         raise CockpitError(str(exc)) from None
     q_file = robot.to_file(ps.q)
+    ids = pose_ids(ps)
     lines = [",".join(["pose", *robot.joint_names])] + [
-        ",".join([str(k + 1), *(f"{v:.6f}" for v in q_file[k])]) for k in range(len(q_file))]
-    summary = {"count": len(q_file), "collection_time_s": ps.collection_time_s,
+        ",".join([ids[k], *(f"{v:.6f}" for v in q_file[k])]) for k in range(len(q_file))]
+    revisits = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
+    summary = {"count": len(q_file), "revisits": revisits, "collection_time_s": ps.collection_time_s,
                "condition_number": ps.condition_number, "visible": int(ps.visible.sum()), "method": ps.method}
     return summary, "\n".join(lines) + "\n", ps.q
 
 
-def poses_view(robot: Robot, q: np.ndarray) -> list[dict]:
-    """Poses as the API shows them: id and joint values in file units (deg, mm)."""
+def poses_view(robot: Robot, q: np.ndarray, ids: Sequence[str] | None = None) -> list[dict]:
+    """Poses as the API shows them: id (1, 2, … unless given) and joint values in file units (deg, mm)."""
     q_file = robot.to_file(q)
-    return [{"pose": str(k + 1), "joints": dict(zip(robot.joint_names, np.round(q_file[k], 4).tolist(), strict=True))}
+    names = list(ids) if ids is not None else [str(k + 1) for k in range(len(q_file))]
+    return [{"pose": names[k], "joints": dict(zip(robot.joint_names, np.round(q_file[k], 4).tolist(), strict=True))}
             for k in range(len(q_file))]
 
 
@@ -532,7 +538,8 @@ def poseset_job(store: Store, get_robot: Callable[[str], Robot]) -> JobBody:
         ctx.progress(0.02, "random pool of poses", force=True)
         summary, csv, _ = make_poseset(robot, params["volume"], params["count"], params["method"],
                                        params["orientation_deg"], params.get("rail"), params["model"], params["seed"],
-                                       progress=lambda f: ctx.progress(0.05 + 0.9 * f, f"choosing poses: {f:.0%}"))
+                                       progress=lambda f: ctx.progress(0.05 + 0.9 * f, f"choosing poses: {f:.0%}"),
+                                       repeats=params.get("repeats", 0))
         return {"robot": robot.name, "summary": summary, "csv": csv}, {}
     return body
 

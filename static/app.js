@@ -171,7 +171,8 @@ $("btn-poses").onclick = async () => {
   show("poses-out", "generating…");
   try {
     const volume = $("volume").value.split(",").map(Number);
-    const ps = await post("/posesets", { robot: state.robot, volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value) });
+    const ps = await post("/posesets", { robot: state.robot, volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value),
+      repeats: Number($("repeats").value || 0) });
     showPoseset(ps);
     await refreshHistory();
   } catch (e) { show("poses-out", e.message, true); }
@@ -188,7 +189,8 @@ async function openPoseset(id) {
 }
 function showPoseset(ps) {
   state.poseset = ps;
-  show("poses-out", [`pose set ${ps.id}: ${ps.count} poses (${ps.method})` + (ps.visible !== undefined ? `, ${ps.visible} SMR readings expected` : "")
+  show("poses-out", [`pose set ${ps.id}: ${ps.count} poses (${ps.method}` + (ps.revisits ? `, ${ps.revisits} of them revisits of repeated configurations` : "") + ")"
+    + (ps.visible !== undefined ? `, ${ps.visible} SMR readings expected` : "")
     + (ps.collection_time_s ? `, collection ≈ ${(ps.collection_time_s / 3600).toFixed(2)} h` : "")
     + (ps.condition_number ? `, condition number ${ps.condition_number.toFixed(1)}` : "") + "\nshown as ghosts in the 3D scene · ",
   download("save CSV", `/posesets/${ps.id}/csv`, `poses_${ps.id}.csv`)]);

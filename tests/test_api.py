@@ -221,6 +221,24 @@ def test_diagnosis_holdout_tracker_and_recorded_split(client, measured):
     assert len(rep["holdout_pose_ids"]) == rep["data"]["holdout_poses"] > 0
 
 
+def test_poseset_with_repeated_configurations(client):
+    """Issue 10: a pose set can revisit configurations spread over the collection (ISO 9283 repeatability), as
+    `cockpit poses --repeats` does, so that a data set measured from the page can measure the repeatability; the
+    revisits are named after their pose (4r1, 4r2) in the poses, the pose file and the measured dataset."""
+    r = client.post("/api/posesets", json={"count": 20, "seed": 3, "repeats": 3})
+    assert r.status_code == 201, r.text
+    ps = r.json()
+    ids = [p["pose"] for p in ps["poses"]]
+    assert ps["count"] == 26 and ps["revisits"] == 6 and sum("r" in i for i in ids) == 6 and len(set(ids)) == 26
+    by_id = {p["pose"]: p["joints"] for p in ps["poses"]}
+    assert all(by_id[i] == by_id[i.split("r")[0]] for i in ids if "r" in i)
+    csv_ids = [ln.split(",")[0] for ln in client.get(f"/api/posesets/{ps['id']}/csv").text.splitlines()[1:] if ln]
+    assert csv_ids == ids
+    plain = client.post("/api/posesets", json={"count": 20, "seed": 3}).json()  # default: none (as before)
+    assert plain["count"] == 20 and plain["revisits"] == 0
+    assert client.post("/api/posesets", json={"count": 20, "repeats": -1}).status_code == 422
+
+
 def test_measurement_errors_and_scene_headless(client):
     assert client.post("/api/measurements", json={"poseset": "nope"}).status_code == 404
     assert client.get("/api/measurements/nope").status_code == 404

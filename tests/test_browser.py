@@ -187,6 +187,8 @@ def test_operator_path_and_labelled_plots(page, server):
     page.fill("#count", "60")
     page.click("#btn-poses")
     _wait(page, "document.getElementById('poses-out').textContent.startsWith('pose set')")
+    # the page's pose sets revisit 3 configurations by default (ISO 9283), so its data measure the repeatability
+    assert "6 of them revisits of repeated configurations" in _text(page, "#poses-out")
     _shot(page, "01_poseset", full=False)
     page.click("#btn-measure")
     _wait(page, "document.getElementById('measure-out').textContent.startsWith('measured')",

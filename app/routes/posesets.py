@@ -25,7 +25,10 @@ class PoseSetCreate(BaseModel):
     orientation_deg: float = Field(default=30.0, ge=0, le=180)
     rail: list[float] | None = Field(default=None, min_length=2, max_length=2)
     model: str = "seed"
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=2**63 - 1)
+    repeats: int = Field(default=0, ge=0, le=100, description="configurations visited 3 times in all, spread over "
+                         "the collection (ISO 9283 repeatability; `cockpit poses --repeats`): the revisits come in "
+                         "addition to `count`, named after their pose (4r1, 4r2)")
 
 
 class Pose(BaseModel):
@@ -36,6 +39,7 @@ class Pose(BaseModel):
 
 class PoseSetSummary(BaseModel):
     count: int
+    revisits: int = Field(default=0, description="of the count, revisits of a repeated configuration")
     collection_time_s: float
     condition_number: float | None
     visible: int
@@ -69,12 +73,14 @@ async def create_poseset(cockpit: CockpitDep, body: PoseSetCreate) -> PoseSetPub
     r = await run_in_threadpool(cockpit.registry.get, body.robot)
     await run_in_threadpool(poseset_limits, r, body.count, body.method, body.model, "request")
     summary, csv, q = await run_in_threadpool(make_poseset, r, body.volume, body.count, body.method,
-                                              body.orientation_deg, body.rail, body.model, body.seed)
+                                              body.orientation_deg, body.rail, body.model, body.seed, None,
+                                              body.repeats)
     pid = cockpit.store.add_poseset(r.name, body.model_dump(), summary, csv)
     if cockpit.scene is not None:
         cockpit.scene.set_robot(r)
         cockpit.scene.show_poseset(q, body.volume)
-    return PoseSetPublic(id=pid, robot=r.name, **summary, poses=[Pose(**p) for p in poses_view(r, q)])
+    ids = [ln.split(",", 1)[0] for ln in csv.splitlines()[1:]]
+    return PoseSetPublic(id=pid, robot=r.name, **summary, poses=[Pose(**p) for p in poses_view(r, q, ids)])
 
 
 @router.get("/posesets")
