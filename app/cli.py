@@ -79,8 +79,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise CockpitError(f"--noise-mm {args.noise_mm!r}: give σ in mm or 'tracker' (15 µm + 6 µm/m)") from None
         if noise < 0:
             raise CockpitError("--noise-mm must not be negative")
+    if not 0 <= args.repeatability_deg <= 1:
+        raise CockpitError(f"--repeatability-deg {args.repeatability_deg:g}: give σ per joint and visit in degrees, "
+                           "0 … 1 (mm for a prismatic joint)")
     opts = SimOptions(noise=noise, dropout=args.dropout, outliers=args.outliers, magnitude=args.magnitude,
-                      temp_start_c=args.temp_start, temp_rise_c=args.temp_rise, given=_parse_set(args.set))
+                      temp_start_c=args.temp_start, temp_rise_c=args.temp_rise, given=_parse_set(args.set),
+                      repeatability_deg=args.repeatability_deg)
     truth = draw_truth(robot, effects_for(robot, args.effects), rng, opts.magnitude)
     try:
         apply_given(truth, opts.given)
@@ -554,6 +558,9 @@ def _simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--magnitude", type=float, default=1.0, help="scale of the random effect sizes")
     s.add_argument("--temp-start", type=float, default=20.5, help="temperature at the start [°C]")
     s.add_argument("--temp-rise", type=float, default=1.0, help="temperature rise over 3 h [°C]")
+    s.add_argument("--repeatability-deg", type=float, default=0.0,
+                   help="the robot's repeatability: at each visit every joint lands off its command by N(0, σ) "
+                        "[deg; mm for a prismatic joint] (the file records the command)")
     s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="give a truth parameter (display units), e.g. joint_compliance.q2.c=0.003")
     s.add_argument("--out", required=True, help="measurement file to write")

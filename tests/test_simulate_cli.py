@@ -134,3 +134,24 @@ def test_full_truth_link_compliance_stays_physical(kr360):
     turn = np.degrees(np.arccos(np.clip((np.einsum("nij,nij->n", a.R_tcp, b.R_tcp) - 1) / 2, -1, 1)))
     assert turn.max() < 0.5
     assert np.linalg.norm(a.points[:, -1] - b.points[:, -1], axis=1).max() < 10e-3
+
+
+def test_cli_simulate_robot_repeatability_measured_by_the_diagnosis(tmp_path, capsys):
+    """Review of issue 10: `cockpit simulate` could not give the simulated robot a repeatability (only the bench
+    could), so `poses` + `simulate` + `diagnose` could not check the breakdown's repeatability against a truth."""
+    import json
+
+    poses, rep = tmp_path / "p.csv", tmp_path / "d.json"
+    assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "60", "--seed", "2", "--repeats", "6",
+                 "--repeat-visits", "4", "--out", str(poses)]) == 0
+    got = {}
+    for sigma in ("0", "0.01"):
+        meas = tmp_path / f"m{sigma}.csv"
+        assert main(["simulate", "--poses", str(poses), "--effects", "rigid", "--seed", "2", "--noise-mm", "0.01",
+                     "--repeatability-deg", sigma, "--out", str(meas)]) == 0
+        assert main(["diagnose", str(meas), "--model", "rigid", "--max-steps", "0", "--out", str(rep)]) == 0
+        got[sigma] = json.loads(rep.read_text())["verdict"]["remaining_breakdown"]["repeatability_mm"]
+    assert got["0"] is not None and got["0.01"] is not None
+    assert got["0.01"] > 3 * got["0"] + 0.02, got  # 0.01° per joint moves the SMRs by ~0.1-0.5 mm
+    assert main(["simulate", "--repeatability-deg", "-1", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "--repeatability-deg" in capsys.readouterr().err
