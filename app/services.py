@@ -424,15 +424,16 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
 
 def check_diagnosis_data(store: Store, robot: Robot, params: dict) -> None:
     """What the diagnosis job would fail on at once, refused before it is queued (a 422 naming the problem): too
-    few readings or one configuration in the training part (or in a held-out dataset whose tracker frame is refitted),
-    no noise floor in the data and no ``noise_mm``."""
+    few readings, one configuration or fewer residuals than the model's identifiable parameters in the training
+    part (too few readings or one configuration in a held-out dataset whose tracker frame is refitted), no noise
+    floor in the data and no ``noise_mm``."""
     from kinematics.diagnosis import noise_floor
-    from kinematics.sanity import check_readings
+    from kinematics.sanity import check_enough_data, check_readings
 
     data = load_dataset(store, params["dataset"], robot)
     given = load_dataset(store, params["holdout"], robot) if params.get("holdout") else None
     train, _, _ = train_holdout(data, given, 0.5, int(params.get("seed", 0)))
-    check_readings(train)
+    check_enough_data(FlexibleModel(robot, params.get("model", "rigid")), train)  # readings, configurations, count
     if given is not None and params.get("holdout_tracker") == "refit":
         check_readings(given)  # the tracker frame fitted again on it needs more than one place
     if params.get("noise_mm") is None and noise_floor(train)[0] is None:

@@ -417,7 +417,7 @@ def test_pose_sets_are_bounded_and_large_ones_are_jobs(client):
     assert [p["id"] for p in client.get("/api/posesets").json()] == [ps["id"]]
 
 
-def test_no_job_message_carries_a_traceback(client):
+def test_no_job_message_carries_a_traceback(client, measured):
     """Issue 12 #4: every job kind fed a failing input ends `failed` with a sentence, never a traceback or repr."""
     store = client.app.state.cockpit.store  # inputs that pass the checks up front but fail in the job
     broken = store.add_poseset("kr360-rail", {}, {"count": 1}, "pose,e1,q1,q2,q3,q4,q5,q6\n1,abc,0,0,0,0,0,0\n")
@@ -428,8 +428,17 @@ def test_no_job_message_carries_a_traceback(client):
     rows = "".join(f"{p},{p * 100},{p},{-p},{2 * p},0,{p},0,{t},{p + k},{k},{p}\n" for p in range(1, 5)
                    for k, t in enumerate(("S1", "S2", "S3")))
     few = store.add_dataset("kr360-rail", "few.csv", 4, 12, "upload", "pose,e1,q1,q2,q3,q4,q5,q6,smr,x,y,z\n" + rows)
+    r = client.post("/api/diagnoses", json={"dataset": few, "model": "seed", "noise_mm": 0.02})  # too few: at once
+    assert r.status_code == 422 and "identifiable parameters" in r.json()["detail"], r.text
+    # x, y, z in metres: passes the checks up front, the fit itself fails in the job (absurd RMS, the unit hint)
+    lines = client.get(f"/api/datasets/{measured[1]}/csv").text.splitlines()
+    head = [ln for ln in lines if ln and not ln.startswith("#")][0].split(",")
+    ix = [head.index(c) for c in ("x", "y", "z")]
+    metres = "\n".join(ln if ln.startswith("#") or ln.startswith("pose") or not ln else ",".join(
+        f"{float(v) / 1000:.9f}" if i in ix else v for i, v in enumerate(ln.split(","))) for ln in lines) + "\n"
+    m_ds = store.add_dataset("kr360-rail", "metres.csv", 50, 100, "upload", metres)
     runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": bad, "model": "seed"}),
-            ("diagnoses", {"dataset": few, "model": "seed", "noise_mm": 0.02}),
+            ("diagnoses", {"dataset": m_ds, "model": "rigid", "noise_mm": 0.02}),
             ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
     for path, body in runs:
         r = client.post(f"/api/{path}", json=body)
