@@ -174,6 +174,9 @@ def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, 
         if not raw:
             return
         n += 1
+        if isinstance(raw, bytes) and b"\r" in raw.rstrip(b"\r\n"):  # text held in memory: universal newlines
+            raise DataFileError(path, n, "the lines end in a carriage return (CR) alone (a classic Mac file, Excel's "
+                                "'CSV (Macintosh)'): save it with LF or CRLF line endings ('CSV UTF-8')")
         if len(raw) > MAX_LINE_CHARS and raw[-1:] not in (b"\n", "\n"):
             raise DataFileError(path, n, f"the line is longer than {MAX_LINE_CHARS} characters")
         text = _decode_line(raw, path, n)

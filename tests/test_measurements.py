@@ -212,3 +212,16 @@ def test_metres_and_identical_poses_are_warned_about(kr360):
                            "the file must be in mm"]
     same = "".join(f"{i},0,0,0,0,0,0,0,S1,{1500 + i},2100,900\n" for i in range(1, 5))
     assert _read(kr360, same).warnings == ["cell.csv: every pose has the same joint values: the robot never moved"]
+
+
+def test_lines_ended_by_cr_alone_are_named(kr360, tmp_path):
+    """Review of issue 10: a file whose lines end in CR alone (Excel for Mac's 'CSV (Macintosh)') was one long line:
+    "column '-90.000210' appears twice in the header", or, past 64 KiB, "the line is longer than 65536 characters".
+    The server (universal newlines) read it; the file reader now says what it is."""
+    for n in (3, 1000):
+        p = tmp_path / f"mac{n}.csv"
+        p.write_bytes(_rows_text(n).replace("\n", "\r").encode())
+        with pytest.raises(DataFileError) as exc:
+            read_measurements(p, kr360)
+        assert str(exc.value).startswith(f"{p}:1: the lines end in a carriage return (CR) alone"), str(exc.value)
+    assert read_measurements("mac.csv", kr360, text=_rows_text(3).replace("\n", "\r")).n_poses == 3
