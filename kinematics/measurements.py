@@ -242,8 +242,12 @@ def _columns(header: list[str], need: list[str], path: str, line: int) -> dict[s
         idx[h] = k
     missing = [c for c in need if c not in idx]
     if missing:
+        other = next((n for sep, n in ((";", "semicolons"), ("\t", "tabs")) if len(header) == 1 and sep in header[0]),
+                     None)
         raise DataFileError(path, line, f"missing column{'s' if len(missing) > 1 else ''} "
-                            f"{', '.join(repr(m) for m in missing)} (header has: {', '.join(header)})")
+                            f"{', '.join(repr(m) for m in missing)} (header has: {', '.join(header)})"
+                            + (f": the header is separated by {other}, not commas: save the file as comma-separated "
+                               "(CSV with ',' between fields, '.' as the decimal point)" if other else ""))
     return idx
 
 

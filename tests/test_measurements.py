@@ -225,3 +225,11 @@ def test_lines_ended_by_cr_alone_are_named(kr360, tmp_path):
             read_measurements(p, kr360)
         assert str(exc.value).startswith(f"{p}:1: the lines end in a carriage return (CR) alone"), str(exc.value)
     assert read_measurements("mac.csv", kr360, text=_rows_text(3).replace("\n", "\r")).n_poses == 3
+
+
+@pytest.mark.parametrize("sep, name", [(";", "semicolons"), ("\t", "tabs")])
+def test_a_header_split_by_another_separator_is_named(kr360, sep, name):
+    """Review of issue 10: a semicolon file (a European Excel's CSV) was 'missing columns' of the whole list."""
+    with pytest.raises(DataFileError) as exc:
+        _read(kr360, ROW.replace(",", sep), HEAD.replace(",", sep))
+    assert f"the header is separated by {name}, not commas: save the file as comma-separated" in str(exc.value)
