@@ -129,8 +129,9 @@ def _solve(A: Array, b: Array) -> Array:
     scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
     As = A / scale[:, None] / scale[None, :]
     As[np.diag_indices_from(As)] += RIDGE
-    try:
-        return np.asarray(scipy.linalg.solve(As, b / scale, assume_a="pos"), dtype=float) / scale
+    try:  # Cholesky (LAPACK potrf + potrs): the bits of solve(assume_a="pos"), without its condition estimate
+        cf = scipy.linalg.cho_factor(As, overwrite_a=True)
+        return np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False), dtype=float) / scale
     except (np.linalg.LinAlgError, ValueError):
         return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
 
@@ -148,13 +149,14 @@ def hat_trace(A: Array, D: Array) -> float:
     As = A / scale[:, None] / scale[None, :]
     As[np.diag_indices_from(As)] += RIDGE
     Ds = D / scale[:, None] / scale[None, :]
-    try:
-        return float(np.trace(scipy.linalg.cho_solve(scipy.linalg.cho_factor(As, check_finite=False), Ds,
-                                                     check_finite=False)))
-    except (np.linalg.LinAlgError, ValueError):
-        w, V = np.linalg.eigh(As)
-        ok = w > RIDGE * max(float(w.max()), 1e-300)
-        return float(np.sum((V[:, ok].T @ Ds @ V[:, ok]).diagonal() / w[ok]))
+    c, info = scipy.linalg.lapack.dpotrf(As, lower=0, clean=0)
+    if info == 0:  # tr(A⁻¹D) = Σ (A⁻¹ ∘ D): the inverse from the Cholesky factor, a third of solving for D
+        inv, info = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1)
+    if info == 0:  # its upper triangle holds the inverse; Ds is symmetric
+        return float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
+    w, V = np.linalg.eigh(As)
+    ok = w > RIDGE * max(float(w.max()), 1e-300)
+    return float(np.sum((V[:, ok].T @ Ds @ V[:, ok]).diagonal() / w[ok]))
 
 
 def _cv_ms(s: System, A: Array, g: Array) -> float:
