@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
+import scipy.sparse
 
 from .crossval import gram, sparse
 from .errors import CockpitError
@@ -215,11 +216,12 @@ def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
         D, g = _gram(J), J.T @ r
     else:
         sw = np.sqrt(np.repeat(w, 3))
-        Jw = J * sw[:, None]
-        D, g = _gram(Jw), Jw.T @ (r * sw)
+        S = sparse(J)  # rows weighted on the sparse matrix: no dense copy of J
+        D = gram(S.multiply(sw[:, None]).tocsr() if scipy.sparse.issparse(S) else J * sw[:, None])
+        g = J.T @ (r * sw**2)
     A = D
     if len(pr):
-        A = D + s_ref**2 * (G.T @ G)
+        A = D + s_ref**2 * _gram(G)  # a table's smoothness rows: three non-zeros each
         g = g + s_ref**2 * (G.T @ pr)
     return A, g, D
 
