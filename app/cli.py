@@ -433,6 +433,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     print(f"verdict: {v['status']}; remaining {v['remaining_rms_mm']:.4f} mm = {v['remaining_vs_floor']:.2f} × floor")
     if v.get("remaining_text"):
         print(f"  {v['remaining_text']}")
+    if v.get("warning"):
+        print(f"  warning: {v['warning']}")
     print(f"{args.out}" + (f", {args.html}" if args.html else "") + (f", {args.params_out}" if args.params_out else ""))
     return 0
 

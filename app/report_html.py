@@ -310,7 +310,8 @@ def _summary(rep: dict[str, Any], robot_name: str, title: str, floor: float) -> 
     parts.append(f'<div class="verdict {_esc(v["status"])}"><b>Verdict: {_esc(v["status"].replace("_", " "))}</b>'
                  f' — held-out RMS {b["holdout_rms_mm"]:.4f} mm with the current model, '
                  f'{v["remaining_rms_mm"]:.4f} mm after {len(rep["steps"])} added effect(s); noise floor '
-                 f'{floor:.4f} mm; remaining / floor = {v["remaining_vs_floor"]:.2f}.</div>')
+                 f'{floor:.4f} mm; remaining / floor = {v["remaining_vs_floor"]:.2f}.'
+                 + (f'<br><b>Warning:</b> {_esc(v["warning"])}' if v.get("warning") else "") + '</div>')
     kv = [["held-out RMS, current model", f"{b['holdout_rms_mm']:.4f} mm"],
           ["calibration RMS, current model", f"{b['calibration_rms_mm']:.4f} mm"],
           ["held-out RMS after the added effects", f"{v['remaining_rms_mm']:.4f} mm"],

@@ -183,6 +183,7 @@ def remaining_breakdown(data: Dataset, e: Array, noise_sigma: float, rev: np.nda
         "noise_mm": float(np.sqrt(noise) * mm),
         "repeatability_mm": None if rep_ms is None else float(np.sqrt(rep) * mm),
         "time_temperature_mm": float(np.sqrt(tt) * mm),
+        "time_temperature_measured": bool(extra),
         "pose_dependent_mm": float(np.sqrt(pose) * mm),
         "other_mm": float(np.sqrt(other) * mm),
         "pose_dependent_where": where,
@@ -197,7 +198,10 @@ def describe(b: dict) -> str:
     parts = [f"{b['noise_mm']:.3f} noise"]
     if b["repeatability_mm"] is not None:
         parts.insert(0, f"{b['repeatability_mm']:.3f} repeatability")
-    parts.append(f"≤ {b['time_temperature_mm']:.3f} time/temperature")
+    if b.get("time_temperature_measured", True):
+        parts.append(f"≤ {b['time_temperature_mm']:.3f} time/temperature")
+    else:
+        parts.append("time/temperature not measured (no time_s or temp_c that varies)")
     where = ""
     if b["pose_dependent_where"]:
         w = b["pose_dependent_where"][0]

@@ -83,7 +83,7 @@ class DiagnoseOptions:
     alpha: float = 1e-3
     """Family-wise false-alarm rate of one step (Bonferroni over the candidates)."""
     min_gain: float = 0.01
-    """A kept effect must lower the held-out RMS by at least this fraction."""
+    """A kept effect must lower the cross-validated RMS over the training poses by at least this fraction."""
     harmonic_orders: tuple[int, int] = (2, 60)
     map_knots: tuple[int, ...] = (5, 9, 17)
     anomaly_knots: tuple[int, ...] = (11, 21, 41)
@@ -728,6 +728,11 @@ def _verdict(steps: list[dict], base_hold: float, current_hold: float, floor: fl
                "baseline_vs_floor": base_hold / floor}
     if status in ("unexplained", "partly_explained"):
         verdict["unexplained_where"] = [f for f in where_after if f["log10_p"] < -6 and f["strength"] > 0.02][:5]
+    if steps and current_hold > base_hold:
+        verdict["warning"] = (f"the added effects raise the held-out RMS ({base_hold * 1e3:.4f} → "
+                              f"{current_hold * 1e3:.4f} mm): what the training poses chose does not carry over to "
+                              "the held-out poses (too few training poses, or the held-out set measured on another "
+                              "day or outside the training poses' joint ranges); use the current model")
     return verdict
 
 
@@ -906,7 +911,9 @@ def _report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectIn
         "sources": {
             "selection": f"training poses only: score tests, likelihood-ratio tests and {len(np.unique(folds))}-fold "
                          "cross-validation over training poses (cv_rms_mm) choose the effects and prior weights",
-            "holdout_rms_mm": "held-out poses, never used for a choice: the reported figures",
+            "holdout_rms_mm": "held-out poses, never used for a choice: the reported figures"
+                              + ("; their tracker frame (only) fitted again on them before each figure "
+                                 "(--holdout-tracker refit)" if opts.holdout_tracker == "refit" else ""),
             "where": "held-out residuals", "remaining_breakdown": "held-out residuals of the final model"},
         "where": where_before,
         "where_after": where_after,

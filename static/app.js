@@ -465,7 +465,7 @@ function showDiagnosis(j) {
   $("diag-title").textContent = `diagnosis ${j.id} · ${j.params.model} · ${datasetName(j.params.dataset)}`;
   show("diag-out", `${v.status}: held-out ${fmt(r.baseline.holdout_rms_mm)} → ${fmt(v.remaining_rms_mm)} mm; noise floor ${fmt(r.noise_floor_mm)} mm `
     + `(${r.noise_floor_source || "?"}); remaining ${fmt(v.remaining_vs_floor, 2)}× the floor`, v.status === "unexplained");
-  if (typeof v.remaining_text === "string") show("diag-remaining", v.remaining_text);  // "0.12 mm left: 0.03 repeatability, …"
+  if (typeof v.remaining_text === "string") show("diag-remaining", v.remaining_text + (typeof v.warning === "string" ? ` · warning: ${v.warning}` : ""), typeof v.warning === "string");  // "0.12 mm left: 0.03 repeatability, …"
   $("diag-body").hidden = false;
   shrinkChart($("plot-shrink"), r);
   const bd = v.remaining_breakdown;

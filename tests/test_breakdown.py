@@ -48,6 +48,7 @@ def test_no_repeats_gives_null_repeatability_and_a_drift_is_time():
     e = drift + rng.normal(0, 15e-6, (d.n_obs, 3))
     b = remaining_breakdown(d, e, 15e-6, np.ones(3, bool))
     assert b["repeatability_mm"] is None and b["repeated_configurations"] == 0
+    assert b["time_temperature_measured"] and "≤ " in describe(b)
     # time and pose are independent here: the drift is credited to time, not to the pose
     assert b["time_temperature_mm"] > 0.6 * np.sqrt(np.mean(np.sum(drift**2, 1))) * 1e3
     assert b["pose_dependent_mm"] < 0.5 * b["time_temperature_mm"]
@@ -66,3 +67,11 @@ def test_shape_is_checked():
     d = _data(np.random.default_rng(0), n=50, repeats=0)
     with pytest.raises(ValueError, match=r"residuals must have shape \(50, 3\)"):
         remaining_breakdown(d, np.zeros((49, 3)), 1e-5, np.ones(3, bool))
+
+
+def test_without_time_or_temperature_the_time_part_is_not_measured():
+    rng = np.random.default_rng(4)
+    d = _data(rng, repeats=0)
+    b = remaining_breakdown(d, rng.normal(0, 15e-6, (d.n_obs, 3)), 15e-6, np.ones(3, bool))
+    assert not b["time_temperature_measured"] and b["time_temperature_mm"] == 0.0
+    assert "time/temperature not measured" in describe(b) and "≤ 0.000 time" not in describe(b)

@@ -255,3 +255,8 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     for s in rep["steps"]:
         assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]
     assert all(r["cv_rms_mm_fitted"] >= r["cv_rms_mm_linear"] for r in rep["rejected_after_fit"])
+    # the other day does not confirm what 37 postures chose: the verdict says so
+    worse = rep["verdict"]["remaining_rms_mm"] > rep["baseline"]["holdout_rms_mm"]
+    assert ("warning" in rep["verdict"]) == worse
+    if worse:
+        assert rep["verdict"]["warning"].startswith("the added effects raise the held-out RMS")

@@ -254,3 +254,16 @@ def test_says_which_data_each_figure_comes_from(diag_hold, page):
     d2.report["holdout_pose_ids"] = ["1", "2"]
     kv = {r[0]: r[1] for r in parse(render(d2, hold, "split")).tables[0] if len(r) == 2}
     assert kv["held-out data"].startswith("a seeded part of the file's poses")
+
+
+def test_a_verdict_warning_is_shown_escaped(diag_hold):
+    """A diagnosis whose added effects raise the held-out RMS says so in the verdict box (the warning from
+    REPORT.json ``verdict.warning``), escaped like everything from the report."""
+    diag, hold = diag_hold
+    d2 = copy.copy(diag)
+    d2.report = copy.deepcopy(diag.report)
+    d2.report["verdict"]["warning"] = "the added effects raise the held-out RMS <script>x</script>"
+    out = render(d2, hold, "warned")
+    assert "<b>Warning:</b> the added effects raise the held-out RMS &lt;script&gt;" in out
+    assert "<script>x" not in out
+    assert "Warning:" not in render(diag, hold, "plain") or "warning" in diag.report["verdict"]
