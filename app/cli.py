@@ -31,7 +31,7 @@ from kinematics.params_io import load_params, save_params
 from kinematics.robot import BUILTIN, Robot, load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, random_poses, simulate
 from kinematics.spec import EffectInstance
-from kinematics.threads import limit_blas_threads
+from kinematics.threads import keep_freed_memory, limit_blas_threads
 
 
 def _warn(msgs: list[str]) -> None:
@@ -774,6 +774,8 @@ def main(argv: list[str] | None = None) -> int:
     limit_blas_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command != "serve":  # a command that computes and ends (the server's job processes do it themselves)
+        keep_freed_memory()
     for attr in ("out", "truth", "report", "urdf", "html", "params_out"):
         val = getattr(args, attr, None)
         if val and Path(val).is_dir():

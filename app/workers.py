@@ -101,13 +101,14 @@ class ChildContext:
 def child_main(conn: multiprocessing.connection.Connection, stop: Any, job: ProcessJob, params: dict) -> None:
     """Entry point of a job process: run the body, send ("done", result, artifacts), ("cancelled",) or
     ("failed", message)."""
-    from kinematics.threads import limit_blas_threads
+    from kinematics.threads import keep_freed_memory, limit_blas_threads
 
     from . import services
     from .errors import job_message
     from .robots import RobotRegistry
 
     limit_blas_threads()
+    keep_freed_memory()  # a job computes and ends (kinematics/threads.py)
     os.nice(NICE)  # background work: the server's own requests come first
     try:
         store = ReadOnlyStore(job.data_dir)

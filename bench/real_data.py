@@ -40,7 +40,7 @@ from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.registration import register
 from kinematics.robot import load_robot
-from kinematics.threads import limit_blas_threads
+from kinematics.threads import keep_freed_memory, limit_blas_threads
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 FIGAROH_TOL_DEG = 2.0
@@ -331,6 +331,7 @@ def diagnosis_time(root: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
+    keep_freed_memory()  # as `cockpit diagnose` does (kinematics/threads.py)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--quick", action="store_true")

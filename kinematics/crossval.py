@@ -130,7 +130,7 @@ def _solve(A: Array, b: Array) -> Array:
     As = A / scale[:, None] / scale[None, :]
     As[np.diag_indices_from(As)] += RIDGE
     try:  # Cholesky (LAPACK potrf + potrs): the bits of solve(assume_a="pos"), without its condition estimate
-        cf = scipy.linalg.cho_factor(As, overwrite_a=True)
+        cf = scipy.linalg.cho_factor(As)  # As kept for the fallback below
         return np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False), dtype=float) / scale
     except (np.linalg.LinAlgError, ValueError):
         return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
@@ -161,9 +161,8 @@ def hat_trace(A: Array, D: Array) -> float:
 
 def _cv_ms(s: System, A: Array, g: Array) -> float:
     """Mean square 3D error of the out-of-fold predictions (per reading: 3 rows): each fold's residuals after the
-    step fitted without it, |r_f + J_f δ_f|², on the fold's rows — not expanded as |r_f|² + 2 δᵀJ_fᵀr_f +
-    δᵀJ_fᵀJ_f δ from its Gram matrix, which cancels to nothing when δ is large in a direction the other folds
-    barely determine (a 246-parameter map on TIAGo's 37 postures: 0.0001 mm for what is 24 mm)."""
+    step fitted without it, |r_f + J_f δ_f|², on the fold's rows (not expanded as |r_f|² + 2 δᵀJ_fᵀr_f +
+    δᵀJ_fᵀJ_f δ from its Gram matrix, whose terms cancel when δ is large)."""
     sq = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
         for (Gf, hf, _rrf), (Jf, rf) in zip(s.fold_gram, s.fold_rows, strict=True):

@@ -849,24 +849,19 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
     return model, steps, ranked_first, current_hold, rejected_all
 
 
-INTERPOLATES = 1e-4
-"""A fit whose training RSS is below this share of what the noise leaves ((residuals − effective parameters) σ²)
-interpolates its data — its RMS is 1 % of the noise —, and its linearised cross-validation cannot see it: at such a
-fit each fold's residuals are ~0 already, so leaving the fold out moves nothing. It never passes a step's test."""
-
-
 def _passes(t: dict, bar: tuple[float, float]) -> bool:
-    """Whether a fitted candidate passes a step's test: significant (log10 p below ``bar[0]``), a cross-validated
-    RMS below ``bar[1]`` [m] (the current one less the least gain a step must bring), and not interpolating its
-    training data (:data:`INTERPOLATES`)."""
-    return bool(t["log10_p"] < bar[0] and t["cv_rms_mm"] / 1e3 < bar[1] and t["rss_over_noise"] >= INTERPOLATES)
+    """Whether a fitted candidate passes a step's test: significant (log10 p below ``bar[0]``) and a cross-validated
+    RMS below ``bar[1]`` [m] (the current one less the least gain a step must bring)."""
+    return bool(t["log10_p"] < bar[0] and t["cv_rms_mm"] / 1e3 < bar[1])
 
 
 def _confirm(ok: list[dict], tried: list[dict], bar: tuple[float, float],
              solve_: Callable[[dict], dict]) -> tuple[dict | None, list[dict]]:
     """The step's candidate: the choice (:func:`_choose`) among those that passed at their linear fit, fitted to
     convergence (``solve_``) and tested again there — a large table can pass from its linear start and fail once
-    fitted (TIAGo's 37 postures: a 246-parameter torso map, cross-validated 6.0 → 24 mm); then the next choice.
+    fitted: the linearised cross-validation cannot see a fit that interpolates its data (each fold's residuals
+    are ~0 already, so leaving a fold out moves nothing: TIAGo's 37 postures, a 246-parameter torso map,
+    cross-validated 0.0001 mm at its linear fit and 24 mm refitted); then the next choice.
     Returns it (None: none passed) and the rejected ones; ``tried`` gets the fitted figures."""
     rejected: list[dict] = []
     while ok:

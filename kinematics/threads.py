@@ -8,9 +8,10 @@ environment variable only works if it is set before numpy is imported, which an 
 numpy and scipy each ship their own OpenBLAS, and both are limited. OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE are
 left alone.
 
-The same call keeps freed memory in the process (:func:`keep_freed_memory`): a diagnosis allocates and frees
-Jacobians of tens of MB hundreds of times, which glibc maps and unmaps each time, and every new page of every new
-mapping faults in the kernel (series A's 3,000 + 3,000: 2.4 M page faults, 9 of 55 s).
+The processes that compute (the ``cockpit`` commands but ``serve``, the server's job processes) also keep freed
+memory (:func:`keep_freed_memory`): a diagnosis allocates and frees Jacobians of tens of MB hundreds of times,
+which glibc maps and unmaps each time, and every new page of every new mapping faults in the kernel (series A's
+3,000 + 3,000: 2.4 M page faults, 9 of 55 s). Not the server itself: a long-running process would keep its peak.
 """
 
 from __future__ import annotations
@@ -26,24 +27,30 @@ def limit_blas_threads(n: int = 1) -> None:
     from threadpoolctl import threadpool_limits
 
     _limiter = threadpool_limits(limits=n, user_api="blas")
-    keep_freed_memory()
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
 
 
+_kept: bool | None = None
+
+
 def keep_freed_memory() -> bool:
     """glibc's malloc told to serve large blocks from its heap instead of fresh mappings and to keep what is freed
     (``mallopt(M_MMAP_MAX, 0)``, ``mallopt(M_TRIM_THRESHOLD, 2 GiB)``): the next array of that size reuses
-    pages that are already mapped. The process' peak memory is unchanged; it is returned to the system when the
-    process ends. Returns whether it applied (False without glibc, e.g. musl or macOS)."""
-    import ctypes
-    import ctypes.util
+    pages that are already mapped. Memory freed is returned to the system only when the process ends, and the
+    peak can grow, as freed holes may not hold a larger block (series A's diagnosis: 1.25 → 1.32 GB): for
+    processes that compute and end, not for the server. Returns whether it applied (False without glibc, e.g. musl
+    or macOS); idempotent."""
+    global _kept
+    if _kept is None:
+        import ctypes
 
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+        try:
+            mallopt = ctypes.CDLL(None).mallopt
+        except (OSError, AttributeError):
+            _kept = False
+        else:
+            mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+            _kept = bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    return _kept

@@ -218,7 +218,7 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
 def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
     """The step's test is made again at the fit the step would keep: a candidate that passed at its linear fit and
     fails once fitted to convergence is recorded as rejected and the next choice is fitted; none passing, none."""
-    from kinematics.diagnosis import INTERPOLATES, _confirm, _passes
+    from kinematics.diagnosis import _confirm, _passes
 
     def cand(label, cv, n=10, rss=1.0):
         return {"label": label, "cv_rms_mm": cv, "bic": 0.0, "n_parameters": n, "effect": "joint_offset",
@@ -226,7 +226,6 @@ def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
 
     bar = (-5.0, 1.0e-3)  # significant, and cross-validated below 1 mm
     assert _passes(cand("a", 0.5), bar) and not _passes(cand("a", 1.5), bar)
-    assert not _passes(cand("a", 0.5, rss=0.1 * INTERPOLATES), bar)  # interpolates its data: never passes
     a, b = cand("a", 0.5, n=5), cand("b", 0.6, n=50)
     fitted = {"a": cand("a", 24.0, n=5), "b": cand("b", 0.55, n=50)}
     tried = [a, b]
@@ -240,23 +239,34 @@ def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
 
 def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     """TIAGo's 37 postures (four markers of one body: 6 independent numbers each): a 246-parameter torso map
-    interpolates them (training RSS ~1e-7 of the noise's), where the linearised cross-validation sees nothing left
-    out of fold (0.0001 mm). It must not be chosen; every step added lowers the cross-validated RMS and fits above
-    the noise."""
+    interpolates them, where the linearised cross-validation sees nothing left out of fold (0.0001 mm). Fitted to
+    convergence it is tested again and rejected (REPORT.json rejected_after_fit); every step added lowers the
+    cross-validated RMS; the other day does not confirm what the 37 postures chose, and the verdict says so."""
     from conftest import data_file
 
-    from kinematics.diagnosis import INTERPOLATES
     from kinematics.measurements import read_measurements
 
     train, hold = (read_measurements(data_file(f"tiago-figaroh/{n}.csv"), tiago) for n in ("train", "validation"))
     rep = diagnose(tiago, train, hold, "rigid", DiagnoseOptions(noise_mm=0.1)).report
-    assert any(c["rss_over_noise"] < INTERPOLATES for c in rep["candidates"])  # what the guard is for
+    torso = [r for r in rep["rejected_after_fit"] if r["label"].startswith("rail_local_anomaly@torso_lift_joint")]
+    assert torso and torso[0]["cv_rms_mm_linear"] < 0.01 and torso[0]["cv_rms_mm_fitted"] > 1.0
     assert rep["steps"] and not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
     for s in rep["steps"]:
         assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]
-    assert all(r["cv_rms_mm_fitted"] >= r["cv_rms_mm_linear"] for r in rep["rejected_after_fit"])
-    # the other day does not confirm what 37 postures chose: the verdict says so
     worse = rep["verdict"]["remaining_rms_mm"] > rep["baseline"]["holdout_rms_mm"]
     assert ("warning" in rep["verdict"]) == worse
     if worse:
         assert rep["verdict"]["warning"].startswith("the added effects raise the held-out RMS")
+
+
+def test_noise_free_data_with_a_stated_noise_find_the_withheld_effect(kr360):
+    """Review: noise-free simulated data (``cockpit simulate --noise-mm 0``) diagnosed with a stated σ: the fit of
+    the true effect leaves ~0 of the noise's RSS and is right, not an interpolation to be refused."""
+    rng = np.random.default_rng(3)
+    truth = draw_truth(kr360, effects_for(kr360, "rigid+joint_compliance@q3"), rng)
+    q = random_pose_set(kr360, VOLUME, 300, np.radians(35), rng).q
+    d = simulate(kr360, q, truth, rng, SimOptions(noise=0.0)).data
+    train, hold = d.subset(np.arange(150)), d.subset(np.arange(150, d.n_poses))
+    rep = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(noise_mm=0.015, max_steps=1)).report
+    assert [s["location"] for s in rep["steps"]] == ["q3"] and rep["steps"][0]["effect"].endswith("compliance")
+    assert rep["verdict"]["status"] == "explained" and rep["verdict"]["remaining_rms_mm"] < 0.01
