@@ -26,7 +26,7 @@ from kinematics.diagnosis import diagnose
 from kinematics.poses import add_repeats, random_pose_set
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, simulate
-from kinematics.threads import limit_blas_threads
+from kinematics.threads import keep_freed_memory, limit_blas_threads
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 SMALL = np.array([1.5, 1.8, 0.9, 2.5, 2.5, 1.5])  # 1 m × 0.7 m × 0.6 m inside it
@@ -175,6 +175,7 @@ def run_case(robot, case: Case, seed: int) -> dict:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     limit_blas_threads()
+    keep_freed_memory()  # as `cockpit diagnose` does (kinematics/threads.py)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the fast subset run in the tests")
     ap.add_argument("--cases", help="comma-separated case names")
