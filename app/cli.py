@@ -19,6 +19,7 @@ import argparse
 import contextlib
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -660,26 +661,21 @@ def _noise_mm_arg(text: str) -> float:
     return value
 
 
-def _count_arg(text: str) -> int:
-    """A whole number ≥ 0 (``--seed``: numpy refuses a negative seed with a traceback; ``--max-steps``)."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
-    return n
+def _whole_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: a whole number ≥ ``low`` (``--seed``: numpy refuses a negative seed with a traceback;
+    ``--max-steps`` ≥ 0; ``--threads`` ≥ 1)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = low - 1
+        if n < low:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {low}, got {text!r}")
+        return n
+    return parse
 
 
-def _threads_arg(text: str) -> int:
-    """``--threads``: a whole number ≥ 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return n
+_count_arg, _threads_arg = _whole_at_least(0), _whole_at_least(1)
 
 
 def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
