@@ -38,6 +38,16 @@ class RobotRegistry:
             raise NotFound(f"unknown robot {name!r}: the cockpit knows {', '.join(self.names())}")
         return load_robot(self._materialize(row["name"], row["cell"], row["urdf"], row["urdf_name"]))
 
+    def cell_file(self, name: str) -> str:
+        """A robot as a workers can load it by itself: a built-in name as it is, an added robot's cell file (the
+        server's own copy under its data directory; the request names the robot, never a path)."""
+        if name in BUILTIN:
+            return name
+        row = self.store.robot(name)
+        if row is None:
+            raise NotFound(f"unknown robot {name!r}: the cockpit knows {', '.join(self.names())}")
+        return str(self._materialize(row["name"], row["cell"], row["urdf"], row["urdf_name"]))
+
     def _materialize(self, name: str, cell: str, urdf: str | None, urdf_name: str | None) -> Path:
         """The stored texts as files under ``robots/<name>/<content hash>/`` (the URDF exports read the file): a
         re-uploaded robot gets a new place, so nothing can serve the old model, and a file is never rewritten

@@ -261,6 +261,23 @@ def test_rest_study_runs_like_the_library(api, serial_study):
     assert api.post(f"/api/studies/{j['id']}/scene", json={}).status_code == 409  # headless: no scene
 
 
+def test_rest_study_of_an_added_robot(api, serial_study):
+    """A robot added from its URDF + cell file is studied like a built-in one (the workers load the server's copy
+    of its cell file); the same geometry as the built-in KR360 gives the same runs, and the document names it."""
+    from kinematics.robot import ROBOTS_DIR
+
+    urdf = (ROBOTS_DIR / "kr360_rail.urdf").read_bytes()
+    cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('name = "kr360-rail"', 'name = "my-kr360"')
+    assert api.post("/api/robots", files={"cell": ("mine.toml", cell.encode()),
+                                          "urdf": ("kr360_rail.urdf", urdf)}).status_code == 201
+    r = api.post("/api/studies", json={**STUDY_BODY, "robot": "my-kr360"})
+    assert r.status_code == 202, r.text
+    j = _wait(api, r.json()["id"])
+    assert j["status"] == "done", j
+    assert j["result"]["config"]["robot"] == "my-kr360" and "/" not in j["result"]["config"]["robot"]
+    assert j["result"]["runs"] == serial_study.document["runs"]
+
+
 def test_rest_study_cancel(api):
     r = api.post("/api/studies", json={**STUDY_BODY, "counts": [12, 16, 20], "runs": 30})
     jid = r.json()["id"]

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 
 import numpy as np
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
 from kinematics.errors import CockpitError
-from kinematics.robot import BUILTIN
 from kinematics.study import METHODS, StudyConfig, run_study, validate
 
 from ..errors import CONFLICT, ERRORS, Conflict
@@ -55,12 +55,10 @@ class MapShown(BaseModel):
     max_mm: float
 
 
-def config_of(body: StudyCreate) -> StudyConfig:
-    if body.robot not in BUILTIN:
-        raise CockpitError(f"studies run on the built-in robots ({', '.join(BUILTIN)}): every worker loads the robot "
-                           "by name")
+def config_of(body: StudyCreate, cell_file: Callable[[str], str]) -> StudyConfig:
+    """The study of a request; ``cell_file``: a robot's name as the workers load it (an added robot's cell file)."""
     g = body.grid
-    cfg = StudyConfig(robot=body.robot, volume=tuple(v / 1e3 for v in body.volume), counts=tuple(body.counts),
+    cfg = StudyConfig(robot=cell_file(body.robot), volume=tuple(v / 1e3 for v in body.volume), counts=tuple(body.counts),
                       methods=tuple(body.methods), model=body.model, truth=body.truth, runs=body.runs,
                       seed=body.seed, orientation_deg=body.orientation_deg, grid=(g[0], g[1], g[2]))
     validate(cfg)
@@ -69,7 +67,7 @@ def config_of(body: StudyCreate) -> StudyConfig:
     return cfg
 
 
-def study_job(cfg: StudyConfig, workers: int):
+def study_job(cfg: StudyConfig, workers: int, robot_name: str):
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         from kinematics.engine import open_engine
 
@@ -79,6 +77,7 @@ def study_job(cfg: StudyConfig, workers: int):
 
         with open_engine(workers=workers) as engine:
             doc = run_study(cfg, engine, progress, ctx.should_stop).document
+        doc["config"]["robot"] = robot_name  # the robot's name, not the server's path to an added robot's cell
         return doc, {"report.json": ("application/json", json.dumps(doc, indent=1))}
     return body
 
@@ -86,8 +85,8 @@ def study_job(cfg: StudyConfig, workers: int):
 @router.post("/studies", status_code=202)
 def create_study(cockpit: CockpitDep, body: StudyCreate) -> JobAccepted:
     """A study job: every (method × count) design, ``runs`` simulated calibrations each (see ``cockpit study``)."""
-    cfg = config_of(body)  # a bad study is refused now (422), not a failed job later
-    jid = cockpit.jobs.submit("study", body.model_dump(), study_job(cfg, body.workers))
+    cfg = config_of(body, cockpit.registry.cell_file)  # a bad study is refused now (422), not a failed job later
+    jid = cockpit.jobs.submit("study", body.model_dump(), study_job(cfg, body.workers, body.robot))
     return JobAccepted(id=jid, status="queued")
 
 
