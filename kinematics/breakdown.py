@@ -5,7 +5,9 @@ Given the residuals ``e`` (K, 3) of held-out readings after the last model, the 
 
 1. **noise** — the tracker's noise floor ``√3 σ`` (σ per axis, from the target distances or given);
 2. **repeatability** — where the data repeat a configuration (the same joint values within 0.05°/0.05 mm,
-   ISO 9283), the scatter of the residuals about each group's mean beyond the noise (null without repeats);
+   ISO 9283), the scatter of the residuals about each group's mean beyond the noise (null without repeats), with
+   its 95 % upper limit and whether it is resolved above the noise (``repeatability_upper_mm``,
+   ``repeatability_resolved``: a few configurations cannot tell it from a noise larger at those poses);
 3. **pose-dependent** — the part a non-parametric regressor on the joint angles (and the target) predicts out of
    fold beyond a constant, ``mean |e − ē_oof|² − mean |e − ê_oof|²``, with group k-fold cross-validation (a
    repeated configuration stays in one fold, so a repeat never predicts itself); scikit-learn's histogram
@@ -45,20 +47,36 @@ def repeat_groups(data: Dataset, rev: np.ndarray) -> np.ndarray:
     return connected_components(adj, directed=False)[1].astype(np.int64)
 
 
-def _repeatability_ms(e: Array, obs_group: np.ndarray, obs_target: np.ndarray) -> tuple[float | None, int]:
+def _repeatability_ms(e: Array, obs_group: np.ndarray, obs_target: np.ndarray) -> tuple[float | None, int, int]:
     """Mean square 3D scatter of the residuals about their (configuration, target) group means, unbiased;
-    None where no configuration repeats. Also returns the number of repeated configurations."""
+    None where no configuration repeats. Also returns the number of repeated configurations and the scatter's
+    degrees of freedom (readings less groups; three axes each)."""
     key = obs_group * 1000 + obs_target
     _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     rep = cnt[inv] > 1
     if not rep.any():
-        return None, 0
+        return None, 0, 0
     sums = np.zeros((len(cnt), 3))
     np.add.at(sums, inv, e)
     dev = e - sums[inv] / cnt[inv][:, None]
     ss = float(np.sum(dev[rep] ** 2))
     dof = int(np.sum(cnt[cnt > 1] - 1))
-    return ss / dof, int(len(np.unique(obs_group[rep])))
+    return ss / dof, int(len(np.unique(obs_group[rep]))), dof
+
+
+def _repeatability_bound(ms: float | None, dof: int, noise_sigma: float) -> tuple[float, bool] | None:
+    """The 95 % upper confidence limit [m] of the repeatability (the scatter's mean square at its χ² limit on
+    ``3 dof`` degrees of freedom, less the noise's 3σ²), and whether the scatter is resolved above the noise: beyond
+    what noise alone gives at 95 % (a few revisited configurations cannot tell 0.03 mm from a tracker noise that
+    is larger at those poses than its average, the floor)."""
+    if ms is None or dof < 1:
+        return None
+    from scipy.stats import chi2
+
+    n = 3 * dof
+    noise_ms = 3.0 * noise_sigma**2
+    upper = float(np.sqrt(max(ms * n / chi2.ppf(0.05, n) - noise_ms, 0.0)))
+    return upper, bool(ms > noise_ms * chi2.ppf(0.95, n) / n)
 
 
 def _folds(groups: np.ndarray, folds: int, seed: int) -> np.ndarray:
@@ -159,8 +177,9 @@ def remaining_breakdown(data: Dataset, e: Array, noise_sigma: float, rev: np.nda
     noise = take(3.0 * noise_sigma**2)
     pose_group = repeat_groups(data, rev)
     obs_group = pose_group[data.obs_pose]
-    rep_ms, n_rep = _repeatability_ms(e, obs_group, data.obs_target)
+    rep_ms, n_rep, rep_dof = _repeatability_ms(e, obs_group, data.obs_target)
     rep = take(None if rep_ms is None else rep_ms - 3.0 * noise_sigma**2)
+    rep_bound = _repeatability_bound(rep_ms, rep_dof, noise_sigma)
     q_obs = data.q[data.obs_pose]
     X = np.column_stack([q_obs, data.obs_target.astype(float)])
     cat = [X.shape[1] - 1] if len(np.unique(data.obs_target)) > 1 else None
@@ -182,6 +201,8 @@ def remaining_breakdown(data: Dataset, e: Array, noise_sigma: float, rev: np.nda
         "remaining_rms_mm": float(np.sqrt(T2) * mm),
         "noise_mm": float(np.sqrt(noise) * mm),
         "repeatability_mm": None if rep_ms is None else float(np.sqrt(rep) * mm),
+        "repeatability_upper_mm": None if rep_bound is None else float(rep_bound[0] * mm),
+        "repeatability_resolved": None if rep_bound is None else rep_bound[1],
         "time_temperature_mm": float(np.sqrt(tt) * mm),
         "time_temperature_measured": bool(extra),
         "pose_dependent_mm": float(np.sqrt(pose) * mm),
@@ -196,8 +217,10 @@ def remaining_breakdown(data: Dataset, e: Array, noise_sigma: float, rev: np.nda
 def describe(b: dict) -> str:
     """One line: ``0.12 mm left: 0.03 repeatability, 0.02 noise, ≤ 0.01 time, ~0.09 pose-dependent near …``."""
     parts = [f"{b['noise_mm']:.3f} noise"]
-    if b["repeatability_mm"] is not None:
+    if b["repeatability_mm"] is not None and b.get("repeatability_resolved", True):
         parts.insert(0, f"{b['repeatability_mm']:.3f} repeatability")
+    elif b["repeatability_mm"] is not None:
+        parts.insert(0, f"repeatability ≤ {b['repeatability_upper_mm']:.3f} (not resolved above the noise)")
     if b.get("time_temperature_measured", True):
         parts.append(f"≤ {b['time_temperature_mm']:.3f} time/temperature")
     else:

@@ -75,3 +75,22 @@ def test_without_time_or_temperature_the_time_part_is_not_measured():
     b = remaining_breakdown(d, rng.normal(0, 15e-6, (d.n_obs, 3)), 15e-6, np.ones(3, bool))
     assert not b["time_temperature_measured"] and b["time_temperature_mm"] == 0.0
     assert "time/temperature not measured" in describe(b) and "≤ 0.000 time" not in describe(b)
+
+
+def test_repeatability_of_pure_noise_is_not_resolved_and_its_bound_covers_a_real_one():
+    """Revisits whose scatter is the noise alone (here the noise at those poses 10 % above the floor's σ, as a
+    tracker's that grows with distance) give a point estimate that is not resolved above the noise, with a 95 %
+    upper limit; a real repeatability of twice the noise is resolved and within its limit."""
+    rng = np.random.default_rng(5)
+    d = _data(rng, n=400, repeats=8, visits=3)
+    sigma = 15e-6
+    e = rng.normal(0, 1.1 * sigma, (d.n_obs, 3))
+    b = remaining_breakdown(d, e, sigma, np.ones(3, bool))
+    assert b["repeatability_resolved"] is False and b["repeatability_upper_mm"] >= b["repeatability_mm"]
+    assert "not resolved above the noise" in describe(b)
+    rep = 2 * sigma * np.sqrt(3)  # 3D
+    e2 = e + rng.normal(0, rep / np.sqrt(3), (d.n_obs, 3))
+    b2 = remaining_breakdown(d, e2, sigma, np.ones(3, bool))
+    assert b2["repeatability_resolved"] is True and b2["repeatability_mm"] <= b2["repeatability_upper_mm"]
+    assert b2["repeatability_upper_mm"] >= 0.6 * rep * 1e3
+    assert f"{b2['repeatability_mm']:.3f} repeatability" in describe(b2)
