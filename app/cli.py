@@ -645,13 +645,11 @@ def _compensate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     s.set_defaults(func=cmd_compensate)
 
 
-NOISE_MM_MAX = 10.0
-"""Largest σ per axis ``--noise-mm`` takes [mm]: the fits refuse a training RMS above 10 mm as absurd."""
-
-
 def _noise_mm_arg(text: str) -> float:
     """``--noise-mm``: σ per axis [mm], finite, > 0 and ≤ 10 mm (0 divided by zero, a negative or NaN σ gave a
     report with a negative or NaN floor)."""
+    from kinematics.diagnosis import NOISE_MM_MAX
+
     try:
         value = float(text)
     except ValueError:

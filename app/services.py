@@ -495,8 +495,8 @@ def poseset_limits(robot: Robot, count: int, method: str, model: str, form: str)
 def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: str, orientation_deg: float,
                  rail_mm: Sequence[float] | None, model: str, seed: int,
                  progress: Callable[[float], None] | None = None, repeats: int = 0
-                 ) -> tuple[dict, str, np.ndarray]:
-    """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m]); ``repeats``
+                 ) -> tuple[dict, str, np.ndarray, list[str]]:
+    """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m], pose ids); ``repeats``
     configurations visited 3 times in all, spread over the collection (``cockpit poses --repeats``)."""
     from kinematics.poses import add_repeats, optimal_pose_set, pose_ids, random_pose_set
 
@@ -521,7 +521,7 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
     revisits = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
     summary = {"count": len(q_file), "revisits": revisits, "collection_time_s": ps.collection_time_s,
                "condition_number": ps.condition_number, "visible": int(ps.visible.sum()), "method": ps.method}
-    return summary, "\n".join(lines) + "\n", ps.q
+    return summary, "\n".join(lines) + "\n", ps.q, ids
 
 
 def poses_view(robot: Robot, q: np.ndarray, ids: Sequence[str] | None = None) -> list[dict]:
@@ -537,7 +537,7 @@ def poseset_job(store: Store, get_robot: Callable[[str], Robot]) -> JobBody:
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
         robot = get_robot(params["robot"])
         ctx.progress(0.02, "random pool of poses", force=True)
-        summary, csv, _ = make_poseset(robot, params["volume"], params["count"], params["method"],
+        summary, csv, _, _ = make_poseset(robot, params["volume"], params["count"], params["method"],
                                        params["orientation_deg"], params.get("rail"), params["model"], params["seed"],
                                        progress=lambda f: ctx.progress(0.05 + 0.9 * f, f"choosing poses: {f:.0%}"),
                                        repeats=params.get("repeats", 0))

@@ -74,6 +74,11 @@ class NoNoiseFloor(ValueError):
     noise sigma was given."""
 
 
+NOISE_MM_MAX = 10.0
+"""Largest σ per axis a user may give [mm] (``--noise-mm``, ``noise_mm``): the fits refuse a training RMS above
+10 mm as absurd."""
+
+
 @dataclass
 class DiagnoseOptions:
     noise_mm: float | None = None

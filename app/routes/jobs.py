@@ -7,6 +7,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
+from kinematics.diagnosis import NOISE_MM_MAX
 from kinematics.spec import parse_spec
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
@@ -41,7 +42,7 @@ class DiagnosisCreate(BaseModel):
     holdout: str | None = None
     holdout_tracker: str = Field(default="same", pattern="^(same|refit)$",
                                  description="refit: the held-out dataset was measured from another tracker station")
-    noise_mm: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False,
+    noise_mm: float | None = Field(default=None, gt=0, le=NOISE_MM_MAX, allow_inf_nan=False,
                                    description="σ per axis of a reading [mm] when the data cannot give the floor")
     seed: int = Field(default=0, ge=0, le=2**63 - 1)
 

@@ -72,14 +72,13 @@ async def create_poseset(cockpit: CockpitDep, body: PoseSetCreate) -> PoseSetPub
     job at /api/poseset-jobs)."""
     r = await run_in_threadpool(cockpit.registry.get, body.robot)
     await run_in_threadpool(poseset_limits, r, body.count, body.method, body.model, "request")
-    summary, csv, q = await run_in_threadpool(make_poseset, r, body.volume, body.count, body.method,
+    summary, csv, q, ids = await run_in_threadpool(make_poseset, r, body.volume, body.count, body.method,
                                               body.orientation_deg, body.rail, body.model, body.seed, None,
                                               body.repeats)
     pid = cockpit.store.add_poseset(r.name, body.model_dump(), summary, csv)
     if cockpit.scene is not None:
         cockpit.scene.set_robot(r)
         cockpit.scene.show_poseset(q, body.volume)
-    ids = [ln.split(",", 1)[0] for ln in csv.splitlines()[1:]]
     return PoseSetPublic(id=pid, robot=r.name, **summary, poses=[Pose(**p) for p in poses_view(r, q, ids)])
 
 
