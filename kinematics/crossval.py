@@ -55,6 +55,9 @@ class System:
     """The gradient with them: Jᵀr + σ_ref² Gᵀp."""
     fold_rows: list[tuple[Any, Array]] = field(default_factory=list)
     """Per fold: (J_f, r_f), its rows (J_f sparse when J is): the out-of-fold errors are computed on them."""
+    keep: np.ndarray | None = None
+    """(3K,) which rows of the residuals are in the system (the gross errors at the model's values left out):
+    the rows on which :meth:`rss` promises."""
 
     @property
     def n(self) -> int:
@@ -79,13 +82,9 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     keep = np.repeat(~gross_errors(e3), 3)
     J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
     fold = np.repeat(folds[data.obs_pose], 3)[keep]
-    Js = sparse(J)
-    grams, fold_rows = [], []
-    for f in np.unique(fold):
-        rows = np.flatnonzero(fold == f)
-        Jf, rf = Js[rows], r[rows]
-        grams.append((gram(Jf), np.asarray(Jf.T @ rf), float(rf @ rf)))
-        fold_rows.append((Jf, rf))
+    labels, fold = np.unique(fold, return_inverse=True)
+    grams, Js = fold_grams(J, r, fold.reshape(-1), len(labels))
+    fold_rows = [(Js[rows], r[rows]) for rows in (np.flatnonzero(fold == f) for f in range(len(labels)))]
     n = J.shape[1]
     JtJ = np.sum([G for G, _, _ in grams], axis=0) if grams else np.zeros((n, n))
     Jtr = np.sum([h for _, h, _ in grams], axis=0) if grams else np.zeros(n)
@@ -94,7 +93,7 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     if len(pr):
         A = A + sigma_ref**2 * gram(sparse(G))
         g = g + sigma_ref**2 * (G.T @ pr)
-    return System(r, grams, JtJ, Jtr, A, g, fold_rows)
+    return System(r, grams, JtJ, Jtr, A, g, fold_rows, keep)
 
 
 SPARSE_DENSITY = 0.2
@@ -123,6 +122,44 @@ def gram(M: Any) -> Array:
     """MᵀM as a dense array (``M`` dense, or sparse from :func:`sparse`)."""
     P = M.T @ M
     return np.asarray(P.toarray() if scipy.sparse.issparse(P) else P)
+
+
+def fold_grams(J: Array, r: Array, fold: np.ndarray, k: int, w: Array | None = None
+               ) -> tuple[list[tuple[Array, Array, float]], Any]:
+    """Per fold f < k of the rows of the dense ``J`` (``fold`` (R,) of each row; ``w`` (R,) row weights, default
+    1): (J_fᵀW_fJ_f, J_fᵀW_f r_f, r_fᵀW_f r_f); and J as it is best multiplied (:func:`sparse`). A large,
+    mostly-zero J (a fine table's) goes through the compiled kernel (:mod:`kinematics.gram_kernel`: one pass over
+    its rows, the CSR matrix from the same pass), any other through BLAS or scipy.sparse."""
+    from .tape import numba_enabled
+
+    if (J.size > 100_000 and numba_enabled() and k * J.shape[1] ** 2 <= 2**27
+            and np.count_nonzero(J) < SPARSE_DENSITY * J.size):
+        from .gram_kernel import fold_grams as kernel
+
+        ww = np.ones(len(r)) if w is None else np.ascontiguousarray(w, dtype=float)
+        G, h, rr, data, indices, indptr = kernel(np.ascontiguousarray(J, dtype=float),
+                                                 np.ascontiguousarray(r, dtype=float), ww,
+                                                 np.ascontiguousarray(fold, dtype=np.int64), k)
+        Js = scipy.sparse.csr_matrix((data, indices, indptr), shape=J.shape)
+        return [(G[f], h[f], float(rr[f])) for f in range(k)], Js
+    Js = sparse(J)
+    out = []
+    for f in range(k):
+        rows = np.flatnonzero(fold == f)
+        Jf, rf = Js[rows], r[rows]
+        if w is None:
+            out.append((gram(Jf), np.asarray(Jf.T @ rf).reshape(-1), float(rf @ rf)))
+            continue
+        sw = np.sqrt(w[rows])
+        Jw = Jf.multiply(sw[:, None]).tocsr() if scipy.sparse.issparse(Jf) else Jf * sw[:, None]
+        out.append((gram(Jw), np.asarray(Jf.T @ (rf * w[rows])).reshape(-1), float(rf @ (rf * w[rows]))))
+    return out, Js
+
+
+def normal_of(J: Array, r: Array, w: Array | None = None) -> tuple[Array, Array]:
+    """(JᵀWJ, JᵀWr) of the dense ``J`` (``w`` (R,) row weights, default 1), by :func:`fold_grams`."""
+    (D, g, _), = fold_grams(J, r, np.zeros(len(r), dtype=np.int64), 1, w)[0]
+    return D, g
 
 
 def _solve(A: Array, b: Array) -> Array:

@@ -39,7 +39,7 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse
 
-from .crossval import gram, sparse
+from .crossval import normal_of
 from .errors import CockpitError
 from .identifiability import Identifiability, correlations, fix_unidentifiable, upper_pairs
 from .measurements import Dataset
@@ -195,9 +195,9 @@ def posterior(J: Array, G: Array, sigma_n: float, JtJ: Array | None = None) -> t
 
 
 def _gram(J: Array) -> Array:
-    """JᵀJ, as a sparse product when ``J`` is large and mostly zeros (a fine table's columns: two knots of each
-    joint per pose)."""
-    return gram(sparse(J))
+    """JᵀJ, by the compiled kernel when ``J`` is large and mostly zeros (a fine table's columns: two knots of each
+    joint per pose; :func:`kinematics.crossval.fold_grams`)."""
+    return normal_of(J, np.zeros(J.shape[0]))[0]
 
 
 def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
@@ -213,12 +213,9 @@ def _normal(J: Array, r: Array, w: Array, G: Array, pr: Array, s_ref: float,
             D -= _gram(J[rows] * np.sqrt(np.repeat(1.0 - w[low], 3))[:, None])
         g = J.T @ (r * np.repeat(w, 3)) if len(low) else J.T @ r
     elif not len(low):
-        D, g = _gram(J), J.T @ r
+        D, g = normal_of(J, r)
     else:
-        sw = np.sqrt(np.repeat(w, 3))
-        S = sparse(J)  # rows weighted on the sparse matrix: no dense copy of J
-        D = gram(S.multiply(sw[:, None]).tocsr() if scipy.sparse.issparse(S) else J * sw[:, None])
-        g = J.T @ (r * sw**2)
+        D, g = normal_of(J, r, np.repeat(w, 3))
     A = D
     if len(pr):
         A = D + s_ref**2 * _gram(G)  # a table's smoothness rows: three non-zeros each

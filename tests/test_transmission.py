@@ -133,3 +133,31 @@ def test_sparse_jacobians_are_scipys_csr_and_their_gram_exact():
     assert np.allclose(gram(S), M.T @ M, rtol=1e-12, atol=1e-12)
     D = rng.normal(size=(900, 130))
     assert sparse(D) is D
+
+
+@pytest.mark.parametrize("numba", ["1", "0"])
+def test_fold_grams_of_a_mostly_zero_jacobian_equal_the_dense_products(numba, monkeypatch):
+    # crossval.fold_grams, on the compiled kernel and on scipy's path (COCKPIT_NUMBA=0): per fold of the rows,
+    # Jf' W Jf, Jf' W rf and rf' W rf equal the dense products; the matrix it returns is J (CSR, canonical)
+    import scipy.sparse
+
+    from kinematics.crossval import fold_grams, normal_of
+    monkeypatch.setenv("COCKPIT_NUMBA", numba)
+    rng = np.random.default_rng(5)
+    J = np.zeros((1200, 140))
+    J[:, :6] = rng.normal(size=(1200, 6))
+    for i in range(1200):
+        J[i, 6 + rng.choice(134, 3, replace=False)] = rng.normal(size=3)
+    r, w = rng.normal(size=1200), rng.uniform(0.2, 1.0, size=1200)
+    fold = rng.integers(0, 4, size=1200)
+    grams, S = fold_grams(J, r, fold, 4, w)
+    assert scipy.sparse.issparse(S) and S.has_canonical_format and np.array_equal(S.toarray(), J)
+    for f, (G, h, rr) in enumerate(grams):
+        Jf, rf, wf = J[fold == f], r[fold == f], w[fold == f]
+        np.testing.assert_allclose(G, Jf.T @ (Jf * wf[:, None]), rtol=0, atol=1e-12)
+        assert np.array_equal(G, G.T)
+        np.testing.assert_allclose(h, Jf.T @ (wf * rf), rtol=0, atol=1e-12)
+        assert rr == pytest.approx(float(rf @ (wf * rf)), rel=1e-12)
+    D, g = normal_of(J, r)
+    np.testing.assert_allclose(D, J.T @ J, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(g, J.T @ r, rtol=0, atol=1e-11)
