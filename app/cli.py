@@ -32,7 +32,7 @@ from kinematics.params_io import load_params, save_params
 from kinematics.robot import BUILTIN, Robot, load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, random_poses, simulate
 from kinematics.spec import EffectInstance
-from kinematics.threads import keep_freed_memory, limit_blas_threads
+from kinematics.threads import available_cpus, keep_freed_memory, limit_blas_threads
 
 
 def _warn(msgs: list[str]) -> None:
@@ -404,7 +404,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         with _diagnose_engine(args) as engine:
             diag = diagnose(robot, train, hold, args.model,
                             DiagnoseOptions(noise_mm=args.noise_mm, max_steps=args.max_steps,
-                                            holdout_tracker=args.holdout_tracker, engine=engine), progress)
+                                            holdout_tracker=args.holdout_tracker, engine=engine,
+                                            threads=args.threads or available_cpus()), progress)
     except NoNoiseFloor as exc:
         raise CockpitError(str(exc).replace("the noise sigma", "--noise-mm")) from None
     except ValueError as exc:
@@ -691,6 +692,9 @@ def _diagnose_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     s.add_argument("--out", required=True, help="REPORT.json")
     s.add_argument("--html", help="REPORT.html with plots")
     s.add_argument("--params-out", help="PARAMS.json of the final model (baseline + added effects, calibrated)")
+    s.add_argument("--threads", type=_threads_arg,
+                   help="threads of this process: the chain kernel's Jacobian and the score test's large products "
+                        "(default: the CPUs it may run on; the same effects chosen on any number)")
     _engine_flags(s, "none, the refits run in this process")  # each step's candidate refits
     s.set_defaults(func=cmd_diagnose)
 

@@ -40,7 +40,7 @@ from kinematics.measurements import read_measurements
 from kinematics.model import FlexibleModel
 from kinematics.registration import register
 from kinematics.robot import load_robot
-from kinematics.threads import keep_freed_memory, limit_blas_threads
+from kinematics.threads import available_cpus, keep_freed_memory, limit_blas_threads
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 FIGAROH_TOL_DEG = 2.0
@@ -321,7 +321,8 @@ def diagnosis_time(root: Path) -> None:
                                    ("series C → series D, tracker refitted", c, d, "refit")):
         load0 = os.getloadavg()[0]
         t0, w0 = time.process_time(), time.perf_counter()
-        diag = diagnose(robot, tr, ho, "rigid", DiagnoseOptions(noise_mm=0.01, holdout_tracker=tracker))
+        opts = DiagnoseOptions(noise_mm=0.01, holdout_tracker=tracker, threads=available_cpus())  # as the CLI
+        diag = diagnose(robot, tr, ho, "rigid", opts)
         cpu, wall = time.process_time() - t0, time.perf_counter() - w0
         rep = diag.report
         print(f"{label:<44}{tr.n_poses:>6}{ho.n_poses:>6}{cpu:>8.1f}{wall:>8.1f}{(load0 + os.getloadavg()[0]) / 2:>6.1f}"

@@ -59,7 +59,8 @@ from .residuals import Residuals, residuals
 from .robot import Robot
 from .solver import Cancelled, SolveOptions, solve
 from .spec import EFFECTS, EffectInstance, locations, make_instance, parse_spec, sort_instances
-from .threads import limit_blas_threads
+from .tape import parallel_kernels
+from .threads import blas_threads, limit_blas_threads
 from .transforms import Array
 from .validation import gross_errors
 
@@ -100,6 +101,12 @@ class DiagnoseOptions:
     one joint or every joint at once)."""
     engine: Any = None
     """An executor (:mod:`kinematics.engine`) the candidate refits of a step run on (None: in this process)."""
+    threads: int = 1
+    """Threads this process computes on: the compiled chain kernel splits the observed rows' Jacobian over them
+    (:func:`kinematics.tape.parallel_kernels`) and the score test's large products run on as many BLAS threads
+    (:func:`kinematics.threads.blas_threads`). The same results on any number (each pose alone; the products
+    to rounding). 1 in the server's job processes (several jobs share the cores); the ``cockpit diagnose``
+    command: the CPUs it may run on."""
     holdout_tracker: str = "same"
     """``refit``: the held-out poses were measured from another tracker station (another day): every held-out
     figure is taken after fitting only the tracker frame again on them (the robot's parameters kept)."""
@@ -366,10 +373,16 @@ def _projected_drop(X: Array, r: Array) -> tuple[float, int]:
     return float(np.sum(qr[:n, X.shape[1]][ok] ** 2)), int(ok.sum())
 
 
+LARGE_PRODUCT = 5e9
+"""Multiply-adds above which a product of the score test runs on the diagnosis' threads (series A's step with a
+1,000-knot table: 9,000 × 1,066 × 2,000 = 2·10¹⁰; below, threads cost more than they gain on a shared machine)."""
+
+
 def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate], sigma: float,
-                     res: Residuals | None = None) -> list[dict]:
+                     res: Residuals | None = None, threads: int = 1) -> list[dict]:
     """Score (Lagrange-multiplier) test of every candidate at the fitted ``model`` (``res``: its residuals and
-    Jacobian on ``train``, when at hand); best first."""
+    Jacobian on ``train``, when at hand); best first. ``threads``: BLAS threads of the projections onto the
+    model's columns (a fine table's thousand columns: the step's largest products)."""
     res = residuals(model, train) if res is None else res
     assert res.J is not None
     e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
@@ -377,7 +390,8 @@ def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate
     r = res.r[w]
     Jb = res.J[w]
     Jb = Jb[:, np.linalg.norm(Jb, axis=0) > 0]
-    Q, Rb = np.linalg.qr(Jb / np.linalg.norm(Jb, axis=0)) if Jb.shape[1] else (np.zeros((len(r), 0)), None)
+    with blas_threads(threads if Jb.shape[0] * Jb.shape[1] ** 2 > LARGE_PRODUCT else 1):
+        Q, Rb = np.linalg.qr(Jb / np.linalg.norm(Jb, axis=0)) if Jb.shape[1] else (np.zeros((len(r), 0)), None)
     if Rb is not None:
         Q = Q[:, np.abs(np.diag(Rb)) > 1e-9]
     r_perp = r - Q @ (Q.T @ r)
@@ -391,7 +405,8 @@ def score_candidates(model: FlexibleModel, train: Dataset, cands: list[Candidate
         Jn = residuals(sm, train).J
         assert Jn is not None
         Jn = Jn[w]
-        Jp = Jn - Q @ (Q.T @ Jn)  # every column made orthogonal to the model's once; candidates share them
+        with blas_threads(threads if Q.shape[0] * Q.shape[1] * Jn.shape[1] > LARGE_PRODUCT else 1):
+            Jp = Jn - Q @ (Q.T @ Jn)  # every column made orthogonal to the model's once; candidates share them
         pos = {int(i): k for k, i in enumerate(new_idx)}
         for c in mem:
             cols = [pos[int(i)] for i in _candidate_columns(sm, c) if int(i) in pos]
@@ -583,8 +598,10 @@ def _damped_step(m: FlexibleModel, train: Dataset, sigma: float, sys_: System, n
         reg.set_active(x0 + d)
         r1 = residuals(m, train, jacobian=False).r
         if _objective(m, r1, sigma) <= f0:
-            rss = _rss_of(r1)
-            return rss if abs(rss - sys_.rss(d)) <= LINEAR_TOL * rss else None
+            # linear: on the system's rows, the RSS it promised (on the rows beyond 6 robust σ at the new values
+            # the RSS is lower: the better a candidate, the more readings it leaves out as gross errors)
+            same = float(np.sum((r1 if sys_.keep is None else r1[sys_.keep]) ** 2))
+            return _rss_of(r1) if abs(same - sys_.rss(d)) <= LINEAR_TOL * same else None
     reg.set_active(x0)
     return _rss_of(res.r)
 
@@ -687,6 +704,18 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
         res = residuals(m, train)
 
 
+def _settled(model: FlexibleModel, train: Dataset, sigma: float) -> FlexibleModel:
+    """A copy of ``model`` fitted on the candidates' objective (:func:`_accelerated_fit`: the MAP least squares,
+    gross errors left out) from its values — the base every candidate of a step is fitted from. The step's model
+    comes from the solver (robust: Huber weights, outliers flagged), whose optimum is not that objective's: from
+    it, every candidate's first step would also move every parameter of the model to the other optimum (a
+    1,000-knot table: far from linear, so each candidate walked; and the likelihood ratio credited each candidate
+    with that move). Settled once, a candidate's step moves what it adds."""
+    out = model.with_effects([])
+    _accelerated_fit(out, train, sigma, residuals(out, train))
+    return out
+
+
 def _solve_chosen(t: dict, base: _Base, train: Dataset, hold: Callable[[FlexibleModel], float], sigma: float,
                   folds: np.ndarray, should_stop: Callable[[], bool] | None) -> dict:
     """The chosen candidate's model walked on from its fit to convergence (:func:`_accelerated_fit`: a fit that
@@ -749,7 +778,12 @@ def diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[Effec
     Effects and prior weights are chosen on ``train`` alone (score tests, likelihood ratios and k-fold
     cross-validation over its poses); ``hold`` is only scored, for the report."""
     opts = opts or DiagnoseOptions()
+    with parallel_kernels(opts.threads):
+        return _diagnose(robot, train, hold, spec, opts, progress, should_stop)
 
+
+def _diagnose(robot: Robot, train: Dataset, hold: Dataset, spec: str | list[EffectInstance], opts: DiagnoseOptions,
+              progress: Progress | None, should_stop: Callable[[], bool] | None) -> Diagnosis:
     def say(frac: float, msg: str) -> None:
         if progress:
             progress(frac, msg)
@@ -832,9 +866,9 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
         if should_stop and should_stop():
             break
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
-        lin = _linearise(model, train, sigma)
-        tried = _refit_best(lin, train, hold_rms, score_candidates(model, train, cands, sigma, lin.res), sigma,
-                            opts, folds, should_stop)
+        lin = _linearise(_settled(model, train, sigma), train, sigma)
+        scored = score_candidates(lin.model, train, cands, sigma, lin.res, opts.threads)
+        tried = _refit_best(lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
         bar = (threshold, current_cv * (1 - opts.min_gain))
         best, rejected = _confirm([t for t in tried if _passes(t, bar)], tried, bar,

@@ -297,8 +297,8 @@ _THREADS = [1]
 
 def kernel_threads() -> int:
     """How many of numba's threads the pose-parallel kernels (frozen tape, its Newton, gravity load, closed-form
-    IK) split a batch over (:func:`parallel_kernels`; default 1: the product runs one thread per process, see
-    :mod:`kinematics.threads`)."""
+    IK, the observed rows' Jacobian) split a batch over (:func:`parallel_kernels`; default 1: the product runs
+    one thread per process, see :mod:`kinematics.threads`)."""
     return _THREADS[0]
 
 
@@ -379,12 +379,14 @@ def evaluate_rows(tape: Tape, x: Array, active: np.ndarray | None, obs_pose: np.
         return Rows(ev.points, ev.J[obs_pose, obs_target].reshape(3 * len(obs_pose), ev.J.shape[-1]))  # (K = 0 too)
     x = np.ascontiguousarray(x, dtype=float)
     col, n_act = _columns(len(x), active, True)
-    from . import tape_kernel
+    from . import tape_kernel as tk
 
-    pts, _, J = tape_kernel.kernel_rows(
-        tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param, tape.basis, col, n_act,
-        _local_points(tape, x), tape.local_param, tape.local_point, tape.local_axis, tape.R_tool, x,
-        *_observation_index(tape.n, obs_pose, obs_target))
+    obs_ptr, targets, rows = _observation_index(tape.n, obs_pose, obs_target)
+    args = (tape.kind, tape.axis, tape.const_R, tape.const_t, tape.base, tape.ptr, tape.param, tape.basis, col, n_act,
+            _local_points(tape, x), tape.local_param, tape.local_point, tape.local_axis, tape.R_tool, x, obs_ptr,
+            targets, rows)
+    c = chunks_for(tape.n)
+    pts, _, J = tk.kernel_rows(*args) if c == 1 else tk.kernel_rows_parallel(*args, c)
     return Rows(pts, J)
 
 

@@ -221,28 +221,51 @@ def rows_pose(n, R, loc, xi, n_act, col, l_param, l_point, l_axis, lo, hi, obs_t
 
 
 @jit
-def kernel_rows(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point, l_axis,
-                R_tool, x, obs_ptr, obs_target, obs_row):
-    """:func:`kernel`'s points and TCP orientation, and the parameter Jacobian only at the observed points, as
-    the rows of the stacked residuals (observation ``obs_row[k]`` of pose n, k in ``obs_ptr[n]:obs_ptr[n+1]``,
-    is of target ``obs_target[k]``): no (N, M, 3, A) array, nothing for the unobserved TCP."""
-    K, N = base.shape
-    M = loc.shape[0]
-    pts, R_tcp = np.zeros((N, M, 3)), np.zeros((N, 3, 3))
-    Jrows = np.empty((3 * obs_row.shape[0], n_act))
+def rows_range(lo_n, hi_n, kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point,
+               l_axis, R_tool, x, obs_ptr, obs_target, obs_row, pts, R_tcp, Jrows):
+    """:func:`kernel_rows` for poses lo_n:hi_n, with scratch of its own (what one thread of
+    :func:`kernel_rows_parallel` runs)."""
+    K = base.shape[0]
     J0, J3 = np.zeros((1, 1, 1, 0)), np.zeros((1, 1, 0))
     joint_of = np.full(K, -1, np.int64)
     xi = np.zeros((max(n_act, 1), 6))
     JA, JO = np.zeros((1, 3)), np.zeros((1, 3))
     R, Rn, p, a = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3), np.zeros(3)
     no_joint = np.zeros(0, np.int64)
-    for n in range(N):
+    for n in range(lo_n, hi_n):
         chain_pose(n, kind, axis, const_R, const_t, base, ptr, param, basis, col, x, True, joint_of, R, p, a,
                    Rn, xi, JA, JO)
         outputs_pose(n, R, p, loc, R_tool, xi, n_act, col, l_param, l_point, l_axis, no_joint, no_joint == 0,
                      JA, JO, False, False, pts, R_tcp, J0, J3, J3)
         rows_pose(n, R, loc, xi, n_act, col, l_param, l_point, l_axis, obs_ptr[n], obs_ptr[n + 1], obs_target,
                   obs_row, pts, Jrows)
+
+
+@jit
+def kernel_rows(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point, l_axis,
+                R_tool, x, obs_ptr, obs_target, obs_row):
+    """:func:`kernel`'s points and TCP orientation, and the parameter Jacobian only at the observed points, as
+    the rows of the stacked residuals (observation ``obs_row[k]`` of pose n, k in ``obs_ptr[n]:obs_ptr[n+1]``,
+    is of target ``obs_target[k]``): no (N, M, 3, A) array, nothing for the unobserved TCP."""
+    N, M = base.shape[1], loc.shape[0]
+    pts, R_tcp = np.zeros((N, M, 3)), np.zeros((N, 3, 3))
+    Jrows = np.empty((3 * obs_row.shape[0], n_act))
+    rows_range(0, N, kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point, l_axis,
+               R_tool, x, obs_ptr, obs_target, obs_row, pts, R_tcp, Jrows)
+    return pts, R_tcp, Jrows
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def kernel_rows_parallel(kind, axis, const_R, const_t, base, ptr, param, basis, col, n_act, loc, l_param, l_point,
+                         l_axis, R_tool, x, obs_ptr, obs_target, obs_row, chunks):
+    """:func:`kernel_rows` with the poses split in ``chunks`` run by numba's threads (the same result: each pose
+    writes its own rows)."""
+    N, M = base.shape[1], loc.shape[0]
+    pts, R_tcp = np.zeros((N, M, 3)), np.zeros((N, 3, 3))
+    Jrows = np.empty((3 * obs_row.shape[0], n_act))
+    for c in numba.prange(chunks):
+        rows_range(c * N // chunks, (c + 1) * N // chunks, kind, axis, const_R, const_t, base, ptr, param, basis, col,
+                   n_act, loc, l_param, l_point, l_axis, R_tool, x, obs_ptr, obs_target, obs_row, pts, R_tcp, Jrows)
     return pts, R_tcp, Jrows
 
 

@@ -16,6 +16,9 @@ which glibc maps and unmaps each time, and every new page of every new mapping f
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 _limiter: object | None = None
 
 
@@ -27,6 +30,31 @@ def limit_blas_threads(n: int = 1) -> None:
     from threadpoolctl import threadpool_limits
 
     _limiter = threadpool_limits(limits=n, user_api="blas")
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the system tells it): ``cockpit diagnose``'s default
+    ``--threads``."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def blas_threads(n: int) -> Iterator[None]:
+    """Within the block, BLAS/LAPACK on ``n`` threads (then the process' limit again): for the few products that
+    are large enough to gain from them whatever the load (the diagnosis' score test: 9,000 × 1,000 by
+    9,000 × 2,000), never around the many small ones."""
+    if n <= 1:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=n, user_api="blas"):
+        yield
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4

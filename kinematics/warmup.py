@@ -24,7 +24,8 @@ def compile_kernels(parallel: bool = True) -> float:
     """Runs every compiled path on a few poses: the chain with its Jacobians (all points, the observed rows, the
     joint Jacobian), the gravity load, the closed-form IK, the tape of new poses from the chain's recipe, the frozen
     tape and its Newton (plain and first-order),
-    the numerical IK of an arm without a closed form, and (``parallel``) the pose-parallel variants. Returns the
+    the numerical IK of an arm without a closed form, the observed rows split over threads (the diagnosis'), and
+    (``parallel``) the other pose-parallel variants. Returns the
     seconds spent (0 without numba)."""
     from .compensate import compensated_ik
     from .model import FlexibleModel
@@ -43,8 +44,9 @@ def compile_kernels(parallel: bool = True) -> float:
     T = _ik_targets(model, q)
     compensated_ik(model, T[:1], q[:1], ["e1"])  # few poses: the first-order frozen tape
     compensated_ik(model, T[:40], q[:40], ["e1"])  # the plain frozen tape
-    if parallel:
-        with parallel_kernels(2):
+    with parallel_kernels(2):  # the observed rows split over threads: what `cockpit diagnose` runs by default
+        model.observed(q, None, np.arange(len(q)), np.zeros(len(q), dtype=int))
+        if parallel:
             compensated_ik(model, T, q, ["e1"])
     ur = load_robot("ur10-tmac")
     um = FlexibleModel(ur, "rigid")

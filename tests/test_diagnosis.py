@@ -270,3 +270,30 @@ def test_noise_free_data_with_a_stated_noise_find_the_withheld_effect(kr360):
     rep = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(noise_mm=0.015, max_steps=1)).report
     assert [s["location"] for s in rep["steps"]] == ["q3"] and rep["steps"][0]["effect"].endswith("compliance")
     assert rep["verdict"]["status"] == "explained" and rep["verdict"]["remaining_rms_mm"] < 0.01
+
+
+def test_the_settled_base_is_at_the_candidates_optimum(kr360):
+    # the step's model comes from the robust solver; settled (walked on the candidates' objective, the MAP least
+    # squares), a Gauss–Newton step from it promises nothing more: a candidate's first step moves what it adds
+    from kinematics.crossval import linearise
+    from kinematics.diagnosis import _objective, _settled
+    from kinematics.residuals import residuals
+
+    train, base, folds, sigma = _linearised_step(kr360, "rigid+joint_compliance@q3", "rigid", 3)
+    settled = _settled(base.model, train, sigma)
+    assert settled is not base.model
+    before, after = (linearise(m, train, np.zeros(train.n_poses, dtype=int), sigma) for m in (base.model, settled))
+    gain = [s.rss(s.step(s.A, s.g)) / s.rss(np.zeros(s.n)) for s in (before, after)]
+    assert gain[1] > 1 - 1e-6 and gain[1] > gain[0]
+    assert _objective(settled, residuals(settled, train).r, sigma) <= _objective(base.model, base.res.r, sigma)
+
+
+def test_threads_give_the_same_diagnosis(kr360):
+    # --threads: the chain kernel's rows split over numba's threads, the score test's products on BLAS threads
+    train, hold = _cell(kr360, "rigid+joint_compliance@q3", 3)
+    one = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(max_steps=2)).report
+    two = diagnose(kr360, train, hold, "rigid", DiagnoseOptions(max_steps=2, threads=2)).report
+    assert one["steps"] and [s["label"] for s in two["steps"]] == [s["label"] for s in one["steps"]]
+    assert two["verdict"]["remaining_rms_mm"] == pytest.approx(one["verdict"]["remaining_rms_mm"], rel=1e-9)
+    assert [c["cv_rms_mm"] for c in two["candidates"]] == pytest.approx([c["cv_rms_mm"] for c in one["candidates"]],
+                                                                        rel=1e-9)

@@ -110,6 +110,23 @@ def test_rows_on_both_paths_for_no_and_some_observations(numba, monkeypatch):
                                    rtol=0, atol=1e-13)
 
 
+def test_rows_split_over_threads_give_the_same_bits():
+    """The observed rows' Jacobian split over two of numba's threads (the diagnosis' ``--threads``): the serial
+    kernel's values bit for bit, for a batch large enough to be split."""
+    if not tp.numba_enabled():
+        pytest.skip("numba is not available")
+    rng = np.random.default_rng(11)
+    t = random_tape(rng, n=300)
+    x = rng.normal(size=12) * 0.1
+    active = rng.random(12) < 0.8
+    obs_pose, obs_target = np.repeat(np.arange(300), 2), np.tile([1, 0], 300)
+    serial = tp.evaluate_rows(t, x, active, obs_pose, obs_target)
+    with tp.parallel_kernels(2):
+        assert tp.chunks_for(t.n) == min(2, tp.kernel_threads())
+        split = tp.evaluate_rows(t, x, active, obs_pose, obs_target)
+    assert np.array_equal(split.J, serial.J) and np.array_equal(split.points, serial.points)
+
+
 def test_residuals_use_the_rows_and_equal_the_prediction(kr360):
     """residuals() (rows only) = predict(jacobian=True) indexed at the observations, bit for bit."""
     from kinematics.measurements import Dataset
