@@ -73,9 +73,11 @@ class System:
 
 
 def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,
-              res: Residuals | None = None) -> System:
+              res: Residuals | None = None, rows: bool = True) -> System:
     """The system at the model's values (``res``: its residuals and Jacobian, when at hand). Gross errors (beyond
-    6 robust σ) are left out; each fold's Gram matrix is formed once, the whole matrix is their sum."""
+    6 robust σ) are left out; each fold's Gram matrix is formed once, the whole matrix is their sum. ``rows``:
+    also each fold's rows (:attr:`System.fold_rows`, what the out-of-fold errors are computed on; not needed for
+    a step of the whole-data fit)."""
     res = residuals(model, data) if res is None else res
     assert res.J is not None
     e3 = np.linalg.norm(res.r.reshape(-1, 3), axis=1)
@@ -84,7 +86,7 @@ def linearise(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref:
     fold = np.repeat(folds[data.obs_pose], 3)[keep]
     labels, fold = np.unique(fold, return_inverse=True)
     grams, Js = fold_grams(J, r, fold.reshape(-1), len(labels))
-    fold_rows = [(Js[rows], r[rows]) for rows in (np.flatnonzero(fold == f) for f in range(len(labels)))]
+    fold_rows = [(Js[at], r[at]) for at in (np.flatnonzero(fold == f) for f in range(len(labels)))] if rows else []
     n = J.shape[1]
     JtJ = np.sum([G for G, _, _ in grams], axis=0) if grams else np.zeros((n, n))
     Jtr = np.sum([h for _, h, _ in grams], axis=0) if grams else np.zeros(n)

@@ -474,8 +474,8 @@ DAMPING = (1e-6, 1e-4, 1e-2, 1.0)
 """Marquardt's λ (on diag of the normal matrix) a candidate's step tries in turn until it lowers the objective."""
 LINEAR_TOL = 1e-3
 """A candidate's fit has converged when the training RSS a step reaches is within this fraction of the RSS its
-linearisation promised: the model is linear over the step, so that linearisation's figures describe the model
-reached."""
+linearisation promised — the model is linear over the step, so that linearisation's figures describe the model
+reached — and a step from there promises less than this fraction of the objective (:func:`_promises_more`)."""
 
 
 @dataclass
@@ -489,12 +489,21 @@ class _Base:
     """Its training residual sum of squares [m²] (gross errors left out)."""
     k: float
     """Its effective number of parameters."""
+    promise: float = 0.0
+    """The decrease of the MAP objective [m²] a Gauss–Newton step from it promises (:func:`_promise`): ~0 at a
+    fit; what a walk that stopped on a curved valley leaves."""
 
 
 def _linearise(model: FlexibleModel, train: Dataset, sigma: float) -> _Base:
     res = residuals(model, train)
     assert res.J is not None
-    return _Base(model, res, _rss_of(res.r), _effective(model, res.J, sigma))
+    return _Base(model, res, _rss_of(res.r), _effective(model, res.J, sigma), _promise(model, train, sigma, res))
+
+
+def _promise(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> float:
+    """gᵀA⁻¹g of the MAP objective at ``m`` (residuals and Jacobian ``res``): what a Gauss–Newton step promises."""
+    s = linearise(m, train, np.zeros(train.n_poses, dtype=int), sigma, res, rows=False)
+    return -float(s.g @ s.step(s.A, s.g)) if s.n else 0.0
 
 
 def _start(base: _Base, m: FlexibleModel, train: Dataset) -> Residuals:
@@ -550,10 +559,12 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     the prior weight chosen by k-fold cross-validation over the training poses
     (:func:`kinematics.crossval.fit_weights`). First one Gauss–Newton step from the base's linearisation, which
     reuses the base's Jacobian (:func:`_start`: only the candidate's own columns are evaluated); a step that would
-    raise the objective is damped (Marquardt, :data:`DAMPING`). When the step reaches the RSS it promised
-    (:data:`LINEAR_TOL`), the candidate enters linearly and that is its fit. Otherwise (a large table, a missing
-    rigid transform: far from linear from the base) the fit is walked to convergence (:func:`_accelerated_fit`)
-    and the weight chosen again there, until it stays. Returns the fitted model (the candidate's effects at the
+    raise the objective is damped (Marquardt, :data:`DAMPING`). When the undamped step reaches the RSS it promised
+    (:data:`LINEAR_TOL`) and one step of the walk from there gains nothing (the Jacobian there is the base's: the
+    candidate enters linearly), that is its fit. Otherwise (a large table, a missing rigid transform: far from
+    linear from the base; an all-joint table on series D's 316 poses, linear along its first step and 30 % of the
+    RSS short of its fit) the fit is walked to convergence (:func:`_accelerated_fit`) and the weight chosen again
+    there, until it stays. Returns the fitted model (the candidate's effects at the
     chosen weight), the candidate, the figures of the last linearisation and the training RSS at the model's
     values. Module level: what an executor's workers run."""
     limit_blas_threads()
@@ -567,6 +578,8 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     A, g = with_weights(m, sys_, sigma, weights[b])
     _set_weights(m, weights[b])
     rss = _damped_step(m, train, sigma, sys_, (A, g), res)
+    if rss is not None and _promises_more(base, m, train, sigma):
+        rss = None  # linear along its step, yet not the fit (the Jacobian turns there): walked on, weights again
     for _ in range(3):
         if rss is not None:
             break
@@ -586,11 +599,25 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     return m, alts[b], fits[b], rss
 
 
+def _promises_more(base: _Base, m: FlexibleModel, train: Dataset, sigma: float) -> bool:
+    """Whether ``m`` (a candidate after its linear step) is short of its fit: the decrease a Gauss–Newton step from
+    its own linearisation promises (:func:`_promise`), beyond what one from the base promised, exceeds
+    :data:`LINEAR_TOL` of the objective — the tolerance of the linearity test, 20 times below the least gain a step
+    must bring. Along a curved valley of near-dependent parameters the step is linear and still stops short
+    (series D's all-joint table: by 30 % of the RSS); the walk's damped steps would crawl there, the promise does
+    not. The base's own promise (a walk stops on such a valley when its steps gain less than :data:`WALK_TOL`) is
+    not the candidate's to make up."""
+    res = residuals(m, train)
+    return _promise(m, train, sigma, res) - base.promise > LINEAR_TOL * _objective(m, res.r, sigma)
+
+
 def _damped_step(m: FlexibleModel, train: Dataset, sigma: float, sys_: System, normal: tuple[Array, Array],
                  res: Residuals) -> float | None:
     """One Gauss–Newton step of ``m`` on its linearisation ``sys_`` (normal matrix and gradient ``normal``),
     damped as far as needed to lower the objective. The training RSS reached when the step was linear (or no step
-    helps: the values are the fit); None when it was not (``m`` moved there: the fit is to be walked on)."""
+    helps: the values are the fit); None when it was not, or had to be damped (``m`` moved there: the fit is to be
+    walked on — a damped step can be linear too, but it stops short of the linearisation's minimum: on series D
+    the all-joint table's damped step reached 3.98e-5 m², the walk goes on to 2.83e-5)."""
     reg = m.registry
     x0, f0 = reg.get_active(), _objective(m, res.r, sigma)
     for lam in DAMPING:
@@ -598,6 +625,8 @@ def _damped_step(m: FlexibleModel, train: Dataset, sigma: float, sys_: System, n
         reg.set_active(x0 + d)
         r1 = residuals(m, train, jacobian=False).r
         if _objective(m, r1, sigma) <= f0:
+            if lam != DAMPING[0]:
+                return None
             # linear: on the system's rows, the RSS it promised (on the rows beyond 6 robust σ at the new values
             # the RSS is lower: the better a candidate, the more readings it leaves out as gross errors)
             same = float(np.sum((r1 if sys_.keep is None else r1[sys_.keep]) ** 2))
@@ -667,21 +696,25 @@ def _chol(A: Array) -> Callable[[Array], Array]:
         return lambda b: np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0]) / scale
 
 
-def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> None:
+def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals, steps: int = WALK_STEPS
+                     ) -> float:
     """``m`` fitted in place (the MAP least squares of :func:`_fit_candidate`) from its values, whose residuals
     and Jacobian are ``res``, by Levenberg–Marquardt with geodesic acceleration (Transtrum, Machta & Sethna,
     Phys. Rev. E 83, 036701, 2011): the step v of the damped normal equations plus half the second-order
     correction a = −(A + λD)⁻¹ Jᵀ r_vv, r_vv the residuals' second directional derivative along v (one evaluation
     without Jacobian at x + h v), kept while |a| ≤ |v| · 3/8 (D-norms). A curved valley of near-dependent
     parameters — a table whose mean and slope trade against joint offsets and link geometry — is then followed
-    in a dozen steps, where plain damping crawls it in fifty."""
+    in a dozen steps, where plain damping crawls it in fifty. At most ``steps`` steps; returns how much they lowered
+    the objective [m²]."""
     reg, lam, h = m.registry, 1e-6, 0.1
     whole = np.zeros(train.n_poses, dtype=int)
-    for _ in range(WALK_STEPS):
+    start = _objective(m, res.r, sigma)
+    f1 = start
+    for it in range(steps):
         keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
         assert res.J is not None
         J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
-        lin = linearise(m, train, whole, sigma, res)
+        lin = linearise(m, train, whole, sigma, res, rows=False)
         x0, f0, dn = reg.get_active(), _objective(m, res.r, sigma), np.sqrt(np.diag(lin.A))
         for _inner in range(20):
             solve_ = _chol(lin.A + lam * np.diag(np.diag(lin.A)))
@@ -698,10 +731,11 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
             reg.set_active(x0)
             lam *= 4.0
         else:
-            return
-        if f0 - f1 < WALK_TOL * f1:
-            return
+            return start - f0
+        if f0 - f1 < WALK_TOL * f1 or it == steps - 1:
+            break
         res = residuals(m, train)
+    return start - f1
 
 
 def _settled(model: FlexibleModel, train: Dataset, sigma: float) -> FlexibleModel:
@@ -721,12 +755,17 @@ def _solve_chosen(t: dict, base: _Base, train: Dataset, hold: Callable[[Flexible
     """The chosen candidate's model walked on from its fit to convergence (:func:`_accelerated_fit`: a fit that
     stopped after one linear step may sit in a curved valley of near-dependent parameters) and fitted by the solver
     from there (robust, identifiability first), its figures again at that fit: the model the next step starts from
-    and the report describes."""
+    and the report describes. ``_settled`` in the record: a copy of the walked model, at the candidates' optimum
+    (what :func:`_settled` would walk the solver's model back to), for the next step's candidates — None when the
+    solver fixed parameters the copy has free."""
     m2 = t["_model"]
     _accelerated_fit(m2, train, sigma, residuals(m2, train))
-    solve(m2, train, SolveOptions(sigma_ref=sigma), should_stop=should_stop)
+    walked = m2.with_effects([])
+    fixed = solve(m2, train, SolveOptions(sigma_ref=sigma, damping=1e-12), should_stop=should_stop).fixed
     fit = fit_weights(m2, train, folds, sigma, [{}])[0]
-    return _record(t["_score"], m2, t["_candidate"], fit, _rss(m2, train), base, train, hold, sigma)
+    out = _record(t["_score"], m2, t["_candidate"], fit, _rss(m2, train), base, train, hold, sigma)
+    out["_settled"] = None if fixed else walked
+    return out
 
 
 def _effective(model: FlexibleModel, J: Array, sigma: float) -> float:
@@ -862,11 +901,12 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
     ranked_first: list[dict] = []
     rejected_all: list[dict] = []
     threshold = np.log10(opts.alpha / max(len(cands), 1))
+    settled: FlexibleModel | None = None
     for step in range(opts.max_steps):
         if should_stop and should_stop():
             break
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
-        lin = _linearise(_settled(model, train, sigma), train, sigma)
+        lin = _linearise(settled or _settled(model, train, sigma), train, sigma)
         scored = score_candidates(lin.model, train, cands, sigma, lin.res, opts.threads)
         tried = _refit_best(lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
@@ -878,7 +918,7 @@ def _search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMo
         if best is None:
             break
         steps.append(_step_record(best, current_cv, current_hold, base_hold, floor))
-        model = best["_model"]
+        model, settled = best["_model"], best["_settled"]
         current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
         added = {(i.effect, i.location) for i in best["_candidate"].instances}
         cands = [c for c in cands if (c.effect, c.location) not in added and not (

@@ -80,6 +80,11 @@ class SolveOptions:
     posterior covariance. None: estimated from the fit's residuals (re-estimated after each pass)."""
     max_passes: int = 4
     """Cap on the passes (outlier flagging, re-estimation of σ̂ and σ_ref between them)."""
+    damping: float = 1e-6
+    """Marquardt's λ (relative to the normal matrix' diagonal) of the first step, and the most a pass starts with:
+    a start at or next to a fit (the diagnosis' chosen candidate, walked to its least-squares fit) takes its
+    Gauss–Newton steps from the first with a smaller one, where 1e-6 holds back the near-dependent directions for
+    a dozen steps."""
 
 
 @dataclass
@@ -427,6 +432,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
             assert res.J is not None
             run0 = _Run(res.r, res.J, _norms3(res.r))
         run = run0
+        run.lam = opts.damping
         scale = max(_robust_scale(run.e3), 1e-9)
         s_ref = opts.sigma_ref or _noise_sigma(run.r, ~mask, n_eff)
         while passes < opts.max_passes and run.iterations < opts.max_iterations:
@@ -440,7 +446,7 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
             if not changed:
                 break
             mask, scale, s_ref = new_mask, new_scale, new_s_ref
-            run.lam = min(run.lam, 1e-6)
+            run.lam = min(run.lam, opts.damping)
     except Cancelled:
         reg.values[:], reg.active[:] = saved
         raise

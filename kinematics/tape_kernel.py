@@ -129,7 +129,7 @@ def chain_pose(n, kind, axis, const_R, const_t, base, ptr, param, basis, col, x,
         if want_J:
             for t in range(ptr[k], ptr[k + 1]):
                 c = col[param[t]]
-                if c >= 0:
+                if c >= 0 and basis[t, n] != 0.0:  # a table's knots away from the pose: nothing to add
                     twist(kd, a, p, basis[t, n], xi, c)
         if kd == 2:
             for i in range(3):

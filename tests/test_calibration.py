@@ -308,3 +308,24 @@ def test_seeded_split_keeps_a_configurations_visits_together(kr360):
     rng = np.random.default_rng(7)
     want = np.sort(rng.choice(single.n_poses, size=int(round(0.2 * single.n_poses)), replace=False))
     assert split_holdout(single, 0.2, 7)[2] == [single.pose_ids[i] for i in want]
+
+
+def test_a_warm_start_with_less_damping_reaches_the_same_fit(kr360):
+    # SolveOptions.damping: the diagnosis' chosen candidate is solved from its least-squares fit with λ = 1e-12;
+    # from a fit, the robust solve's optimum is the same as with the default 1e-6 (on series A's 1,070-parameter
+    # models in 11 iterations instead of 16; here, well conditioned, in as many)
+    rng = np.random.default_rng(3)
+    ps = random_pose_set(kr360, VOLUME, 150, np.radians(30), rng)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    data = simulate(kr360, ps.q, truth, rng, SimOptions(noise=15e-6, outliers=0.02, dropout=0.0)).data
+    start = calibrate(FlexibleModel(kr360, "seed"), data, None).model
+    start.registry.values[start.registry.active] *= 1.0 + 1e-3 * rng.normal(size=int(start.registry.active.sum()))
+    runs = []
+    for lam in (1e-6, 1e-12):
+        m = start.with_effects([])
+        runs.append((m, solve(m, data, SolveOptions(sigma_ref=15e-6, damping=lam))))
+    (m6, r6), (m12, r12) = runs
+    assert r6.converged and r12.converged and r12.iterations <= r6.iterations
+    act = m6.registry.active_indices
+    z = (m12.registry.values[act] - m6.registry.values[act]) / m6.registry.sigma[act]
+    assert np.abs(z).max() < 0.05 and r12.cost == pytest.approx(r6.cost, rel=1e-6)
