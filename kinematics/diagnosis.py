@@ -560,8 +560,8 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     (:func:`kinematics.crossval.fit_weights`). First one Gauss–Newton step from the base's linearisation, which
     reuses the base's Jacobian (:func:`_start`: only the candidate's own columns are evaluated); a step that would
     raise the objective is damped (Marquardt, :data:`DAMPING`). When the undamped step reaches the RSS it promised
-    (:data:`LINEAR_TOL`) and one step of the walk from there gains nothing (the Jacobian there is the base's: the
-    candidate enters linearly), that is its fit. Otherwise (a large table, a missing rigid transform: far from
+    (:data:`LINEAR_TOL`) and a Gauss–Newton step from there promises no more (:func:`_promises_more`: the candidate
+    enters linearly), that is its fit. Otherwise (a large table, a missing rigid transform: far from
     linear from the base; an all-joint table on series D's 316 poses, linear along its first step and 30 % of the
     RSS short of its fit) the fit is walked to convergence (:func:`_accelerated_fit`) and the weight chosen again
     there, until it stays. Returns the fitted model (the candidate's effects at the
@@ -696,21 +696,19 @@ def _chol(A: Array) -> Callable[[Array], Array]:
         return lambda b: np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0]) / scale
 
 
-def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals, steps: int = WALK_STEPS
-                     ) -> float:
+def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> float:
     """``m`` fitted in place (the MAP least squares of :func:`_fit_candidate`) from its values, whose residuals
     and Jacobian are ``res``, by Levenberg–Marquardt with geodesic acceleration (Transtrum, Machta & Sethna,
     Phys. Rev. E 83, 036701, 2011): the step v of the damped normal equations plus half the second-order
     correction a = −(A + λD)⁻¹ Jᵀ r_vv, r_vv the residuals' second directional derivative along v (one evaluation
     without Jacobian at x + h v), kept while |a| ≤ |v| · 3/8 (D-norms). A curved valley of near-dependent
     parameters — a table whose mean and slope trade against joint offsets and link geometry — is then followed
-    in a dozen steps, where plain damping crawls it in fifty. At most ``steps`` steps; returns how much they lowered
-    the objective [m²]."""
+    in a dozen steps, where plain damping crawls it in fifty. Returns how much it lowered the objective [m²]."""
     reg, lam, h = m.registry, 1e-6, 0.1
     whole = np.zeros(train.n_poses, dtype=int)
     start = _objective(m, res.r, sigma)
     f1 = start
-    for it in range(steps):
+    for _ in range(WALK_STEPS):
         keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
         assert res.J is not None
         J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
@@ -732,7 +730,7 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
             lam *= 4.0
         else:
             return start - f0
-        if f0 - f1 < WALK_TOL * f1 or it == steps - 1:
+        if f0 - f1 < WALK_TOL * f1:
             break
         res = residuals(m, train)
     return start - f1
@@ -744,7 +742,8 @@ def _settled(model: FlexibleModel, train: Dataset, sigma: float) -> FlexibleMode
     comes from the solver (robust: Huber weights, outliers flagged), whose optimum is not that objective's: from
     it, every candidate's first step would also move every parameter of the model to the other optimum (a
     1,000-knot table: far from linear, so each candidate walked; and the likelihood ratio credited each candidate
-    with that move). Settled once, a candidate's step moves what it adds."""
+    with that move). From the settled model a candidate's step moves what it adds. The first step's (later steps
+    start from the chosen candidate's least-squares fit, kept by :func:`_solve_chosen`)."""
     out = model.with_effects([])
     _accelerated_fit(out, train, sigma, residuals(out, train))
     return out
