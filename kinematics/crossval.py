@@ -134,16 +134,16 @@ def fold_grams(J: Array, r: Array, fold: np.ndarray, k: int, w: Array | None = N
     its rows, the CSR matrix from the same pass), any other through BLAS or scipy.sparse."""
     from .tape import numba_enabled
 
-    if (J.size > 100_000 and numba_enabled() and k * J.shape[1] ** 2 <= 2**27
-            and np.count_nonzero(J) < SPARSE_DENSITY * J.size):
+    if J.size > 100_000 and numba_enabled() and k * J.shape[1] ** 2 <= 2**27:
         from .gram_kernel import fold_grams as kernel
 
         ww = np.ones(len(r)) if w is None else np.ascontiguousarray(w, dtype=float)
         G, h, rr, data, indices, indptr = kernel(np.ascontiguousarray(J, dtype=float),
                                                  np.ascontiguousarray(r, dtype=float), ww,
-                                                 np.ascontiguousarray(fold, dtype=np.int64), k)
-        Js = scipy.sparse.csr_matrix((data, indices, indptr), shape=J.shape)
-        return [(G[f], h[f], float(rr[f])) for f in range(k)], Js
+                                                 np.ascontiguousarray(fold, dtype=np.int64), k, SPARSE_DENSITY)
+        if G.shape[0]:  # else not mostly zeros: BLAS below
+            Js = scipy.sparse.csr_matrix((data, indices, indptr), shape=J.shape)
+            return [(G[f], h[f], float(rr[f])) for f in range(k)], Js
     Js = sparse(J)
     out = []
     for f in range(k):
@@ -248,10 +248,31 @@ def fit_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_re
     out = []
     for w in weights:
         A, g = with_weights(model, s, sigma_ref, w)
-        d = s.step(A, g)
+        d, k = _step_and_hat_trace(A, g, s.JtJ) if s.n else (np.zeros(0), 0.0)
         cv = float(np.sqrt(_cv_ms(s, A, g))) if s.n else float(np.sqrt(3.0 * np.mean(s.r**2)))
-        out.append(WeightFit(cv, d, s.rss(d), hat_trace(A, s.JtJ) if s.n else 0.0))
+        out.append(WeightFit(cv, d, s.rss(d), k))
     return out
+
+
+def _step_and_hat_trace(A: Array, g: Array, D: Array) -> tuple[Array, float]:
+    """The Gauss–Newton step −A⁻¹g and tr(A⁻¹D) from one Cholesky factor of A (scaled to unit diagonal, with
+    :data:`RIDGE`): the bits of :meth:`System.step` and :func:`hat_trace`, which factor it each. Either of those
+    where the factor fails (A not positive definite, not finite)."""
+    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    As = A / scale[:, None] / scale[None, :]
+    As[np.diag_indices_from(As)] += RIDGE
+    if not np.isfinite(As).all():
+        return -_solve(A, g), hat_trace(A, D)
+    c, info = scipy.linalg.lapack.dpotrf(As, lower=0, clean=0)
+    if info != 0:
+        return -_solve(A, g), hat_trace(A, D)
+    x, info = scipy.linalg.lapack.dpotrs(c, g / scale, lower=0)
+    d = -np.asarray(x, dtype=float) / scale
+    inv, info = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1)
+    if info != 0:
+        return d, hat_trace(A, D)
+    Ds = D / scale[:, None] / scale[None, :]
+    return d, float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
 
 
 def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,

@@ -18,9 +18,10 @@ TILE = 64
 
 
 @numba.njit(cache=True, nogil=True)
-def fold_grams(J, r, w, fold, k):  # pragma: no cover - compiled; exercised through crossval.fold_grams
+def fold_grams(J, r, w, fold, k, density):  # pragma: no cover - compiled; exercised through crossval.fold_grams
     """Per fold f < k of the rows (``fold`` (R,)): Σ w_i J_iᵀJ_i (k, n, n), Σ w_i J_iᵀ r_i (k, n), Σ w_i r_i²
-    (k,), and J as CSR (data, indices, indptr). ``J`` (R, n) C-contiguous, ``r`` and ``w`` (R,)."""
+    (k,), and J as CSR (data, indices, indptr). ``J`` (R, n) C-contiguous, ``r`` and ``w`` (R,). When J has
+    ``density`` · R · n non-zeros or more, nothing is formed (G of shape (0, 0, 0)): BLAS does better."""
     R, n = J.shape
     indptr = np.zeros(R + 1, dtype=np.int64)
     nnz = 0
@@ -29,6 +30,8 @@ def fold_grams(J, r, w, fold, k):  # pragma: no cover - compiled; exercised thro
             if J[i, j] != 0.0:
                 nnz += 1
         indptr[i + 1] = nnz
+    if nnz >= density * R * n:
+        return np.zeros((0, 0, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int32), indptr
     indices = np.empty(nnz, dtype=np.int32)
     data = np.empty(nnz)
     G = np.zeros((k, n, n))

@@ -20,11 +20,23 @@ def _ik_targets(model, q: np.ndarray) -> np.ndarray:
     return make_T(pred.R_tcp, pred.points[:, -1])
 
 
+def _gram_kernel() -> None:
+    """The Gram matrices per fold of a mostly-zero Jacobian (:mod:`kinematics.gram_kernel`), on a matrix large
+    enough to take it."""
+    from .crossval import fold_grams
+
+    J = np.zeros((700, 150))
+    J[:, 0] = 1.0
+    J[np.arange(700), 1 + np.arange(700) % 149] = 1.0
+    fold_grams(J, np.ones(700), np.arange(700) % 2, 2)
+
+
 def compile_kernels(parallel: bool = True) -> float:
     """Runs every compiled path on a few poses: the chain with its Jacobians (all points, the observed rows, the
     joint Jacobian), the gravity load, the closed-form IK, the tape of new poses from the chain's recipe, the frozen
     tape and its Newton (plain and first-order),
-    the numerical IK of an arm without a closed form, the observed rows split over threads (the diagnosis'), and
+    the numerical IK of an arm without a closed form, the Gram matrices of a mostly-zero Jacobian, the observed
+    rows split over threads (the diagnosis'), and
     (``parallel``) the other pose-parallel variants. Returns the
     seconds spent (0 without numba)."""
     from .compensate import compensated_ik
@@ -44,6 +56,7 @@ def compile_kernels(parallel: bool = True) -> float:
     T = _ik_targets(model, q)
     compensated_ik(model, T[:1], q[:1], ["e1"])  # few poses: the first-order frozen tape
     compensated_ik(model, T[:40], q[:40], ["e1"])  # the plain frozen tape
+    _gram_kernel()
     with parallel_kernels(2):  # the observed rows split over threads: what `cockpit diagnose` runs by default
         model.observed(q, None, np.arange(len(q)), np.zeros(len(q), dtype=int))
         if parallel:

@@ -161,3 +161,36 @@ def test_fold_grams_of_a_mostly_zero_jacobian_equal_the_dense_products(numba, mo
     D, g = normal_of(J, r)
     np.testing.assert_allclose(D, J.T @ J, rtol=0, atol=1e-11)
     np.testing.assert_allclose(g, J.T @ r, rtol=0, atol=1e-11)
+
+
+def test_step_and_hat_trace_from_one_factor_are_the_two_computed_apart():
+    # fit_weights' step and effective parameters from one Cholesky factor: the bits of System.step and hat_trace,
+    # also where the factor fails (a zero direction: the fallback of each)
+    from kinematics.crossval import _solve, _step_and_hat_trace, hat_trace
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(60, 12))
+    D = X.T @ X
+    G = np.zeros((2, 12))
+    G[0, 3], G[1, 7] = 5.0, 2.0
+    for A in (D + G.T @ G, D * np.outer(np.arange(1, 13), np.arange(1, 13))):
+        g = rng.normal(size=12)
+        d, k = _step_and_hat_trace(A, g, D)
+        assert np.array_equal(d, -_solve(A, g)) and k == hat_trace(A, D)
+    S = D.copy()
+    S[0, 1] = S[1, 0] = 3.0 * np.sqrt(S[0, 0] * S[1, 1])  # indefinite: the factor fails, each falls back
+    d, k = _step_and_hat_trace(S, g, S)
+    assert np.array_equal(d, -_solve(S, g)) and k == hat_trace(S, S)
+
+
+def test_fold_grams_of_a_large_dense_jacobian_take_blas():
+    # not mostly zeros: the kernel declines after counting, BLAS forms the same per-fold products
+    from kinematics.crossval import fold_grams
+    rng = np.random.default_rng(6)
+    J, r, fold = rng.normal(size=(1200, 140)), rng.normal(size=1200), rng.integers(0, 3, size=1200)
+    grams, S = fold_grams(J, r, fold, 3)
+    assert S is J
+    for f, (G, h, rr) in enumerate(grams):
+        Jf, rf = J[fold == f], r[fold == f]
+        np.testing.assert_allclose(G, Jf.T @ Jf, rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(h, Jf.T @ rf, rtol=1e-12, atol=1e-10)
+        assert rr == pytest.approx(float(rf @ rf), rel=1e-12)
