@@ -164,10 +164,21 @@ def normal_of(J: Array, r: Array, w: Array | None = None) -> tuple[Array, Array]
     return D, g
 
 
-def _solve(A: Array, b: Array) -> Array:
+def _unit(A: Array) -> tuple[Array, Array]:
+    """``A`` scaled to unit diagonal, with :data:`RIDGE` on it, and the scale: what every solve here factors."""
     scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
     As = A / scale[:, None] / scale[None, :]
     As[np.diag_indices_from(As)] += RIDGE
+    return scale, As
+
+
+def _trace_of(inv: Array, Ds: Array) -> float:
+    """tr(inv · Ds) from dpotri's upper triangle of the inverse and the symmetric ``Ds``: Σ (inv ∘ Ds)."""
+    return float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
+
+
+def _solve(A: Array, b: Array) -> Array:
+    scale, As = _unit(A)
     try:  # Cholesky (LAPACK potrf + potrs): the bits of solve(assume_a="pos"), without its condition estimate
         cf = scipy.linalg.cho_factor(As)  # As kept for the fallback below
         return np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False), dtype=float) / scale
@@ -184,15 +195,13 @@ def hat_trace(A: Array, D: Array) -> float:
     """tr(A⁻¹ D): the effective number of parameters of a fit with normal matrix ``A`` = D + σ²GᵀG (D = JᵀJ), A
     scaled to unit diagonal with :data:`RIDGE` — dependent parameters, not fixed, then count for nothing instead
     of for the noise of a singular solve."""
-    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
-    As = A / scale[:, None] / scale[None, :]
-    As[np.diag_indices_from(As)] += RIDGE
+    scale, As = _unit(A)
     Ds = D / scale[:, None] / scale[None, :]
     c, info = scipy.linalg.lapack.dpotrf(As, lower=0, clean=0)
     if info == 0:  # tr(A⁻¹D) = Σ (A⁻¹ ∘ D): the inverse from the Cholesky factor, a third of solving for D
         inv, info = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1)
     if info == 0:  # its upper triangle holds the inverse; Ds is symmetric
-        return float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
+        return _trace_of(inv, Ds)
     w, V = np.linalg.eigh(As)
     ok = w > RIDGE * max(float(w.max()), 1e-300)
     return float(np.sum((V[:, ok].T @ Ds @ V[:, ok]).diagonal() / w[ok]))
@@ -258,9 +267,7 @@ def _step_and_hat_trace(A: Array, g: Array, D: Array) -> tuple[Array, float]:
     """The Gauss–Newton step −A⁻¹g and tr(A⁻¹D) from one Cholesky factor of A (scaled to unit diagonal, with
     :data:`RIDGE`): the bits of :meth:`System.step` and :func:`hat_trace`, which factor it each. Either of those
     where the factor fails (A not positive definite, not finite)."""
-    scale = np.sqrt(np.maximum(np.diag(A), 1e-300))
-    As = A / scale[:, None] / scale[None, :]
-    As[np.diag_indices_from(As)] += RIDGE
+    scale, As = _unit(A)
     if not np.isfinite(As).all():
         return -_solve(A, g), hat_trace(A, D)
     c, info = scipy.linalg.lapack.dpotrf(As, lower=0, clean=0)
@@ -271,8 +278,7 @@ def _step_and_hat_trace(A: Array, g: Array, D: Array) -> tuple[Array, float]:
     inv, info = scipy.linalg.lapack.dpotri(c, lower=0, overwrite_c=1)
     if info != 0:
         return d, hat_trace(A, D)
-    Ds = D / scale[:, None] / scale[None, :]
-    return d, float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
+    return d, _trace_of(inv, D / scale[:, None] / scale[None, :])
 
 
 def cv_rms_weights(model: FlexibleModel, data: Dataset, folds: np.ndarray, sigma_ref: float,

@@ -578,12 +578,14 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     A, g = with_weights(m, sys_, sigma, weights[b])
     _set_weights(m, weights[b])
     rss = _damped_step(m, train, sigma, sys_, (A, g), res)
-    if rss is not None and _promises_more(base, m, train, sigma):
+    here = residuals(m, train) if rss is not None else None  # the linear step's end: checked, walked on from
+    if here is not None and _promises_more(base, m, train, sigma, here):
         rss = None  # linear along its step, yet not the fit (the Jacobian turns there): walked on, weights again
     for _ in range(3):
         if rss is not None:
             break
-        _accelerated_fit(m, train, sigma, residuals(m, train))
+        _accelerated_fit(m, train, sigma, here if here is not None else residuals(m, train))
+        here = None
         res = residuals(m, train)
         fits = fit_weights(m, train, folds, sigma, weights, res)
         b_new = int(np.argmin([f.cv_rms for f in fits]))
@@ -599,15 +601,14 @@ def _fit_candidate(base: _Base, c: Candidate, train: Dataset, sigma: float, fold
     return m, alts[b], fits[b], rss
 
 
-def _promises_more(base: _Base, m: FlexibleModel, train: Dataset, sigma: float) -> bool:
+def _promises_more(base: _Base, m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> bool:
     """Whether ``m`` (a candidate after its linear step) is short of its fit: the decrease a Gauss–Newton step from
     its own linearisation promises (:func:`_promise`), beyond what one from the base promised, exceeds
     :data:`LINEAR_TOL` of the objective — the tolerance of the linearity test, 20 times below the least gain a step
     must bring. Along a curved valley of near-dependent parameters the step is linear and still stops short
     (series D's all-joint table: by 30 % of the RSS); the walk's damped steps would crawl there, the promise does
     not. The base's own promise (a walk stops on such a valley when its steps gain less than :data:`WALK_TOL`) is
-    not the candidate's to make up."""
-    res = residuals(m, train)
+    not the candidate's to make up. ``res``: the residuals and Jacobian at ``m``'s values."""
     return _promise(m, train, sigma, res) - base.promise > LINEAR_TOL * _objective(m, res.r, sigma)
 
 
@@ -696,18 +697,16 @@ def _chol(A: Array) -> Callable[[Array], Array]:
         return lambda b: np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0]) / scale
 
 
-def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> float:
+def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> None:
     """``m`` fitted in place (the MAP least squares of :func:`_fit_candidate`) from its values, whose residuals
     and Jacobian are ``res``, by Levenberg–Marquardt with geodesic acceleration (Transtrum, Machta & Sethna,
     Phys. Rev. E 83, 036701, 2011): the step v of the damped normal equations plus half the second-order
     correction a = −(A + λD)⁻¹ Jᵀ r_vv, r_vv the residuals' second directional derivative along v (one evaluation
     without Jacobian at x + h v), kept while |a| ≤ |v| · 3/8 (D-norms). A curved valley of near-dependent
     parameters — a table whose mean and slope trade against joint offsets and link geometry — is then followed
-    in a dozen steps, where plain damping crawls it in fifty. Returns how much it lowered the objective [m²]."""
+    in a dozen steps, where plain damping crawls it in fifty."""
     reg, lam, h = m.registry, 1e-6, 0.1
     whole = np.zeros(train.n_poses, dtype=int)
-    start = _objective(m, res.r, sigma)
-    f1 = start
     for _ in range(WALK_STEPS):
         keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
         assert res.J is not None
@@ -729,11 +728,10 @@ def _accelerated_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residu
             reg.set_active(x0)
             lam *= 4.0
         else:
-            return start - f0
+            return
         if f0 - f1 < WALK_TOL * f1:
-            break
+            return
         res = residuals(m, train)
-    return start - f1
 
 
 def _settled(model: FlexibleModel, train: Dataset, sigma: float) -> FlexibleModel:
