@@ -14,6 +14,10 @@ orientation error.
 Three cases: nests known to ~0.2 mm and nothing stated in the cell file; the same with
 ``nest_tolerance_mm = 0.2``; nests measured on a CMM (true error σ 20 µm) with ``nest_tolerance_mm = 0.02``.
 For each, what the calibration report says it cannot determine at the TCP, and how uncertain that is.
+
+Then targets at the edge of the reach: the true robot's own TCP poses at configurations inside its limits with the
+elbow 0.2-3 deg from straight (reachable by construction, many beyond the *nominal* arm's reach), compensated on
+the calibrated model: the share reached, the true TCP error there, and why the others are not reached.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from kinematics.compensate import compensated_ik, model_for_tcp, tcp_error, trac
 from kinematics.effects.smr_offset import SmrOffset
 from kinematics.model import FlexibleModel
 from kinematics.poses import random_pose_set
-from kinematics.robot import load_robot
+from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.threads import limit_blas_threads
 from kinematics.transforms import make_T
@@ -79,7 +83,33 @@ def run_case(name: str, true_nest_mm: float, tol_mm: float | None, n_cal: int, n
                             "pos_rms_mm": float(np.sqrt(np.mean(pe**2))), "pos_max_mm": float(pe.max()),
                             "rot_rms_deg": float(np.sqrt(np.mean(re**2))), "rot_max_deg": float(re.max()),
                             "model_residual_um": float(res.pos_err[ok].max() * 1e6), "ik_s": dt}
+    out["stretched"] = _stretched(robot, truth, cal.model, n_targets, seed)
     return out
+
+
+def _stretched(robot: Robot, truth: FlexibleModel, model: FlexibleModel, n: int, seed: int) -> dict:
+    """Compensation of the true robot's own TCP poses with the elbow nearly straight (TCP ``TCP``)."""
+    from kinematics.analytic_ik import arm_of, near_stretched, solve_branches
+
+    arm = arm_of(robot)
+    assert arm is not None
+    q = near_stretched(robot, arm, n, np.random.default_rng(seed + 2000))
+    p = truth.predict(q, frame="tracker")
+    T = make_T(p.R_tcp, p.points[:, -1])
+    T_w = truth.predict(q, frame="world")
+    br = solve_branches(robot, arm, make_T(T_w.R_tcp, T_w.points[:, -1]) @ np.linalg.inv(robot.T_flange_tcp),
+                        q[:, :arm.n_pre], q)
+    seed_q = np.zeros_like(q)
+    seed_q[:, :arm.n_pre] = q[:, :arm.n_pre]
+    res = compensated_ik(model, T, seed_q, [j.name for j in robot.joints[:arm.n_pre]], frame="tracker")
+    e, _ = tcp_error(truth, res.q, T, frame="tracker")
+    pe = np.linalg.norm(e[:, :3], axis=1) * 1e3
+    p_w = T_w.points[:, -1]
+    inside = np.all((p_w >= VOLUME[:3]) & (p_w <= VOLUME[3:]), axis=1) & res.reached
+    rms = lambda m: float(np.sqrt(np.mean(pe[m] ** 2))) if m.any() else float("nan")  # noqa: E731
+    return {"targets": n, "nominal_none": int((~br.exists.any(axis=1)).sum()), "reached": int(res.reached.sum()),
+            "pos_rms_mm": rms(res.reached), "inside": int(inside.sum()), "inside_rms_mm": rms(inside),
+            "reasons": [r for r in res.reason if r]}
 
 
 def _fmt(v: float | None, unit: str) -> str:
@@ -108,6 +138,14 @@ def main(argv: list[str] | None = None) -> None:
                   f"{s['ik_s']:>8.2f}")
             for why in s["reasons"][:5]:
                 print(f"      not reached: {why}")
+        st = r["stretched"]
+        print(f"  edge of the reach (elbow 0.2-3 deg from straight, the true robot's own TCP poses; "
+              f"{st['nominal_none']} of them beyond the nominal arm on every branch): reached {st['reached']}/"
+              f"{st['targets']} ({100 * st['reached'] / st['targets']:.0f} %); true TCP error RMS "
+              f"{st['pos_rms_mm']:.4f} mm ({st['inside_rms_mm']:.4f} mm for the {st['inside']} inside the "
+              "calibrated volume, the rest extrapolate)")
+        for why in st["reasons"][:5]:
+            print(f"      not reached: {why}")
         u = r["uncertainty"]
         for t in u["tcps"]:
             for d in t["undetermined"]:

@@ -91,6 +91,31 @@ def _arm_of(robot: Robot) -> WristArm | None:
     return WristArm(n_pre, t[1].copy(), t[2].copy(), t[3] + t[4], t[5].copy())
 
 
+def straight_elbow(arm: WristArm) -> float:
+    """q3 [rad] at which the nominal arm is stretched (shoulder, elbow and wrist centre in a line)."""
+    A = arm.t3[0] * arm.s[0] + arm.t3[2] * arm.s[2]
+    B = arm.t3[0] * arm.s[2] - arm.t3[2] * arm.s[0]
+    return float(np.arctan2(B, A))
+
+
+def near_stretched(robot: Robot, arm: WristArm, n: int, rng: np.random.Generator,
+                   bend_deg: tuple[float, float] = (0.2, 3.0)) -> Array:
+    """n joint configurations (n, dof) inside the limits with the elbow ``bend_deg`` from straight (either side),
+    the shoulder and the wrist well inside theirs (|q5| 20-100 deg): targets at the edge of the arm's reach
+    (``bench/compensation.py``, the tests)."""
+    lo, hi = robot.lower, robot.upper
+    q = rng.uniform(lo, hi, size=(n, robot.dof))
+    k = arm.n_pre
+    q[:, :k] = rng.uniform(lo[:k] + 0.1 * (hi[:k] - lo[:k]), hi[:k] - 0.1 * (hi[:k] - lo[:k]), size=(n, k))
+    q[:, k + 1] = rng.uniform(lo[k + 1] + 0.05, hi[k + 1] - 0.05, n)
+    q[:, k + 2] = straight_elbow(arm) + np.radians(rng.uniform(*bend_deg, n)) * rng.choice([-1, 1], n)
+    q[:, k + 4] = np.radians(rng.uniform(20, 100, n)) * rng.choice([-1, 1], n)
+    if not ((q >= lo) & (q <= hi)).all():
+        raise ValueError(f"{robot.name}: the straight elbow {np.degrees(straight_elbow(arm)):.1f} deg ± "
+                         f"{bend_deg[1]} deg is outside q{k + 2}'s limits")
+    return q
+
+
 def _rz(a: Array) -> Array:
     c, s = np.cos(a), np.sin(a)
     out = np.zeros(a.shape + (3, 3))
@@ -166,8 +191,14 @@ def _kernel_geometry(robot: Robot, arm: WristArm) -> tuple:
 
 
 def solve_branches_numpy(robot: Robot, arm: WristArm, T_world_flange: Array, q_pre: Array,
-                         ref: Array | None = None) -> Branches:
-    """:func:`solve_branches` in numpy, batched over the poses (the path without numba)."""
+                         ref: Array | None = None, stretch: float = 0.0) -> Branches:
+    """:func:`solve_branches` in numpy, batched over the poses (the path without numba).
+
+    ``stretch`` > 0 [rad]: a branch that does not exist (the wrist centre beyond the nominal arm's reach, or
+    inside it) gets the nominal arm's stretched (or folded) configuration pointing at the wrist centre, the elbow
+    bent by ``stretch`` towards the branch, and the wrist solved there (``exists`` stays False): the start from
+    which Newton on a calibrated arm, a little longer or shorter than the nominal one, reaches the target where it
+    can (:func:`kinematics.compensate.compensated_ik`)."""
     n = len(T_world_flange)
     dof = robot.dof
     # origin and orientation of the q1 frame in the world
@@ -194,7 +225,10 @@ def solve_branches_numpy(robot: Robot, arm: WristArm, T_world_flange: Array, q_p
     wz = np.broadcast_to((cb[:, 2] - t2[2])[:, None], wx.shape)
     cosd = ((wx**2 + wz**2 - t3 @ t3 - s @ s) / 2) / hyp
     exists = np.abs(cosd) <= 1.0
-    q3 = np.arctan2(B, A) + el * np.arccos(np.clip(cosd, -1.0, 1.0))
+    cos_el = np.clip(cosd, -1.0, 1.0)
+    if stretch > 0:
+        cos_el = np.where(exists, cos_el, np.sign(cosd) * np.cos(stretch))
+    q3 = np.arctan2(B, A) + el * np.arccos(cos_el)
     ux = t3[0] + np.cos(q3) * s[0] + np.sin(q3) * s[2]
     uz = t3[2] - np.sin(q3) * s[0] + np.cos(q3) * s[2]
     q2 = np.arctan2(uz, ux) - np.arctan2(wz, wx)
@@ -210,9 +244,10 @@ def solve_branches_numpy(robot: Robot, arm: WristArm, T_world_flange: Array, q_p
     q = np.empty((n, 8, dof))
     q[..., :arm.n_pre] = q_pre[:, None, :]
     q[..., arm.n_pre:] = np.stack([q1, q2, q3, q4, q5, q6], axis=-1)
-    singular = (np.abs(np.sin(q5)) < SINGULAR_TOL) | (np.sqrt(np.clip(1 - cosd**2, 0, None)) < SINGULAR_TOL) \
+    singular = (np.abs(np.sin(q5)) < SINGULAR_TOL) | (np.sqrt(np.clip(1 - cos_el**2, 0, None)) < SINGULAR_TOL) \
         | (r < SINGULAR_TOL)[:, None]
     ref_b = np.zeros((n, 8, dof)) if ref is None else np.broadcast_to(ref[:, None, :], (n, 8, dof))
-    q = np.where(exists[..., None], nearest_turn(robot, np.nan_to_num(q), ref_b), np.nan)
-    lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1) & exists
+    filled = exists | (stretch > 0)
+    q = np.where(filled[..., None], nearest_turn(robot, np.nan_to_num(q), ref_b), np.nan)
+    lim = np.all((q >= robot.lower - 1e-9) & (q <= robot.upper + 1e-9), axis=-1) & filled
     return Branches(q, exists, singular, lim)

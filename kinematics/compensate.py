@@ -91,8 +91,11 @@ MAX_ROUNDS = 6
 
 def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
              ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
-             damping: float = 1e-12, frame: str = "world", clamp: bool = False) -> IKResult:
+             damping: float = 1e-12, frame: str = "world", clamp: bool = False, l_rot: float = L_ROT) -> IKResult:
     """Damped Gauss–Newton on ``model`` from ``q_seed`` (N, dof) to targets ``T_target`` (N, 4, 4) in ``frame``.
+
+    ``l_rot`` [m] weighs orientation against position (default :data:`L_ROT`; a large one holds the orientation
+    and leaves the position error where a target cannot be reached).
 
     Rounds: the model's tape is built at the current joint values and frozen there
     (:func:`kinematics.tape.freeze`: exact at those values; moving a joint moves only its motion factor), and
@@ -108,7 +111,7 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
 
     if not numba_enabled():
         return _solve_ik_reference(model, T_target, q_seed, hold, ctx, tol_pos, tol_rot, max_iter, damping, frame,
-                                   clamp)
+                                   clamp, l_rot)
     robot = model.robot
     q = np.array(q_seed, dtype=float, copy=True)
     T = np.ascontiguousarray(T_target, dtype=float)
@@ -117,7 +120,7 @@ def solve_ik(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[st
     conv, last = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     todo = np.arange(n)
     iters = evals = 0
-    newton = _frozen_newton(robot, hold, tol_pos, tol_rot, damping, clamp)
+    newton = _frozen_newton(robot, hold, tol_pos, tol_rot, damping, clamp, l_rot)
     for rnd in range(MAX_ROUNDS):
         if not len(todo):
             break
@@ -144,14 +147,14 @@ FD_STEP = 1e-6
 
 
 def _frozen_newton(robot: Robot, hold: list[str] | None, tol_pos: float, tol_rot: float, damping: float,
-                   clamp: bool) -> Callable[..., tuple[Array, Array, np.ndarray]]:
+                   clamp: bool, l_rot: float = L_ROT) -> Callable[..., tuple[Array, Array, np.ndarray]]:
     """One round of :func:`solve_ik`: ``(model, q, T, ctx, frame, steps) → (q, exact error at the given q,
     iterations; negative where the frozen iteration got stuck or ran out of steps)``."""
     from . import tape_kernel as tk
     from .tape import chunks_for, freeze, freeze_linear
 
     free = np.flatnonzero(~_held_mask(robot, hold)).astype(np.int64)
-    w = np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])
+    w = np.array([1.0, 1.0, 1.0, l_rot, l_rot, l_rot])
     lo, hi = np.ascontiguousarray(robot.lower, dtype=float), np.ascontiguousarray(robot.upper, dtype=float)
 
     def run(model: FlexibleModel, q: Array, T: Array, ctx: Context | None, frame: str,
@@ -182,7 +185,7 @@ def _tiled(ctx: Context | None, k: int) -> Context:
 
 def _solve_ik_reference(model: FlexibleModel, T_target: Array, q_seed: Array, hold: list[str] | None = None,
              ctx: Context | None = None, tol_pos: float = 1e-8, tol_rot: float = 1e-8, max_iter: int = 30,
-             damping: float = 1e-12, frame: str = "world", clamp: bool = False) -> IKResult:
+             damping: float = 1e-12, frame: str = "world", clamp: bool = False, l_rot: float = L_ROT) -> IKResult:
     """:func:`solve_ik` without the compiled kernels (``COCKPIT_NUMBA=0``): every step a full evaluation.
 
     Each evaluation returns the error and the joint Jacobian together; a step that does not lower the error is
@@ -195,7 +198,7 @@ def _solve_ik_reference(model: FlexibleModel, T_target: Array, q_seed: Array, ho
     q = np.array(q_seed, dtype=float, copy=True)
     free = np.flatnonzero(~_held_mask(robot, hold))
     n = len(q)
-    w = np.array([1.0, 1.0, 1.0, L_ROT, L_ROT, L_ROT])
+    w = np.array([1.0, 1.0, 1.0, l_rot, l_rot, l_rot])
     e, Jq = tcp_error(model, q, T_target, ctx, joint_jacobian=True, frame=frame)
     assert Jq is not None
     J = Jq[:, :, free] * w[None, :, None]
@@ -367,11 +370,24 @@ def _failure(model: FlexibleModel, qs: list[Array], T: Array, ctx: Context | Non
             if s < SINGULAR_SIGMA else f"not converged: {lf}" for s, lf in zip(smin, left, strict=True)]
 
 
+STRETCH_BEND = np.radians(2.0)
+"""Elbow bend [rad] of the stretched starts: a branch the nominal closed form does not reach starts from the
+nominal arm stretched at the wrist centre, its elbow bent this much towards the branch (a calibrated arm's
+straight elbow lies within a fraction of a degree of the nominal one; exactly straight, Newton could not tell
+the branches apart and the reach does not change to first order in the elbow)."""
+GAP_L_ROT = (10.0, 100.0, 1000.0)
+"""Orientation weights [m/rad] of the solves that measure by how much a target is out of reach, each from the
+last (one large weight at once leaves Levenberg–Marquardt crawling): the target's orientation held, the position
+error left is the calibrated arm's shortfall."""
+
+
 def _branch_starts(robot: Robot, arm: Any, T_world: Array, ref: Array, attempt: Callable[..., None], conv: np.ndarray,
-                   lim: np.ndarray, reason: list[str]) -> Array:
-    """compensated_ik on a spherical-wrist arm: Newton from every closed-form branch, nearest first; the start
-    each target was given first (for the failure diagnosis)."""
-    from .analytic_ik import BRANCHES, solve_branches
+                   lim: np.ndarray, reason: list[str]) -> tuple[Array, np.ndarray]:
+    """compensated_ik on a spherical-wrist arm: Newton from every closed-form branch, nearest first; then, where
+    the nominal closed form has no solution on a branch, from the stretched configuration on that branch
+    (:data:`STRETCH_BEND`): the calibrated arm decides what it reaches. → (the start each target was given first,
+    for the failure diagnosis; the targets with no nominal solution on any branch)."""
+    from .analytic_ik import BRANCHES, solve_branches, solve_branches_numpy
 
     n = len(T_world)
     T_wf = T_world @ np.linalg.inv(robot.T_flange_tcp)
@@ -384,12 +400,35 @@ def _branch_starts(robot: Robot, arm: Any, T_world: Array, ref: Array, attempt: 
         b_r = order[:, rank]
         idx = np.flatnonzero(~(conv & lim) & br.exists[rows, b_r] & (br.within_limits[rows, b_r] | (rank == 0)))
         attempt(idx, br.q[idx, b_r[idx]], b_r[idx])
-    for k in np.flatnonzero(~(conv & lim)):
-        if not br.exists[k].any():
-            reason[k] = "out of reach: the wrist centre is beyond the arm's reach on every branch"
-        elif not br.within_limits[k].any():
+    nowhere = np.asarray(~br.exists.any(axis=1), dtype=bool)
+    miss = np.flatnonzero(~(conv & lim) & ~br.exists.all(axis=1))
+    q_first = br.q[rows, order[:, 0]]
+    if len(miss):
+        st = solve_branches_numpy(robot, arm, T_wf[miss], ref[miss, :arm.n_pre], ref[miss], stretch=STRETCH_BEND)
+        d = np.abs(st.q - ref[miss, None, :]).sum(axis=-1)
+        key = d + 1e6 * ~st.within_limits + 1e12 * br.exists[miss]  # the branches tried above come last
+        order_s = np.argsort(key, axis=1)
+        sub = np.arange(len(miss))
+        for rank in range(len(BRANCHES)):
+            b_s = order_s[:, rank]
+            sel = ~(conv[miss] & lim[miss]) & ~br.exists[miss, b_s] & (st.within_limits[sub, b_s] | (rank == 0))
+            attempt(miss[sel], st.q[sel, b_s[sel]], b_s[sel])
+        first = nowhere[miss]
+        q_first[miss[first]] = st.q[sub[first], order_s[first, 0]]
+    for k in np.flatnonzero(~(conv & lim) & ~nowhere):
+        if not br.within_limits[k].any():
             reason[k] = _limit_reason(robot, br.q[k, int(order[k, 0])])
-    return br.q[np.arange(n), order[:, 0]]
+    return q_first, nowhere
+
+
+def _reach_gap(model: FlexibleModel, T: Array, q: Array, hold: list[str] | None, ctx: Context | None,
+               frame: str) -> Array:
+    """By how much [m] the calibrated model misses targets it cannot reach: the position error left from ``q`` (its
+    closest attempt) with the targets' orientation held (:data:`GAP_L_ROT`)."""
+    for w in GAP_L_ROT:
+        res = solve_ik(model, T, q, hold, ctx, tol_pos=1e-9, tol_rot=1e-9, max_iter=60, frame=frame, l_rot=w)
+        q = res.q
+    return np.asarray(res.pos_err)
 
 
 def _numerical_starts(robot: Robot, T_world: Array, q_seed: Array | None, hold: list[str] | None, ref: Array,
@@ -488,7 +527,13 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
         branch[t] = np.broadcast_to(b, idx.shape)[better]
 
     if arm is not None:
-        q_start = _branch_starts(robot, arm, T_world, ref, attempt, conv, lim, reason)
+        q_start, nowhere = _branch_starts(robot, arm, T_world, ref, attempt, conv, lim, reason)
+        far = np.flatnonzero(nowhere & ~conv)
+        if len(far):
+            gap = _reach_gap(model, T_target[far], q_out[far], hold, _sub_context(ctx, far), frame)
+            for k, g in zip(far, gap, strict=True):
+                reason[k] = (f"out of reach by {g * 1e3:.3f} mm: the wrist centre is beyond the calibrated arm's "
+                             "reach on every branch")
     else:
         q_start = _numerical_starts(robot, T_world, q_seed, hold, ref, held, q_out, attempt, conv, lim, reason)
     rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason], dtype=bool))

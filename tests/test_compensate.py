@@ -1,6 +1,7 @@
 """Compensated kinematics: IK to 1 µm / 1 µrad on the calibrated model, URDF export, the CLI round trip."""
 
 import json
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -255,7 +256,80 @@ def test_unreached_targets_say_why(kr360):
     res = compensated_ik(truth, np.concatenate([T[k:k + 1], far]), q[[k, 0]], ["e1"])
     assert not res.reached.any()
     assert res.reason[0].startswith("joint limit: ") and " outside [" in res.reason[0]
-    assert res.reason[1] == "out of reach: the wrist centre is beyond the arm's reach on every branch"
+    m = re.fullmatch(r"out of reach by (\d+\.\d{3}) mm: the wrist centre is beyond the calibrated arm's reach on "
+                     r"every branch", res.reason[1])
+    assert m, res.reason[1]
+    # the shortfall lies between the target's distance from the q1 axis' origin (the rail held) less the longest the
+    # chain from there to the TCP can be, and that distance
+    from kinematics.analytic_ik import arm_of
+    arm, j0, j1 = arm_of(kr360), kr360.joints[0], kr360.joints[1]
+    o = kr360.T_world_base[:3, 3] + kr360.T_world_base[:3, :3] @ (j0.t_prev_joint + j0.axis * q[0, 0] + j1.t_prev_joint)
+    d = np.linalg.norm(far[0, :3, 3] - o)
+    longest = sum(np.linalg.norm(v) for v in (arm.t2, arm.t3, arm.s, arm.t6, kr360.T_flange_tcp[:3, 3]))
+    assert (d - longest) * 1e3 < float(m.group(1)) < d * 1e3
+
+
+def _stretched_truth_targets(robot, truth, n, rng, bend_deg=(0.2, 3.0)):
+    """n configurations with the elbow ``bend_deg`` from straight and the true robot's own TCP poses there:
+    reachable by construction, many beyond the nominal arm's reach."""
+    from kinematics.analytic_ik import arm_of, near_stretched
+
+    q = near_stretched(robot, arm_of(robot), n, rng, bend_deg)
+    p = truth.predict(q, frame="world")
+    return q, make_T(p.R_tcp, p.points[:, -1])
+
+
+def test_true_robot_targets_near_the_stretched_arm_are_all_reached(kr360):
+    """Issue 23: a target the true robot reaches with its elbow nearly straight was refused 'out of reach' when the
+    nominal closed form had no solution there; the calibrated model decides (here the truth itself: its own TCP
+    poses are reachable by construction)."""
+    from kinematics.analytic_ik import arm_of, solve_branches
+
+    rng = np.random.default_rng(5)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    q, T = _stretched_truth_targets(kr360, truth, 60, rng)
+    br = solve_branches(kr360, arm_of(kr360), T @ np.linalg.inv(kr360.T_flange_tcp), q[:, :1], q)
+    assert (~br.exists.any(axis=1)).sum() >= 1  # the case of the issue: beyond the nominal arm on every branch
+    seed = np.zeros_like(q)
+    seed[:, 0] = q[:, 0]
+    res = compensated_ik(truth, T, seed, ["e1"])
+    assert res.reached.sum() == 60, [r for r in res.reason if r]
+    e, _ = tcp_error(truth, res.q, T)
+    assert np.linalg.norm(e[:, :3], axis=1).max() <= 1e-7 and np.linalg.norm(e[:, 3:], axis=1).max() <= 1e-7
+
+
+def test_out_of_reach_says_by_how_much_the_calibrated_arm_misses(kr360):
+    """The gap stated is the calibrated arm's shortfall: the target moved back by it + 0.1 mm is reached, by it −
+    0.1 mm it is out of reach by 0.100 mm."""
+    from kinematics.compensate import _solve_ik_reference
+
+    rng = np.random.default_rng(5)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    q, T = _stretched_truth_targets(kr360, truth, 1, rng, (1.0, 1.0))
+    out = T.copy()
+    tool = T[0, :3, 3] - truth.predict(q, frame="world").points[0, 0]  # from the SMR S1 to the TCP
+    out[0, :3, 3] += 0.03 * tool / np.linalg.norm(tool)  # 30 mm further out
+    seed = np.zeros_like(q)
+    seed[:, 0] = q[:, 0]
+    res = compensated_ik(truth, out, seed, ["e1"])
+    m = re.fullmatch(r"out of reach by (\d+\.\d{3}) mm: .*", res.reason[0])
+    assert not res.reached[0] and m, res.reason
+    gap = float(m.group(1)) * 1e-3
+    assert 0.001 < gap < 0.03
+    # the direction of the shortfall: the closest approach with the orientation held (the numpy reference solver)
+    qc = res.q
+    for w in (10.0, 100.0, 1000.0):
+        qc = _solve_ik_reference(truth, out, qc, ["e1"], max_iter=2000, tol_pos=1e-10, tol_rot=1e-10,
+                                 damping=1e-9, l_rot=w).q
+    e, _ = tcp_error(truth, qc, out)
+    u = e[0, :3] / np.linalg.norm(e[0, :3])
+    for eps, reached in ((1e-4, True), (-1e-4, False)):
+        back = out.copy()
+        back[0, :3, 3] -= (gap + eps) * u
+        r = compensated_ik(truth, back, seed, ["e1"])
+        assert r.reached[0] == reached, r.reason
+        if not reached:
+            assert r.reason[0].startswith("out of reach by 0.100 mm: ")
 
 
 CELL = """
