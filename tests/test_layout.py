@@ -36,7 +36,7 @@ def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
 def test_the_readme_layout_names_every_module() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     layout = readme[readme.index("## Layout\n"):readme.index("## Robots\n")]
-    files = [p for d in ("kinematics", "kinematics/effects", "app", "app/routes") for p in (ROOT / d).glob("*.py")
+    files = [p for d in ("kinematics", "kinematics/effects", "app", "app/cli", "app/routes") for p in (ROOT / d).glob("*.py")
              if p.name != "__init__.py" or d == "kinematics/effects"]
     files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]
     missing = [str(p.relative_to(ROOT)) for p in files if f"`{p.name}`" not in layout]

@@ -1,0 +1,105 @@
+"""What the commands share: the argparse types (whole numbers, ratios, σ in mm, comma-separated numbers), the
+engine flags and the engine they open, the robot and model of ``--params``, measurement files and warnings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from kinematics.errors import CockpitError
+from kinematics.params_io import load_params
+from kinematics.robot import load_robot
+
+
+def warn(msgs: list[str]) -> None:
+    for m in msgs:
+        print(f"warning: {m}", file=sys.stderr)
+
+
+def load_data(path: str, robot):
+    from kinematics.measurements import read_measurements
+
+    data = read_measurements(path, robot)
+    warn(data.warnings)
+    return data
+
+
+def params_model(args: argparse.Namespace):
+    """The robot (``--robot``, else the one PARAMS.json names) and the model of ``--params``."""
+    doc_robot = None
+    try:
+        doc_robot = json.loads(Path(args.params).read_text()).get("robot")
+    except (OSError, ValueError, AttributeError):
+        pass  # load_params below gives the file's own error
+    robot = load_robot(args.robot or doc_robot or "kr360-rail")
+    model, _ = load_params(args.params, robot)
+    return robot, model
+
+
+def floats(text: str, n: int, flag: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n:
+        raise CockpitError(f"{flag} {text!r}: expected {n} comma-separated numbers")
+    return vals
+
+
+def coverage_arg(text: str) -> float | str:
+    """``--coverage``: ``auto`` or a ratio ≥ 0."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a ratio >= 0, got {text!r}")
+    return value
+
+
+def noise_mm_arg(text: str) -> float:
+    """``--noise-mm``: σ per axis [mm], finite, > 0 and ≤ 10 mm (0 divided by zero, a negative or NaN σ gave a
+    report with a negative or NaN floor)."""
+    from kinematics.diagnosis import NOISE_MM_MAX
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= NOISE_MM_MAX:
+        raise argparse.ArgumentTypeError(f"expected σ per axis in mm, > 0 and <= {NOISE_MM_MAX:g}, got {text!r}")
+    return value
+
+
+def whole_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: a whole number ≥ ``low`` (``--seed``: numpy refuses a negative seed with a traceback;
+    ``--max-steps`` ≥ 0; ``--threads`` ≥ 1)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = low - 1
+        if n < low:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {low}, got {text!r}")
+        return n
+    return parse
+
+
+count_arg, threads_arg = whole_at_least(0), whole_at_least(1)
+
+
+def engine_flags(s: argparse.ArgumentParser, default: str = "one per CPU") -> None:
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help=f"local dask workers (default: {default}; 0: in this process)")
+    g.add_argument("--scheduler", help="address of a dask scheduler (tcp://HOST:8786) whose workers do the work")
+
+
+def engine_args(args: argparse.Namespace):
+    from kinematics.engine import open_engine
+
+    return open_engine(workers=args.workers, scheduler=args.scheduler)

@@ -1,0 +1,168 @@
+"""``cockpit calibrate``: solve the model's parameters, validate on held-out poses."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from kinematics.effects.tracker import TrackerFrame
+from kinematics.errors import CockpitError, FitFailed
+from kinematics.measurements import Dataset, atomic_write
+from kinematics.model import FlexibleModel
+from kinematics.params_io import load_params, save_params
+from kinematics.robot import Robot, load_robot
+from kinematics.spec import EffectInstance
+
+from .args import count_arg, coverage_arg, load_data, warn
+
+
+def _spec(robot: Robot, text: str) -> list[EffectInstance]:
+    """``--model``: a spec, or the path of a JSON spec file (the CLI's choice; the library never reads a spec
+    string as a path)."""
+    from kinematics.spec import parse_spec, parse_spec_file
+
+    if text.strip().endswith(".json") and Path(text.strip()).is_file():
+        return parse_spec_file(robot, text.strip())
+    return parse_spec(robot, text)
+
+
+def _coverage(args: argparse.Namespace, model: FlexibleModel, train: Dataset) -> dict | None:
+    """``--coverage R|auto``: fix the geometric parameters the training poses cover poorly (kinematics/extrapolation.py)."""
+    if args.coverage is None:
+        return None
+    from kinematics.extrapolation import fix_uncovered
+
+    if args.from_params:
+        raise CockpitError("--coverage starts from the nominal model: it cannot be combined with --from")
+    cov = fix_uncovered(model, train, args.coverage)
+    print(f"coverage: ratio {cov['ratio']:g}; fixed for poor coverage: {', '.join(cov['uncovered']) or 'none'}")
+    return cov
+
+
+def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Dataset) -> dict | None:
+    """``--extrapolation auto``: the model family chosen for extrapolation by a leave-block-out cross-validation
+    over the training poses (kinematics/extrapolation.py)."""
+    if args.extrapolation is None:
+        return None
+    from kinematics.extrapolation import extrapolate
+
+    if args.from_params or args.coverage is not None:
+        raise CockpitError("--extrapolation starts from the nominal model and chooses the coverage itself: it cannot "
+                           "be combined with --from or --coverage")
+    ext = extrapolate(model, train)
+    cv = ext["cv_rms_mm"]
+    none = "failed" if cv.get("none", 0.0) is None else f"{cv.get('none', float('nan')):.4f} mm"
+    print(f"extrapolation: chose {ext['chosen']} (leave-block-out CV RMS {cv[ext['chosen']]:.4f} mm over "
+          f"{ext['folds']} folds of {ext['fold_poses']} poses; none {none})"
+          + (f"; {len(ext['failed'])} candidates not scored, a fold's refit failed: {', '.join(ext['failed'])}"
+             if ext["failed"] else ""))
+    return ext
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from kinematics.calibrate import calibrate
+    from kinematics.registration import register
+    from kinematics.validation import table
+
+    from ..services import seen_holdout, train_holdout
+
+    robot = load_robot(args.robot)
+    data = load_data(args.data, robot)
+    spec = _spec(robot, args.model)
+    if args.from_params:
+        model, _ = load_params(args.from_params, robot)
+        model = model.with_effects(spec)
+        names = {(e.effect, e.location) for e in spec}
+        reg = model.registry
+        reg.active[:] = [(p.effect, p.location) in names for p in reg.params]
+        if model.has(TrackerFrame.name) and (TrackerFrame.name, "-") in names:
+            register(model, data, solve_targets=False)
+    else:
+        model = FlexibleModel(robot, spec)
+    given = load_data(args.holdout, robot) if args.holdout else None
+    train, hold, hold_ids = train_holdout(data, given, args.holdout_fraction, args.seed)
+    if given is not None and hold is not None and (seen := seen_holdout(train, hold, args.holdout)[1]):
+        warn([seen])
+    extrapolation = _extrapolation(args, model, train)
+    coverage = _coverage(args, model, train)
+
+    def progress(it: int, cost: float, step: float) -> None:
+        if args.verbose:
+            print(f"  iteration {it:3d}  cost {cost:.6e} m²  step {step:.3e}", file=sys.stderr)
+
+    try:
+        cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
+                        progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
+    except FitFailed as exc:  # keep the failed fit's report for a look; no parameter file
+        if args.report and exc.report is not None:
+            atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
+        raise
+    rep = cal.report
+    if coverage is not None:
+        rep["coverage"] = coverage
+    if extrapolation is not None:
+        rep["extrapolation"] = extrapolation
+    rep["data"] = args.data
+    rep["holdout_file"] = args.holdout
+    save_params(cal.model, args.out, calibration={"data": args.data, "holdout": args.holdout or hold_ids,
+                                                  "training_rms_mm": rep["training"]["rms_mm"]})
+    if args.report:
+        atomic_write(args.report, json.dumps(rep, indent=1, default=float) + "\n")
+    t = rep["training"]
+    print(f"{robot.name}: {rep['n_parameters_fitted']} parameters fitted on {t['poses']} poses "
+          f"({t['readings']} readings), training RMS {t['rms_mm']:.4f} mm, {t['iterations']} iterations"
+          + ("" if t["converged"] else " (not converged)"))
+    ident = rep["identifiability"]
+    if ident:
+        print(f"identifiability: condition number {ident['condition_number']:.1f}, "
+              f"{len(rep['fixed_parameters'])} dependent parameters fixed"
+              + (f" (e.g. {', '.join(rep['fixed_parameters'][:3])})" if rep["fixed_parameters"] else ""))
+    if rep["outliers"]:
+        print(f"outliers flagged: {len(rep['outliers'])}: " + ", ".join(
+            f"pose {o['pose']} {o['smr']} ({o['error_mm']:.3f} mm)" for o in rep["outliers"][:8]))
+    if cal.selection:
+        dropped = [s["term"] for s in cal.selection if s["action"] == "dropped"]
+        kept = [s["term"] for s in cal.selection if s["action"] == "kept"]
+        print(f"term selection (BIC): kept {len(kept)}, dropped {len(dropped)}"
+              + (f": {', '.join(dropped)}" if dropped else ""))
+    if "holdout" in rep:
+        h = rep["holdout"]
+        print(f"held-out: {h['poses']} poses, {h['readings']} readings"
+              + (", tracker frame refitted on them" if h["tracker"] == "refit" else ""))
+        if h["tracker"] == "same" and h["calibrated"]["all_targets"].get("rms_mm", 0) > 50 * max(t["rms_mm"], 1e-6):
+            print("warning: the held-out error is far above the training error: if the held-out file was measured "
+                  "from another tracker station, use --holdout-tracker refit", file=sys.stderr)
+        print(table({"nominal": h["nominal"], "calibrated": h["calibrated"]}))
+    print(f"{args.out}: {len(cal.model.registry)} parameters" + (f"; {args.report}: report" if args.report else ""))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    s = sub.add_parser("calibrate", help="solve the model's parameters from measurements")
+    s.add_argument("data", help="measurement file (CSV)")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--model", default="seed", help="preset (rigid, seed, full) or spec")
+    s.add_argument("--holdout", help="held-out measurement file for validation")
+    s.add_argument("--holdout-tracker", choices=("same", "refit"), default="same",
+                   help="refit: the held-out file was measured from another tracker station; its tracker frame "
+                        "(only) is fitted again before validation")
+    s.add_argument("--holdout-fraction", type=float, default=0.2,
+                   help="without --holdout: fraction of poses held out at random (recorded in the report)")
+    s.add_argument("--seed", type=count_arg, default=0, help="seed of the held-out split")
+    s.add_argument("--select", choices=("none", "bic"), default="none",
+                   help="automatic term selection (backward elimination by BIC)")
+    s.add_argument("--coverage", metavar="R|auto", type=coverage_arg,
+                   help="fix the geometric parameters whose coverage ratio (training poses / poses over the joint "
+                        "limits) is below R, or choose R by a leave-range-out cross-validation (auto); for models that "
+                        "must extrapolate beyond the training joint ranges")
+    s.add_argument("--extrapolation", choices=("auto",),
+                   help="auto: choose among none, priors towards nominal and coverage ratios by a leave-block-out "
+                        "cross-validation (a quarter of the training poses at each end of each joint's range held "
+                        "back); for models that must extrapolate beyond the training joint ranges")
+    s.add_argument("--from", dest="from_params", help="start from an earlier PARAMS.json; refit only --model's effects")
+    s.add_argument("--out", required=True, help="PARAMS.json to write")
+    s.add_argument("--report", help="REPORT.json to write")
+    s.add_argument("--verbose", action="store_true", help="print solver progress")
+    s.set_defaults(func=cmd_calibrate)

@@ -1,0 +1,48 @@
+"""``cockpit compensate``: joint commands that put the real TCP on target poses."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from kinematics.measurements import atomic_write
+
+from .args import params_model, threads_arg
+
+
+def cmd_compensate(args: argparse.Namespace) -> int:
+    from kinematics.measurements import read_targets
+    from kinematics.tape import parallel_kernels
+
+    from ..services import compensate_targets
+
+    robot, model = params_model(args)
+    tg = read_targets(args.targets, robot)
+    with parallel_kernels(args.threads):
+        res, lines = compensate_targets(model, tg, args.frame, args.tcp, str(args.params))
+    tcp = args.tcp or (robot.tcps[0].name if robot.tcps else "TCP")
+    atomic_write(args.out, "\n".join(lines) + "\n")
+    bad = np.flatnonzero(~res.reached)
+    ok = res.reached
+    print(f"{args.out}: {len(tg.pose_ids)} targets (TCP {tcp}), max residual "
+          f"{res.pos_err[ok].max(initial=0) * 1e6:.3f} µm / {res.rot_err[ok].max(initial=0) * 1e6:.3f} µrad"
+          + (f"; {len(bad)} not reached:" if len(bad) else ""))
+    for k in bad[:20]:
+        print(f"  {tg.pose_ids[k]}: {res.reason[k]}")
+    return 0 if len(bad) == 0 else 1
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    s = sub.add_parser("compensate", help="joint commands that put the real TCP on target poses")
+    s.add_argument("targets", help="TARGETS.csv: pose, x, y, z [mm] + rx, ry, rz [deg] or qw, qx, qy, qz")
+    s.add_argument("--params", required=True)
+    s.add_argument("--robot", help="default: the robot named in PARAMS.json")
+    s.add_argument("--frame", choices=("tracker", "world"), default="tracker",
+                   help="frame of the targets: the tracker (cell measurement) frame the calibration is tied to, "
+                        "or the calibrated model's world frame")
+    s.add_argument("--tcp", help="the named TCP of the cell file to put on the targets (default: the first, TCP)")
+    s.add_argument("--threads", type=threads_arg, default=1,
+                   help="split batches of targets over N of numba's threads (default 1; the same joints bit for bit)")
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_compensate)

@@ -1,0 +1,82 @@
+"""``cockpit poses``: a pose set in a working volume (random or D-optimal, ordered for travel)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from kinematics.errors import CockpitError
+from kinematics.measurements import atomic_write
+from kinematics.robot import load_robot
+
+from .args import count_arg, floats
+
+
+def cmd_poses(args: argparse.Namespace) -> int:
+    from kinematics.poses import add_repeats, optimal_pose_set, pose_ids, random_pose_set
+
+    robot = load_robot(args.robot)
+    volume = np.array(floats(args.volume, 6, "--volume")) / 1000.0
+    if np.any(np.abs(volume[3:] - volume[:3]) < 1e-6):
+        raise CockpitError("--volume: X0,Y0,Z0,X1,Y1,Z1 must span a box (every side longer than zero)")
+    if args.count < 1:
+        raise CockpitError("--count must be at least 1")
+    rail = None
+    if args.rail:
+        a, b = floats(args.rail, 2, "--rail")
+        j = robot.joints[0]
+        if j.kind != "prismatic":
+            raise CockpitError(f"--rail: {robot.name} has no rail (its first joint {j.name} is {j.kind})")
+        rail = (max(min(a, b) / 1000.0, j.lower), min(max(a, b) / 1000.0, j.upper))
+    rng = np.random.default_rng(args.seed)
+    orient = float(np.radians(args.orientation_deg))
+    try:
+        if args.method == "optimal":
+            ps = optimal_pose_set(robot, volume, args.count, orient, rng, spec=args.model, rail=rail,
+                                  criterion=args.criterion)
+        else:
+            ps = random_pose_set(robot, volume, args.count, orient, rng, rail)
+        ps = add_repeats(robot, ps, args.repeats, args.repeat_visits)
+    except ValueError as exc:
+        raise CockpitError(str(exc)) from None
+    ids = pose_ids(ps)
+    q_file = robot.to_file(ps.q)
+    lines = [f"# cockpit poses: robot {robot.name}, volume {args.volume} mm, ±{args.orientation_deg:g} deg, "
+             f"method {args.method}, seed {args.seed}",
+             f"# estimated collection time {ps.collection_time_s / 3600:.2f} h",
+             ",".join(["pose", *robot.joint_names, "visible"])]
+    for k in range(len(ids)):
+        vis = ";".join(t.name for t, v in zip(robot.targets, ps.visible[k], strict=True) if v)
+        lines.append(",".join([ids[k], *(f"{v:.6f}" for v in q_file[k]), vis]))
+    atomic_write(args.out, "\n".join(lines) + "\n")
+    n_rev = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
+    n_conf = 0 if ps.repeat_of is None else len(np.unique(ps.repeat_of[ps.repeat_of >= 0]))
+    msg = f"{args.out}: {len(ids) - n_rev} poses ({args.method})" \
+          + (f" + {n_rev} revisits of {n_conf} configurations (repeatability)" if n_rev else "") \
+          + f", {int(ps.visible.sum())} targets visible, " \
+          f"estimated collection time {ps.collection_time_s / 3600:.2f} h"
+    if ps.condition_number is not None:
+        msg += f", condition number {ps.condition_number:.1f} ({args.model} model)"
+    print(msg)
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    s = sub.add_parser("poses", help="generate a pose set in a working volume")
+    s.add_argument("--robot", default="kr360-rail")
+    s.add_argument("--volume", required=True, help="X0,Y0,Z0,X1,Y1,Z1 in mm, world frame")
+    s.add_argument("--count", type=int, required=True)
+    s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
+    s.add_argument("--rail", help="A,B: rail positions to use [mm]")
+    s.add_argument("--method", choices=("random", "optimal"), default="random")
+    s.add_argument("--model", default="seed", help="model spec the optimal set is chosen for")
+    s.add_argument("--criterion", choices=("d", "i"), default="d",
+                   help="optimal design: d = D-optimal (log det), i = I-optimal (prediction variance over the volume)")
+    s.add_argument("--repeats", type=int, default=3,
+                   help="configurations visited several times, spread over the collection (ISO 9283 repeatability; "
+                        "0: none)")
+    s.add_argument("--repeat-visits", type=int, default=3, help="visits of each repeated configuration in all")
+    s.add_argument("--seed", type=count_arg, default=0)
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_poses)
