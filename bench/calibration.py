@@ -230,9 +230,9 @@ def bench_refit(robot, quick: bool) -> None:
     cands = ([f"joint_error_map@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
              + [f"joint_harmonic@{j}(orders=2,3)" for j in joints] + [f"joint_compliance@{j}" for j in joints[1:4]])
     _refits(cal.model, train, cands)
-    from kinematics.diagnosis import _hold_near_dependent
+    from kinematics.diagnosis.fit import hold_near_dependent
 
-    held, names = _hold_near_dependent(cal.model, train, 1e-5)
+    held, names = hold_near_dependent(cal.model, train, 1e-5)
     print(f"the same refits as the diagnosis runs them, its near-dependent parameters held ({', '.join(names)}):")
     _refits(held, train, cands)
     print("the same refits with a 0.05° prior on the candidate's angle parameters (what a physical prior does to "

@@ -15,6 +15,7 @@ and k small solves — and the same Jacobian serves every prior weight tried (:f
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -177,13 +178,21 @@ def _trace_of(inv: Array, Ds: Array) -> float:
     return float(2.0 * np.sum(np.triu(inv) * Ds) - np.sum(np.diag(inv) * np.diag(Ds)))
 
 
-def _solve(A: Array, b: Array) -> Array:
+def cholesky_solver(A: Array) -> Callable[[Array], Array]:
+    """A solver of the symmetric positive (semi-)definite system A x = b, factored once: ``A`` scaled to unit
+    diagonal with :data:`RIDGE` (:func:`_unit`), Cholesky (LAPACK potrf + potrs: the bits of
+    solve(assume_a="pos"), without its condition estimate); least squares where the factor fails. The one
+    Cholesky of the cross-validation, the linearised steps and the walks of :mod:`kinematics.solver`."""
     scale, As = _unit(A)
-    try:  # Cholesky (LAPACK potrf + potrs): the bits of solve(assume_a="pos"), without its condition estimate
+    try:
         cf = scipy.linalg.cho_factor(As)  # As kept for the fallback below
-        return np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False), dtype=float) / scale
     except (np.linalg.LinAlgError, ValueError):
-        return np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
+        return lambda b: np.asarray(np.linalg.lstsq(As, b / scale, rcond=1e-12)[0], dtype=float) / scale
+    return lambda b: np.asarray(scipy.linalg.cho_solve(cf, b / scale, check_finite=False), dtype=float) / scale
+
+
+def _solve(A: Array, b: Array) -> Array:
+    return cholesky_solver(A)(b)
 
 
 RIDGE = 1e-10

@@ -26,6 +26,12 @@ Minimises, over the active parameters x [SI],
   the residual estimate); the effective number of parameters is the trace of the hat matrix (``n_effective``,
   for BIC and the degrees of freedom of σ̂);
 - a progress callback ``(iteration, cost, step)`` and cancellation through ``should_stop()``.
+
+The MAP least squares (ρ(e) = ½e², gross errors beyond 6 robust σ left out, :func:`map_objective`) has two more
+damped steps here, for fits from a linearisation shared by many models (the diagnosis' candidates,
+:mod:`kinematics.diagnosis.fit`): :func:`ladder_step`, one Gauss–Newton step on a :class:`kinematics.crossval.System`
+damped along a fixed ladder of λ until it lowers the objective, which says whether the step was linear; and
+:func:`geodesic_fit`, Levenberg–Marquardt with geodesic acceleration to convergence.
 """
 
 from __future__ import annotations
@@ -39,14 +45,15 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse
 
-from .crossval import normal_of
+from .crossval import System, cholesky_solver, linearise, normal_of
 from .errors import CockpitError
 from .identifiability import Identifiability, correlations, fix_unidentifiable, upper_pairs
 from .measurements import Dataset
 from .model import FlexibleModel
 from .params import Registry
-from .residuals import residuals
+from .residuals import Residuals, residuals
 from .transforms import Array
+from .validation import gross_errors, rss_of
 
 CHI3_MEDIAN = 1.5382
 """Median of a χ₃ variable: the median 3D error norm is 1.538 σ per axis for Gaussian noise."""
@@ -459,3 +466,89 @@ def solve(model: FlexibleModel, data: Dataset, opts: SolveOptions | None = None,
                 for k in np.flatnonzero(mask)]
     return SolveResult(run.cost, rms, run.iterations, run.converged, sig, outliers, ident, fixed, corr, run.history,
                        n_effective=n_eff, sigma_ref=s_ref_used, passes=passes, evaluations=run.evaluations)
+
+
+# ---------------------------------------------------------------------------------------------- MAP least squares
+DAMPING = (1e-6, 1e-4, 1e-2, 1.0)
+"""Marquardt's λ (on diag of the normal matrix) a candidate's step tries in turn until it lowers the objective."""
+
+
+LINEAR_TOL = 1e-3
+"""A candidate's fit has converged when the training RSS a step reaches is within this fraction of the RSS its
+linearisation promised — the model is linear over the step, so that linearisation's figures describe the model
+reached — and a step from there promises less than this fraction of the objective (:func:`_promises_more`)."""
+
+
+def map_objective(m: FlexibleModel, r: Array, sigma: float) -> float:
+    """The MAP least-squares objective at ``m``'s values whose residuals are ``r``: RSS + σ² |prior rows|²."""
+    pr = m.registry.prior_rows()[0]
+    return rss_of(r) + sigma**2 * float(pr @ pr)
+
+
+def ladder_step(m: FlexibleModel, train: Dataset, sigma: float, sys_: System, normal: tuple[Array, Array],
+                 res: Residuals) -> float | None:
+    """One Gauss–Newton step of ``m`` on its linearisation ``sys_`` (normal matrix and gradient ``normal``),
+    damped as far as needed to lower the objective. The training RSS reached when the step was linear (or no step
+    helps: the values are the fit); None when it was not, or had to be damped (``m`` moved there: the fit is to be
+    walked on — a damped step can be linear too, but it stops short of the linearisation's minimum: on series D
+    the all-joint table's damped step reached 3.98e-5 m², the walk goes on to 2.83e-5)."""
+    reg = m.registry
+    x0, f0 = reg.get_active(), map_objective(m, res.r, sigma)
+    for lam in DAMPING:
+        d = sys_.step(*normal, lam)
+        reg.set_active(x0 + d)
+        r1 = residuals(m, train, jacobian=False).r
+        if map_objective(m, r1, sigma) <= f0:
+            if lam != DAMPING[0]:
+                return None
+            # linear: on the system's rows, the RSS it promised (on the rows beyond 6 robust σ at the new values
+            # the RSS is lower: the better a candidate, the more readings it leaves out as gross errors)
+            same = float(np.sum((r1 if sys_.keep is None else r1[sys_.keep]) ** 2))
+            return rss_of(r1) if abs(same - sys_.rss(d)) <= LINEAR_TOL * same else None
+    reg.set_active(x0)
+    return rss_of(res.r)
+
+
+WALK_STEPS = 60
+"""Cap on the accelerated Levenberg–Marquardt steps of the chosen candidate's fit."""
+
+
+WALK_TOL = 1e-6
+"""The chosen candidate's fit has converged when a step lowers the objective by less than this fraction."""
+
+
+def geodesic_fit(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals) -> None:
+    """``m`` fitted in place (the MAP least squares of :func:`fit_candidate`) from its values, whose residuals
+    and Jacobian are ``res``, by Levenberg–Marquardt with geodesic acceleration (Transtrum, Machta & Sethna,
+    Phys. Rev. E 83, 036701, 2011): the step v of the damped normal equations plus half the second-order
+    correction a = −(A + λD)⁻¹ Jᵀ r_vv, r_vv the residuals' second directional derivative along v (one evaluation
+    without Jacobian at x + h v), kept while |a| ≤ |v| · 3/8 (D-norms). A curved valley of near-dependent
+    parameters — a table whose mean and slope trade against joint offsets and link geometry — is then followed
+    in a dozen steps, where plain damping crawls it in fifty."""
+    reg, lam, h = m.registry, 1e-6, 0.1
+    whole = np.zeros(train.n_poses, dtype=int)
+    for _ in range(WALK_STEPS):
+        keep = np.repeat(~gross_errors(np.linalg.norm(res.r.reshape(-1, 3), axis=1)), 3)
+        assert res.J is not None
+        J, r = (res.J, res.r) if keep.all() else (res.J[keep], res.r[keep])
+        lin = linearise(m, train, whole, sigma, res, rows=False)
+        x0, f0, dn = reg.get_active(), map_objective(m, res.r, sigma), np.sqrt(np.diag(lin.A))
+        for _inner in range(20):
+            solve_ = cholesky_solver(lin.A + lam * np.diag(np.diag(lin.A)))
+            v = -solve_(lin.g)
+            reg.set_active(x0 + h * v)
+            r_vv = (2.0 / h) * ((residuals(m, train, jacobian=False).r[keep] - r) / h - J @ v)
+            a = -solve_(J.T @ r_vv)
+            reg.set_active(x0 + v + 0.5 * a)
+            r1 = residuals(m, train, jacobian=False).r
+            f1 = map_objective(m, r1, sigma)
+            if f1 < f0 and 2.0 * np.linalg.norm(a * dn) <= 0.75 * np.linalg.norm(v * dn):
+                lam = max(lam / 3.0, 1e-15)
+                break
+            reg.set_active(x0)
+            lam *= 4.0
+        else:
+            return
+        if f0 - f1 < WALK_TOL * f1:
+            return
+        res = residuals(m, train)

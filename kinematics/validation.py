@@ -124,3 +124,9 @@ def table(rows: dict[str, dict]) -> str:
     line("orientation RMS [deg]", lambda r: r["orientation"]["rms_deg"])
     line("gross errors left out", lambda r: float(len(r["outliers"])))
     return "\n".join(lines)
+
+
+def rss_of(r: Array) -> float:
+    """Residual sum of squares [m²] of stacked residuals (K·3,), gross errors left out."""
+    e = r.reshape(-1, 3)
+    return float(np.sum(e[~gross_errors(np.linalg.norm(e, axis=1))] ** 2))

@@ -131,13 +131,13 @@ def _linearised_step(kr360, truth: str, model: str, seed: int):
     """A calibrated model, its linearisation, the pose folds and σ on a simulated cell."""
     from kinematics.calibrate import calibrate
     from kinematics.crossval import pose_folds
-    from kinematics.diagnosis import _linearise
+    from kinematics.diagnosis.fit import linearise_base
 
     train, _ = _cell(kr360, truth, seed)
     sigma = noise_floor(train)[0]
     assert sigma is not None
     cal = calibrate(FlexibleModel(kr360, model), train, None)
-    return train, _linearise(cal.model, train, sigma), pose_folds(train, 5, 0), sigma
+    return train, linearise_base(cal.model, train, sigma), pose_folds(train, 5, 0), sigma
 
 
 def _solver_fit(base, c, train, sigma):
@@ -150,18 +150,20 @@ def _solver_fit(base, c, train, sigma):
 
 def test_candidate_fit_from_the_shared_linearisation_equals_the_solvers(kr360):
     from kinematics.crossval import cv_rms
-    from kinematics.diagnosis import Candidate, _fit_candidate, _rss, _start
+    from kinematics.diagnosis import Candidate
+    from kinematics.diagnosis.fit import fit_candidate, start_linearised
+    from kinematics.diagnosis.floor import rss_at
     from kinematics.residuals import residuals
 
     train, base, folds, sigma = _linearised_step(kr360, "rigid+joint_compliance@q3", "rigid", 3)
     c = Candidate("joint_compliance", "q3")
     m2 = base.model.with_effects(c.instances)
-    shared, full = _start(base, m2, train), residuals(m2, train)
+    shared, full = start_linearised(base, m2, train), residuals(m2, train)
     # the base's columns reused, the candidate's evaluated alone: the full Jacobian of the candidate model
     assert np.allclose(shared.J, full.J, rtol=0, atol=1e-12 * np.abs(full.J).max())
-    m, _, fit, rss = _fit_candidate(base, c, train, sigma, folds)
+    m, _, fit, rss = fit_candidate(base, c, train, sigma, folds)
     ref = _solver_fit(base, c, train, sigma)
-    assert rss == pytest.approx(_rss(ref, train), rel=1e-3) and rss < 0.2 * base.rss
+    assert rss == pytest.approx(rss_at(ref, train), rel=1e-3) and rss < 0.2 * base.rss
     assert fit.cv_rms == pytest.approx(cv_rms(ref, train, folds, sigma), rel=1e-3)
     k = m.registry.index("joint_compliance.q3.c")
     assert m.registry.values[k] == pytest.approx(ref.registry.values[k], rel=1e-3)
@@ -169,15 +171,17 @@ def test_candidate_fit_from_the_shared_linearisation_equals_the_solvers(kr360):
 
 def test_candidate_far_from_linear_is_walked_to_the_solvers_fit(kr360):
     from kinematics.crossval import cv_rms
-    from kinematics.diagnosis import Candidate, _fit_candidate, _rss
+    from kinematics.diagnosis import Candidate
+    from kinematics.diagnosis.fit import fit_candidate
+    from kinematics.diagnosis.floor import rss_at
 
     # the tracker frame withheld: a rigid transform at the root of millimetres and milliradians, which a first
     # Gauss–Newton step from the base does not reach (the fit is walked on, the figures taken there)
     train, base, folds, sigma = _linearised_step(kr360, "rigid", "smr_offset+link_geometry+joint_offset", 5)
     c = Candidate("rail_geometry", "e1")
-    _, _, fit, rss = _fit_candidate(base, c, train, sigma, folds)
+    _, _, fit, rss = fit_candidate(base, c, train, sigma, folds)
     ref = _solver_fit(base, c, train, sigma)
-    assert rss == pytest.approx(_rss(ref, train), rel=1e-3) and rss < 0.01 * base.rss
+    assert rss == pytest.approx(rss_at(ref, train), rel=1e-3) and rss < 0.01 * base.rss
     assert fit.cv_rms == pytest.approx(cv_rms(ref, train, folds, sigma), rel=1e-3)
 
 
@@ -188,7 +192,7 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
     from conftest import data_file
 
     from kinematics.calibrate import calibrate
-    from kinematics.diagnosis import NEAR_TOL, _hold_near_dependent
+    from kinematics.diagnosis.fit import NEAR_TOL, hold_near_dependent
     from kinematics.measurements import read_measurements
     from kinematics.residuals import residuals
 
@@ -196,7 +200,7 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
     train = data.subset(np.arange(400))
     cal = calibrate(FlexibleModel(ur10, "rigid"), train, None)
     n_before = int(cal.model.registry.active.sum())
-    model, held = _hold_near_dependent(cal.model, train, 1e-5)
+    model, held = hold_near_dependent(cal.model, train, 1e-5)
     assert held and int(cal.model.registry.active.sum()) == n_before  # the calibration's model untouched
     reg = model.registry
     assert np.array_equal(reg.values, cal.model.registry.values)
@@ -218,22 +222,22 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
 def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
     """The step's test is made again at the fit the step would keep: a candidate that passed at its linear fit and
     fails once fitted to convergence is recorded as rejected and the next choice is fitted; none passing, none."""
-    from kinematics.diagnosis import _confirm, _passes
+    from kinematics.diagnosis.select import confirm, passes
 
     def cand(label, cv, n=10, rss=1.0):
         return {"label": label, "cv_rms_mm": cv, "bic": 0.0, "n_parameters": n, "effect": "joint_offset",
                 "log10_p": -20.0, "rss_over_noise": rss}
 
     bar = (-5.0, 1.0e-3)  # significant, and cross-validated below 1 mm
-    assert _passes(cand("a", 0.5), bar) and not _passes(cand("a", 1.5), bar)
+    assert passes(cand("a", 0.5), bar) and not passes(cand("a", 1.5), bar)
     a, b = cand("a", 0.5, n=5), cand("b", 0.6, n=50)
     fitted = {"a": cand("a", 24.0, n=5), "b": cand("b", 0.55, n=50)}
     tried = [a, b]
-    best, rejected = _confirm([a, b], tried, bar, lambda t: fitted[t["label"]])
+    best, rejected = confirm([a, b], tried, bar, lambda t: fitted[t["label"]])
     assert best is fitted["b"] and tried == [fitted["a"], fitted["b"]]
     assert rejected == [{"label": "a", "cv_rms_mm_linear": 0.5, "cv_rms_mm_fitted": 24.0, "log10_p_linear": -20.0,
                          "log10_p_fitted": -20.0, "rss_over_noise_linear": 1.0, "rss_over_noise_fitted": 1.0}]
-    best, rejected = _confirm([a], [a], bar, lambda t: cand("a", 2.0))
+    best, rejected = confirm([a], [a], bar, lambda t: cand("a", 2.0))
     assert best is None and [r["label"] for r in rejected] == ["a"]
 
 
@@ -276,16 +280,17 @@ def test_the_settled_base_is_at_the_candidates_optimum(kr360):
     # the step's model comes from the robust solver; settled (walked on the candidates' objective, the MAP least
     # squares), a Gauss–Newton step from it promises nothing more: a candidate's first step moves what it adds
     from kinematics.crossval import linearise
-    from kinematics.diagnosis import _objective, _settled
+    from kinematics.diagnosis.fit import settle
     from kinematics.residuals import residuals
+    from kinematics.solver import map_objective
 
     train, base, folds, sigma = _linearised_step(kr360, "rigid+joint_compliance@q3", "rigid", 3)
-    settled = _settled(base.model, train, sigma)
+    settled = settle(base.model, train, sigma)
     assert settled is not base.model
     before, after = (linearise(m, train, np.zeros(train.n_poses, dtype=int), sigma) for m in (base.model, settled))
     gain = [s.rss(s.step(s.A, s.g)) / s.rss(np.zeros(s.n)) for s in (before, after)]
     assert gain[1] > 1 - 1e-6 and gain[1] > gain[0]
-    assert _objective(settled, residuals(settled, train).r, sigma) <= _objective(base.model, base.res.r, sigma)
+    assert map_objective(settled, residuals(settled, train).r, sigma) <= map_objective(base.model, base.res.r, sigma)
 
 
 def test_threads_give_the_same_diagnosis(kr360):

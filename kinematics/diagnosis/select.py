@@ -1,0 +1,105 @@
+"""The selection rules and the forward search: a fitted candidate passes when significant (Bonferroni over the
+candidates, on its effective parameters) and it lowers the cross-validated RMS by the least gain; among those
+near the best, the lowest BIC, then the fewest parameters; the choice tested again once fitted to convergence."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+
+from ..measurements import Dataset
+from ..model import FlexibleModel
+from ..spec import EFFECTS
+from .candidates import Candidate
+from .fit import linearise_base, refit_best, settle, solve_chosen
+from .options import AT_FLOOR, DiagnoseOptions, Progress
+from .score import score_candidates
+from .verdict import step_record
+
+
+def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],
+            sigma: float, floor: float, opts: DiagnoseOptions, folds: np.ndarray, base: tuple[float, float],
+            say: Progress, should_stop: Callable[[], bool] | None
+            ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict]]:
+    """The forward search: add the best significant candidate until the cross-validated RMS sits at the floor or
+    nothing significant helps. Returns the final model, the steps, the first step's refitted candidates, the
+    held-out RMS of the final model and the candidates rejected once fitted to convergence (:func:`confirm`)."""
+    base_cv, base_hold = base
+    current_cv, current_hold = base
+    steps: list[dict] = []
+    ranked_first: list[dict] = []
+    rejected_all: list[dict] = []
+    threshold = np.log10(opts.alpha / max(len(cands), 1))
+    settled: FlexibleModel | None = None
+    for step in range(opts.max_steps):
+        if should_stop and should_stop():
+            break
+        say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
+        lin = linearise_base(settled or settle(model, train, sigma), train, sigma)
+        scored = score_candidates(lin.model, train, cands, sigma, lin.res, opts.threads)
+        tried = refit_best(lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
+        ranked_first = tried if step == 0 else ranked_first
+        bar = (threshold, current_cv * (1 - opts.min_gain))
+        best, rejected = confirm([t for t in tried if passes(t, bar)], tried, bar,
+                                  partial(solve_chosen, base=lin, train=train, hold=hold_rms, sigma=sigma,
+                                          folds=folds, should_stop=should_stop))
+        rejected_all += [{"step": step + 1, **r} for r in rejected]
+        if best is None:
+            break
+        steps.append(step_record(best, current_cv, current_hold, base_hold, floor))
+        model, settled = best["_model"], best["_settled"]
+        current_hold, current_cv = best["holdout_rms_mm"] / 1e3, best["cv_rms_mm"] / 1e3
+        added = {(i.effect, i.location) for i in best["_candidate"].instances}
+        cands = [c for c in cands if (c.effect, c.location) not in added and not (
+            c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
+        if current_cv <= AT_FLOOR * floor:
+            break
+    return model, steps, ranked_first, current_hold, rejected_all
+
+
+def passes(t: dict, bar: tuple[float, float]) -> bool:
+    """Whether a fitted candidate passes a step's test: significant (log10 p below ``bar[0]``) and a cross-validated
+    RMS below ``bar[1]`` [m] (the current one less the least gain a step must bring)."""
+    return bool(t["log10_p"] < bar[0] and t["cv_rms_mm"] / 1e3 < bar[1])
+
+
+def _choose(ok: list[dict]) -> dict:
+    """Of the candidates within 2 % of the best cross-validated RMS, the lowest BIC on the training data (fit
+    against effective parameters); BIC differences below 2 are no evidence (Kass & Raftery): among those the
+    fewest parameters, then the earlier effect of the vocabulary (offsets and geometry before flexibility and
+    maps) — a stand-in with more parameters is not bought with an insignificant gain."""
+    lowest = min(t["cv_rms_mm"] for t in ok)
+    near = [t for t in ok if t["cv_rms_mm"] <= lowest * 1.02]
+    min_bic = min(t["bic"] for t in near)
+    near = [t for t in near if t["bic"] <= min_bic + 2.0]
+    return min(near, key=lambda t: (t["n_parameters"], EFFECTS.index(t["effect"]), t["bic"]))
+
+
+def confirm(ok: list[dict], tried: list[dict], bar: tuple[float, float],
+             solve_: Callable[[dict], dict]) -> tuple[dict | None, list[dict]]:
+    """The step's candidate: the choice (:func:`_choose`) among those that passed at their linear fit, fitted to
+    convergence (``solve_``) and tested again there — a large table can pass from its linear start and fail once
+    fitted: the linearised cross-validation cannot see a fit that interpolates its data (each fold's residuals
+    are ~0 already, so leaving a fold out moves nothing: TIAGo's 37 postures, a 246-parameter torso map,
+    cross-validated 0.0001 mm at its linear fit and 24 mm refitted); then the next choice.
+    Returns it (None: none passed) and the rejected ones; ``tried`` gets the fitted figures."""
+    rejected: list[dict] = []
+    while ok:
+        pick = _choose(ok)
+        solved = solve_(pick)
+        tried[:] = [solved if t["label"] == solved["label"] else t for t in tried]
+        if passes(solved, bar):
+            return solved, rejected
+        rejected.append(_rejected_record(pick, solved))
+        ok = [t for t in ok if t is not pick]
+    return None, rejected
+
+
+def _rejected_record(pick: dict, solved: dict) -> dict:
+    """A chosen candidate that passed the test at its linear fit but not once fitted to convergence (REPORT.json
+    ``rejected_after_fit``): both cross-validated RMS and p-values."""
+    return {"label": solved["label"], "cv_rms_mm_linear": pick["cv_rms_mm"], "cv_rms_mm_fitted": solved["cv_rms_mm"],
+            "log10_p_linear": pick["log10_p"], "log10_p_fitted": solved["log10_p"],
+            "rss_over_noise_linear": pick["rss_over_noise"], "rss_over_noise_fitted": solved["rss_over_noise"]}

@@ -1,0 +1,88 @@
+"""Step 4, how far: the verdict against the floor, the warning when the added effects raise the held-out RMS,
+the hand-off to the remaining-gap breakdown (:mod:`kinematics.breakdown`) and REPORT.json."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..breakdown import remaining_breakdown
+from ..calibrate import Calibration
+from ..measurements import Dataset
+from ..model import FlexibleModel
+from ..residuals import residuals
+from ..robot import Robot
+from ..spec import EffectInstance, sort_instances
+from ..validation import gross_errors
+from .options import AT_FLOOR, DiagnoseOptions
+
+
+def make_verdict(steps: list[dict], base_hold: float, current_hold: float, floor: float, where_after: list[dict]) -> dict:
+    if not steps:
+        status = "none" if base_hold <= AT_FLOOR * floor else "unexplained"
+    else:
+        status = "explained" if current_hold <= AT_FLOOR * floor else "partly_explained"
+    verdict = {"status": status, "remaining_rms_mm": current_hold * 1e3, "remaining_vs_floor": current_hold / floor,
+               "baseline_vs_floor": base_hold / floor}
+    if status in ("unexplained", "partly_explained"):
+        verdict["unexplained_where"] = [f for f in where_after if f["log10_p"] < -6 and f["strength"] > 0.02][:5]
+    if steps and current_hold > base_hold:
+        verdict["warning"] = (f"the added effects raise the held-out RMS ({base_hold * 1e3:.4f} → "
+                              f"{current_hold * 1e3:.4f} mm): what the training poses chose does not carry over to "
+                              "the held-out poses (too few training poses, or the held-out set measured on another "
+                              "day or outside the training poses' joint ranges); use the current model")
+    return verdict
+
+
+def make_report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectInstance], cal: Calibration,
+            sets: tuple[Dataset, Dataset, np.ndarray], noise: tuple[float, float, str], base: tuple[float, float],
+            wheres: tuple[list[dict], list[dict]],
+            ranked_first: list[dict], n_candidates: int, steps: list[dict], verdict: dict, model: FlexibleModel,
+            opts: DiagnoseOptions) -> dict:
+    """REPORT.json of the diagnosis."""
+    train, hold, folds = sets
+    sigma, floor, floor_source = noise
+    base_cv, base_hold = base
+    where_before, where_after = wheres
+    base_train = cal.result.rms
+    return {
+        "noise_floor_mm": floor * 1e3,
+        "noise_sigma_axis_mm": sigma * 1e3,
+        "noise_floor_source": floor_source,
+        "baseline": {"model": spec if isinstance(spec, str) else "+".join(e.label for e in insts),
+                     "calibration_rms_mm": base_train * 1e3, "cv_rms_mm": base_cv * 1e3,
+                     "holdout_rms_mm": base_hold * 1e3, "n_parameters": int(cal.model.registry.active.sum())},
+        "data": {"training_poses": train.n_poses, "training_readings": train.n_obs, "holdout_poses": hold.n_poses,
+                 "holdout_readings": hold.n_obs, "holdout_tracker": opts.holdout_tracker},
+        "sources": {
+            "selection": f"training poses only: score tests, likelihood-ratio tests and {len(np.unique(folds))}-fold "
+                         "cross-validation over training poses (cv_rms_mm) choose the effects and prior weights",
+            "holdout_rms_mm": "held-out poses, never used for a choice: the reported figures"
+                              + ("; their tracker frame (only) fitted again on them before each figure "
+                                 "(--holdout-tracker refit)" if opts.holdout_tracker == "refit" else ""),
+            "where": "held-out residuals", "remaining_breakdown": "held-out residuals of the final model"},
+        "where": where_before,
+        "where_after": where_after,
+        "candidates": [{k: v for k, v in t.items() if not k.startswith("_")} for t in ranked_first],
+        "n_candidates": n_candidates,
+        "steps": steps,
+        "verdict": verdict,
+        "final_model": [e.label for e in sort_instances(robot, model.effects)],
+    }
+
+
+def step_record(best: dict, cv_before: float, hold_before: float, base_hold: float, floor: float) -> dict:
+    return {"effect": best["effect"], "location": best["location"], "options": best["options"],
+            "label": best["label"], "cv_rms_mm_before": cv_before * 1e3, "cv_rms_mm_after": best["cv_rms_mm"],
+            "holdout_rms_mm_before": hold_before * 1e3, "holdout_rms_mm_after": best["holdout_rms_mm"],
+            "p_value": best["p_value"], "log10_p": best["log10_p"], "n_parameters": best["n_parameters"],
+            "n_effective": best["n_effective"],
+            "gap_closed": float((hold_before - best["holdout_rms_mm"] / 1e3) / max(base_hold - floor, 1e-12))}
+
+
+def hold_breakdown(model: FlexibleModel, hold: Dataset, sigma: float) -> dict:
+    """The remaining held-out error split into noise, repeatability, time/temperature, pose-dependent, other."""
+    e = residuals(model, hold, jacobian=False).r.reshape(-1, 3)
+    keep = ~gross_errors(np.linalg.norm(e, axis=1))
+    data = hold.without_readings(~keep)
+    rev = np.array([j.kind == "revolute" for j in model.robot.joints])
+    return remaining_breakdown(data, e[keep], sigma, rev)
