@@ -27,6 +27,17 @@ def test_no_function_over_80_lines() -> None:
     assert long_functions(paths) == [], "split these into well-named helpers"
 
 
+MAX_MODULE_LINES = 600
+COMPILED_KERNELS = {"tape_kernel.py"}
+
+
+def test_no_library_module_over_600_lines() -> None:
+    """A newcomer finds the room to enter: no module of kinematics/ over 600 lines, but the compiled kernel."""
+    long = {str(p.relative_to(ROOT)): n for p in (ROOT / "kinematics").rglob("*.py") if p.name not in COMPILED_KERNELS
+            and (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES}
+    assert long == {}, "split these modules by what they do"
+
+
 def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
     f = tmp_path / "long.py"
     f.write_text("def f():\n" + "    x = 1\n" * 80 + "\n\ndef g():\n    return 1\n")
@@ -36,7 +47,8 @@ def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
 def test_the_readme_layout_names_every_module() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     layout = readme[readme.index("## Layout\n"):readme.index("## Robots\n")]
-    files = [p for d in ("kinematics", "kinematics/effects", "app", "app/cli", "app/routes") for p in (ROOT / d).glob("*.py")
+    folders = ("kinematics", "kinematics/effects", "kinematics/diagnosis", "app", "app/cli", "app/routes")
+    files = [p for d in folders for p in (ROOT / d).glob("*.py")
              if p.name != "__init__.py" or d == "kinematics/effects"]
     files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]
     missing = [str(p.relative_to(ROOT)) for p in files if f"`{p.name}`" not in layout]
