@@ -553,15 +553,12 @@ def store_poseset(store: Store, params: dict) -> Callable[[dict], dict]:
     return after
 
 
-def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str | None,
-                       source: str) -> tuple[IKResult, list[str]]:
-    """Compensated IK of a target file (``cockpit compensate`` and the page): the rail held at the file's value or
-    near the target; → (IKResult, the lines of JOINTS.csv with the reached errors and why a target is missed)."""
-    from kinematics.compensate import compensated_ik, model_for_tcp, tracker_placement
+def _compensate(model: FlexibleModel, tg: Targets, frame: str) -> IKResult:
+    """compensated_ik of a target file in ``frame``, the rail held at the file's value or near the target."""
+    from kinematics.compensate import compensated_ik, tracker_placement
     from kinematics.model import Context
 
     robot = model.robot
-    model = model_for_tcp(model, tcp)
     # Targets in the world frame (for seeding the rail and nominal IK).
     T_world = tg.T_tcp if frame == "world" else tracker_placement(model)[None] @ tg.T_tcp
     # Prismatic joints (a rail) make the robot redundant: they are held, at the file's value or near the target.
@@ -571,15 +568,52 @@ def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str |
         if j.kind == "prismatic" and j.name not in tg.given:
             along_x = k == 0 and j.axis[0] == 1.0
             seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
-    res = compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+    return compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+
+
+def frame_hint(model: FlexibleModel, tg: Targets, frame: str, res: IKResult) -> str | None:
+    """When every target is out of reach in ``frame`` and none is in the other frame: the sentence that says so
+    (world coordinates given as tracker ones, or the reverse), else None."""
+    out = lambda r: r.startswith("out of reach")  # noqa: E731
+    if not len(res.reason) or not all(out(r) for r in res.reason):
+        return None
+    other = "world" if frame == "tracker" else "tracker"
+    alt = _compensate(model, tg, other)
+    if any(out(r) for r in alt.reason):
+        return None
+    within = "every one reached" if alt.reached.all() else f"{int(alt.reached.sum())} of {len(alt.reason)} reached"
+    return (f"every target is out of reach in the {frame} frame and within reach in the {other} frame "
+            f"({within}): the targets look written in {other} coordinates; choose the {other} frame")
+
+
+def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str | None,
+                       source: str) -> tuple[IKResult, list[str]]:
+    """Compensated IK of a target file (``cockpit compensate``, the REST API and the page): the rail held at the
+    file's value or near the target; → (IKResult, the lines of JOINTS.csv with the reached errors and why a target
+    is missed).
+
+    A target not reached (not converged, or outside the joint limits) has its joint cells empty: its row never
+    reads as a command (``converged``, ``within_limits`` and the reason say what happened). When every target is
+    out of reach in ``frame`` and within reach in the other one, :func:`frame_hint`'s sentence is added to every
+    reason and as a comment line."""
+    from kinematics.compensate import model_for_tcp
+
+    robot = model.robot
+    model = model_for_tcp(model, tcp)
+    res = _compensate(model, tg, frame)
+    hint = frame_hint(model, tg, frame, res)
+    if hint:
+        res.reason = [f"{r}; {hint}" for r in res.reason]
     q_file = robot.to_file(res.q)
     header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason"]
     name = tcp or (robot.tcps[0].name if robot.tcps else "TCP")
     lines = [f"# cockpit compensate: params {source}; TCP {name}; targets in the {frame} frame; joints in "
-             "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached",
-             ",".join(header)]
+             "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached (its "
+             "joint cells are empty)", *([f"# {hint}"] if hint else []), ",".join(header)]
+    reached = res.reached
     for k, pid in enumerate(tg.pose_ids):
-        lines.append(",".join([pid, *(f"{v:.6f}" for v in q_file[k]), f"{res.pos_err[k] * 1e6:.4f}",
+        joints = [f"{v:.6f}" for v in q_file[k]] if reached[k] else [""] * robot.dof
+        lines.append(",".join([pid, *joints, f"{res.pos_err[k] * 1e6:.4f}",
                                f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
                                str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";")]))
     return res, lines
