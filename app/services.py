@@ -19,7 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from kinematics.calibrate import calibrate, split_holdout
-from kinematics.compensate import IKResult, export_urdf
+from kinematics.compensate import IKResult
 from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
@@ -29,6 +29,7 @@ from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.solver import Cancelled
 from kinematics.threads import limit_blas_threads
+from kinematics.urdf_export import export_urdf
 from kinematics.validation import evaluate
 
 from .errors import NotFound, job_message

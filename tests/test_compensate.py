@@ -8,13 +8,14 @@ import pinocchio as pin
 import pytest
 
 from app.cli import main
-from kinematics.compensate import compensated_ik, export_urdf, tcp_error
+from kinematics.compensate import compensated_ik, tcp_error
 from kinematics.errors import DataFileError
 from kinematics.measurements import read_measurements, read_targets
 from kinematics.model import Context, FlexibleModel
 from kinematics.poses import random_pose_set
 from kinematics.simulate import draw_truth, effects_for
 from kinematics.transforms import make_T
+from kinematics.urdf_export import export_urdf
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 

@@ -293,8 +293,8 @@ def test_api_refuses_hostile_robots_and_serves_a_reuploaded_one(tmp_path):
 
 
 def test_a_robot_loaded_from_text_exports_its_urdf(tmp_path):
-    from kinematics.compensate import export_urdf
     from kinematics.robot import load_robot_text
+    from kinematics.urdf_export import export_urdf
 
     r = load_robot_text(_cell(), _chain_urdf(3))
     assert r.urdf_path == ""

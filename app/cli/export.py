@@ -8,7 +8,7 @@ from .args import params_model
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from kinematics.compensate import export_urdf
+    from kinematics.urdf_export import export_urdf
 
     robot, model = params_model(args)
     missing = export_urdf(model, args.urdf)
