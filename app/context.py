@@ -70,7 +70,7 @@ class Cockpit:
         self.settings = settings
         self.store = Store(settings.data_dir)
         self.jobs = Jobs(self.store, settings.workers)
-        self.registry = RobotRegistry(self.store)
+        self.registry = RobotRegistry(self.store, isolated=True)  # added robots built in a limited process
         self.default_robot = self.registry.get("kr360-rail")
         self._cells: dict[str, SimulatedCell] = {}
         self.scene: Scene | None = None
@@ -84,6 +84,11 @@ class Cockpit:
         if name not in self._cells:
             self._cells[name] = SimulatedCell(self.registry.get(name), self.settings.cell_seed)
         return self._cells[name]
+
+    def forget_robot(self, name: str) -> None:
+        """Remove an added robot and its simulated cell."""
+        self.registry.remove(name)
+        self._cells.pop(name, None)
 
     def need_scene(self) -> Scene:
         if self.scene is None:

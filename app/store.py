@@ -191,6 +191,13 @@ class Store:
     def robot(self, name: str) -> dict | None:
         return self._one("SELECT * FROM robots WHERE name=?", (name,))
 
+    def delete_robot(self, name: str) -> bool:
+        """Remove an added robot; False when there was none of that name."""
+        if self.robot(name) is None:
+            return False
+        self._tx("DELETE FROM robots WHERE name=?", (name,))
+        return True
+
     def robots(self) -> list[dict]:
         return self._all("SELECT name, created FROM robots ORDER BY created")
 

@@ -23,6 +23,11 @@ from typing import Any
 
 from kinematics.solver import Cancelled
 
+ROBOT_MEMORY = 1 << 30
+"""Address space [bytes] building an added robot may take beyond the process it runs in (RLIMIT_AS of that
+process): kinematics/robot.py's budget (128 degrees of freedom, ~140 MB of model data) fits many times."""
+ROBOT_TIME_S = 60.0
+"""How long [s] building an added robot may take (a robot within the budget takes well under a second)."""
 NICE = 10
 """Scheduling priority a job process gives up (os.nice): on a busy machine the server's requests run first."""
 GRACE_S = 5.0
@@ -123,3 +128,79 @@ def child_main(conn: multiprocessing.connection.Connection, stop: Any, job: Proc
         conn.send(("failed", job_message(exc)))
     finally:
         conn.close()
+
+
+def _vm_bytes() -> int:
+    """This process's address space now (VmSize), 0 where /proc is not there."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def _robot_child(conn: multiprocessing.connection.Connection, texts: tuple, memory: int) -> None:
+    """Entry point of a robot's build: RLIMIT_AS at what the process has now plus ``memory``, then send
+    ("robot", Robot), ("error", message), ("memory",) or ("bug",)."""
+    import resource
+
+    import pinocchio  # noqa: F401 - its libraries mapped before the limit (the limit is for the robot's data)
+
+    from kinematics.errors import RobotError
+    from kinematics.robot import load_robot_text
+
+    try:
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        want = _vm_bytes() + memory
+        resource.setrlimit(resource.RLIMIT_AS, (want if hard == resource.RLIM_INFINITY else min(want, hard), hard))
+        cell, urdf, cell_name, base_dir = texts
+        conn.send(("robot", load_robot_text(cell, urdf, cell_name=cell_name, base_dir=base_dir)))
+    except MemoryError:
+        conn.send(("memory",))
+    except RobotError as exc:
+        conn.send(("error", str(exc)))
+    except Exception:
+        log.exception("building the robot of %s failed", texts[2])
+        conn.send(("bug",))
+    finally:
+        conn.close()
+
+
+def build_robot(cell: str, urdf: str | None, cell_name: str, base_dir: str | Path | None = None,
+                memory: int = ROBOT_MEMORY, timeout_s: float = ROBOT_TIME_S) -> Any:
+    """:func:`kinematics.robot.load_robot_text` in a process of its own with at most ``memory`` bytes more
+    address space and ``timeout_s``: a robot that needs more is a :class:`RobotError` naming the limit, and the
+    server's memory and GIL never see its build."""
+    from kinematics.errors import RobotError
+
+    mp = context()
+    recv, send = mp.Pipe(duplex=False)
+    proc = mp.Process(target=_robot_child, args=(send, (cell, urdf, cell_name, base_dir), memory), daemon=True,
+                      name="cockpit-robot")
+    proc.start()
+    send.close()
+    msg: tuple = ("time",)
+    try:
+        if recv.poll(timeout_s):
+            msg = recv.recv()
+    except EOFError:
+        msg = ("died",)
+    finally:
+        recv.close()
+        proc.join(1.0)
+        if proc.exitcode is None:  # still building past its time: killed
+            proc.kill()
+        proc.join()
+    if msg[0] == "robot":
+        return msg[1]
+    if msg[0] == "error":
+        raise RobotError(msg[1])
+    if msg[0] == "time":
+        raise RobotError(f"{cell_name}: building the robot takes longer than the limit of {timeout_s:g} s")
+    if msg[0] == "memory" or (msg[0] == "died" and proc.exitcode is not None and proc.exitcode < 0):
+        raise RobotError(f"{cell_name}: building the robot needs more than the limit of {memory >> 20} MiB of "
+                         "memory")
+    raise RobotError(f"{cell_name}: the robot could not be built (an internal error, see the server's log)")

@@ -13,14 +13,16 @@ from __future__ import annotations
 
 import functools
 import importlib.metadata
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import RobotError
 from .tcps import Tcp, parse_tcps
@@ -41,8 +43,16 @@ def _freeze_fields(obj: object) -> None:
             object.__setattr__(obj, f.name, v)
 
 
+class _Frozen:
+    """Unpickled (a robot built in another process) as read-only as built: pickle restores arrays writable."""
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        _freeze_fields(self)
+
+
 @dataclass(frozen=True)
-class Joint:
+class Joint(_Frozen):
     """One actuated joint of the chain and the link it moves."""
 
     name: str
@@ -80,7 +90,7 @@ class Joint:
 
 
 @dataclass(frozen=True)
-class Target:
+class Target(_Frozen):
     """A measured point on the end effector (SMR, T-Mac point, marker)."""
 
     name: str
@@ -96,7 +106,7 @@ class Target:
 
 
 @dataclass(frozen=True)
-class Robot:
+class Robot(_Frozen):
     """A serial robot with its cell: chain, targets, TCP, payload, default tracker placement."""
 
     name: str
@@ -189,16 +199,30 @@ class Robot:
         }
 
 
-MAX_CELL_BYTES = 1 << 20
-"""A cell file is a few hundred bytes."""
+MAX_CELL_BYTES = 64 << 10
+"""A cell file is a few hundred bytes to a few KiB."""
+MAX_KEY_PARTS = 8
+"""Dotted parts of one TOML key (``a.b.c`` has 3): tomllib's time grows with the square of a key's depth (a 60 KB
+``a.a.a…`` took 280 s and 3.5 GB)."""
+MAX_KEY_CHARS = 128
+"""Characters of one TOML key (all its parts)."""
+MAX_NESTING = 16
+"""Arrays and inline tables nested in a cell file (tomllib recurses: 5,000 deep is a RecursionError)."""
 MAX_URDF_BYTES = 4 << 20
 """The largest URDF of example-robot-data is 0.2 MB."""
 MAX_URDF_JOINTS = 1000
 """Joints in a URDF (the largest of example-robot-data, TIAGo dual, has 129); pinocchio's parser recurses
-along the tree and crashes the process on chains of a few thousand."""
+along the tree and crashes the process on chains of a few thousand. Links: at most one more."""
+MAX_URDF_DOF = 128
+"""Degrees of freedom (moving joints: revolute, continuous, prismatic 1, planar 3, floating 6) in the whole URDF.
+pinocchio's model data grows with their cube, about 64·n³ bytes (measured: 100 → 65 MB, 128 → 136 MB and 0.2 s,
+150 → 217 MB, 400 → 4.1 GB); the most of example-robot-data is 101 (TIAGo dual)."""
 MAX_CHAIN_DOF = 32
 """Moving (revolute, prismatic) joints between the base and the tool link."""
+MAX_URDF_NUMBER = 1e6
+"""Largest magnitude of a URDF number (lengths in m, angles in rad, masses in kg)."""
 _MOVING = ("revolute", "continuous", "prismatic")
+_DOF = {"revolute": 1, "continuous": 1, "prismatic": 1, "planar": 3, "floating": 6}
 
 
 @functools.cache
@@ -283,7 +307,7 @@ def load_robot_text(cell: str, urdf: str | None = None, *, cell_name: str = "cel
     relative to ``base_dir`` when given. Robots are cached by content: the same texts give the same (read-only)
     robot, a changed file a new one.
     """
-    doc = _parse_cell(cell, cell_name)
+    doc = parse_cell(cell, cell_name)
     spec = str(doc["urdf"])
     urdf_path = ""
     if urdf is None:
@@ -293,31 +317,247 @@ def load_robot_text(cell: str, urdf: str | None = None, *, cell_name: str = "cel
     return _build(cell, cell_name, urdf, urdf_path)
 
 
-def _parse_cell(text: str, where: str) -> dict:
-    if len(text) > MAX_CELL_BYTES:
-        raise RobotError(f"{where}: the cell file is larger than {MAX_CELL_BYTES >> 20} MiB")
+def check_toml_shape(text: str, where: str) -> None:
+    """Bounds on a cell file checked before tomllib reads it (its time and depth grow with them): size
+    (:data:`MAX_CELL_BYTES`), dotted parts and characters of a key (:data:`MAX_KEY_PARTS`,
+    :data:`MAX_KEY_CHARS`), nesting of arrays and inline tables (:data:`MAX_NESTING`). Strings and comments are
+    skipped; the message names the line."""
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_CELL_BYTES:
+        raise RobotError(f"{where}: the cell file has {size} bytes, more than the limit of {MAX_CELL_BYTES >> 10} KiB")
+    stack: list[str] = []  # open '[' / '{' of values
+    line, i, n = 1, 0, len(text)
+    in_key, header, parts, chars = True, False, 1, 0
+
+    def key_char(count: int = 1) -> None:
+        nonlocal chars
+        chars += count
+        if chars > MAX_KEY_CHARS:
+            raise RobotError(f"{where}:{line}: a key longer than the limit of {MAX_KEY_CHARS} characters")
+
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+            if not stack:
+                in_key, header, parts, chars = True, False, 1, 0
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "\"'":
+            q = c * 3 if text.startswith(c * 3, i) else c
+            j = i + len(q)
+            while j < n and not text.startswith(q, j) and (len(q) == 3 or text[j] != "\n"):
+                j += 2 if c == '"' and text[j] == "\\" else 1
+            line += text.count("\n", i, j)
+            if in_key:
+                key_char(j - i)
+            i = j + len(q)
+            continue
+        elif in_key:
+            if c == "=":
+                in_key = False
+            elif c == "[" and not header and chars == 0 and parts == 1 and not stack:
+                pass  # a table header [a.b] / [[a.b]]
+            elif c == "]" and not stack:
+                in_key, header = False, True
+            elif c == ".":
+                parts += 1
+                if parts > MAX_KEY_PARTS:
+                    raise RobotError(f"{where}:{line}: a key of more than the limit of {MAX_KEY_PARTS} dotted parts")
+            elif not c.isspace():
+                key_char()
+        elif c in "[{":
+            stack.append(c)
+            if len(stack) > MAX_NESTING:
+                raise RobotError(f"{where}:{line}: arrays and inline tables nested deeper than the limit of "
+                                 f"{MAX_NESTING}")
+            if c == "{":
+                in_key, parts, chars = True, 1, 0
+        elif c in "]}":
+            if stack:
+                stack.pop()
+        elif c == "," and stack and stack[-1] == "{":
+            in_key, parts, chars = True, 1, 0
+        i += 1
+
+
+_Number = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_URDF_NUMBER * 1e3, le=MAX_URDF_NUMBER * 1e3)]
+_Vec3 = Annotated[list[_Number], Field(min_length=3, max_length=3)]
+_Angles = Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-360, le=360)]],
+                    Field(min_length=3, max_length=3)]
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(strict=True, extra="allow")
+
+
+class TargetEntry(_Table):
+    name: str
+    position_mm: _Vec3 = [0.0, 0.0, 0.0]
+    axis: _Vec3 = [0.0, 0.0, 1.0]
+    known: bool = True
+
+    @field_validator("axis")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if math.hypot(*v) < 1e-9:
+            raise ValueError("the nest axis must not be zero")
+        return v
+
+
+class PayloadEntry(_Table):
+    mass_kg: Annotated[float, Field(allow_inf_nan=False, ge=0, le=1e5)] = 0.0
+    com_mm: _Vec3 = [0.0, 0.0, 0.0]
+
+
+class TrackerEntry(_Table):
+    position_mm: _Vec3 = [0.0, 0.0, 0.0]
+    rpy_deg: _Angles = [0.0, 0.0, 0.0]
+    known: bool = True
+
+
+class CellFile(_Table):
+    """The schema of a cell file (TOML): every refusal names the key. ``tcp``/``tcps`` and the nest tolerances are
+    checked by :func:`kinematics.tcps.parse_tcps`."""
+
+    name: str
+    description: str = ""
+    urdf: str
+    base_link: str
+    tool_link: str
+    joints: list[str] | None = None
+    gravity: _Vec3 = [0.0, 0.0, -9.80665]
+    smr_acceptance_deg: Annotated[float, Field(allow_inf_nan=False, gt=0, le=180)] = 30.0
+    payload: PayloadEntry = PayloadEntry()
+    tracker: TrackerEntry = TrackerEntry()
+    targets: list[TargetEntry]
+
+    @field_validator("gravity")
+    @classmethod
+    def _gravity(cls, v: list[float]) -> list[float]:
+        if math.hypot(*v) > 100:
+            raise ValueError("gravity must be at most 100 m/s² long")
+        return v
+
+    @model_validator(mode="after")
+    def _links(self) -> CellFile:
+        if self.base_link == self.tool_link:
+            raise ValueError(f"base_link and tool_link are both {self.base_link!r}: the chain has no joint")
+        return self
+
+
+def _schema_message(exc: ValidationError, where: str) -> str:
+    e = exc.errors(include_url=False)[0]
+    loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in e["loc"]).lstrip(".")
+    if e["type"] == "missing":
+        head, _, last = loc.rpartition(".")
+        return f"{where}: {head + ': ' if head else ''}missing '{last}'"
+    msg = str(e["msg"]).removeprefix("Value error, ")
+    got = repr(e.get("input"))
+    got = got if len(got) <= 60 else got[:57] + "..."
+    return f"{where}: {loc + ': ' if loc else ''}{msg}" + ("" if e["type"] == "value_error" else f", got {got}")
+
+
+def read_toml(text: str, where: str) -> dict:
+    """A cell file's TOML read within bounds (:func:`check_toml_shape` first), not yet checked."""
+    check_toml_shape(text, where)
     try:
-        cell = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise RobotError(f"{where}: not a valid TOML cell file: {exc}") from None
-    for req in ("name", "urdf", "base_link", "tool_link", "targets"):
-        if req not in cell:
-            raise RobotError(f"{where}: missing '{req}'")
+
+
+def parse_cell(text: str, where: str) -> dict:
+    """A cell file's text read (:func:`read_toml`) and checked against :class:`CellFile`."""
+    cell = read_toml(text, where)
+    try:
+        CellFile.model_validate(cell)
+    except ValidationError as exc:
+        raise RobotError(_schema_message(exc, where)) from None
     return cell
 
 
+def _refuse_doctype(text: str, name: str) -> None:
+    """Parse (never pattern-match) for a DOCTYPE or an entity declaration anywhere, comments and all: expat
+    reports them before anything they declare is used or fetched."""
+    import xml.parsers.expat
+
+    def refuse(*_: object) -> None:
+        raise RobotError(f"{name}: a URDF must not have a DOCTYPE or declare entities")
+
+    p = xml.parsers.expat.ParserCreate()
+    p.StartDoctypeDeclHandler = refuse
+    p.EntityDeclHandler = refuse
+    try:
+        p.Parse(text, True)
+    except xml.parsers.expat.ExpatError:
+        pass  # not well-formed: said by the tree's parse, with its line and column
+
+
+def _numbers(el: Any, attr: str, count: int, name: str, what: str, bound: float = MAX_URDF_NUMBER
+             ) -> list[float] | None:
+    """``count`` finite numbers within ``bound`` from the attribute (None when it is absent)."""
+    raw = el.get(attr)
+    if raw is None:
+        return None
+    try:
+        v = [float(x) for x in raw.split()]
+    except ValueError:
+        v = []
+    if len(v) != count or not all(math.isfinite(x) and abs(x) <= bound for x in v):
+        shown = raw if len(raw) <= 40 else raw[:37] + "..."
+        within = "" if bound == math.inf else f" within ±{bound:g}"
+        raise RobotError(f"{name}: {what} <{el.tag} {attr}={shown!r}>: must be {count} finite number"
+                         f"{'s' if count > 1 else ''}{within}")
+    return v
+
+
+def _check_urdf_numbers(root: Any, name: str) -> None:
+    """The numbers the model is built from: joint origins, axes and limits, link masses and inertias."""
+    for j in root.findall("joint"):
+        what = f"joint {j.get('name')!r}"
+        for o in j.findall("origin"):
+            _numbers(o, "xyz", 3, name, what)
+            _numbers(o, "rpy", 3, name, what)
+        moving = j.get("type") in _MOVING
+        for a in j.findall("axis"):
+            axis = _numbers(a, "xyz", 3, name, what)
+            if moving and axis is not None and math.hypot(*axis) < 1e-9:
+                raise RobotError(f"{name}: {what} <axis xyz={a.get('xyz')!r}>: the axis must not be zero")
+        for lim in j.findall("limit"):
+            lo, hi = (_numbers(lim, k, 1, name, what, math.inf) for k in ("lower", "upper"))  # ±1e16: no limit
+            for k in ("velocity", "effort"):
+                _numbers(lim, k, 1, name, what, math.inf)
+            if moving and lo is not None and hi is not None and lo[0] > hi[0]:
+                raise RobotError(f"{name}: {what} <limit>: lower {lo[0]:g} is above upper {hi[0]:g}")
+    for lk in root.findall("link"):
+        what = f"link {lk.get('name')!r}"
+        for inertial in lk.findall("inertial"):
+            for o in inertial.findall("origin"):
+                _numbers(o, "xyz", 3, name, what)
+                _numbers(o, "rpy", 3, name, what)
+            for m in inertial.findall("mass"):
+                mass = _numbers(m, "value", 1, name, what)
+                if mass is not None and mass[0] < 0:
+                    raise RobotError(f"{name}: {what} <mass value={m.get('value')!r}>: a mass must not be negative")
+            for i in inertial.findall("inertia"):
+                for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                    _numbers(i, k, 1, name, what)
+
+
 def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str) -> None:
-    """Checks of a URDF before pinocchio parses it: size, no DOCTYPE / entities, well-formed, joints within
-    :data:`MAX_URDF_JOINTS`, links forming a tree, the base and tool links in it, the chain between them within
-    :data:`MAX_CHAIN_DOF` moving joints. Raises :class:`RobotError` naming the limit."""
+    """Checks of a URDF before pinocchio parses it: size, no DOCTYPE / entities, well-formed, joints and links
+    within :data:`MAX_URDF_JOINTS`, degrees of freedom within :data:`MAX_URDF_DOF` (the model's memory), links
+    forming a tree, finite numbers (origins, axes, limits, masses), the base and tool links in it, the chain between
+    them within :data:`MAX_CHAIN_DOF` moving joints. Raises :class:`RobotError` naming the limit or the element."""
     import xml.etree.ElementTree as ET
 
     size = len(text.encode("utf-8"))
     if size > MAX_URDF_BYTES:
         raise RobotError(f"{name}: {size} bytes, more than the limit of {MAX_URDF_BYTES >> 20} MiB")
-    head = text[:4096] if "<robot" not in text[:4096] else text[:text.index("<robot")]
-    if "<!DOCTYPE" in head or "<!ENTITY" in text:
-        raise RobotError(f"{name}: a URDF must not have a DOCTYPE or declare entities")
+    _refuse_doctype(text, name)
     n_joints = len(re.findall(r"<joint[\s>/]", text))
     if n_joints > MAX_URDF_JOINTS:  # before building a tree of them
         raise RobotError(f"{name}: {n_joints} joints, more than the limit of {MAX_URDF_JOINTS} joints in a URDF")
@@ -327,7 +567,11 @@ def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str)
         raise RobotError(f"{name}: not well-formed XML ({exc})") from None
     if root.tag != "robot":
         raise RobotError(f"{name}: the root element is <{root.tag}>, not <robot>")
-    links = {lk.get("name") for lk in root.findall("link")}
+    link_elements = root.findall("link")
+    if len(link_elements) > MAX_URDF_JOINTS + 1:
+        raise RobotError(f"{name}: {len(link_elements)} links, more than the limit of {MAX_URDF_JOINTS + 1} links "
+                         "in a URDF")
+    links = {lk.get("name") for lk in link_elements}
     parent: dict[str, tuple[str, str, str]] = {}  # child link → (parent link, joint name, joint type)
     for j in root.findall("joint"):
         jn = str(j.get("name"))
@@ -347,6 +591,11 @@ def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str)
             seen += 1
             if seen > len(parent):
                 raise RobotError(f"{name}: the links do not form a tree (link {lk!r} has a loop above it)")
+    dof = sum(_DOF.get(kind, 0) for _, _, kind in parent.values())
+    if dof > MAX_URDF_DOF:
+        raise RobotError(f"{name}: {dof} degrees of freedom (moving joints), more than the limit of {MAX_URDF_DOF} "
+                         "in a URDF (the model's memory grows with their cube)")
+    _check_urdf_numbers(root, name)
     for lk in (base_link, tool_link):
         if lk not in links:
             raise RobotError(f"{where}: link {lk!r} is not in {name}")
@@ -447,7 +696,7 @@ def _build(cell_text: str, cell_path: str, urdf_text: str, urdf_path: str) -> Ro
     import pinocchio as pin  # imported here: keeps `import kinematics` light
 
     where = cell_path
-    cell = _parse_cell(cell_text, where)
+    cell = parse_cell(cell_text, where)
     urdf_name = str(cell["urdf"])
     check_urdf(urdf_text, urdf_name, str(cell["base_link"]), str(cell["tool_link"]), where)
     try:

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict
 
 from kinematics.robot import BUILTIN, Robot
 
-from ..errors import ERRORS, TOO_LARGE
+from ..errors import CONFLICT, ERRORS, TOO_LARGE
 from .deps import CockpitDep, RegistryDep, SettingsDep, upload_text
 
 router = APIRouter(tags=["robots"], responses=ERRORS)
@@ -71,7 +71,19 @@ def robot_public(r: Robot) -> dict:
 
 @router.get("/robots")
 def list_robots(registry: RegistryDep) -> list[RobotPublic]:
-    return [RobotPublic.model_validate(robot_public(registry.get(n))) for n in registry.names()]
+    """Every robot that loads (an added robot that no longer does is left out and named in the log)."""
+    return [RobotPublic.model_validate(robot_public(r)) for r in registry.loadable()]
+
+
+class Removed(BaseModel):
+    removed: str
+
+
+@router.delete("/robots/{name}", responses=CONFLICT)
+def remove_robot(cockpit: CockpitDep, name: str) -> Removed:
+    """Remove an added robot (404 unknown, 409 built-in); its data sets and results stay in the history."""
+    cockpit.forget_robot(name)
+    return Removed(removed=name)
 
 
 @router.post("/robots", status_code=201, responses=TOO_LARGE)
