@@ -30,12 +30,16 @@ SCENE_CSP = "frame-ancestors 'self'; object-src 'none'; base-uri 'none'"
 """viser's client is one HTML file with its script inline: its own document may run it, but only inside the page."""
 
 
+HOST = re.compile(r"^(?:\[(?P<v6>[0-9a-f:.]+)\]|(?P<name>[a-z0-9_.-]+))(?::[0-9]{1,5})?$")
+"""A Host header value: a name or an address, an IPv6 address in brackets, an optional port; nothing else (no
+``user@``, no path, no spaces)."""
+
+
 def host_name(host: str) -> str:
-    """The name part of a Host header value: ``[::1]:8000`` → ``::1``, ``Localhost:80`` → ``localhost``."""
-    host = host.strip().lower()
-    if host.startswith("["):
-        return host[1:host.find("]")] if "]" in host else host
-    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+    """The name part of a Host header value: ``[::1]:8000`` → ``::1``, ``Localhost:80`` → ``localhost``; ``""``
+    for a value that is not a host and port (``127.0.0.1:8000@evil``), which no server is bound to."""
+    m = HOST.match(host.strip().lower())
+    return "" if m is None else m.group("v6") or m.group("name")
 
 
 def allowed_names(bound: str, extra: Iterable[str] = ()) -> frozenset[str] | None:
@@ -87,7 +91,8 @@ class Guard:
             return
         h = _headers(scope)
         host = h.get("host", "")
-        if self.names is not None and host_name(host) not in self.names:
+        name = host_name(host)
+        if (self.names is not None and name not in self.names) or (host and not name):
             await self._refuse(scope, send, 400, f"Host {host!r} is not a name this server is bound to")
             return
         changes = scope["type"] == "websocket" or scope.get("method", "GET") not in SAFE_METHODS

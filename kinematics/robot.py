@@ -605,6 +605,9 @@ def check_urdf(text: str, name: str, base_link: str, tool_link: str, where: str)
             raise RobotError(f"{where}: tool link {tool_link!r} is not below base link {base_link!r}")
         a, _, kind = parent[a]
         moving += kind in _MOVING
+    if moving == 0:
+        raise RobotError(f"{where}: no moving joint between base link {base_link!r} and tool link {tool_link!r}: "
+                         "a robot needs at least one")
     if moving > MAX_CHAIN_DOF:
         raise RobotError(f"{where}: {moving} moving joints between base link {base_link!r} and tool link "
                          f"{tool_link!r}, more than the limit of {MAX_CHAIN_DOF}")

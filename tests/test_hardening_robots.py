@@ -197,3 +197,20 @@ def test_doctype_behind_a_comment_is_refused(client, head):
     r = post(client, CELL, head + chain_urdf(3))
     assert (r.status_code, r.json()["detail"]) == (422, "chain.urdf: a URDF must not have a DOCTYPE or declare "
                                                         "entities")
+
+
+# ------------------------------------------------------------------------------ 6: a volume, a robot without joints
+def test_volume_of_a_robot_whose_targets_never_face_the_tracker(client):
+    cell = CELL.replace('"chain"', '"blind"').replace("[100, 0, 0]", "[100, 0, 0]\naxis = [0, 0, -1]").replace(
+        "[[targets]]", "smr_acceptance_deg = 1\n[tracker]\nposition_mm = [0, 0, 5000]\n[[targets]]")
+    assert post(client, cell, chain_urdf(3)).status_code == 201
+    r = client.get("/api/robots/blind/volume")
+    assert (r.status_code, r.json()["detail"]) == (422, "blind: no working volume to suggest: only 0 of 2000 random "
+                                                        "poses of blind show targets to the tracker (move the tracker "
+                                                        "or turn the targets' axes in the cell file)")
+
+
+def test_a_chain_without_moving_joints_is_refused(client):
+    r = post(client, CELL, chain_urdf(3, dof=0))
+    assert (r.status_code, r.json()["detail"]) == (422, "mine.toml: no moving joint between base link 'l0' and tool "
+                                                        "link 'l3': a robot needs at least one")

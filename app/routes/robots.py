@@ -9,6 +9,7 @@ from fastapi import APIRouter, File, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict
 
+from kinematics.errors import CockpitError
 from kinematics.robot import BUILTIN, Robot
 
 from ..errors import CONFLICT, ERRORS, TOO_LARGE
@@ -101,7 +102,12 @@ def robot_volume(registry: RegistryDep, name: str) -> Volume:
     from ..services import suggested_volume
 
     r = registry.get(name)
-    return Volume(robot=r.name, volume=suggested_volume(r))
+    try:
+        volume = suggested_volume(r)
+    except ValueError as exc:  # the library's sentence: no random pose shows a target to the tracker
+        raise CockpitError(f"{name}: no working volume to suggest: {exc} (move the tracker or turn the targets' "
+                           "axes in the cell file)") from None
+    return Volume(robot=r.name, volume=volume)
 
 
 @router.get("/cell")

@@ -3,8 +3,13 @@ readings of a running measurement. Only POST changes the scene."""
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
+
+from kinematics.errors import CockpitError
+from kinematics.robot import Robot
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
 from .deps import CockpitDep, JobsDep
@@ -17,7 +22,8 @@ class SceneFocus(BaseModel):
     kind: str = Field(pattern="^(poseset|calibration|dataset|pose|robot|clear)$")
     """``clear``: take the error vectors out (a failed fit shown, or no calibration open)."""
     id: str | None = None
-    joints: dict[str, float] | None = None
+    joints: dict[str, Annotated[float, Field(allow_inf_nan=False)]] | None = Field(default=None, max_length=64)
+    """With ``pose``: joint values in file units (deg, mm) by name, within the robot's limits."""
     pose: str | None = None
     """With a calibration: show the error vectors of this pose only (and the robot in it)."""
 
@@ -29,6 +35,17 @@ class Ok(BaseModel):
 class LivePoints(BaseModel):
     points: list[list[float]]
     """The latest SMR readings [mm] in the tracker frame of a running measurement (empty once it has ended)."""
+
+
+def check_joints(robot: Robot, joints: dict[str, float]) -> None:
+    """Every name a joint of ``robot`` and every value within its limits (file units); the 422 names the joint."""
+    for name, v in joints.items():
+        if name not in robot.joint_names:
+            raise CockpitError(f"joints: {robot.name} has no joint {name!r}; its joints: {', '.join(robot.joint_names)}")
+        j = robot.joints[robot.joint_names.index(name)]
+        lo, hi = j.lower * j.file_scale, j.upper * j.file_scale
+        if not lo - 1e-9 <= v <= hi + 1e-9:
+            raise CockpitError(f"joints: {name} = {v:g} {j.unit} is outside its limits [{lo:g}, {hi:g}] {j.unit}")
 
 
 @router.post("/scene/focus", responses=CONFLICT)
@@ -54,6 +71,7 @@ def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
         scene.set_robot(r)
         scene.show_poseset(q, p["params"].get("volume"), ids)
     elif body.kind == "pose" and body.joints:
+        check_joints(scene.robot, body.joints)
         scene.set_joints(body.joints)
     elif body.kind == "clear":
         scene.clear_errors()
