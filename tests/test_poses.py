@@ -81,3 +81,42 @@ def test_cli_poses_names_the_configurations_it_repeated(tmp_path, capsys):
     assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "4", "--seed", "3", "--repeats", "1000",
                  "--out", str(out)]) == 0
     assert "+ 8 revisits of 4 configurations" in capsys.readouterr().out
+
+
+def _d_optimal_reference(rows, count, ridge=1e-9):
+    """The greedy D-optimal choice as it was: K_i = L⁻¹ J_iᵀ by a general solve per candidate."""
+    C, r, P = rows.shape
+    scale = np.linalg.norm(rows.reshape(-1, P), axis=0)
+    scale[scale == 0] = 1.0
+    X = rows / scale
+    M = ridge * C * np.eye(P)
+    chosen, free = [], np.ones(C, dtype=bool)
+    for _ in range(count):
+        K = np.linalg.solve(np.linalg.cholesky(M)[None], np.swapaxes(X, 1, 2))
+        gain = np.linalg.slogdet(np.eye(r)[None] + np.swapaxes(K, 1, 2) @ K)[1]
+        gain[~free] = -np.inf
+        chosen.append(int(np.argmax(gain)))
+        free[chosen[-1]] = False
+        M = M + X[chosen[-1]].T @ X[chosen[-1]]
+    return np.array(chosen), float(np.linalg.slogdet(M)[1])
+
+
+def test_d_optimal_by_one_triangular_solve_picks_the_same_poses(kr360):
+    """Issue 23: the general solve factored L again for every candidate (87 % of the time at 240 poses); one
+    triangular solve of every candidate's rows picks the identical poses."""
+    from kinematics.identifiability import analyse
+    from kinematics.model import FlexibleModel
+    from kinematics.poses import d_optimal, identification_rows, random_pose_set
+    from kinematics.spec import parse_spec
+
+    pool = random_pose_set(kr360, np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3]), 150, np.radians(40),
+                           np.random.default_rng(3))
+    model = FlexibleModel(kr360, parse_spec(kr360, "seed"))
+    rows = identification_rows(model, pool.q, pool.visible)
+    rows = rows[:, :, analyse(rows.reshape(-1, rows.shape[-1]), model.registry.names).keep]
+    rng = np.random.default_rng(0)
+    for R, n in ((rows, 40), (rng.normal(size=(200, 9, 30)) * rng.uniform(0.01, 100, 30), 50)):
+        idx, logdet = d_optimal(R, n)
+        ref, ref_logdet = _d_optimal_reference(R, n)
+        np.testing.assert_array_equal(idx, ref)
+        assert logdet == pytest.approx(ref_logdet, rel=1e-9)
