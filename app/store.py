@@ -8,6 +8,7 @@ an interrupted job never shows as a half result.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import sqlite3
@@ -107,6 +108,45 @@ def open_checked(path: Path) -> sqlite3.Connection:
     return db
 
 
+def make_data_dir(d: Path) -> None:
+    """The data directory, made if missing; a file in its place or a folder that cannot be made (a read-only
+    mount) is a :class:`StoreError` saying so."""
+    if d.exists() and not d.is_dir():
+        raise StoreError(f"{d}: the data directory is a file, not a folder: give --data-dir a folder (it is made "
+                         "if missing)")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"{d}: the data directory cannot be made ({exc.strerror}): give --data-dir a folder the "
+                         "cockpit may write to") from None
+
+
+def _columns(db: sqlite3.Connection) -> dict[str, list[str]]:
+    tables = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")]
+    return {t: [c[1] for c in db.execute(f"PRAGMA table_info('{t}')")] for t in tables}
+
+
+@functools.cache
+def schema_columns() -> dict[str, list[str]]:
+    """Every table of :data:`SCHEMA` and its columns, in order."""
+    mem = sqlite3.connect(":memory:")
+    try:
+        mem.executescript(SCHEMA)
+        return _columns(mem)
+    finally:
+        mem.close()
+
+
+def check_schema(db: sqlite3.Connection, path: Path) -> None:
+    """Each of the cockpit's tables has its columns: a foreign SQLite file that happens to hold a table of the same
+    name is refused at start (not a 503 on every call later)."""
+    have = _columns(db)
+    for table, cols in schema_columns().items():
+        if have.get(table) != cols:
+            raise StoreError(f"{path}: not a cockpit store: its table {table!r} has the columns "
+                             f"({', '.join(have.get(table, []))}), the cockpit's has ({', '.join(cols)}). {_MOVE_AWAY}")
+
+
 def new_id() -> str:
     return uuid.uuid4().hex[:12]
 
@@ -116,12 +156,18 @@ class Store:
 
     def __init__(self, data_dir: str | Path):
         self.dir = Path(data_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        make_data_dir(self.dir)
         self.path = self.dir / "cockpit.sqlite"
         self._lock = threading.RLock()
         self._db = open_checked(self.path)
+        try:
+            with self._lock, sqlite_errors(self.path, at_start=True):
+                self._db.executescript(SCHEMA)
+                check_schema(self._db, self.path)
+        except StoreError:
+            self._db.close()
+            raise
         with self._lock, sqlite_errors(self.path, at_start=True):
-            self._db.executescript(SCHEMA)
             self._tx("UPDATE jobs SET status='failed', error=?, updated=? WHERE status IN ('queued', 'running')",
                      ("interrupted: the server stopped before the job finished", time.time()))
 
