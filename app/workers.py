@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from kinematics.errors import CockpitError
 from kinematics.solver import Cancelled
 
 ROBOT_MEMORY = 1 << 30
@@ -123,7 +124,9 @@ def child_main(conn: multiprocessing.connection.Connection, stop: Any, job: Proc
     except Cancelled:
         conn.send(("cancelled",))
     except Exception as exc:
-        if not isinstance(exc, ValueError):
+        if isinstance(exc, CockpitError | ValueError):  # expected (too few poses, an unreachable volume): one line
+            log.warning("job %s failed: %s", job.factory, job_message(exc))
+        else:  # a bug: its traceback
             log.exception("job body %s failed", job.factory)
         conn.send(("failed", job_message(exc)))
     finally:
