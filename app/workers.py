@@ -207,3 +207,51 @@ def build_robot(cell: str, urdf: str | None, cell_name: str, base_dir: str | Pat
         raise RobotError(f"{cell_name}: building the robot needs more than the limit of {memory >> 20} MiB of "
                          "memory")
     raise RobotError(f"{cell_name}: the robot could not be built (an internal error, see the server's log)")
+
+
+def study_grid(cfg: Any) -> Any:
+    """A study's test poses (:func:`kinematics.study.grid_poses`), run on the study's engine: in a worker
+    process, never in the server's."""
+    from kinematics.study import grid_poses, validate
+
+    return grid_poses(validate(cfg), cfg)
+
+
+class PromptCancel:
+    """An engine (kinematics/engine.py) whose results stop the moment ``should_stop()`` turns true: on a dask
+    cluster it is asked every 0.1 s while the jobs compute (not only when one comes back), and what is queued or
+    running is cancelled; in this process (serial) it is asked after each job."""
+
+    def __init__(self, engine: Any, should_stop: Any):
+        self.engine = engine
+        self.should_stop = should_stop
+        self.description = engine.description
+
+    def map_unordered(self, fn: Any, items: Any) -> Any:
+        client = getattr(self.engine, "client", None)
+        if client is None:
+            for out in self.engine.map_unordered(fn, items):
+                yield out
+                if self.should_stop():
+                    return
+            return
+        from distributed import as_completed
+
+        from kinematics.engine import EngineError
+
+        futures = [client.submit(fn, *args, pure=False) for args in items]
+        index = {f.key: i for i, f in enumerate(futures)}
+        pending = as_completed(futures)
+        try:
+            while not pending.is_empty() and not self.should_stop():
+                batch = pending.next_batch(block=False)
+                if not batch:
+                    time.sleep(0.1)
+                for fut in batch:
+                    if fut.status != "finished":  # an error, a lost worker: named as DaskEngine does, no traceback
+                        why = fut.status if fut.status == "cancelled" else f"{type(fut.exception()).__name__}: " \
+                            f"{fut.exception()}"
+                        raise EngineError(f"job {index[fut.key]} did not come back from the dask cluster: {why}")
+                    yield index[fut.key], fut.result()
+        finally:
+            client.cancel([f for f in futures if not f.done()])

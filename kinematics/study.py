@@ -235,13 +235,14 @@ def _summary(cfg: StudyConfig, results: dict[tuple[int, int], RunResult], n_poin
 
 def run_study(cfg: StudyConfig, engine: Engine | None = None,
               progress: Callable[[int, int], None] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> Study:
+              should_stop: Callable[[], bool] | None = None, grid: GridPoses | None = None) -> Study:
     """Every run of every design of ``cfg`` on ``engine`` (default: this process); ``progress(done, total)``
-    after each run; ``should_stop()`` true cancels what has not run (the document then holds the runs done)."""
+    after each run; ``should_stop()`` true cancels what has not run (the document then holds the runs done).
+    ``grid``: the test poses when already computed (the server computes them on the engine)."""
     robot = validate(cfg)
     engine = engine or SerialEngine()
     t0 = time.perf_counter()
-    grid = grid_poses(robot, cfg)
+    grid = grid if grid is not None else grid_poses(robot, cfg)
     designs = cfg.designs()
     seeds = [run_seed(cfg.seed, r) for r in range(cfg.runs)]
     keys = [(d, r) for d in range(len(designs)) for r in range(cfg.runs)]

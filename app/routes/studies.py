@@ -13,20 +13,26 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
+from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
 from kinematics.errors import CockpitError
+from kinematics.solver import Cancelled
 from kinematics.study import METHODS, StudyConfig, run_study, validate
 
 from ..errors import CONFLICT, ERRORS, Conflict
 from ..services import JobContext
+from ..workers import PromptCancel, study_grid
 from .deps import CockpitDep
 from .jobs import JobAccepted, need_job
 
 router = APIRouter(tags=["studies"], responses=ERRORS)
+MAX_GRID_POINTS = 4096
+"""Test poses of a study's grid (the product of its three counts, e.g. 16 × 16 × 16): their IK takes ~0.1 ms each
+(7,064 in 0.8 s) and every run predicts every one; [130, 130, 130] took 6 GB and 4 minutes."""
 
 
 class StudyCreate(BaseModel):
@@ -39,7 +45,9 @@ class StudyCreate(BaseModel):
     runs: int = Field(default=20, ge=1, le=5000)
     seed: int = 0
     orientation_deg: float = Field(default=30.0, ge=0, le=180)
-    grid: list[int] = Field(default=[5, 4, 3], min_length=3, max_length=3)
+    grid: list[Annotated[int, Field(ge=1, le=MAX_GRID_POINTS)]] = Field(
+        default=[5, 4, 3], min_length=3, max_length=3,
+        description=f"test poses per axis of the volume; at most {MAX_GRID_POINTS} in all (the product)")
     workers: int = Field(default=1, ge=0, description="local dask worker processes for the job (0: in the job's "
                          "thread, which holds the server's GIL: for tests)")
 
@@ -58,6 +66,10 @@ class MapShown(BaseModel):
 def config_of(body: StudyCreate, cell_file: Callable[[str], str]) -> StudyConfig:
     """The study of a request; ``cell_file``: a robot's name as the workers load it (an added robot's cell file)."""
     g = body.grid
+    if g[0] * g[1] * g[2] > MAX_GRID_POINTS:
+        side = int(MAX_GRID_POINTS ** (1 / 3) + 1e-9)
+        raise CockpitError(f"grid {g}: {g[0] * g[1] * g[2]} test poses, more than the limit of {MAX_GRID_POINTS} "
+                           f"(the product of the three counts; e.g. [{side}, {side}, {side}] fits)")
     cfg = StudyConfig(robot=cell_file(body.robot), volume=tuple(v / 1e3 for v in body.volume), counts=tuple(body.counts),
                       methods=tuple(body.methods), model=body.model, truth=body.truth, runs=body.runs,
                       seed=body.seed, orientation_deg=body.orientation_deg, grid=(g[0], g[1], g[2]))
@@ -75,8 +87,12 @@ def study_job(cfg: StudyConfig, workers: int, robot_name: str):
             ctx.progress(done / total, f"{done} / {total} runs", force=done == total, runs_done=done,
                          runs_total=total)
 
-        with open_engine(workers=workers) as engine:
-            doc = run_study(cfg, engine, progress, ctx.should_stop).document
+        with open_engine(workers=workers) as cluster:
+            engine = PromptCancel(cluster, ctx.should_stop)  # a cancel stops it within 0.1 s, not after a run
+            grid = [g for _, g in engine.map_unordered(study_grid, [(cfg,)])]  # on the engine, not here
+            if not grid:
+                raise Cancelled("cancelled")
+            doc = run_study(cfg, engine, progress, ctx.should_stop, grid=grid[0]).document
         doc["config"]["robot"] = robot_name  # the robot's name, not the server's path to an added robot's cell
         return doc, {"report.json": ("application/json", json.dumps(doc, indent=1))}
     return body
