@@ -24,7 +24,7 @@ from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
 from kinematics.model import FlexibleModel
-from kinematics.params_io import params_document
+from kinematics.params_io import params_document, params_text
 from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.solver import Cancelled
@@ -382,7 +382,7 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
         rep = cal.report
         result = {"report": rep, "holdout": rep.get("holdout"), "training": rep["training"],
                   "residuals": _residual_table(cal.model, cal.nominal, hold if hold is not None else train)}
-        params_json = json.dumps(params_document(cal.model, calibration={"dataset": params["dataset"]}), indent=1)
+        params_json = params_text(params_document(cal.model, calibration={"dataset": params["dataset"]}))
         import tempfile
         with tempfile.TemporaryDirectory() as tmp:
             urdf = f"{tmp}/calibrated.urdf"
@@ -418,7 +418,7 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
         return {"report": rep}, {
             "report.json": ("application/json", json.dumps(rep, indent=1, default=float)),
             "report.html": ("text/html", render(diag, hold, f"Diagnosis of dataset {params['dataset']}")),
-            "params.json": ("application/json", json.dumps(params_document(diag.model), indent=1)),
+            "params.json": ("application/json", params_text(params_document(diag.model))),
         }
     return body
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from .effects import REGISTRY
 from .effects.tracker import TrackerFrame
+from .envelope import envelope_of
 from .measurements import Dataset
 from .model import FlexibleModel
 from .registration import register
@@ -222,4 +223,5 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
     report["training"]["calibrated"] = evaluate(model, train)
     check_fit(robot, train, result, report)  # absurd fit: FitFailed (kinematics/sanity.py)
     report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
+    model.envelope = report["envelope"] = envelope_of(robot, train).to_json()
     return Calibration(model, nominal, result, report, selection)

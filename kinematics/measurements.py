@@ -384,6 +384,23 @@ def read_poses(path: str | Path, robot: Robot, text: str | None = None) -> tuple
     return list(order), robot.to_si(q_file), _joint_checks(robot, q_file, list(order), lines, spath)
 
 
+def read_pose_context(path: str | Path, robot: Robot, text: str | None = None) -> dict[str, Array]:
+    """The context columns of a pose (or measurement) file, per pose in the order of :func:`read_poses`:
+    ``time_s``, ``temp_c``, ``payload_kg`` where the file has them (the mean over a pose's rows)."""
+    spath = str(path)
+    header_line, header, rows = _rows(path, text, spath)
+    idx = _columns(header, ["pose"], spath, header_line)
+    opt = [c for c in OPTIONAL if c in header]
+    idx.update({c: header.index(c) for c in opt})
+    rg = _ranges(robot)
+    per: dict[str, dict[str, list[float]]] = {c: {} for c in opt}
+    for line, cells in rows:
+        pid = _row_pose(cells, header, idx, spath, line)
+        for c in opt:
+            per[c].setdefault(pid, []).append(_num(cells[idx[c]], spath, line, c, rg))
+    return {c: np.array([np.mean(v) for v in per[c].values()]) for c in opt}
+
+
 def atomic_write(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename: a reader never sees half a file."""
     path = Path(path)
@@ -401,9 +418,11 @@ def atomic_write(path: str | Path, text: str) -> None:
 
 def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: np.ndarray, names: list[str],
                         xyz: Array, time_s: Array | None = None, temp_c: Array | None = None,
-                        payload_kg: Array | None = None, comments: list[str] | None = None) -> str:
+                        payload_kg: Array | None = None, comments: list[str] | None = None,
+                        extra: dict[str, list[str]] | None = None) -> str:
     """Measurement-file text: ``q`` (P, dof) [SI] per pose, observations (K,) with target ``names`` and
-    ``xyz`` (K, 3) [m]; ``time_s`` per observation, ``temp_c`` and ``payload_kg`` per pose."""
+    ``xyz`` (K, 3) [m]; ``time_s`` per observation, ``temp_c`` and ``payload_kg`` per pose; ``extra``: more
+    columns, one cell per observation, after those."""
     buf = io.StringIO()
     for c in comments or []:
         buf.write(f"# {c}\n")
@@ -415,6 +434,7 @@ def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
         cols.append("temp_c")
     if payload_kg is not None:
         cols.append("payload_kg")
+    cols += list(extra or {})
     w.writerow(cols)
     q_file = robot.to_file(q)
     for k in range(len(obs_pose)):
@@ -427,6 +447,7 @@ def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
             row.append(f"{temp_c[p]:.3f}")
         if payload_kg is not None:
             row.append(f"{payload_kg[p]:.3f}")
+        row += [v[k] for v in (extra or {}).values()]
         w.writerow(row)
     return buf.getvalue()
 

@@ -107,6 +107,9 @@ class FlexibleModel:
         """The last few tapes built (most recent first), with their keys."""
         self._recipes: dict[str, Recipe | None] = {}
         """Per frame: how the chain's tape follows from the joint values (None: it does not say)."""
+        self.envelope: dict | None = None
+        """What the data it was calibrated on cover (:func:`kinematics.envelope.envelope_of`, as JSON); None for
+        a model never calibrated."""
 
     def has(self, effect: str, location: str = "-") -> bool:
         return (effect, location) in self._index
@@ -135,6 +138,7 @@ class FlexibleModel:
         merged = [e for e in self.effects if (e.effect, e.location) not in keep] + add
         out = FlexibleModel(self.robot, sort_instances(self.robot, merged))
         out.registry.take(self.registry)  # values, active flags, priors and penalties of the shared parameters
+        out.envelope = self.envelope
         return out
 
     # ------------------------------------------------------------------ evaluation

@@ -107,6 +107,9 @@ class Registry:
         self.prior_mean: Array = np.array([p.nominal for p in params], dtype=float)
         """Mean of each parameter's prior [SI] (default: nominal)."""
         self.penalties: list[Penalty] = []
+        self.covariance: tuple[tuple[str, ...], Array] | None = None
+        """The posterior covariance [SI²] of the parameters the solver last fitted: their names and the matrix
+        (priors included); None before a fit. What a prediction's σ is propagated from."""
 
     def __len__(self) -> int:
         return len(self.params)
@@ -220,6 +223,7 @@ class Registry:
             self.prior_sigma, self.prior_mean = other.prior_sigma.copy(), other.prior_mean.copy()
             self.penalties = [Penalty(p.name, p.indices.copy(), p.L.copy(), p.weight, p.target.copy())
                               for p in other.penalties]
+            self.covariance = other.covariance  # the same parameters: the same posterior (never edited in place)
             return
         for i, p in enumerate(self.params):
             k = other._index.get(p.name)
@@ -247,6 +251,36 @@ class Registry:
                 out[-1]["prior_sigma"] = float(self.prior_sigma[i] * p.scale)
                 out[-1]["prior_mean"] = float(self.prior_mean[i] * p.scale)
         return out
+
+    def covariance_record(self) -> dict | None:
+        """The posterior covariance for PARAMS.json (display units of each parameter, as its record): the names
+        and the upper triangle row by row; None without one."""
+        if self.covariance is None:
+            return None
+        names, cov = self.covariance
+        s = np.array([self.params[self._index[n]].scale for n in names])
+        c = cov * s[:, None] * s[None, :]
+        return {"parameters": list(names), "upper": c[np.triu_indices(len(names))].tolist()}
+
+    def load_covariance(self, rec: dict | None, source: str) -> None:
+        """Set :attr:`covariance` from :meth:`covariance_record` (display units → SI)."""
+        if rec is None:
+            return
+        try:
+            names, upper = [str(n) for n in rec["parameters"]], np.asarray(rec["upper"], dtype=float)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ParamsFileError(f"{source}: covariance needs 'parameters' and a numeric 'upper'") from exc
+        n = len(names)
+        unknown = [x for x in names if x not in self._index]
+        if unknown or upper.shape != (n * (n + 1) // 2,) or not np.isfinite(upper).all():
+            raise ParamsFileError(f"{source}: covariance does not match the model's parameters"
+                                  + (f" ({unknown[0]!r} is not one of them)" if unknown else
+                                     f" (needs {n * (n + 1) // 2} finite numbers for {n} parameters)"))
+        c = np.zeros((n, n))
+        c[np.triu_indices(n)] = upper
+        c = c + np.triu(c, 1).T
+        s = np.array([self.params[self._index[x]].scale for x in names])
+        self.covariance = (tuple(names), c / s[:, None] / s[None, :])
 
     def penalty_records(self) -> list[dict]:
         """The penalties as JSON-ready records (parameters by name, L and target in SI, weight in 1/SI²)."""

@@ -4,6 +4,9 @@ Written by the simulator (as the truth file) and by calibration; read by ``predi
 Values are in display units (mm, deg, kg, ppm/K, …) as the record's ``unit`` says. A parameter with a prior
 carries ``prior_sigma`` and ``prior_mean`` (display units); quadratic penalties (smoothness of a map, …) are
 listed under ``penalties`` (``name``, ``parameters`` by name, ``L`` and ``target`` in SI, ``weight`` in 1/SI²).
+A fitted model carries its posterior ``covariance`` (``parameters`` by name, ``upper``: the upper triangle row by
+row, display units), what a prediction's ``sigma_mm`` is propagated from, and its ``envelope``
+(:mod:`kinematics.envelope`: what the training data cover).
 """
 
 from __future__ import annotations
@@ -28,13 +31,25 @@ def params_document(model: FlexibleModel, **extra: object) -> dict:
         "model": {"effects": [e.to_json() for e in model.effects]},
         "parameters": model.registry.to_records(),
         **({"penalties": model.registry.penalty_records()} if model.registry.penalties else {}),
+        **({"covariance": cov} if (cov := model.registry.covariance_record()) is not None else {}),
+        **({"envelope": model.envelope} if model.envelope is not None else {}),
         **extra,
     }
 
 
 def save_params(model: FlexibleModel, path: str | Path, **extra: object) -> None:
     """Write PARAMS.json atomically."""
-    atomic_write(path, json.dumps(params_document(model, **extra), indent=1) + "\n")
+    atomic_write(path, params_text(params_document(model, **extra)))
+
+
+def params_text(doc: dict) -> str:
+    """PARAMS.json's text: indented, the covariance's numbers on one line (a table's thousand parameters: half a
+    million numbers, one a line would be tens of MB)."""
+    cov = doc.get("covariance")
+    if cov is None:
+        return json.dumps(doc, indent=1) + "\n"
+    text = json.dumps({**doc, "covariance": "@COVARIANCE@"}, indent=1)
+    return text.replace('"@COVARIANCE@"', json.dumps(cov, separators=(",", ":"))) + "\n"
 
 
 def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
@@ -67,4 +82,9 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
     for rec in doc["parameters"]:
         if "active" in rec and rec["name"] in model.registry:
             model.registry.active[model.registry.index(rec["name"])] = bool(rec["active"])
+    model.registry.load_covariance(doc.get("covariance"), path)
+    env = doc.get("envelope")
+    if env is not None and not (isinstance(env, dict) and isinstance(env.get("joints", {}), dict)):
+        raise ParamsFileError(f"{path}: envelope must be an object (joints, context, tcp_box_mm, …)")
+    model.envelope = env
     return model, doc

@@ -347,6 +347,7 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
     pr, G = reg.prior_rows()
     corr: Callable[[], list[dict]] | list[dict] = []
     reg.sigma[:] = np.nan
+    reg.covariance = None
     n_eff = float(n_par)
     sig = _noise_sigma(r, inl, n_eff)
     if n_par:
@@ -362,6 +363,7 @@ def _statistics(reg: Registry, opts: SolveOptions, r: Array, J: Array, e3: Array
             else:
                 cov, n_eff = posterior(Ji, G, opts.sigma_ref or sig, D)
             reg.sigma[reg.active] = np.sqrt(np.maximum(cov.diagonal(), 0.0))
+            reg.covariance = (tuple(reg.params[i].name for i in reg.active_indices.tolist()), cov)
             corr = functools.partial(correlations, cov, [reg.params[i].name for i in reg.active_indices.tolist()])
         except np.linalg.LinAlgError:
             pass

@@ -9,6 +9,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from kinematics.errors import CockpitError
 from kinematics.params_io import load_params
 from kinematics.robot import load_robot
@@ -37,6 +39,17 @@ def params_model(args: argparse.Namespace):
     robot = load_robot(args.robot or doc_robot or "kr360-rail")
     model, _ = load_params(args.params, robot)
     return robot, model
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite number (``nan``, ``inf`` refused)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
 
 
 def floats(text: str, n: int, flag: str) -> list[float]:
