@@ -8,6 +8,12 @@
 - poses needed: optimal vs random pose sets, held-out 3σ against N = 30 … 200 (aim: optimal reaches the
   random-200 accuracy with ≤ 70 poses). Held-out accuracy is shown against the measurements and against the
   true (noise-free) positions, which is what the calibration itself is worth.
+- design ratio: optimal 60 vs random 200 poses, held-out 3σ against the true positions of 300 poses inside the
+  working volume (drawn apart; never used to choose a pose: I-optimal weighs the candidate pool), the median
+  over ``--draws`` (default 10) draws of the pose sets and the noise, D- and I-optimal, with and without the
+  default revisits (66 vs 206 poses); beside each, what linear theory predicts (the prediction variance over the
+  held-out poses) and the least any 60-pose design of the pool could reach (``kinematics.poses.i_bound``; aim:
+  ≤ 1.2×).
 - speed: the full ``seed`` solve against scipy.optimize.least_squares on the same residuals with its 2-point
   finite-difference Jacobian, in one run, as a ratio (aim ≥ 20×); iterations, evaluations and the time of the
   identifiability analysis (from the normal matrix, as solve runs it, and by QR).
@@ -31,7 +37,16 @@ import scipy.optimize
 from kinematics.calibrate import calibrate
 from kinematics.compensate import compensated_ik
 from kinematics.model import FlexibleModel
-from kinematics.poses import optimal_pose_set, random_pose_set
+from kinematics.poses import (
+    add_repeats,
+    d_optimal,
+    i_bound,
+    i_optimal,
+    identification_rows,
+    optimal_pose_set,
+    prediction_variance,
+    random_pose_set,
+)
 from kinematics.registration import register
 from kinematics.residuals import residuals
 from kinematics.robot import load_robot
@@ -106,6 +121,50 @@ def bench_poses(robot, counts: list[int], reps: int) -> None:
     reach = [n for n in counts if res["optimal"][n][1] <= ref]
     print(f"random-{max(counts)} accuracy vs true: {ref:.4f} mm; the optimal set reaches it with "
           + (f"{min(reach)} poses" if reach else f"more than {max(counts)} poses") + " (aim ≤ 70)")
+
+
+def bench_design_ratio(robot, draws: int, n_opt: int = 60, n_rand: int = 200) -> None:
+    """Median over draws of the held-out 3σ (vs true) ratio, optimal n_opt : random n_rand (see the docstring)."""
+    from kinematics.identifiability import analyse
+    from kinematics.spec import parse_spec
+
+    print(f"== design ratio: optimal {n_opt} vs random {n_rand} poses, held-out 3σ vs true (300 poses inside the "
+          f"volume, never used to choose), median over {draws} draws of the pose sets and the noise")
+    model = FlexibleModel(robot, parse_spec(robot, "seed"))
+    ratios: dict[str, list[float]] = {}
+    theory: dict[str, list[float]] = {}
+    bound: list[float] = []
+    for s in range(draws):
+        seed = 500 + s
+        rng = np.random.default_rng(seed)
+        pool = random_pose_set(robot, VOLUME, 5 * n_opt, ORIENT, rng)
+        rows = identification_rows(model, pool.q, pool.visible)
+        keep = analyse(rows.reshape(-1, rows.shape[-1]), model.registry.names).keep
+        rows = rows[:, :, keep]
+        rnd = random_pose_set(robot, VOLUME, n_rand, ORIENT, np.random.default_rng(seed + 2000))
+        hold = random_pose_set(robot, VOLUME, 300, ORIENT, np.random.default_rng(seed + 1000))
+        hold_rows = identification_rows(model, hold.q, hold.visible)[:, :, keep]  # theory only, never to choose
+        t_rand = prediction_variance(identification_rows(model, rnd.q, rnd.visible)[:, :, keep], hold_rows)
+        bound.append(float(np.sqrt(i_bound(rows, n_opt, rows)[0] / t_rand)))
+        picks = {"D": d_optimal(rows, n_opt)[0], "I": i_optimal(rows, n_opt, rows)[0]}
+        for revisits in (False, True):
+            r_ps = add_repeats(robot, rnd) if revisits else rnd
+            ref = run_pipeline(robot, ACCURACY_TRUTH, len(r_ps.q), seed, q_train=r_ps.q)[1]
+            for crit, idx in picks.items():
+                ps = type(pool)(pool.q[idx], pool.visible[idx], 0.0)
+                o_ps = add_repeats(robot, ps) if revisits else ps
+                got = run_pipeline(robot, ACCURACY_TRUTH, len(o_ps.q), seed, q_train=o_ps.q)[1]
+                key = f"{crit}, {'with' if revisits else 'no'} revisits ({len(o_ps.q)} vs {len(r_ps.q)} poses)"
+                ratios.setdefault(key, []).append(got / ref)
+                if not revisits:
+                    theory.setdefault(crit, []).append(float(np.sqrt(prediction_variance(rows[idx], hold_rows)
+                                                                     / t_rand)))
+    print(f"{'criterion':<40}{'median':>8}{'range':>16}{'linear theory':>15}")
+    for key, v in ratios.items():
+        th = f"{np.median(theory[key[0]]):.3f}" if "no revisits" in key else ""
+        print(f"{key:<40}{np.median(v):>8.3f}{f'{min(v):.2f}-{max(v):.2f}':>16}{th:>15}")
+    print(f"the least any {n_opt}-pose design of the pool can reach (linear theory, continuous relaxation): "
+          f"median {np.median(bound):.3f} (range {min(bound):.3f}-{max(bound):.3f}); aim ≤ 1.2, moonshot 1.1")
 
 
 def bench_speed(robot) -> None:
@@ -344,7 +403,8 @@ def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
-    ap.add_argument("--only", default="accuracy,poses,speed,refit,ik")
+    ap.add_argument("--only", default="accuracy,poses,ratio,speed,refit,ik")
+    ap.add_argument("--draws", type=int, default=10, help="draws of the design ratio (default 10)")
     args = ap.parse_args(argv)
     robot = load_robot("kr360-rail")
     parts = args.only.split(",")
@@ -352,6 +412,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_accuracy(robot, 1 if args.quick else 3)
     if "poses" in parts:
         bench_poses(robot, [30, 60] if args.quick else [30, 50, 70, 100, 150, 200], 1 if args.quick else 2)
+    if "ratio" in parts:
+        bench_design_ratio(robot, 2 if args.quick else args.draws)
     if "speed" in parts:
         bench_speed(robot)
     if "refit" in parts:

@@ -277,6 +277,38 @@ def i_optimal(rows: Array, count: int, weight_rows: Array, ridge: float = 1e-6, 
     return np.array(chosen), float(np.trace(Minv @ W))
 
 
+def prediction_variance(rows: Array, weight_rows: Array) -> float:
+    """trace(M⁻¹ W) of a design's rows (N, r, P) (M = Σ JᵀJ) over ``weight_rows`` (K, r, P) (W = their mean
+    JᵀJ per non-zero row): the mean variance of a predicted coordinate over the weight poses, in units of the
+    noise variance (linear theory; what I-optimal minimises)."""
+    X = rows.reshape(-1, rows.shape[-1])
+    H = weight_rows.reshape(-1, weight_rows.shape[-1])
+    H = H[np.any(H != 0, axis=1)]
+    M = X.T @ X
+    return float(np.trace(np.linalg.solve(M + 1e-12 * np.trace(M) / len(M) * np.eye(len(M)), H.T @ H / len(H))))
+
+
+def i_bound(rows: Array, count: float, weight_rows: Array, iterations: int = 2000) -> tuple[float, Array]:
+    """The least :func:`prediction_variance` any design of ``count`` poses from the candidates ``rows`` (C, r, P)
+    can have, over ``weight_rows``: the continuous relaxation (a weight ≥ 0 per candidate summing to ``count``;
+    convex), solved by the multiplicative algorithm w ← w·√(dᵢ / mean d), dᵢ = tr(JᵢᵀJᵢ M⁻¹WM⁻¹). A whole-pose
+    design cannot do better. → (the bound, the weights)."""
+    C, r, P = rows.shape
+    A = np.einsum("cri,crj->cij", rows, rows)
+    H = weight_rows.reshape(-1, P)
+    H = H[np.any(H != 0, axis=1)]
+    W = H.T @ H / len(H)
+    w = np.full(C, count / C)
+    ridge = 1e-12 * np.trace(A.sum(axis=0)) / P * np.eye(P)
+    for _ in range(iterations):
+        Mi = np.linalg.inv(np.einsum("c,cij->ij", w, A) + ridge)
+        d = np.einsum("cij,ji->c", A, Mi @ W @ Mi)
+        w = w * np.sqrt(d / max(float(w @ d) / count, 1e-300))
+        w *= count / w.sum()
+    Mi = np.linalg.inv(np.einsum("c,cij->ij", w, A) + ridge)
+    return float(np.trace(Mi @ W)), w
+
+
 def condition_number(rows: Array) -> float:
     """Condition number of the column-normalised stacked Jacobian of a pose set."""
     J = rows.reshape(-1, rows.shape[-1])

@@ -120,3 +120,23 @@ def test_d_optimal_by_one_triangular_solve_picks_the_same_poses(kr360):
         ref, ref_logdet = _d_optimal_reference(R, n)
         np.testing.assert_array_equal(idx, ref)
         assert logdet == pytest.approx(ref_logdet, rel=1e-9)
+
+
+def test_the_continuous_bound_lies_below_every_design_of_the_pool():
+    """i_bound is the least prediction variance any design of the pool can have: below the greedy D- and
+    I-optimal designs and the whole pool scaled to the count; greedy I-optimal, which minimises it, is below D."""
+    from kinematics.poses import d_optimal, i_bound, i_optimal, prediction_variance
+
+    rng = np.random.default_rng(4)
+    rows = rng.normal(size=(120, 6, 12)) * rng.uniform(0.2, 5, 12)
+    n = 30
+    b, w = i_bound(rows, n, rows)
+    assert w.sum() == pytest.approx(n) and (w >= 0).all()
+    t_d = prediction_variance(rows[d_optimal(rows, n)[0]], rows)
+    t_i = prediction_variance(rows[i_optimal(rows, n, rows)[0]], rows)
+    t_all = prediction_variance(rows, rows) * len(rows) / n  # the pool itself, as n poses' worth of information
+    assert b <= t_i <= t_d and b <= t_all
+    # the bound is tight for the relaxation: the weights' own variance equals it
+    M = np.einsum("c,cri,crj->ij", w, rows, rows)
+    H = rows.reshape(-1, 12)
+    assert np.trace(np.linalg.solve(M, H.T @ H / len(H))) == pytest.approx(b, rel=1e-6)
