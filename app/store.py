@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import logging
 import os
 import sqlite3
 import threading
@@ -20,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from .errors import DiskFull, NotFound, StoreError
+
+log = logging.getLogger("cockpit.store")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS datasets (
@@ -37,6 +40,7 @@ CREATE TABLE IF NOT EXISTS artifacts (
     job TEXT NOT NULL, name TEXT NOT NULL, media_type TEXT NOT NULL, body TEXT NOT NULL, PRIMARY KEY (job, name));
 """
 STATUSES = ("queued", "running", "done", "failed", "cancelled")
+INTERRUPTED = "interrupted: the server stopped before the job finished"
 
 
 SQLITE_HEADER = b"SQLite format 3\x00"
@@ -159,6 +163,7 @@ class Store:
         make_data_dir(self.dir)
         self.path = self.dir / "cockpit.sqlite"
         self._lock = threading.RLock()
+        self._unwritten: dict[str, dict[str, Any]] = {}  # job id → its updates a full disk held back
         self._db = open_checked(self.path)
         try:
             with self._lock, sqlite_errors(self.path, at_start=True):
@@ -168,11 +173,12 @@ class Store:
             self._db.close()
             raise
         with self._lock, sqlite_errors(self.path, at_start=True):
-            self._tx("UPDATE jobs SET status='failed', error=?, updated=? WHERE status IN ('queued', 'running')",
-                     ("interrupted: the server stopped before the job finished", time.time()))
+            self._tx("UPDATE jobs SET status='failed', error=?, message=?, updated=? WHERE status IN ('queued', "
+                     "'running')", (INTERRUPTED, INTERRUPTED, time.time()))
 
     def close(self) -> None:
         with self._lock:
+            self._flush_unwritten()
             self._db.close()
 
     def _tx(self, sql: str, args: tuple = (), *more: tuple[str, tuple]) -> None:
@@ -272,31 +278,76 @@ class Store:
     def add_job(self, kind: str, params: dict) -> str:
         i = new_id()
         now = time.time()
-        self._tx("INSERT INTO jobs VALUES (?,?,?,?,?,?,?,?,?,?)",
-                 (i, kind, "queued", 0.0, "", json.dumps(params), None, None, now, now))
+        with self._lock:
+            self._flush_unwritten()
+            self._tx("INSERT INTO jobs VALUES (?,?,?,?,?,?,?,?,?,?)",
+                     (i, kind, "queued", 0.0, "", json.dumps(params), None, None, now, now))
         return i
 
     def update_job(self, i: str, **fields: Any) -> None:
+        """A job's progress or outcome. On a full disk it is kept in memory (and shown by :meth:`job` and
+        :meth:`jobs`) and written with the next write that finds space: a job that cannot store its result still
+        ends failed with the disk-full message, never "running" for good."""
         if "status" in fields and fields["status"] not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}")
         if "result" in fields:
             fields["result"] = json.dumps(fields["result"], default=float)
-        sets = ", ".join(f"{k}=?" for k in fields) + ", updated=?"
-        self._tx(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), time.time(), i))
+        fields["updated"] = time.time()
+        with self._lock:
+            self._flush_unwritten()
+            if i in self._unwritten:
+                self._unwritten[i].update(fields)
+                return
+            try:
+                self._write_job(i, fields)
+            except DiskFull as exc:
+                log.warning("job %s: its %s kept in memory until the disk has space: %s", i,
+                            ", ".join(sorted(fields)), exc)
+                self._unwritten[i] = fields
+
+    def _write_job(self, i: str, fields: dict[str, Any]) -> None:
+        sets = ", ".join(f"{k}=?" for k in fields)
+        self._tx(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), i))
+
+    def _flush_unwritten(self) -> None:
+        """Job updates a full disk held back, written now if there is space (in order; the first that still does
+        not fit stops)."""
+        for i in list(self._unwritten):
+            try:
+                self._write_job(i, self._unwritten[i])
+            except DiskFull:
+                return
+            del self._unwritten[i]
+
+    def _overlay(self, row: dict | None) -> dict | None:
+        if row is not None and row["id"] in self._unwritten:
+            row.update({k: v for k, v in self._unwritten[row["id"]].items() if k in row})
+        return row
 
     def finish_job(self, i: str, result: dict, artifacts: dict[str, tuple[str, str]]) -> None:
-        """Result and artifacts in one transaction: a reader sees all of them or the job still running."""
+        """Result and artifacts in one transaction: a reader sees all of them or the job still running (a full
+        disk: :class:`DiskFull`, and the job's earlier updates held back stay held back)."""
+        with self._lock:
+            self._flush_unwritten()
+            self._finish(i, result, artifacts)
+            self._unwritten.pop(i, None)
+
+    def _finish(self, i: str, result: dict, artifacts: dict[str, tuple[str, str]]) -> None:
         self._tx("UPDATE jobs SET status='done', progress=1.0, result=?, updated=? WHERE id=?",
                  (json.dumps(result, default=float), time.time(), i),
                  *(("INSERT OR REPLACE INTO artifacts VALUES (?,?,?,?)", (i, name, media, body))
                    for name, (media, body) in artifacts.items()))
 
     def job(self, i: str) -> dict | None:
-        return self._decode(self._one("SELECT * FROM jobs WHERE id=?", (i,)), "params", "result")
+        with self._lock:
+            row = self._overlay(self._one("SELECT * FROM jobs WHERE id=?", (i,)))
+        return self._decode(row, "params", "result")
 
     def jobs(self, kind: str) -> list[dict]:
-        rows = self._all("SELECT id, kind, status, progress, message, params, error, created, updated FROM jobs "
-                         "WHERE kind=? ORDER BY created", (kind,))
+        with self._lock:
+            rows = [self._overlay(r) for r in self._all("SELECT id, kind, status, progress, message, params, error, "
+                                                         "created, updated FROM jobs WHERE kind=? ORDER BY created",
+                                                         (kind,))]
         return [self._decode(r, "params") for r in rows]  # type: ignore[misc]
 
     def artifact(self, job: str, name: str) -> tuple[str, str] | None:

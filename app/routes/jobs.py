@@ -3,6 +3,9 @@ cancel. The exports of a finished job are in ``exports.py``."""
 
 from __future__ import annotations
 
+import logging
+import time
+
 from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
@@ -11,11 +14,12 @@ from kinematics.diagnosis import NOISE_MM_MAX
 from kinematics.spec import parse_spec
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
-from ..services import check_dataset_robot, check_diagnosis_data, measure_job
+from ..services import Jobs, check_dataset_robot, check_diagnosis_data, measure_job
 from ..store import Store
 from .deps import CockpitDep, JobsDep, StoreDep
 
 router = APIRouter(tags=["jobs"], responses=ERRORS)
+log = logging.getLogger("cockpit.jobs")
 KINDS = {"measurement": "measurements", "calibration": "calibrations", "diagnosis": "diagnoses",
          "study": "studies", "poseset": "poseset-jobs"}  # study: POST in studies.py; poseset: in posesets.py
 """Job kind → its path under /api."""
@@ -116,6 +120,21 @@ def create_diagnosis(cockpit: CockpitDep, body: DiagnosisCreate) -> JobAccepted:
     return JobAccepted(id=jid, status="queued")
 
 
+STUCK_S = 5.0
+"""A job the store says is queued or running, that no job thread of this server runs, and that has not changed
+for this long [s], is stuck (its thread died without storing an outcome): it is failed when read."""
+STUCK = "interrupted: the job stopped without storing its outcome (see the server's log)"
+
+
+def unstuck(store: Store, jobs: Jobs, j: dict) -> dict:
+    """``j`` as it is, or failed with :data:`STUCK` when it is stuck (the store is told, if it can be)."""
+    if j["status"] in ("queued", "running") and time.time() - j["updated"] > STUCK_S and j["id"] not in jobs.active():
+        log.warning("job %s was %s with no thread running it: failed", j["id"], j["status"])
+        store.update_job(j["id"], status="failed", error=STUCK, message=STUCK)
+        j = {**j, "status": "failed", "error": STUCK, "message": STUCK}
+    return j
+
+
 def job_view(jobs: JobsDep, j: dict) -> dict:
     out = {k: j[k] for k in JobRow.model_fields}
     if j["status"] == "done":
@@ -127,17 +146,17 @@ def job_view(jobs: JobsDep, j: dict) -> dict:
 
 
 def _add_kind(kind: str, path: str) -> None:
-    def list_jobs(store: StoreDep) -> list[JobRow]:
-        return [JobRow.model_validate(j) for j in store.jobs(kind)]
+    def list_jobs(store: StoreDep, jobs: JobsDep) -> list[JobRow]:
+        return [JobRow.model_validate(unstuck(store, jobs, j)) for j in store.jobs(kind)]
 
     def read_job(store: StoreDep, jobs: JobsDep, jid: str) -> Response:
         # validated and rendered here, in the worker thread: a finished job's result (residuals, report) is
         # large, and FastAPI would encode it on the event loop
-        view = JobPublic.model_validate(job_view(jobs, need_job(store, kind, jid)))
+        view = JobPublic.model_validate(job_view(jobs, unstuck(store, jobs, need_job(store, kind, jid))))
         return JSONResponse(view.model_dump(mode="json", exclude_unset=True))
 
     def cancel_job(store: StoreDep, jobs: JobsDep, jid: str) -> JobAccepted:
-        j = need_job(store, kind, jid)
+        j = unstuck(store, jobs, need_job(store, kind, jid))
         if j["status"] in ("done", "failed", "cancelled"):
             raise Conflict(f"{kind} {jid} is {j['status']}: nothing to cancel")
         jobs.cancel(jid)
