@@ -47,7 +47,7 @@ def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
 def test_the_readme_layout_names_every_module() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     layout = readme[readme.index("## Layout\n"):readme.index("## Robots\n")]
-    folders = ("kinematics", "kinematics/effects", "kinematics/diagnosis", "app", "app/cli", "app/routes")
+    folders = ("kinematics", "kinematics/effects", "kinematics/diagnosis", "app", "app/cli", "app/routes", "app/scene")
     files = [p for d in folders for p in (ROOT / d).glob("*.py")
              if p.name != "__init__.py" or d == "kinematics/effects"]
     files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]

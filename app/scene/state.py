@@ -1,0 +1,39 @@
+"""What the scene keeps, declared once for the parts of ``Scene`` that share it (``layers``, ``robot_view``,
+``readings``, ``selection``, ``panel``; ``view.Scene`` puts them together and sets it)."""
+
+from __future__ import annotations
+
+import threading
+from typing import TYPE_CHECKING
+
+from kinematics.robot import Robot
+from kinematics.transforms import Array
+
+if TYPE_CHECKING:
+    import viser
+
+
+class SceneState:
+    """The viser server, the lock every change takes, and what is shown (set in ``Scene.__init__``)."""
+
+    server: viser.ViserServer
+    lock: threading.RLock
+    robot: Robot
+    errors: dict | None
+    """The residuals whose error vectors are drawn (``show_errors``), or none."""
+    error_pose: str | None
+    poses: tuple[list[str], Array] | None
+    """The pose set shown as ghosts: its ids and joint values (P, dof) [rad, m]."""
+    selected: dict | None
+    selections: int
+    vectors: dict | None
+    """Scale, counts and legend of the drawn error vectors (``state()["vectors"]``)."""
+    handles: list
+    layer_handles: dict[str, list]
+    folder: object | None
+    show: dict[str, viser.GuiCheckboxHandle]
+    length: viser.GuiSliderHandle[float]
+    which: viser.GuiDropdownHandle[str]
+    mag_text: viser.GuiMarkdownHandle
+    legend_panel: viser.PanelHandle
+    legend_html: viser.GuiHtmlHandle
