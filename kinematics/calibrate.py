@@ -16,6 +16,7 @@ from .effects.tracker import TrackerFrame
 from .envelope import envelope_of
 from .measurements import Dataset
 from .model import FlexibleModel
+from .plausibility import implausible
 from .registration import register
 from .residuals import residuals
 from .sanity import check_enough_data, check_fit, check_readings
@@ -224,4 +225,5 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
     check_fit(robot, train, result, report)  # absurd fit: FitFailed (kinematics/sanity.py)
     report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
     model.envelope = report["envelope"] = envelope_of(robot, train).to_json()
+    report["implausible"] = implausible(model)
     return Calibration(model, nominal, result, report, selection)

@@ -30,6 +30,7 @@ from ..transforms import AXES, Array
 if TYPE_CHECKING:
     from ..chain import Stage
     from ..gravity import Wrench
+    from ..measurements import Dataset
     from ..params import Penalty
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
@@ -195,6 +196,12 @@ class Effect:
     locations_doc: ClassVar[str]
     params_doc: ClassVar[str]
     """One line each for the README's effects table."""
+    plausible: ClassVar[dict[str, tuple[float, float]]] = {}
+    """What real robots have: per display unit, [low, high] of a parameter's value less its nominal (empty: any
+    value, like the tracker's placement). A fit outside it is not a robot (:mod:`kinematics.plausibility`):
+    series C's diagnosis fitted thermal α of +698,737 and −363,386 ppm/K to a temperature that moved 0.44 K."""
+    plausible_about_mean: ClassVar[bool] = False
+    """Tables: the range bounds each value less the table's mean (the mean trades against the joint offset)."""
 
     # -- where and with what ------------------------------------------------------------------
     def locations(self, robot: Robot) -> list[str]:
@@ -252,6 +259,15 @@ class Effect:
         """Options the diagnosis tries at ``joint`` sized from the training data's values there (N,) [rad | m]
         (for effects whose size depends on what the data exercise, like a fine table over their range)."""
         return []
+
+    def plausible_range(self, robot: Robot, inst: EffectInstance, d: Decl) -> tuple[float, float] | None:
+        """[low, high] of a parameter's value less its nominal [display unit] in real robots; None: any value."""
+        return self.plausible.get(d.unit)
+
+    def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        """Why ``train`` cannot determine this instance — the variable it is a function of does not vary enough
+        (the temperature's span, the time's, a period of a harmonic's order over the exercised angles) — or None."""
+        return None
 
     def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
         """The diagnosis' "where" probe at a joint: (what it looks for, the options probed), or None."""

@@ -36,6 +36,7 @@ class JointCompliance(Effect):
     """c_i: the joint's deflection per unit load torque (or force, on a prismatic joint)."""
 
     name = "joint_compliance"
+    plausible = {"deg/(kN·m)": (0.0, 12.0), "mm/kN": (0.0, 10.0)}
     stage = "motion"
     needs_wrench = True
     locations_doc = "every joint"
@@ -94,6 +95,7 @@ class LinkCompliance(Effect):
     """C_i's chosen entries: the link deflection ``d = C_i F_i``."""
 
     name = "link_compliance"
+    plausible = {"mm/kN": (-10.0, 10.0), "deg/(kN·m)": (-12.0, 12.0), "deg/kN": (-12.0, 12.0), "mm/(kN·m)": (-10.0, 10.0)}
     stage = "deflection"
     defaults = {"entries": "diag"}
     needs_wrench = True

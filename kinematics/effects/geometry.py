@@ -43,6 +43,7 @@ class LinkGeometry(_Geometry):
     """ΔA of a revolute joint's link."""
 
     name = "link_geometry"
+    plausible = {"mm": (-10.0, 10.0), "deg": (-1.0, 1.0)}
     keep_first = 3
     locations_doc = "revolute joints"
     params_doc = "`x y z` (mm), `rx ry rz` (deg): ΔA, applied `Tx Ty Tz Rx Ry Rz`"
@@ -55,6 +56,7 @@ class RailGeometry(_Geometry):
     """ΔA of a prismatic joint (the rail's placement)."""
 
     name = "rail_geometry"
+    plausible = {"mm": (-10.0, 10.0), "deg": (-1.0, 1.0)}
     keep_first = 2
     locations_doc = "prismatic joints (`e1`)"
     params_doc = "`x y z` (mm), `rx ry rz` (deg): ΔA of the rail"

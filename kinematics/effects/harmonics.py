@@ -15,6 +15,7 @@ from .base import Decl, Effect, World, joint_unit, parse_int_list, revolute
 
 if TYPE_CHECKING:
     from ..chain import Stage
+    from ..measurements import Dataset
     from ..robot import Joint, Robot
     from ..spec import EffectInstance
 
@@ -34,6 +35,20 @@ class _Harmonics(Effect):
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         return [joint_unit(robot, inst.location, f"{f}{k}") for k in self.orders(inst) for f in ("sin", "cos")]
 
+    def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        """Orders ≥ 2 (gear harmonics): the joint must move over at least one period of the lowest order in the
+        training data, else the harmonic is a curve fitted to a stretch of the turn (order 1, the encoder's
+        eccentricity, is a circle's offset: its range bounds it)."""
+        low = min(self.orders(inst), default=1)
+        if low < 2:
+            return None
+        k = robot.joint_names.index(inst.location)
+        span = float(np.degrees(np.ptp(train.q[:, k]))) if train.n_poses else 0.0
+        if span < 360.0 / low:
+            return (f"{inst.location} moves over {span:.1f}° in the training data, less than one period "
+                    f"({360.0 / low:.1f}°) of order {low}")
+        return None
+
     def emit(self, chain: Stage, inst: EffectInstance) -> None:
         idx = chain.index(inst)
         for n, k in enumerate(self.orders(inst)):
@@ -45,6 +60,7 @@ class EncoderEccentricity(_Harmonics):
     """a₁ sin θ + b₁ cos θ: the encoder disc off its axis."""
 
     name = "encoder_eccentricity"
+    plausible = {"deg": (-0.1, 0.1), "mm": (-0.5, 0.5)}
     params_doc = "`sin1 cos1` (deg): a₁ sin θ + b₁ cos θ"
 
     def orders(self, inst: EffectInstance) -> tuple[int, ...]:
@@ -69,6 +85,7 @@ class JointHarmonic(_Harmonics):
     """a_k sin kθ + b_k cos kθ for the chosen orders."""
 
     name = "joint_harmonic"
+    plausible = {"deg": (-0.1, 0.1), "mm": (-0.5, 0.5)}
     defaults = {"orders": "2,3"}
     test_options = "orders=2,3,31"
     params_doc = "`sin{k} cos{k}` (deg) for `orders` (default `2,3`; any order, e.g. `2-5,30`)"

@@ -26,6 +26,8 @@ class JointErrorMap(Effect):
     """m_k: the joint's error at knot k, interpolated linearly between knots."""
 
     name = "joint_error_map"
+    plausible = {"deg": (-0.2, 0.2), "mm": (-1.0, 1.0)}
+    plausible_about_mean = True
     stage = "motion"
     defaults = {"knots": "9"}
     test_options = "knots=7"

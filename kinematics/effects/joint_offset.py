@@ -19,6 +19,7 @@ class JointOffset(Effect):
     """A constant added to the joint value."""
 
     name = "joint_offset"
+    plausible = {"deg": (-5.0, 5.0), "mm": (-20.0, 20.0)}
     stage = "motion"
     rigid = True
     urdf = "folded"

@@ -17,6 +17,7 @@ class Payload(Effect):
     """Mass [kg] and centre of mass (flange frame) of what the robot carries, starting at the cell's values."""
 
     name = "payload"
+    plausible = {"kg": (-2000.0, 2000.0), "mm": (-2000.0, 2000.0)}
     stage = "load"
     urdf = "cell"
     selection = "no"

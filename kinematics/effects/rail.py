@@ -63,6 +63,7 @@ class RailStraightness(_RailShape):
     """a_cp: a polynomial in the rail position per component."""
 
     name = "rail_straightness"
+    plausible = {"mm": (-2.0, 2.0), "deg": (-0.2, 0.2)}
     defaults = {"order": "3", "components": "x,y,z,rx,ry,rz"}
     test_options = "order=3"
     params_doc = ("`{c}{p}` (mm or deg): polynomial ΔA(e1) in s ∈ [−1, 1] of `order` (default 3) per component "
@@ -107,6 +108,7 @@ class RailLocalAnomaly(_RailShape):
     """m_ck: a piecewise-linear table over the rail per component."""
 
     name = "rail_local_anomaly"
+    plausible = {"mm": (-2.0, 2.0), "deg": (-0.2, 0.2)}
     defaults = {"knots": "21", "components": "x,y,z,rx,ry,rz"}
     test_options = "knots=9"
     params_doc = "`{c}.k{i}` (mm or deg): piecewise-linear table over `knots` (default 21) for local or discontinuous error"

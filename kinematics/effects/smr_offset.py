@@ -16,6 +16,7 @@ class SmrOffset(Effect):
     """δp_s: the target point ``p_s + δp_s`` in the flange frame."""
 
     name = "smr_offset"
+    plausible = {"mm": (-25.0, 25.0)}
     stage = "target"
     rigid = True
     urdf = "cell"
@@ -34,6 +35,11 @@ class SmrOffset(Effect):
         m = chain.robot.target_names.index(inst.location)
         for k, i in enumerate(chain.index(inst)):
             chain.local(m, k, i)
+
+    def plausible_range(self, robot: Robot, inst: EffectInstance, d: Decl) -> tuple[float, float] | None:
+        """A known nest: within 25 mm of its drawing; an unknown target (solved) may sit anywhere."""
+        known = next(t.known for t in robot.targets if t.name == inst.location)
+        return super().plausible_range(robot, inst, d) if known else None
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
         known = next(t.known for t in world.robot.targets if t.name == inst.location)

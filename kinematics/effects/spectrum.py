@@ -45,6 +45,7 @@ class HarmonicSpectrum(_Harmonics):
     """a_k sin kθ + b_k cos kθ for every order of a range, each coefficient under a Gaussian prior of σ ``sigma``."""
 
     name = "harmonic_spectrum"
+    plausible = {"deg": (-0.1, 0.1), "mm": (-0.5, 0.5)}
     defaults = {"orders": "2-40", "sigma": "0.002"}
     in_full = False  # 78 parameters per joint by default: proposed by the diagnosis, not part of the full preset
     prior_grid = ("sigma", ("0.0005", "0.002", "0.008", "0.03"))

@@ -10,17 +10,22 @@ from .base import Decl, Effect, World
 
 if TYPE_CHECKING:
     from ..chain import Stage
+    from ..measurements import Dataset
     from ..robot import Robot
     from ..spec import EffectInstance
 
 T_REF_C = 20.0
 """Temperature of the nominal geometry [°C]."""
+MIN_TEMP_SPAN_K = 1.0
+"""The least span of the training data's temperature that identifies an expansion coefficient: steel's 11.7 ppm/K
+over 1 K grows a 1 m link by 12 µm, the tracker's noise."""
 
 
 class ThermalExpansion(Effect):
     """α_i: the linear expansion coefficient of link i, read with the pose's ``temp_c``."""
 
     name = "thermal_expansion"
+    plausible = {"ppm/K": (0.0, 40.0)}
     stage = "placement"
     robot_wide = True
     locations_doc = "every joint"
@@ -37,6 +42,13 @@ class ThermalExpansion(Effect):
         L = float(np.linalg.norm(t))
         if L > 0:
             chain.term((0, 0), False, t / L, chain.index(inst)[0], L * (chain.temp - T_REF_C))
+
+    def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        span = 0.0 if train.temp_c is None else float(np.ptp(train.temp_c))
+        if span < MIN_TEMP_SPAN_K:
+            return (f"the temperature spans {span:.2f} K in the training data; a thermal expansion needs at least "
+                    f"{MIN_TEMP_SPAN_K:g} K")
+        return None
 
     def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
         return (11.5 + world.magnitude * rng.normal(0, 1.0)) * 1e-6  # steel

@@ -12,8 +12,12 @@ import numpy as np
 from ..transforms import Array, pose_to_T
 from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls
 
+MIN_TIME_SPAN_S = 600.0
+"""The least span of the training data's clock that identifies a tracker drift."""
+
 if TYPE_CHECKING:
     from ..chain import Stage
+    from ..measurements import Dataset
     from ..model import FlexibleModel
     from ..robot import Robot
     from ..spec import EffectInstance
@@ -51,6 +55,7 @@ class TrackerDrift(Effect):
     """The tracker frame drifting at a constant twist ξ over the collection's clock ``time_s``."""
 
     name = "tracker_drift"
+    plausible = {"mm/h": (-1.0, 1.0), "deg/h": (-0.05, 0.05)}
     stage = "tracker"
     locations_doc = "`-`"
     params_doc = "`vx vy vz` (mm/h), `wx wy wz` (deg/h): tracker frame drift × `time_s`"
@@ -68,6 +73,13 @@ class TrackerDrift(Effect):
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
         return (0.0005 * np.radians(1.0) if d.rotation else 0.03 * MM) / 3600.0
+
+    def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        span = 0.0 if train.time_s is None else float(np.ptp(train.time_s))
+        if span < MIN_TIME_SPAN_S:
+            return (f"the time spans {span:.0f} s in the training data; a drift needs at least "
+                    f"{MIN_TIME_SPAN_S / 60:g} min")
+        return None
 
     def fd_step(self, d: Decl) -> float:
         return 1e-8

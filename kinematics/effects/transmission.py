@@ -54,6 +54,8 @@ class TransmissionError(Effect):
     """m_k: the joint's error at knot k of a fine table over the exercised range, smoothness-penalised."""
 
     name = "transmission_error"
+    plausible = {"deg": (-0.2, 0.2), "mm": (-1.0, 1.0)}
+    plausible_about_mean = True
     stage = "motion"
     defaults = {"step": "2.5", "range": "", "smooth": "0.002"}
     in_full = False

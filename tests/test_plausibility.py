@@ -1,0 +1,92 @@
+"""Models that stay physical (issue 21): every effect's plausible range, the fitted parameters outside it named,
+and the effects the training data cannot determine (their variable does not vary enough)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinematics.measurements import dataset_from_arrays
+from kinematics.model import FlexibleModel
+from kinematics.plausibility import describe, implausible, unidentified
+from kinematics.spec import parse_spec
+
+
+def test_a_thermal_alpha_no_metal_has_is_named(kr360):
+    m = FlexibleModel(kr360, "rigid+thermal_expansion@q2,q3")
+    reg = m.registry
+    reg.values[reg.index("thermal_expansion.q2.alpha")] = 698737e-6
+    reg.values[reg.index("thermal_expansion.q3.alpha")] = 11.7e-6
+    reg.sigma[reg.index("thermal_expansion.q2.alpha")] = 5e-6
+    found = implausible(m)
+    assert found == [{"name": "thermal_expansion.q2.alpha", "value": pytest.approx(698737.0), "unit": "ppm/K",
+                      "plausible": [0.0, 40.0], "sigma": pytest.approx(5.0), "determined": True}]
+    assert describe(found) == "thermal_expansion.q2.alpha = 6.987e+05 ppm/K (plausible 0…40)"
+    reg.active[reg.index("thermal_expansion.q2.alpha")] = False  # a fixed parameter is not the fit's
+    assert implausible(m) == []
+
+
+def test_tables_are_judged_about_their_mean_and_unknown_targets_anywhere(kr360, tiago):
+    m = FlexibleModel(kr360, "joint_error_map@q2(knots=5)")
+    reg = m.registry
+    idx = m.indices(m.effects[0])
+    reg.values[idx] = np.radians([3.0, 3.05, 3.1, 3.05, 3.0])  # a 3° mean (the offset's), 0.1° of shape
+    assert implausible(m) == []
+    reg.values[idx[2]] = np.radians(3.5)
+    assert [f["name"] for f in implausible(m)] == ["joint_error_map.q2.k02"]
+    # TIAGo's markers are solved (unknown): their offsets may be anywhere
+    t = FlexibleModel(tiago, "smr_offset")
+    t.registry.values[:] = 0.3
+    assert implausible(t) == []
+
+
+def _data(robot, q, temp=None, time=None):
+    n = len(q)
+    return dataset_from_arrays(robot, [str(i) for i in range(n)], q, np.arange(n), np.zeros(n, dtype=int),
+                               np.zeros((n, 3)), temp_c=temp, time_s=time)
+
+
+def test_what_the_training_data_cannot_determine(kr360):
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-0.5, 0.5, size=(40, kr360.dof))
+    q[:, 3] = np.radians(np.linspace(0.0, 95.0, 40))  # q3 moves 95°
+    flat = _data(kr360, q, temp=20.0 + np.linspace(0, 0.44, 40), time=np.linspace(0, 300, 40))
+    thermal = parse_spec(kr360, "thermal_expansion@q2")
+    assert unidentified(kr360, thermal, flat) == ("the temperature spans 0.44 K in the training data; a thermal "
+                                                  "expansion needs at least 1 K")
+    assert unidentified(kr360, parse_spec(kr360, "tracker_drift"), flat) == (
+        "the time spans 300 s in the training data; a drift needs at least 10 min")
+    assert unidentified(kr360, parse_spec(kr360, "joint_harmonic@q3(orders=2)"), flat) == (
+        "q3 moves over 95.0° in the training data, less than one period (180.0°) of order 2")
+    assert unidentified(kr360, parse_spec(kr360, "joint_harmonic@q3(orders=4)"), flat) is None
+    assert unidentified(kr360, parse_spec(kr360, "encoder_eccentricity@q3"), flat) is None
+    warm = _data(kr360, q, temp=20.0 + np.linspace(0, 3.5, 40), time=np.linspace(0, 3 * 3600, 40))
+    assert unidentified(kr360, thermal + parse_spec(kr360, "tracker_drift"), warm) is None
+
+
+def test_calibrate_warns_of_parameters_no_robot_has(tmp_path, capsys):
+    from app.cli import main
+
+    meas, truth = tmp_path / "m.csv", tmp_path / "t.json"
+    assert main(["simulate", "--poses", "40", "--seed", "3", "--effects", "rigid", "--out", str(meas),
+                 "--truth", str(truth)]) == 0
+    out = tmp_path / "p.json"
+    assert main(["calibrate", str(meas), "--model", "rigid", "--out", str(out), "--report",
+                 str(tmp_path / "r.json")]) == 0
+    import json
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["implausible"] == [] and "outside what real robots have" not in capsys.readouterr().err
+
+
+def test_a_ur10_rigid_calibration_names_the_offset_the_data_leave_free(tmp_path, capsys):
+    """Series C's T-Mac point sits millimetres from the wrist_3 axis: its offset is left to wander by the data."""
+    from conftest import data_file
+
+    from app.cli import main
+
+    path = data_file("ur10-ipa/series_C.csv")
+    assert main(["calibrate", str(path), "--robot", "ur10-tmac", "--model", "rigid", "--holdout-fraction", "0",
+                 "--out", str(tmp_path / "p.json")]) == 0
+    err = capsys.readouterr().err
+    assert "fitted parameters lie outside what real robots have: joint_offset.wrist_3_joint.offset = " in err
+    assert "(plausible -5…5; the data do not determine it)" in err
