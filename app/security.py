@@ -14,6 +14,7 @@ import json
 import re
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -83,6 +84,7 @@ class Guard:
         self.names = names
         extra = "".join(f" 'sha256-{h}'" for h in docs_script_hashes)
         self.page_csp = PAGE_CSP.format(extra="").encode()
+        self._methods: list[tuple[re.Pattern[str], set[str]]] | None = None  # API path → methods, from OpenAPI
         self.docs_csp = PAGE_CSP.format(extra=extra).encode()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -103,6 +105,8 @@ class Guard:
         if scope["type"] == "websocket":
             await self.app(scope, receive, send)
             return
+        if scope.get("method") == "OPTIONS" and await self._options(scope, send):
+            return
         path = scope.get("path", "")
         csp = SCENE_CSP.encode() if path.startswith("/scene") else self.docs_csp if path == "/docs" else self.page_csp
 
@@ -112,6 +116,23 @@ class Guard:
                                       (b"content-security-policy", csp), (b"referrer-policy", b"same-origin")]
             await send(message)
         await self.app(scope, receive, with_headers)
+
+    async def _options(self, scope: Scope, send: Send) -> bool:
+        """``OPTIONS`` of an API path: 204 with ``Allow`` naming every method its routes take (Starlette answers
+        405 naming the first route's only). False: the path is not one of the API's (the app answers)."""
+        if self._methods is None:
+            app: Any = scope.get("app")
+            paths = app.openapi().get("paths", {}) if hasattr(app, "openapi") else {}
+            self._methods = [(re.compile("^" + re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(p)) + "$"),
+                              {m.upper() for m in ops} | ({"HEAD"} if "get" in ops else set()))
+                             for p, ops in paths.items()]
+        methods = set().union(*(m for rx, m in self._methods if rx.match(scope.get("path", ""))))
+        if not methods:
+            return False
+        allow = ", ".join(sorted(methods | {"OPTIONS"})).encode()
+        await send({"type": "http.response.start", "status": 204, "headers": [(b"allow", allow)]})
+        await send({"type": "http.response.body", "body": b""})
+        return True
 
     @staticmethod
     async def _refuse(scope: Scope, send: Send, status: int, detail: str) -> None:

@@ -333,7 +333,10 @@ class Store:
             self._unwritten.pop(i, None)
 
     def _finish(self, i: str, result: dict, artifacts: dict[str, tuple[str, str]]) -> None:
-        self._tx("UPDATE jobs SET status='done', progress=1.0, result=?, updated=? WHERE id=?",
+        # the last progress message stays when it was the last step's ("4 / 4 runs"), else "done" (a throttled
+        # "pose 127 of 200" is not what a finished job did)
+        self._tx("UPDATE jobs SET status='done', progress=1.0, message=CASE WHEN progress >= 1.0 THEN message ELSE "
+                 "'done' END, result=?, updated=? WHERE id=?",
                  (json.dumps(result, default=float), time.time(), i),
                  *(("INSERT OR REPLACE INTO artifacts VALUES (?,?,?,?)", (i, name, media, body))
                    for name, (media, body) in artifacts.items()))

@@ -218,40 +218,52 @@ def study_grid(cfg: Any) -> Any:
 
 
 class PromptCancel:
-    """An engine (kinematics/engine.py) whose results stop the moment ``should_stop()`` turns true: on a dask
-    cluster it is asked every 0.1 s while the jobs compute (not only when one comes back), and what is queued or
-    running is cancelled; in this process (serial) it is asked after each job."""
+    """An engine (kinematics/engine.py) whose results stop the moment ``should_stop()`` turns true: the engine's
+    own iteration runs in a thread of its own and ``should_stop()`` is asked every 0.1 s while it waits (not only
+    when a job comes back); the engine's iterator is closed (what is queued is cancelled) as soon as it yields
+    again, at the latest when the engine closes."""
 
     def __init__(self, engine: Any, should_stop: Any):
         self.engine = engine
         self.should_stop = should_stop
         self.description = engine.description
 
+    def share(self, *objs: Any) -> tuple:
+        return tuple(self.engine.share(*objs))
+
     def map_unordered(self, fn: Any, items: Any) -> Any:
-        client = getattr(self.engine, "client", None)
-        if client is None:
-            for out in self.engine.map_unordered(fn, items):
-                yield out
-                if self.should_stop():
-                    return
-            return
-        from distributed import as_completed
+        import queue
+        import threading
 
-        from kinematics.engine import EngineError
+        results: queue.Queue = queue.Queue()
+        stopped = threading.Event()
 
-        futures = [client.submit(fn, *args, pure=False) for args in items]
-        index = {f.key: i for i, f in enumerate(futures)}
-        pending = as_completed(futures)
+        def pump() -> None:
+            it = self.engine.map_unordered(fn, items)
+            try:
+                for out in it:
+                    results.put(("item", out))
+                    if stopped.is_set():
+                        break
+                results.put(("end", None))
+            except BaseException as exc:  # handed to the reader, raised there
+                results.put(("error", exc))
+            finally:
+                close = getattr(it, "close", None)
+                if close is not None:
+                    close()
+
+        threading.Thread(target=pump, daemon=True, name="cockpit-engine-results").start()
         try:
-            while not pending.is_empty() and not self.should_stop():
-                batch = pending.next_batch(block=False)
-                if not batch:
-                    time.sleep(0.1)
-                for fut in batch:
-                    if fut.status != "finished":  # an error, a lost worker: named as DaskEngine does, no traceback
-                        why = fut.status if fut.status == "cancelled" else f"{type(fut.exception()).__name__}: " \
-                            f"{fut.exception()}"
-                        raise EngineError(f"job {index[fut.key]} did not come back from the dask cluster: {why}")
-                    yield index[fut.key], fut.result()
+            while not self.should_stop():
+                try:
+                    kind, out = results.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if kind == "end":
+                    return
+                if kind == "error":
+                    raise out
+                yield out
         finally:
-            client.cancel([f for f in futures if not f.done()])
+            stopped.set()

@@ -94,6 +94,9 @@ class Dataset:
             self.source, list(self.warnings))
 
 
+_SPACES = " \t\r\n"
+"""What a cell may have around its value: ASCII spaces and tabs (``1, 2, 3``). Any other space (NBSP, a thin or
+ideographic space from a spreadsheet or a web page) stays, and a number with it is refused by name."""
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 """The accepted number form: ASCII decimal, optional sign, point and exponent (no ``_``, hex, other digits)."""
 _NONFINITE = {"nan", "inf", "infinity"}
@@ -195,7 +198,7 @@ def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, 
                 raise DataFileError(path, n, "a quoted field does not end on its line (an unbalanced quote? "
                                     "fields cannot span lines)") from None
             raise DataFileError(path, n, f"not a valid CSV row: {exc}") from None
-        yield n, [c.strip() for c in cells]
+        yield n, [c.strip(_SPACES) for c in cells]
 
 
 @contextmanager

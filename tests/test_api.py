@@ -438,8 +438,10 @@ def test_no_job_message_carries_a_traceback(client, measured):
         f"{float(v) / 1000:.9f}" if i in ix else v for i, v in enumerate(ln.split(","))) for ln in lines) + "\n"
     m_ds = store.add_dataset("kr360-rail", "metres.csv", 50, 100, "upload", metres)
     runs = [("measurements", {"poseset": broken}), ("calibrations", {"dataset": bad, "model": "seed"}),
-            ("diagnoses", {"dataset": m_ds, "model": "rigid", "noise_mm": 0.02}),
-            ("poseset-jobs", {"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})]
+            ("diagnoses", {"dataset": m_ds, "model": "rigid", "noise_mm": 0.02})]
+    # an unreachable volume is refused up front by the job form too (issue 27 #13), never a failed job later
+    r = client.post("/api/poseset-jobs", json={"count": 50, "volume": [0, -9000, 0, 10, -8990, 10]})
+    assert r.status_code == 422 and "only 0 of 50 poses" in r.json()["detail"], r.text
     for path, body in runs:
         r = client.post(f"/api/{path}", json=body)
         assert r.status_code == 202, (path, r.text)

@@ -77,8 +77,8 @@ def _block():
 
 
 def test_prompt_cancel_stops_waiting_while_a_job_computes():
-    """On a dask cluster, should_stop() is asked while a job computes: the iteration ends with the job still running
-    (before, the wait lasted until a result came back: 188 s after a cancel)."""
+    """should_stop() is asked while a job computes: the iteration ends with the job still running (before, the wait
+    lasted until a result came back: 188 s after a cancel)."""
     from distributed import Client, LocalCluster
 
     from app.workers import PromptCancel

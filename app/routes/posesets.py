@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
+import numpy as np
 from fastapi import APIRouter, Response
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
+
+from kinematics.errors import CockpitError
+from kinematics.robot import Robot
 
 from ..errors import ERRORS
 from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_limits, store_poseset
@@ -17,18 +23,37 @@ router = APIRouter(tags=["pose sets"], responses=ERRORS)
 
 class PoseSetCreate(BaseModel):
     robot: str = "kr360-rail"
-    volume: list[float] = Field(default=list(DEFAULT_VOLUME_MM), min_length=6, max_length=6,
-                                description="X0,Y0,Z0,X1,Y1,Z1 [mm], world frame")
-    count: int = Field(default=60, ge=1, le=5000, description=f"random: at most {MAX_RANDOM_POSES}; optimal: as many as "
-                       "the model's parameters allow (the 422 says how many)")
+    volume: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        default=list(DEFAULT_VOLUME_MM), min_length=6, max_length=6, description="X0,Y0,Z0,X1,Y1,Z1 [mm], world frame")
+    count: int = Field(default=60, ge=1, le=5000, strict=True, description=f"random: at most {MAX_RANDOM_POSES}; "
+                       "optimal: as many as the model's parameters allow (the 422 says how many)")
     method: str = Field(default="random", pattern="^(random|optimal)$")
     orientation_deg: float = Field(default=30.0, ge=0, le=180)
     rail: list[float] | None = Field(default=None, min_length=2, max_length=2)
     model: str = "seed"
-    seed: int = Field(default=0, ge=0, le=2**63 - 1)
-    repeats: int = Field(default=0, ge=0, le=100, description="configurations visited 3 times in all, spread over "
-                         "the collection (ISO 9283 repeatability; `cockpit poses --repeats`): the revisits come in "
-                         "addition to `count`, named after their pose (4r1, 4r2)")
+    seed: int = Field(default=0, ge=0, le=2**63 - 1, strict=True)
+    repeats: int = Field(default=0, ge=0, le=100, strict=True, description="configurations visited 3 times in all, "
+                         "spread over the collection (ISO 9283 repeatability; `cockpit poses --repeats`): the "
+                         "revisits come in addition to `count`, named after their pose (4r1, 4r2)")
+
+
+def check_reachable(r: Robot, body: PoseSetCreate) -> None:
+    """The request's volume spans a box the robot reaches with its targets facing the tracker, by a probe of a few
+    random poses (three rounds at most: a fraction of a second), so that a volume the pose set would refuse is
+    refused at once, by the request and the job alike."""
+    from kinematics.poses import random_pose_set
+
+    v = np.asarray(body.volume, dtype=float) / 1000.0
+    if np.any(np.abs(v[3:] - v[:3]) < 1e-6):
+        raise CockpitError("volume must span a box: X0,Y0,Z0,X1,Y1,Z1 with every side longer than zero")
+    rail = None if body.rail is None else (min(body.rail) / 1000.0, max(body.rail) / 1000.0)
+    try:
+        random_pose_set(r, v, 1, float(np.radians(body.orientation_deg)), np.random.default_rng(body.seed), rail,
+                        max_rounds=3)
+    except ValueError:
+        raise CockpitError(f"only 0 of {body.count} poses of {r.name} are reachable in the volume {body.volume} "
+                           "with their targets facing the tracker (a probe): widen the volume, the orientation range "
+                           "or the rail range") from None
 
 
 class Pose(BaseModel):
@@ -72,6 +97,7 @@ async def create_poseset(cockpit: CockpitDep, body: PoseSetCreate) -> PoseSetPub
     job at /api/poseset-jobs)."""
     r = await run_in_threadpool(cockpit.registry.get, body.robot)
     await run_in_threadpool(poseset_limits, r, body.count, body.method, body.model, "request")
+    await run_in_threadpool(check_reachable, r, body)
     summary, csv, q, ids = await run_in_threadpool(make_poseset, r, body.volume, body.count, body.method,
                                               body.orientation_deg, body.rail, body.model, body.seed, None,
                                               body.repeats)
@@ -103,6 +129,7 @@ def create_poseset_job(cockpit: CockpitDep, body: PoseSetCreate) -> JobAccepted:
     Poll it at GET /api/poseset-jobs/{id}, cancel with DELETE."""
     r = cockpit.registry.get(body.robot)
     poseset_limits(r, body.count, body.method, body.model, "job")
+    check_reachable(r, body)  # what the request form refuses, the job form refuses too (not a failed job later)
     params = {**body.model_dump(), "robot": r.name}
     jid = cockpit.jobs.submit_process("poseset", params, "poseset_job", after=store_poseset(cockpit.store, params))
     return JobAccepted(id=jid, status="queued")
