@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -74,10 +75,14 @@ class Cockpit:
         self.default_robot = self.registry.get("kr360-rail")
         self._cells: dict[str, SimulatedCell] = {}
         self.scene: Scene | None = None
+        self.scene_secret = secrets.token_urlsafe(32)
+        """Per start: viser's port answers only requests that carry it, which only the /scene/ relay adds."""
         if not settings.headless:
             from .scene import Scene
+            from .scene_proxy import viser_guarded
 
-            self.scene = Scene(self.default_robot, settings.viser_port, "127.0.0.1")
+            with viser_guarded(self.scene_secret):
+                self.scene = Scene(self.default_robot, settings.viser_port, "127.0.0.1")
 
     def cell_for(self, name: str) -> SimulatedCell:
         """The simulated cell of a robot (made on first use, kept for the server's life)."""

@@ -1,5 +1,6 @@
 """The 3D scene through the API's port: viser listens on 127.0.0.1 only, and ``/scene/`` (its page) and the
-``/scene`` websocket are relayed to it behind the same token and Origin checks as the API (issue 11 #4).
+``/scene`` websocket are relayed to it behind the same token and Origin checks as the API (issue 11 #4). viser's
+own port answers only the relay: every request must carry the per-start secret the relay adds (issue 27 #4).
 
 viser's client opens its websocket at its own page's URL (``/scene/`` → ``ws://HOST/scene``), so nothing in
 viser needs to know it is proxied.
@@ -8,8 +9,13 @@ viser needs to know it is proxied.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import http
+import threading
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
+from typing import Any
 
 from fastapi import APIRouter, Depends, Response, WebSocket
 from fastapi.concurrency import run_in_threadpool
@@ -19,6 +25,54 @@ from .routes.deps import TOKEN_COOKIE, CockpitDep, check_token, token_ok
 
 router = APIRouter(include_in_schema=False)
 MAX_MESSAGE = 50 * 1024 * 1024  # viser's own websocket limit
+SECRET_HEADER = "X-Cockpit-Scene-Secret"
+"""The header with the per-start secret that the relay adds to every request it makes to viser's port."""
+_GUARDING = threading.Lock()
+
+
+class _Override:
+    """A module seen with some attributes replaced (everything else is the module's own)."""
+
+    def __init__(self, real: Any, **over: Any):
+        self._real, self._over = real, over
+
+    def __getattr__(self, name: str) -> Any:
+        return self._over[name] if name in self._over else getattr(self._real, name)
+
+
+@contextlib.contextmanager
+def viser_guarded(secret: str) -> Iterator[None]:
+    """While viser's server starts inside: its every request (page, files, websocket) must carry
+    :data:`SECRET_HEADER` with ``secret``, else 403. Only this relay knows it (issue 27 #4: a browser page on any
+    site, or a local process, reached viser's port directly: no token, no Origin check). viser has no hook for
+    its handshake: its server module sees ``websockets.asyncio.server.serve`` with the check added in front of its
+    own ``process_request``; a viser that does not start its server that way fails to start here."""
+    import websockets.asyncio.server
+    from viser.infra import _infra
+
+    real_serve = websockets.asyncio.server.serve
+    guarded: list[bool] = []
+
+    def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+        def check(connection: Any, request: Any) -> Any:
+            if not token_ok(request.headers.get(SECRET_HEADER), secret):
+                return connection.respond(http.HTTPStatus.FORBIDDEN, "the 3D scene is reached through the "
+                                          "cockpit's /scene/ (behind its token)\n")
+            return None if process_request is None else process_request(connection, request)
+        guarded.append(True)
+        return real_serve(handler, *args, process_request=check, **kwargs)
+
+    ws = websockets
+    with _GUARDING:
+        _infra.websockets = _Override(ws, asyncio=_Override(  # type: ignore[assignment]
+            ws.asyncio, server=_Override(ws.asyncio.server, serve=serve)))
+        try:
+            yield
+        finally:
+            _infra.websockets = ws
+    if not guarded:
+        raise RuntimeError("viser's server did not start through websockets.asyncio.server.serve: its port cannot "
+                           "be guarded (see app/scene_proxy.py viser_guarded)")
 
 
 def _port(cockpit: CockpitDep) -> int:
@@ -27,9 +81,10 @@ def _port(cockpit: CockpitDep) -> int:
     return int(cockpit.scene.server.get_port())
 
 
-def _fetch(url: str) -> tuple[int, str, bytes]:
+def _fetch(url: str, secret: str) -> tuple[int, str, bytes]:
     try:
-        with urllib.request.urlopen(url, timeout=10) as r:  # loopback only: the URL is ours, not the request's
+        req = urllib.request.Request(url, headers={SECRET_HEADER: secret})
+        with urllib.request.urlopen(req, timeout=10) as r:  # loopback only: the URL is ours, not the request's
             return r.status, r.headers.get("Content-Type", "application/octet-stream"), r.read()
     except urllib.error.HTTPError as exc:
         return exc.code, "text/plain", b"not found"
@@ -40,7 +95,8 @@ async def scene_file(cockpit: CockpitDep, path: str) -> Response:
     segments = [s for s in path.split("/") if s not in ("", ".")]
     if any(s == ".." or not s.replace(".", "").replace("-", "").replace("_", "").isalnum() for s in segments):
         return Response("not found", status_code=404, media_type="text/plain")
-    status, media, body = await run_in_threadpool(_fetch, f"http://127.0.0.1:{_port(cockpit)}/{'/'.join(segments)}")
+    status, media, body = await run_in_threadpool(_fetch, f"http://127.0.0.1:{_port(cockpit)}/{'/'.join(segments)}",
+                                                  cockpit.scene_secret)
     return Response(body, status_code=status, media_type=media, headers={"Cache-Control": "no-store"})
 
 
@@ -59,7 +115,8 @@ async def scene_socket(ws: WebSocket) -> None:
     protocols = [Subprotocol(p.strip()) for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
     try:
         upstream = await connect(f"ws://127.0.0.1:{_port(cockpit)}/", subprotocols=protocols or None,
-                                 max_size=MAX_MESSAGE, compression=None, open_timeout=5)
+                                 max_size=MAX_MESSAGE, compression=None, open_timeout=5,
+                                 additional_headers={SECRET_HEADER: cockpit.scene_secret})
     except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
         await ws.close(code=1011)
         return
