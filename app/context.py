@@ -104,7 +104,10 @@ class Cockpit:
         return self.registry.get(name)
 
     def close(self) -> None:
+        from .workers import kill_studies
+
         self.jobs.shutdown()
+        kill_studies()  # a study's process (and its dask cluster) does not outlive the server
         if self.scene is not None:
             self.scene.stop()
         self.store.close()

@@ -267,3 +267,104 @@ class PromptCancel:
                 yield out
         finally:
             stopped.set()
+
+
+_STUDIES: set[Any] = set()
+"""Study processes running (killed when the server closes: :func:`kill_studies`)."""
+
+
+def run_study_here(ctx: Any, cfg: Any, workers: int) -> dict:
+    """A study's document computed with ``ctx`` (a job context: ``progress``, ``should_stop``) on an engine of
+    ``workers`` dask processes opened here (0: this thread); the grid on the engine, a cancel within 0.1 s."""
+    from kinematics.engine import open_engine
+    from kinematics.study import run_study
+
+    def progress(done: int, total: int) -> None:
+        ctx.progress(done / total, f"{done} / {total} runs", force=done == total, runs_done=done, runs_total=total)
+
+    with open_engine(workers=workers) as cluster:
+        engine = PromptCancel(cluster, ctx.should_stop)
+        grid = [g for _, g in engine.map_unordered(study_grid, [(cfg,)])]
+        if not grid:
+            raise Cancelled("cancelled")
+        return run_study(cfg, engine, progress, ctx.should_stop, grid=grid[0]).document
+
+
+def _study_child(conn: multiprocessing.connection.Connection, stop: Any, cfg: Any, workers: int) -> None:
+    """Entry point of a study's process: :func:`run_study_here`, then ("done", document), ("cancelled",) or
+    ("failed", message)."""
+    from kinematics.threads import keep_freed_memory, limit_blas_threads
+
+    from .errors import job_message
+
+    limit_blas_threads()
+    keep_freed_memory()
+    os.nice(NICE)
+    try:
+        doc = run_study_here(ChildContext(conn, stop), cfg, workers)
+        conn.send(("cancelled",) if stop.is_set() else ("done", doc))
+    except Cancelled:
+        conn.send(("cancelled",))
+    except Exception as exc:
+        if isinstance(exc, CockpitError | ValueError):
+            log.warning("study failed: %s", job_message(exc))
+        else:
+            log.exception("study failed")
+        conn.send(("failed", job_message(exc)))
+    finally:
+        conn.close()
+
+
+def _reap(proc: Any) -> None:
+    proc.join(GRACE_S)
+    if proc.exitcode is None:
+        proc.kill()
+    proc.join()
+    _STUDIES.discard(proc)
+
+
+def run_study_in(ctx: Any, cfg: Any, workers: int) -> dict:
+    """:func:`run_study_here` in a process of its own (not a daemon: it starts the dask cluster's processes);
+    its progress comes back through a pipe into ``ctx``. A cancel returns at once; the process gets
+    :data:`GRACE_S` to stop its cluster, then is killed."""
+    import threading
+
+    mp = context()
+    recv, send = mp.Pipe(duplex=False)
+    stop = mp.Event()
+    proc = mp.Process(target=_study_child, args=(send, stop, cfg, workers), daemon=False, name="cockpit-study")
+    proc.start()
+    send.close()
+    _STUDIES.add(proc)
+    outcome: tuple = ()
+    try:
+        while not outcome and not ctx.should_stop():
+            if not recv.poll(0.1):
+                if not proc.is_alive() and not recv.poll():
+                    break
+                continue
+            try:
+                msg = recv.recv()
+            except EOFError:
+                break
+            if msg[0] == "progress":
+                ctx.progress(msg[1], msg[2], force=msg[1] >= 1.0, **msg[3])
+            else:
+                outcome = msg
+    finally:
+        stop.set()
+        recv.close()
+        threading.Thread(target=_reap, args=(proc,), daemon=True, name="cockpit-study-reaper").start()
+    if outcome and outcome[0] == "done":
+        return outcome[1]
+    if ctx.should_stop() or (outcome and outcome[0] == "cancelled"):
+        raise Cancelled("cancelled")
+    if outcome:
+        raise CockpitError(outcome[1])
+    raise CockpitError(f"the study's process ended unexpectedly (exit code {proc.exitcode}); nothing was stored")
+
+
+def kill_studies() -> None:
+    """Stop every study process now (the server closes)."""
+    for proc in list(_STUDIES):
+        proc.kill()

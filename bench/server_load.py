@@ -7,10 +7,17 @@ on the simulated cell through the API, then for ``--seconds``:
 - each of ``--loops`` clients uploads the file (POST /api/datasets), starts a calibration (POST /api/calibrations),
   polls it until it ends, and starts again.
 
+With ``--hostile-robot`` one client keeps a hostile ``POST /api/robots`` in flight all along (the URDF of issue 27
+#1: one chain of 400 revolute joints, 79 KB, that took 26 s and 5.5 GB before; it must be a 422 naming the limit);
+with ``--large-study`` one large study runs (``POST /api/studies``: its grid at the limit of 4096 test poses, many
+runs on one dask worker) and is cancelled at the end, the seconds until it says "cancelled" printed.
+
 Prints health p50 / p99 / max [ms], the number of requests, errors (non-2xx answers or failed connections) and what
-the loops did. Aim (issue 11): health p99 ≤ 50 ms with 20 pollers + 5 loops on the 2-core development machine.
+the loops did. Aim (issue 11): health p99 ≤ 50 ms with 20 pollers + 5 loops on the 2-core development machine;
+issue 27: the same with one hostile robot and one large study in flight.
 
     python bench/server_load.py                      # 20 pollers + 5 loops for 60 s
+    python bench/server_load.py --hostile-robot --large-study
     python bench/server_load.py --seconds 5 --pollers 2 --loops 1   # smoke run
 """
 
@@ -28,6 +35,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -122,11 +130,26 @@ def measurement_file(port: int, poses: int) -> bytes:
     return raw
 
 
+def hostile_urdf(joints: int = 400) -> tuple[bytes, bytes]:
+    """Issue 27 #1's robot: a cell file and one chain of ``joints`` revolute joints (its tool a few links down)."""
+    cell = (b'name = "hostile"\nurdf = "chain.urdf"\nbase_link = "l0"\ntool_link = "l6"\n'
+            b'[[targets]]\nname = "P"\nposition_mm = [100, 0, 0]\n')
+    parts = ['<robot name="chain">', '<link name="l0"/>']
+    parts += [f'<link name="l{i}"/><joint name="j{i}" type="revolute"><parent link="l{i - 1}"/><child link="l{i}"/>'
+              '<origin xyz="0 0 0.01"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/>'
+              "</joint>" for i in range(1, joints + 1)]
+    return cell, "\n".join([*parts, "</robot>"]).encode()
+
+
+LARGE_STUDY = {"volume": [0, 1500, 300, 4000, 3200, 2300], "counts": [12, 20, 40], "methods": ["random", "optimal"],
+               "model": "rigid", "truth": "rigid", "runs": 500, "grid": [16, 16, 16], "workers": 1}
+
+
 def run(port: int, csv: bytes, args: argparse.Namespace) -> dict:
     t_end = time.time() + args.seconds
     lat: list[float] = []
-    stats = {"health_errors": 0, "uploads": 0, "upload_errors": 0, "calibrations_done": 0, "calibrations_failed": 0,
-             "calibration_errors": 0}
+    stats: dict[str, Any] = {"health_errors": 0, "uploads": 0, "upload_errors": 0, "calibrations_done": 0,
+                             "calibrations_failed": 0, "calibration_errors": 0}
     upload_ms: list[float] = []
     lock = threading.Lock()
 
@@ -163,13 +186,40 @@ def run(port: int, csv: bytes, args: argparse.Namespace) -> dict:
             with lock:
                 stats["calibrations_done" if j["status"] == "done" else "calibrations_failed"] += 1
 
+    def hostile() -> None:
+        c = Client(port)
+        cell, urdf = hostile_urdf()
+        body, ctype = multipart({}, {"cell": ("hostile.toml", cell), "urdf": ("chain.urdf", urdf)})
+        while time.time() < t_end:
+            status, raw = c.call("POST", "/api/robots", body, ctype)
+            with lock:
+                stats["hostile_posts"] += 1
+                stats["hostile_not_422"] += status != 422
+                stats["hostile_detail"] = json.loads(raw or b"{}").get("detail", "") if status == 422 else raw[:200]
+
+    study: dict = {}
+    if args.large_study:
+        status, job = Client(port).json("POST", "/api/studies", LARGE_STUDY)
+        study.update(status=status, id=job.get("id"), detail=job.get("detail"))
+        stats["study_errors"] = int(status != 202)
+    stats.update(hostile_posts=0, hostile_not_422=0, hostile_detail="")
     threads = [threading.Thread(target=poller) for _ in range(args.pollers)]
     threads += [threading.Thread(target=loop) for _ in range(args.loops)]
+    threads += [threading.Thread(target=hostile)] if args.hostile_robot else []
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    return {"latency_ms": np.array(lat), "upload_ms": np.array(upload_ms), **stats}
+    if study.get("id"):
+        c = Client(port)
+        _, j = c.json("GET", f"/api/studies/{study['id']}")
+        study["progress"], study["message"] = j.get("progress"), j.get("message")
+        t0 = time.perf_counter()
+        c.json("DELETE", f"/api/studies/{study['id']}")
+        study["end"] = wait_job(c, f"/api/studies/{study['id']}", 120)["status"]
+        study["cancel_s"] = time.perf_counter() - t0
+        stats["study_errors"] = int(study["end"] != "cancelled")
+    return {"latency_ms": np.array(lat), "upload_ms": np.array(upload_ms), "study": study, **stats}
 
 
 def main() -> int:
@@ -180,6 +230,8 @@ def main() -> int:
     p.add_argument("--interval", type=float, default=0.1, help="seconds between one poller's requests")
     p.add_argument("--poses", type=int, default=200, help="poses of the uploaded measurement file")
     p.add_argument("--model", default="seed", help="model of the calibrations")
+    p.add_argument("--hostile-robot", action="store_true", help="keep issue 27's 400-joint POST /api/robots in flight")
+    p.add_argument("--large-study", action="store_true", help="one large study running all along, cancelled at the end")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         proc, port = start_server(Path(tmp))
@@ -201,7 +253,15 @@ def main() -> int:
     print(f"uploads: {r['uploads']} ok, {r['upload_errors']} errors, p50 {np.median(up) if len(up) else 0:.0f} ms; "
           f"calibrations: {r['calibrations_done']} done, {r['calibrations_failed']} failed, "
           f"{r['calibration_errors']} refused")
+    if args.hostile_robot:
+        print(f"hostile POST /api/robots (400-joint chain): {r['hostile_posts']} answered, {r['hostile_not_422']} not "
+              f"422; {r['hostile_detail']!r}")
+    st = r["study"]
+    if args.large_study:
+        print(f"large study (grid 16x16x16, {LARGE_STUDY['runs']} runs x 6 designs, 1 worker): POST {st['status']}, "
+              f"at the end {st.get('message')!r}; cancelled -> {st.get('end')!r} after {st.get('cancel_s', 0):.1f} s")
     errors = r["health_errors"] + r["upload_errors"] + r["calibration_errors"] + r["calibrations_failed"]
+    errors += r["hostile_not_422"] + r.get("study_errors", 0)
     print(f"errors: {errors}")
     return 0
 

@@ -85,7 +85,8 @@ def test_prompt_cancel_stops_waiting_while_a_job_computes():
     from kinematics.engine import DaskEngine
 
     stop = threading.Event()
-    with LocalCluster(n_workers=1, processes=False, threads_per_worker=1, dashboard_address=None) as cluster, \
+    with LocalCluster(n_workers=1, processes=False, threads_per_worker=1,  # in-process; its HTTP on loopback
+                      dashboard_address="127.0.0.1:0") as cluster, \
             Client(cluster) as client:
         engine = PromptCancel(DaskEngine(client, {"kind": "local", "workers": 1}), stop.is_set)
         threading.Timer(0.3, stop.set).start()
@@ -93,3 +94,45 @@ def test_prompt_cancel_stops_waiting_while_a_job_computes():
         assert got == [] and not GATE.is_set()
         GATE.set()
         assert list(PromptCancel(DaskEngine(client, {}), lambda: False).map_unordered(_block, [()])) == [(0, "late")]
+
+
+class _Ctx:
+    """A job context: records progress; ``stop_after`` progress reports, it says stop."""
+
+    def __init__(self, stop_after: int | None = None):
+        self.seen: list[tuple[float, str]] = []
+        self.stop_after = stop_after
+
+    def progress(self, frac, message="", force=False, **live):
+        self.seen.append((frac, message))
+
+    def should_stop(self):
+        return self.stop_after is not None and len(self.seen) >= self.stop_after
+
+
+def test_a_study_runs_in_a_process_of_its_own():
+    """The study (engine, scheduler, grid and runs) in a child process; progress comes back through the pipe."""
+    from app.routes.studies import StudyCreate, config_of
+    from app.workers import run_study_in
+    from kinematics.robot import BUILTIN
+
+    cfg = config_of(StudyCreate(**{**BODY, "runs": 2}), lambda n: n if n in BUILTIN else "")
+    ctx = _Ctx()
+    doc = run_study_in(ctx, cfg, 0)
+    assert [r["run"] for r in doc["runs"]] == [0, 1] and ctx.seen[-1] == (1.0, "2 / 2 runs")
+
+
+def test_a_cancelled_study_process_returns_at_once():
+    from app.routes.studies import StudyCreate, config_of
+    from app.workers import _STUDIES, run_study_in
+    from kinematics.robot import BUILTIN
+    from kinematics.solver import Cancelled
+
+    cfg = config_of(StudyCreate(**{**BODY, "runs": 50}), lambda n: n if n in BUILTIN else "")
+    ctx = _Ctx(stop_after=1)
+    with pytest.raises(Cancelled):
+        run_study_in(ctx, cfg, 0)
+    assert len(ctx.seen) == 1 and ctx.seen[0][1] == "1 / 50 runs"
+    for proc in list(_STUDIES):  # the process stops by itself (the stop event), or is killed after the grace
+        proc.join(10)
+    assert not any(p.is_alive() for p in _STUDIES)

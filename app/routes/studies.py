@@ -20,12 +20,11 @@ from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
 from kinematics.errors import CockpitError
-from kinematics.solver import Cancelled
-from kinematics.study import METHODS, StudyConfig, run_study, validate
+from kinematics.study import METHODS, StudyConfig, validate
 
 from ..errors import CONFLICT, ERRORS, Conflict
 from ..services import JobContext
-from ..workers import PromptCancel, study_grid
+from ..workers import run_study_here, run_study_in
 from .deps import CockpitDep
 from .jobs import JobAccepted, need_job
 
@@ -80,19 +79,10 @@ def config_of(body: StudyCreate, cell_file: Callable[[str], str]) -> StudyConfig
 
 
 def study_job(cfg: StudyConfig, workers: int, robot_name: str):
+    """The job: with workers, in a process of its own (the dask scheduler and client too: nothing of the study
+    computes or schedules in the server's process); ``workers = 0`` in the job's thread (tests)."""
     def body(ctx: JobContext, params: dict) -> tuple[dict, dict]:
-        from kinematics.engine import open_engine
-
-        def progress(done: int, total: int) -> None:
-            ctx.progress(done / total, f"{done} / {total} runs", force=done == total, runs_done=done,
-                         runs_total=total)
-
-        with open_engine(workers=workers) as cluster:
-            engine = PromptCancel(cluster, ctx.should_stop)  # a cancel stops it within 0.1 s, not after a run
-            grid = [g for _, g in engine.map_unordered(study_grid, [(cfg,)])]  # on the engine, not here
-            if not grid:
-                raise Cancelled("cancelled")
-            doc = run_study(cfg, engine, progress, ctx.should_stop, grid=grid[0]).document
+        doc = run_study_in(ctx, cfg, workers) if workers else run_study_here(ctx, cfg, workers)
         doc["config"]["robot"] = robot_name  # the robot's name, not the server's path to an added robot's cell
         return doc, {"report.json": ("application/json", json.dumps(doc, indent=1))}
     return body
