@@ -404,6 +404,31 @@ def read_pose_context(path: str | Path, robot: Robot, text: str | None = None) -
     return {c: np.array([np.mean(v) for v in per[c].values()]) for c in opt}
 
 
+_ROBOT_IN_HEADER = re.compile(r"\brobot ([A-Za-z0-9][A-Za-z0-9_.+-]*[A-Za-z0-9_+]|[A-Za-z0-9])")
+
+
+def file_robot(path: str | Path, text: str | None = None) -> tuple[str, int, str] | None:
+    """The robot a file's comment lines before its header name (``# simulated by cockpit simulate: robot
+    ur10-tmac, …``, ``# cockpit poses: robot …``): its name, the line number and the comment; None without one
+    (or for a file that cannot be read: its reader says why)."""
+    try:
+        with _open(path, text) as source:
+            for n in range(1, 201):
+                raw = source.readline(MAX_LINE_CHARS + 1)
+                if not raw:
+                    return None
+                line = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+                line = line.lstrip("\ufeff").strip()
+                if line and not line.startswith("#"):
+                    return None  # the header: no comment before it named a robot
+                m = _ROBOT_IN_HEADER.search(line)
+                if m:
+                    return m.group(1), n, line[:200]
+    except DataFileError:
+        return None
+    return None
+
+
 def atomic_write(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename: a reader never sees half a file."""
     path = Path(path)

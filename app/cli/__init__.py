@@ -27,6 +27,7 @@ from .calibrate import cmd_calibrate
 from .compensate import cmd_compensate
 from .diagnose import cmd_diagnose
 from .export import cmd_export
+from .file_robot import defer_robot_defaults, resolve_robot
 from .fleet import cmd_fleet
 from .poses import cmd_poses
 from .predict import cmd_predict
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     fleet.add_parser(sub)
     serve.add_parser(sub)
     export.add_parser(sub)
+    defer_robot_defaults(sub)  # --robot absent: the robot the input file names, else the default
     return p
 
 
@@ -67,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         if val and Path(val).is_dir():
             parser.error(f"--{attr} {val} is a directory")
     try:
+        resolve_robot(args)
         return int(args.func(args))
     except FitFailed as exc:  # an absurd or non-converged fit: exit 3
         print(f"cockpit {args.command}: error: {exc}", file=sys.stderr)

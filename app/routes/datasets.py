@@ -9,7 +9,8 @@ from fastapi import APIRouter, File, Form, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict
 
-from kinematics.measurements import read_measurements
+from kinematics.errors import DataFileError
+from kinematics.measurements import file_robot, read_measurements
 
 from ..errors import ERRORS, TOO_LARGE
 from ..services import evaluate_nominal
@@ -45,11 +46,18 @@ class Evaluation(BaseModel):
 
 @router.post("/datasets", status_code=201, responses=TOO_LARGE)
 async def upload_dataset(cockpit: CockpitDep, file: Annotated[UploadFile, File()],
-                         robot_name: Annotated[str, Form(alias="robot")] = "kr360-rail") -> DatasetCreated:
-    """A measurement CSV; a bad file → 422 with the parser's message (file, line, problem)."""
+                         robot_name: Annotated[str | None, Form(alias="robot")] = None) -> DatasetCreated:
+    """A measurement CSV; a bad file → 422 with the parser's message (file, line, problem). Without ``robot``: the
+    robot the file's header comment names, else kr360-rail; a file for another robot than ``robot`` → 422 naming
+    it."""
     text = await upload_text(file, cockpit.settings)
-    r = await run_in_threadpool(cockpit.registry.get, robot_name)  # an added robot may load its URDF
     name = Path(file.filename or "upload.csv").name  # a name only: no path reaches the file system
+    named = file_robot(name, text=text)
+    robot_name = robot_name or (named[0] if named else "kr360-rail")
+    r = await run_in_threadpool(cockpit.registry.get, robot_name)  # an added robot may load its URDF
+    if named and named[0] != r.name:
+        raise DataFileError(name, named[1], f"the file is for robot {named[0]} ({named[2]!r}), not {r.name}: choose "
+                                            f"the robot {named[0]}, or give {r.name}'s file")
     data = await run_in_threadpool(read_measurements, name, r, text=text)
     did = cockpit.store.add_dataset(r.name, name, data.n_poses, data.n_obs, "upload", text)
     return DatasetCreated(id=did, poses=data.n_poses, readings=data.n_obs, warnings=data.warnings)
