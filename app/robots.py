@@ -13,8 +13,9 @@ import shutil
 import threading
 from pathlib import Path
 
+from kinematics.cell_file import read_toml
 from kinematics.errors import RobotError
-from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot, load_robot_text, read_toml
+from kinematics.robot import BUILTIN, ERD_PREFIX, Robot, load_robot, load_robot_text
 
 from .errors import Conflict, NotFound
 from .store import Store
