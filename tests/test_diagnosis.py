@@ -219,26 +219,40 @@ def test_near_dependent_parameters_are_held_for_the_search(ur10):
         assert 1e-7 < part < NEAR_TOL, (n, part)
 
 
-def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next():
+def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next(kr360):
     """The step's test is made again at the fit the step would keep: a candidate that passed at its linear fit and
-    fails once fitted to convergence is recorded as rejected and the next choice is fitted; none passing, none."""
+    fails once fitted to convergence is recorded as rejected and the next choice is fitted; none passing, none.
+    A fit that puts a parameter the data determine outside what real robots have is not taken either."""
+    from kinematics.diagnosis import Candidate
     from kinematics.diagnosis.select import confirm, passes
+
+    c = Candidate("joint_offset", "q2")
+    model = FlexibleModel(kr360, "joint_offset@q2")
 
     def cand(label, cv, n=10, rss=1.0):
         return {"label": label, "cv_rms_mm": cv, "bic": 0.0, "n_parameters": n, "effect": "joint_offset",
-                "log10_p": -20.0, "rss_over_noise": rss}
+                "log10_p": -20.0, "rss_over_noise": rss, "_model": model, "_candidate": c}
 
     bar = (-5.0, 1.0e-3)  # significant, and cross-validated below 1 mm
     assert passes(cand("a", 0.5), bar) and not passes(cand("a", 1.5), bar)
     a, b = cand("a", 0.5, n=5), cand("b", 0.6, n=50)
     fitted = {"a": cand("a", 24.0, n=5), "b": cand("b", 0.55, n=50)}
     tried = [a, b]
-    best, rejected = confirm([a, b], tried, bar, lambda t: fitted[t["label"]])
-    assert best is fitted["b"] and tried == [fitted["a"], fitted["b"]]
+    best, rejected, unphysical = confirm([a, b], tried, bar, lambda t: fitted[t["label"]])
+    assert best is fitted["b"] and tried == [fitted["a"], fitted["b"]] and unphysical == []
     assert rejected == [{"label": "a", "cv_rms_mm_linear": 0.5, "cv_rms_mm_fitted": 24.0, "log10_p_linear": -20.0,
                          "log10_p_fitted": -20.0, "rss_over_noise_linear": 1.0, "rss_over_noise_fitted": 1.0}]
-    best, rejected = confirm([a], [a], bar, lambda t: cand("a", 2.0))
+    best, rejected, _ = confirm([a], [a], bar, lambda t: cand("a", 2.0))
     assert best is None and [r["label"] for r in rejected] == ["a"]
+    # a joint offset of 8° the data determine (σ 0.01°): not a robot, the next choice is taken
+    wild = FlexibleModel(kr360, "joint_offset@q2")
+    i = wild.registry.index("joint_offset.q2.offset")
+    wild.registry.values[i], wild.registry.sigma[i] = np.radians(8.0), np.radians(0.01)
+    fitted["a"] = {**cand("a", 0.5, n=5), "_model": wild}
+    best, rejected, unphysical = confirm([a, b], [a, b], bar, lambda t: fitted[t["label"]])
+    assert best is fitted["b"] and rejected == [] and [u["label"] for u in unphysical] == ["a"]
+    assert unphysical[0]["why"] == ("the fit leaves what real robots have: joint_offset.q2.offset = 8 deg "
+                                    "(plausible -5…5)")
 
 
 def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
@@ -252,9 +266,11 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
 
     train, hold = (read_measurements(data_file(f"tiago-figaroh/{n}.csv"), tiago) for n in ("train", "validation"))
     rep = diagnose(tiago, train, hold, "rigid", DiagnoseOptions(noise_mm=0.1)).report
-    torso = [r for r in rep["rejected_after_fit"] if r["label"].startswith("rail_local_anomaly@torso_lift_joint")]
-    assert torso and torso[0]["cv_rms_mm_linear"] < 0.01 and torso[0]["cv_rms_mm_fitted"] > 1.0
-    assert rep["steps"] and not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
+    # once fitted, the torso map puts the column tens of mm off (issue 21: not a robot), or fails its test again
+    torso = [r for r in rep["rejected_after_fit"] + rep["rejected_implausible"]
+             if r["label"].startswith("rail_local_anomaly@torso_lift_joint")]
+    assert torso and (torso[0].get("cv_rms_mm_fitted", 0.0) > 1.0 or "mm (plausible -2…2)" in torso[0]["why"])
+    assert not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
     for s in rep["steps"]:
         assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]
     worse = rep["verdict"]["remaining_rms_mm"] > rep["baseline"]["holdout_rms_mm"]

@@ -42,7 +42,9 @@ def sim_report(name: str) -> dict:
     import diagnosis as bench  # bench/diagnosis.py
 
     from kinematics.robot import load_robot
+    from kinematics.threads import limit_blas_threads
 
+    limit_blas_threads()  # as bench/diagnosis.py runs (BLAS threads move the last bits of the score test)
     case_name, seed = SIM[name]
     case = next(c for c in bench.CASES if c.name == case_name)
     got: list[dict] = []
@@ -66,7 +68,9 @@ def ur10_report(name: str) -> dict:
     from kinematics.diagnosis import DiagnoseOptions, diagnose
     from kinematics.measurements import read_measurements
     from kinematics.robot import load_robot
+    from kinematics.threads import limit_blas_threads
 
+    limit_blas_threads()
     robot = load_robot("ur10-tmac")
     c = read_measurements(DATA / "ur10-ipa" / "series_C.csv", robot)
     if UR10[name] == "same":
@@ -117,9 +121,6 @@ def test_the_ur10_series_give_the_stored_reports(name):
 
     data_file("ur10-ipa/series_C.csv")
     data_file("ur10-ipa/series_D.csv")
-    from kinematics.threads import limit_blas_threads
-
-    limit_blas_threads()
     stored = json.loads((STORED / f"{name}.json").read_text())
     got = ur10_report(name)
     assert np.isclose(got["verdict"]["remaining_rms_mm"], stored["verdict"]["remaining_rms_mm"], rtol=1e-9)

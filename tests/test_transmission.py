@@ -83,7 +83,7 @@ def test_linearised_cv_equals_refitting_each_fold(kr360):
     assert lin == pytest.approx(np.sqrt(sq / n), rel=0.03)
     # the weight of the model itself gives the same figure; a far weaker prior fits noise and CV says so
     name = "smooth.transmission_error.q3"
-    w0 = model.registry.penalties[0].weight
+    w0 = next(p.weight for p in model.registry.penalties if p.name == name)
     same, weak = cv_rms_weights(model, data, folds, 15e-6, [{name: w0}, {name: w0 * 1e-8}])
     assert same == pytest.approx(lin, rel=1e-9)
     assert weak > lin

@@ -53,6 +53,7 @@ from ..calibrate import Calibration, calibrate, refit_tracker
 from ..crossval import cv_rms, pose_folds
 from ..measurements import Dataset
 from ..model import FlexibleModel
+from ..plausibility import unidentified
 from ..robot import Robot
 from ..spec import EffectInstance, parse_spec
 from ..tape import parallel_kernels
@@ -100,6 +101,8 @@ class _Run:
         self.sigma, self.floor_source = noise_sigma(train, opts)
         self.floor = float(np.sqrt(3) * self.sigma)
         self.insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
+        self.unidentified: list[dict] = []
+        """The candidates whose variable the training data do not vary enough (REPORT ``rejected_implausible``)."""
         if opts.holdout_tracker not in ("same", "refit"):
             raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {opts.holdout_tracker!r}")
 
@@ -117,11 +120,12 @@ class _Run:
         cal, folds, base = self.gap()
         model, held = hold_near_dependent(cal.model, self.train, self.sigma)
         where_before = self.where(model)
-        model, steps, ranked_first, current_hold, rejected, n_candidates = self.which(model, folds, base)
+        model, steps, ranked_first, current_hold, rejected, unphysical, n_candidates = self.which(model, folds, base)
         report = self.how_far(model, cal, folds, base, where_before, (ranked_first, n_candidates, steps),
                               current_hold)
         report["baseline"]["held_parameters"] = held
         report["rejected_after_fit"] = rejected
+        report["rejected_implausible"] = self.unidentified + unphysical
         self.say(1.0, "done")
         return Diagnosis(report, model, cal.model)
 
@@ -139,13 +143,31 @@ class _Run:
         return where(self.seen_by_hold(model), self.hold, self.sigma)
 
     def which(self, model: FlexibleModel, folds: np.ndarray, base: tuple[float, float]
-              ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict], int]:
-        """3. The candidates and the forward search over them (training poses only)."""
+              ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict], list[dict], int]:
+        """3. The candidates the training data can determine, and the forward search over them (training poses
+        only); the others are recorded (:attr:`unidentified`)."""
         opts = self.opts
-        cands = candidates(model, opts) + (data_candidates(model, self.train) if opts.data_sized else [])
+        proposed = candidates(model, opts) + (data_candidates(model, self.train) if opts.data_sized else [])
+        cands = self.identifiable(proposed)
         found = search(model, self.train, self.hold_rms, cands, self.sigma, self.floor, opts, folds, base,
                        self.say, self.should_stop)
         return (*found, len(cands))
+
+    def identifiable(self, proposed: list[Candidate]) -> list[Candidate]:
+        """The candidates whose variable the training data vary enough (:meth:`Effect.unidentified`); the others
+        go to :attr:`unidentified`, one record per effect and location with how many sizes and why."""
+        keep: list[Candidate] = []
+        dropped: dict[tuple[str, str], dict] = {}
+        for c in proposed:
+            why = unidentified(self.robot, c.instances, self.train)
+            if why is None:
+                keep.append(c)
+            else:
+                rec = dropped.setdefault((c.effect, c.location), {"label": f"{c.effect}@{c.location}",
+                                                                  "candidates": 0, "why": why})
+                rec["candidates"] += 1
+        self.unidentified = list(dropped.values())
+        return keep
 
     def how_far(self, model: FlexibleModel, cal: Calibration, folds: np.ndarray, base: tuple[float, float],
                 where_before: list[dict], found: tuple[list[dict], int, list[dict]], current_hold: float) -> dict:

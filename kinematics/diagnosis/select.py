@@ -11,6 +11,7 @@ import numpy as np
 
 from ..measurements import Dataset
 from ..model import FlexibleModel
+from ..plausibility import describe, implausible
 from ..spec import EFFECTS
 from .candidates import Candidate
 from .fit import linearise_base, refit_best, settle, solve_chosen
@@ -22,15 +23,17 @@ from .verdict import step_record
 def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleModel], float], cands: list[Candidate],
             sigma: float, floor: float, opts: DiagnoseOptions, folds: np.ndarray, base: tuple[float, float],
             say: Progress, should_stop: Callable[[], bool] | None
-            ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict]]:
+            ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict], list[dict]]:
     """The forward search: add the best significant candidate until the cross-validated RMS sits at the floor or
     nothing significant helps. Returns the final model, the steps, the first step's refitted candidates, the
-    held-out RMS of the final model and the candidates rejected once fitted to convergence (:func:`confirm`)."""
+    held-out RMS of the final model, the candidates rejected once fitted to convergence and those whose fit left
+    what real robots have (:func:`confirm`)."""
     base_cv, base_hold = base
     current_cv, current_hold = base
     steps: list[dict] = []
     ranked_first: list[dict] = []
     rejected_all: list[dict] = []
+    implausible_all: list[dict] = []
     threshold = np.log10(opts.alpha / max(len(cands), 1))
     settled: FlexibleModel | None = None
     for step in range(opts.max_steps):
@@ -42,10 +45,11 @@ def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMod
         tried = refit_best(lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
         ranked_first = tried if step == 0 else ranked_first
         bar = (threshold, current_cv * (1 - opts.min_gain))
-        best, rejected = confirm([t for t in tried if passes(t, bar)], tried, bar,
+        best, rejected, implausible_ = confirm([t for t in tried if passes(t, bar)], tried, bar,
                                   partial(solve_chosen, base=lin, train=train, hold=hold_rms, sigma=sigma,
                                           folds=folds, should_stop=should_stop))
         rejected_all += [{"step": step + 1, **r} for r in rejected]
+        implausible_all += [{"step": step + 1, **r} for r in implausible_]
         if best is None:
             break
         steps.append(step_record(best, current_cv, current_hold, base_hold, floor))
@@ -56,7 +60,7 @@ def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMod
             c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
         if current_cv <= AT_FLOOR * floor:
             break
-    return model, steps, ranked_first, current_hold, rejected_all
+    return model, steps, ranked_first, current_hold, rejected_all, implausible_all
 
 
 def passes(t: dict, bar: tuple[float, float]) -> bool:
@@ -78,23 +82,36 @@ def _choose(ok: list[dict]) -> dict:
 
 
 def confirm(ok: list[dict], tried: list[dict], bar: tuple[float, float],
-             solve_: Callable[[dict], dict]) -> tuple[dict | None, list[dict]]:
+             solve_: Callable[[dict], dict]) -> tuple[dict | None, list[dict], list[dict]]:
     """The step's candidate: the choice (:func:`_choose`) among those that passed at their linear fit, fitted to
     convergence (``solve_``) and tested again there — a large table can pass from its linear start and fail once
     fitted: the linearised cross-validation cannot see a fit that interpolates its data (each fold's residuals
     are ~0 already, so leaving a fold out moves nothing: TIAGo's 37 postures, a 246-parameter torso map,
     cross-validated 0.0001 mm at its linear fit and 24 mm refitted); then the next choice.
-    Returns it (None: none passed) and the rejected ones; ``tried`` gets the fitted figures."""
+    A choice whose converged fit puts one of its own parameters outside what real robots have, where the data
+    determine it (σ narrower than the plausible range: :func:`kinematics.plausibility.implausible`), is not
+    taken either: it is a curve through the data, not the robot. (A parameter the data leave free may sit
+    anywhere without changing the fit: that is for a prior to pin, not a reason to refuse the effect — the
+    simulated thermal case's α at q4, whose link offset is short, went to −91 ppm/K, σ far wider.)
+    Returns it (None: none passed), the rejected ones and the implausible ones; ``tried`` gets the fitted
+    figures."""
     rejected: list[dict] = []
+    unphysical: list[dict] = []
     while ok:
         pick = _choose(ok)
         solved = solve_(pick)
         tried[:] = [solved if t["label"] == solved["label"] else t for t in tried]
-        if passes(solved, bar):
-            return solved, rejected
-        rejected.append(_rejected_record(pick, solved))
+        bad = [b for b in implausible(solved["_model"], solved["_candidate"].instances) if b["determined"]]
+        if bad:
+            unphysical.append({"label": solved["label"], "cv_rms_mm": solved["cv_rms_mm"],
+                               "log10_p": solved["log10_p"], "n_implausible": len(bad), "parameters": bad[:6],
+                               "why": f"the fit leaves what real robots have: {describe(bad)}"})
+        elif passes(solved, bar):
+            return solved, rejected, unphysical
+        else:
+            rejected.append(_rejected_record(pick, solved))
         ok = [t for t in ok if t is not pick]
-    return None, rejected
+    return None, rejected, unphysical
 
 
 def _rejected_record(pick: dict, solved: dict) -> dict:

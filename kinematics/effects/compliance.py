@@ -36,7 +36,8 @@ class JointCompliance(Effect):
     """c_i: the joint's deflection per unit load torque (or force, on a prismatic joint)."""
 
     name = "joint_compliance"
-    plausible = {"deg/(kN·m)": (0.0, 12.0), "mm/kN": (0.0, 10.0)}
+    plausible = {"deg/(kN·m)": (0.0, 200.0), "mm/kN": (0.0, 50.0)}
+    """Up to a small cobot's wrist (3e-3 rad/(N·m)); a KR360's joints: ~0.05 deg/(kN·m)."""
     stage = "motion"
     needs_wrench = True
     locations_doc = "every joint"
@@ -95,7 +96,8 @@ class LinkCompliance(Effect):
     """C_i's chosen entries: the link deflection ``d = C_i F_i``."""
 
     name = "link_compliance"
-    plausible = {"mm/kN": (-10.0, 10.0), "deg/(kN·m)": (-12.0, 12.0), "deg/kN": (-12.0, 12.0), "mm/(kN·m)": (-10.0, 10.0)}
+    plausible = {"mm/kN": (-50.0, 50.0), "deg/(kN·m)": (-200.0, 200.0), "deg/kN": (-200.0, 200.0),
+                 "mm/(kN·m)": (-50.0, 50.0)}
     stage = "deflection"
     defaults = {"entries": "diag"}
     needs_wrench = True

@@ -30,6 +30,9 @@ MAX_KNOTS = 400
 STEPS = (5.0, 2.5, 1.5)
 """Knot spacings the diagnosis tries [deg | mm] (finest only where the data are dense enough)."""
 MIN_POSES_PER_KNOT = 6
+PRIOR = {"revolute": 0.1, "prismatic": 0.5}
+"""σ of the physical prior on each knot's value [deg | mm]: half the plausible range (a gear's error is
+hundredths of a degree; the table's mean goes to the joint offset, which has none)."""
 
 
 @dataclass(frozen=True)
@@ -103,11 +106,13 @@ class TransmissionError(Effect):
 
     def penalties(self, robot: Robot, inst: EffectInstance, idx: np.ndarray) -> list[Penalty]:
         cfg: TableOptions = inst.config
-        if cfg.smooth <= 0 or len(idx) < 3:
-            return []
         j = joint_of(robot, inst.location)
-        s = cfg.smooth / (math.degrees(1.0) if j.kind == "revolute" else 1000.0)
-        return [Penalty(f"smooth.{self.name}.{inst.location}", idx, second_difference(len(idx)), 1.0 / s**2)]
+        unit = math.degrees(1.0) if j.kind == "revolute" else 1000.0
+        out = [Penalty(f"physical.{self.name}.{inst.location}", idx, np.eye(len(idx)), (unit / PRIOR[j.kind]) ** 2)]
+        if cfg.smooth <= 0 or len(idx) < 3:
+            return out
+        s = cfg.smooth / unit
+        return out + [Penalty(f"smooth.{self.name}.{inst.location}", idx, second_difference(len(idx)), 1.0 / s**2)]
 
     def emit(self, chain, inst: EffectInstance) -> None:
         lo, hi, n = self.grid(chain.joint, inst.config)
