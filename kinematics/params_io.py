@@ -18,6 +18,7 @@ from .errors import ParamsFileError
 from .measurements import atomic_write
 from .model import FlexibleModel
 from .robot import Robot
+from .robot_record import check_record, robot_record
 from .spec import EffectInstance, sort_instances
 
 FORMAT = "accurate-robot-cockpit/params/1"
@@ -33,6 +34,7 @@ def params_document(model: FlexibleModel, **extra: object) -> dict:
         **({"penalties": model.registry.penalty_records()} if model.registry.penalties else {}),
         **({"covariance": cov} if (cov := model.registry.covariance_record()) is not None else {}),
         **({"envelope": model.envelope} if model.envelope is not None else {}),
+        **({"cell": rec} if (rec := robot_record(model.robot)) is not None else {}),  # a robot from a cell file
         **extra,
     }
 
@@ -65,6 +67,7 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
         raise ParamsFileError(f"{path}: not a parameter file (needs 'model' and 'parameters')")
     if doc.get("robot") not in (None, robot.name):
         raise ParamsFileError(f"{path}: parameters are for robot {doc.get('robot')!r}, not {robot.name!r}")
+    check_record(doc, robot, path)  # the same cell and URDF as calibrated
     try:
         insts = [EffectInstance(e["effect"], e["location"], tuple(sorted((e.get("options") or {}).items())))
                  for e in doc["model"]["effects"]]

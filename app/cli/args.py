@@ -30,13 +30,22 @@ def load_data(path: str, robot):
 
 
 def params_model(args: argparse.Namespace):
-    """The robot (``--robot``, else the one PARAMS.json names) and the model of ``--params``."""
-    doc_robot = None
+    """The robot (``--robot``, else the one PARAMS.json carries or names) and the model of ``--params``."""
+    from kinematics.robot import BUILTIN
+    from kinematics.robot_record import robot_from_record
+
+    doc: dict = {}
     try:
-        doc_robot = json.loads(Path(args.params).read_text()).get("robot")
-    except (OSError, ValueError, AttributeError):
+        doc = json.loads(Path(args.params).read_text())
+    except (OSError, ValueError):
         pass  # load_params below gives the file's own error
-    robot = load_robot(args.robot or doc_robot or "kr360-rail")
+    doc = doc if isinstance(doc, dict) else {}
+    name = doc.get("robot")
+    carried = None if args.robot else robot_from_record(doc, args.params)
+    if not args.robot and carried is None and isinstance(name, str) and name not in BUILTIN:
+        raise CockpitError(f"{args.params}: the parameters are for robot {name!r}, which is not built in, and the "
+                           "file carries no cell (calibrated before PARAMS.json kept it): give --robot CELL.toml")
+    robot = carried or load_robot(args.robot or name or "kr360-rail")
     model, _ = load_params(args.params, robot)
     return robot, model
 
@@ -113,6 +122,14 @@ def engine_flags(s: argparse.ArgumentParser, default: str = "one per CPU") -> No
 
 
 def engine_args(args: argparse.Namespace):
-    from kinematics.engine import open_engine
+    from kinematics.engine import NO_WORKER_TIMEOUT_S, open_engine
 
-    return open_engine(workers=args.workers, scheduler=args.scheduler)
+    return open_engine(workers=args.workers, scheduler=args.scheduler,
+                       no_worker_timeout_s=getattr(args, "no_worker_timeout", None) or NO_WORKER_TIMEOUT_S)
+
+
+def no_worker_timeout_flag(s: argparse.ArgumentParser) -> None:
+    """``--no-worker-timeout S``: how long a study or fleet waits while the cluster has no worker."""
+    s.add_argument("--no-worker-timeout", type=finite_float, metavar="S",
+                   help="seconds to wait while the dask cluster has no worker before stopping with the runs done "
+                        "(default 60)")
