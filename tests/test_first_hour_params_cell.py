@@ -6,10 +6,10 @@ naming the file; the server's calibrations of an added robot carry the same."""
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 from fastapi.testclient import TestClient
+from test_api import _wait  # tests/ is on sys.path (rootdir conftest)
 
 from app.cli import main
 from app.server import Settings, create_app
@@ -90,12 +90,3 @@ def test_server_calibrations_of_an_added_robot_carry_the_cell(tmp_path):
     p.write_text(json.dumps(doc))
     assert main(["export", "--params", str(p), "--urdf", str(tmp_path / "s.urdf")]) == 0
 
-
-def _wait(c, kind, jid, timeout=180):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        j = c.get(f"/api/{kind}/{jid}").json()
-        if j["status"] in ("done", "failed", "cancelled"):
-            return j
-        time.sleep(0.1)
-    raise AssertionError(f"{kind} {jid} did not finish")
