@@ -22,10 +22,11 @@ def warn(msgs: list[str]) -> None:
 
 
 def load_data(path: str, robot):
+    from kinematics.copies import copies_warnings
     from kinematics.measurements import read_measurements
 
     data = read_measurements(path, robot)
-    warn(data.warnings)
+    warn(data.warnings + copies_warnings(data, path))
     return data
 
 

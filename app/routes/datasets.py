@@ -9,6 +9,7 @@ from fastapi import APIRouter, File, Form, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict
 
+from kinematics.copies import copies_warnings
 from kinematics.errors import DataFileError
 from kinematics.measurements import file_robot, read_measurements
 
@@ -59,8 +60,9 @@ async def upload_dataset(cockpit: CockpitDep, file: Annotated[UploadFile, File()
         raise DataFileError(name, named[1], f"the file is for robot {named[0]} ({named[2]!r}), not {r.name}: choose "
                                             f"the robot {named[0]}, or give {r.name}'s file")
     data = await run_in_threadpool(read_measurements, name, r, text=text)
+    warnings = data.warnings + await run_in_threadpool(copies_warnings, data, name)
     did = cockpit.store.add_dataset(r.name, name, data.n_poses, data.n_obs, "upload", text)
-    return DatasetCreated(id=did, poses=data.n_poses, readings=data.n_obs, warnings=data.warnings)
+    return DatasetCreated(id=did, poses=data.n_poses, readings=data.n_obs, warnings=warnings)
 
 
 @router.get("/datasets")
