@@ -23,7 +23,7 @@ from kinematics.compensate import IKResult
 from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
-from kinematics.model import FlexibleModel
+from kinematics.model import Context, FlexibleModel
 from kinematics.params_io import params_document, params_text
 from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
@@ -554,10 +554,10 @@ def store_poseset(store: Store, params: dict) -> Callable[[dict], dict]:
     return after
 
 
-def _compensate(model: FlexibleModel, tg: Targets, frame: str) -> IKResult:
-    """compensated_ik of a target file in ``frame``, the rail held at the file's value or near the target."""
+def _compensate(model: FlexibleModel, tg: Targets, frame: str, ctx: Context | None = None) -> IKResult:
+    """compensated_ik of a target file in ``frame``, the rail held at the file's value or near the target;
+    ``ctx`` the targets' context (default: the file's payload only)."""
     from kinematics.compensate import compensated_ik, tracker_placement
-    from kinematics.model import Context
 
     robot = model.robot
     # Targets in the world frame (for seeding the rail and nominal IK).
@@ -569,7 +569,8 @@ def _compensate(model: FlexibleModel, tg: Targets, frame: str) -> IKResult:
         if j.kind == "prismatic" and j.name not in tg.given:
             along_x = k == 0 and j.axis[0] == 1.0
             seed[:, k] = np.clip(T_world[:, 0, 3] if along_x else 0.5 * (j.lower + j.upper), j.lower, j.upper)
-    return compensated_ik(model, tg.T_tcp, seed, hold, Context(payload_kg=tg.payload_kg), frame=frame)
+    ctx = Context(payload_kg=tg.payload_kg) if ctx is None else ctx
+    return compensated_ik(model, tg.T_tcp, seed, hold, ctx, frame=frame)
 
 
 def frame_hint(model: FlexibleModel, tg: Targets, frame: str, res: IKResult) -> str | None:
@@ -587,26 +588,44 @@ def frame_hint(model: FlexibleModel, tg: Targets, frame: str, res: IKResult) -> 
             f"({within}): the targets look written in {other} coordinates; choose the {other} frame")
 
 
-def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str | None,
-                       source: str) -> tuple[IKResult, list[str]]:
+def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str | None, source: str,
+                       columns: dict[str, np.ndarray] | None = None, given: dict[str, float | None] | None = None,
+                       where: str = "the targets"
+                       ) -> tuple[IKResult, list[str], list[list[tuple[str, float, str]]]]:
     """Compensated IK of a target file (``cockpit compensate``, the REST API and the page): the rail held at the
     file's value or near the target; → (IKResult, the lines of JOINTS.csv with the reached errors and why a target
-    is missed).
+    is missed, per target what lies outside the calibration's envelope).
+
+    ``where`` names the target file in messages; ``columns``: the file's context columns (``temp_c``,
+    ``time_s``, ``payload_kg``, per target), ``given``: values for every target (``--temp-c``…); a model that
+    reads a column neither gives is refused, naming it
+    (:func:`kinematics.prediction.context_for`). Each row carries ``sigma_mm`` (σ per axis of the compensated TCP
+    from the calibration's covariance; empty for a target not reached), ``outside`` and ``outside_by`` (the
+    solution's joints and the context against the envelope).
 
     A target not reached (not converged, or outside the joint limits) has its joint cells empty: its row never
     reads as a command (``converged``, ``within_limits`` and the reason say what happened). When every target is
     out of reach in ``frame`` and within reach in the other one, :func:`frame_hint`'s sentence is added to every
     reason and as a comment line."""
     from kinematics.compensate import model_for_tcp
+    from kinematics.envelope import Envelope, outside_columns
+    from kinematics.prediction import context_for, limits
 
     robot = model.robot
     model = model_for_tcp(model, tcp)
-    res = _compensate(model, tg, frame)
+    cols = dict(columns or {})
+    if tg.payload_kg is not None:
+        cols.setdefault("payload_kg", tg.payload_kg)
+    ctx = context_for(model, frame, cols, given or {}, len(tg.pose_ids), where)
+    res = _compensate(model, tg, frame, ctx)
     hint = frame_hint(model, tg, frame, res)
     if hint:
         res.reason = [f"{r}; {hint}" for r in res.reason]
+    env = Envelope.from_json(model.envelope) if model.envelope is not None else None
+    lim = limits(model, res.q, ctx, env, "world")
     q_file = robot.to_file(res.q)
-    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason"]
+    header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason",
+              "sigma_mm", "outside", "outside_by"]
     name = tcp or (robot.tcps[0].name if robot.tcps else "TCP")
     lines = [f"# cockpit compensate: params {source}; TCP {name}; targets in the {frame} frame; joints in "
              "deg / mm; residual TCP error of the calibrated model; reason: why a target is not reached (its "
@@ -614,7 +633,9 @@ def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str |
     reached = res.reached
     for k, pid in enumerate(tg.pose_ids):
         joints = [f"{v:.6f}" for v in q_file[k]] if reached[k] else [""] * robot.dof
+        sigma = f"{lim.sigma[k, -1] * 1e3:.4f}" if lim.sigma is not None and reached[k] else ""
         lines.append(",".join([pid, *joints, f"{res.pos_err[k] * 1e6:.4f}",
                                f"{res.rot_err[k] * 1e6:.4f}", str(bool(res.converged[k])).lower(),
-                               str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";")]))
-    return res, lines
+                               str(bool(res.within_limits[k])).lower(), res.reason[k].replace(",", ";"), sigma,
+                               *outside_columns(lim.outside[k])]))
+    return res, lines, lim.outside

@@ -76,11 +76,14 @@ class Envelope:
                    doc.get("tcp_box_mm"), doc.get("tool_axis"), doc.get("tool_axis_spread_deg"))
 
     def outside(self, robot: Robot, q: Array, ctx: Context | None = None,
-                tcp_mm: Array | None = None, tool_z: Array | None = None) -> list[list[tuple[str, float, str]]]:
+                tcp_mm: Array | None = None, tool_z: Array | None = None,
+                context: tuple[str, ...] = ("temp_c", "payload_kg")) -> list[list[tuple[str, float, str]]]:
         """Per pose, what lies outside the envelope: (quantity, by how much, unit) — a joint name, ``temp_c``,
         ``payload_kg``, ``time_s``, ``tcp_volume`` (mm beyond the box) or ``tool_axis`` (deg beyond the spread).
         ``q`` (N, dof) [rad, m]; ``tcp_mm`` (N, 3) world TCP positions [mm] and ``tool_z`` (N, 3) the tool's z
-        axes, when at hand."""
+        axes, when at hand. ``context``: the context columns judged — the temperature and the payload change any
+        robot; the time since a collection's start only what reads it (a tracker drift): a program run on
+        another day is not outside for its clock."""
         qf = robot.to_file(np.atleast_2d(q))
         out: list[list[tuple[str, float, str]]] = [[] for _ in range(len(qf))]
         for k, j in enumerate(robot.joints):
@@ -93,7 +96,7 @@ class Envelope:
                     out[i].append((j.name, d, rec["unit"]))
         ctx = ctx or Context()
         for name, unit in (("temp_c", "°C"), ("payload_kg", "kg"), ("time_s", "s")):
-            rng, vals = self.context.get(name), getattr(ctx, name)
+            rng, vals = self.context.get(name) if name in context else None, getattr(ctx, name)
             if rng is None or vals is None:
                 continue
             for i, x in enumerate(np.asarray(vals, dtype=float)):

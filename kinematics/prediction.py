@@ -55,7 +55,8 @@ def limits(model: FlexibleModel, q: Array, ctx: Context | None, envelope: Envelo
     if envelope is None:
         return Limits(sigma, [[] for _ in range(len(q))])
     tcp, z = tcp_pose_world(model.robot, q, ctx)
-    return Limits(sigma, envelope.outside(model.robot, q, ctx, tcp, z))
+    judged = ("temp_c", "payload_kg") + (("time_s",) if model.has("tracker_drift") else ())
+    return Limits(sigma, envelope.outside(model.robot, q, ctx, tcp, z, judged))
 
 
 NEEDS = {"thermal_expansion": "temp_c", "tracker_drift": "time_s"}

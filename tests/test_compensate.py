@@ -117,7 +117,8 @@ def test_cli_round_trip_poses_simulate_calibrate_predict_compensate(tmp_path, ca
     lines = [ln.split(",") for ln in (d / "joints.csv").read_text().splitlines() if not ln.startswith("#")]
     head, rows = lines[0], lines[1:]
     assert head[:8] == ["pose", *r.joint_names] and len(rows) == 3
-    assert all(row[-2] == "true" and float(row[head.index("pos_err_um")]) <= 1.0 for row in rows)
+    assert all(row[head.index("within_limits")] == "true" and float(row[head.index("pos_err_um")]) <= 1.0
+               for row in rows)
     from kinematics.params_io import load_params
     truth, _ = load_params(d / "truth.json", r)
     q = r.to_si(np.array([[float(v) for v in row[1:8]] for row in rows]))
@@ -427,7 +428,8 @@ def test_compensate_cli_chooses_the_tcp_by_name(tmp_path, capsys):
                  "--tcp", "TCP2", "--out", str(tmp_path / "j.csv")]) == 0
     assert "2 targets (TCP TCP2)" in capsys.readouterr().out
     lines = [ln.split(",") for ln in (tmp_path / "j.csv").read_text().splitlines() if not ln.startswith("#")]
-    assert lines[0][-1] == "reason" and all(row[-1] == "" for row in lines[1:])
+    why = lines[0].index("reason")
+    assert all(row[why] == "" for row in lines[1:])
     qj = r.to_si(np.array([[float(v) for v in row[1:8]] for row in lines[1:]]))
     tg = read_targets(tmp_path / "t.csv", r)
     e, _ = tcp_error(model_for_tcp(truth, "TCP2"), qj, tg.T_tcp)

@@ -46,7 +46,7 @@ def test_unreached_targets_have_empty_joint_cells(kr360):
     T_world[1, :3, 3] += [0.0, 9.0, 0.0]  # 9 m further out: out of reach
     T = np.linalg.inv(tracker_placement(truth))[None] @ T_world
     tg = read_targets("targets.csv", kr360, text=_target_text(T))
-    res, lines = compensate_targets(truth, tg, "tracker", None, "test")
+    res, lines, _ = compensate_targets(truth, tg, "tracker", None, "test")
     assert list(res.reached) == [True, False, True]
     rows = _table(lines)
     head, body = rows[0], rows[1:]
@@ -67,16 +67,16 @@ def test_targets_written_in_the_other_frame_are_named(kr360):
     truth = draw_truth(kr360, effects_for(kr360, "seed"), np.random.default_rng(1))
     T_world = _world_targets(kr360, 5, [0.3, 2.0, 0.8, 1.5, 2.6, 1.8], 5)
     tg = read_targets("targets.csv", kr360, text=_target_text(T_world))
-    res, lines = compensate_targets(truth, tg, "tracker", None, "test")
+    res, lines, _ = compensate_targets(truth, tg, "tracker", None, "test")
     hint = ("every target is out of reach in the tracker frame and within reach in the world frame (every one "
             "reached): the targets look written in world coordinates; choose the world frame")
     assert not res.reached.any()
     assert all(r.startswith("out of reach by ") and r.endswith("; " + hint) for r in res.reason)
     assert f"# {hint}" in lines
-    ok, ok_lines = compensate_targets(truth, tg, "world", None, "test")
+    ok, ok_lines, _ = compensate_targets(truth, tg, "world", None, "test")
     assert ok.reached.all() and not any(x.startswith("# every target") for x in ok_lines)
     # one target reachable in the chosen frame: no hint (the frame is plausible)
     T_mixed = np.concatenate([T_world, np.linalg.inv(tracker_placement(truth))[None] @ T_world[:1]])
     tg2 = read_targets("targets.csv", kr360, text=_target_text(T_mixed))
-    res2, lines2 = compensate_targets(truth, tg2, "tracker", None, "test")
+    res2, lines2, _ = compensate_targets(truth, tg2, "tracker", None, "test")
     assert res2.reached[-1] and not any(hint in r for r in res2.reason)

@@ -184,3 +184,39 @@ def test_predict_marks_poses_outside_and_refuses_them_when_asked(kr360, small_ce
 def _tcp(robot, q):
     from kinematics.envelope import tcp_pose_world
     return tcp_pose_world(robot, q)
+
+
+def test_compensate_marks_targets_outside_gives_sigma_and_reads_the_context(kr360, small_cell, tmp_path, capsys):
+    from kinematics.transforms import rot_to_wxyz
+
+    _, train, cal, q_all = small_cell
+    params = tmp_path / "p.json"
+    save_params(cal.model, params)
+    q = np.vstack([train.q[:2], q_all[:2]])
+    nom = FlexibleModel(kr360, []).predict(q, frame="world")
+    wxyz = rot_to_wxyz(nom.R_tcp)
+    rows = [f"{k},{','.join(f'{v * 1000:.6f}' for v in nom.points[k, -1])},{','.join(f'{v:.12f}' for v in wxyz[k])},"
+            f"{q[k, 0] * 1000:.3f}" for k in range(len(q))]
+    targets = tmp_path / "t.csv"
+    targets.write_text("pose,x,y,z,qw,qx,qy,qz,e1\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "j.csv"
+    assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--out", str(out)]) == 0
+    got = _rows(out)
+    assert [bool(r["outside"]) for r in got[:2]] == [False, False] and all(float(r["sigma_mm"]) > 0 for r in got)
+    env = Envelope.from_json(cal.model.envelope)
+    q_sol = kr360.to_si(np.array([[float(r[j]) for j in kr360.joint_names] for r in got]))
+    from kinematics.envelope import tcp_pose_world
+    expect = env.outside(kr360, q_sol, None, *tcp_pose_world(kr360, q_sol))
+    assert [r["outside"] for r in got] == [";".join(n for n, _, _ in o) for o in expect]
+    n_out = sum(bool(o) for o in expect)
+    assert n_out and f"{n_out} of 4 targets lie outside the calibration's envelope" in capsys.readouterr().err
+    out.unlink()
+    assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--outside", "refuse",
+                 "--out", str(out)]) == 2
+    assert "(--outside refuse)" in capsys.readouterr().err and not out.exists()
+    thermal = cal.model.with_effects("thermal_expansion@q2")
+    save_params(thermal, params)
+    assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--out", str(out)]) == 2
+    assert "reads column 'temp_c', and the file has none: add the column, or give --temp-c" in capsys.readouterr().err
+    assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--temp-c", "20.5",
+                 "--out", str(out)]) == 0

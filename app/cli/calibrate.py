@@ -61,6 +61,14 @@ def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Datase
     return ext
 
 
+def _warn_implausible(found: list[dict]) -> None:
+    if found:
+        from kinematics.plausibility import describe
+
+        warn([f"{len(found)} fitted parameters lie outside what real robots have: {describe(found)}; a model that "
+              "is not a robot predicts badly outside the poses it was measured on (REPORT.json implausible)"])
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from kinematics.calibrate import calibrate
     from kinematics.registration import register
@@ -110,12 +118,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                                   "training_rms_mm": rep["training"]["rms_mm"]})
     if args.report:
         atomic_write(args.report, json.dumps(rep, indent=1, default=float) + "\n")
-    if rep["implausible"]:
-        from kinematics.plausibility import describe
-
-        warn([f"{len(rep['implausible'])} fitted parameters lie outside what real robots have: "
-              f"{describe(rep['implausible'])}; a model that is not a robot predicts badly outside the poses it "
-              "was measured on (REPORT.json implausible)"])
+    _warn_implausible(rep["implausible"])
     t = rep["training"]
     print(f"{robot.name}: {rep['n_parameters_fitted']} parameters fitted on {t['poses']} poses "
           f"({t['readings']} readings), training RMS {t['rms_mm']:.4f} mm, {t['iterations']} iterations"

@@ -8,19 +8,26 @@ import numpy as np
 
 from kinematics.measurements import atomic_write
 
-from .args import params_model, threads_arg
+from .args import finite_float, params_model, threads_arg, warn
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
-    from kinematics.measurements import read_targets
+    from kinematics.errors import CockpitError
+    from kinematics.measurements import read_pose_context, read_targets
     from kinematics.tape import parallel_kernels
 
     from ..services import compensate_targets
+    from .predict import outside_note
 
     robot, model = params_model(args)
     tg = read_targets(args.targets, robot)
+    given = {"temp_c": args.temp_c, "payload_kg": args.payload_kg, "time_s": args.time_s}
     with parallel_kernels(args.threads):
-        res, lines = compensate_targets(model, tg, args.frame, args.tcp, str(args.params))
+        res, lines, outside = compensate_targets(model, tg, args.frame, args.tcp, str(args.params),
+                                                 read_pose_context(args.targets, robot), given, args.targets)
+    note = outside_note(tg.pose_ids, outside)
+    if note and args.outside == "refuse":
+        raise CockpitError(f"{args.targets}: {note} (--outside refuse)")
     tcp = args.tcp or (robot.tcps[0].name if robot.tcps else "TCP")
     atomic_write(args.out, "\n".join(lines) + "\n")
     bad = np.flatnonzero(~res.reached)
@@ -30,6 +37,8 @@ def cmd_compensate(args: argparse.Namespace) -> int:
           + (f"; {len(bad)} not reached:" if len(bad) else ""))
     for k in bad[:20]:
         print(f"  {tg.pose_ids[k]}: {res.reason[k]}")
+    if note:
+        warn([note.replace("poses lie", "targets lie").replace("(first: pose", "(first: target")])
     return 0 if len(bad) == 0 else 1
 
 
@@ -44,5 +53,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--tcp", help="the named TCP of the cell file to put on the targets (default: the first, TCP)")
     s.add_argument("--threads", type=threads_arg, default=1,
                    help="split batches of targets over N of numba's threads (default 1; the same joints bit for bit)")
+    s.add_argument("--temp-c", type=finite_float, help="temperature [°C] of every target, where the file has no temp_c")
+    s.add_argument("--payload-kg", type=finite_float,
+                   help="payload [kg] of every target, where the file has no payload_kg")
+    s.add_argument("--time-s", type=finite_float, help="time [s] of every target, where the file has no time_s")
+    s.add_argument("--outside", choices=("warn", "refuse"), default="warn",
+                   help="targets whose solution lies outside the calibration's envelope: warn (default; marked in "
+                        "the outside and outside_by columns) or refuse (exit 2 naming the first, nothing written)")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)

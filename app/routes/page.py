@@ -204,22 +204,26 @@ async def compensate(store: StoreDep, registry: RegistryDep, settings: SettingsD
 
 
 def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str, tcp: str | None) -> dict:
-    from kinematics.measurements import read_targets
+    from kinematics.envelope import outside_columns
+    from kinematics.measurements import read_pose_context, read_targets
 
     from ..services import compensate_targets
 
     tg = read_targets(name, robot, text=text)
     if len(tg.pose_ids) > MAX_TARGETS:
         raise CockpitError(f"{name}: {len(tg.pose_ids)} targets; at most {MAX_TARGETS} per request")
-    res, lines = compensate_targets(_model_of(store, robot, cid), tg, frame, tcp, f"calibration {cid}")
+    res, lines, outside = compensate_targets(_model_of(store, robot, cid), tg, frame, tcp, f"calibration {cid}",
+                                             read_pose_context(name, robot, text=text), where=name)
     q_file = robot.to_file(res.q)
     rows = [{"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True)),
              "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
              "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k]),
-             "reason": res.reason[k]} for k, pid in enumerate(tg.pose_ids)]
+             "reason": res.reason[k], "outside": outside_columns(outside[k])[0],
+             "outside_by": outside_columns(outside[k])[1]} for k, pid in enumerate(tg.pose_ids)]
     ok = res.reached
     return {"calibration": cid, "frame": frame, "tcp": tcp or (robot.tcps[0].name if robot.tcps else "TCP"),
             "targets": len(rows), "not_reached": int(np.sum(~ok)),
+            "outside": int(sum(bool(o) for o in outside)),
             "max_pos_err_um": float(res.pos_err[ok].max(initial=0) * 1e6),
             "max_rot_err_urad": float(res.rot_err[ok].max(initial=0) * 1e6),
             "joints": robot.joint_names, "rows": rows, "csv": "\n".join(lines) + "\n"}

@@ -1,0 +1,153 @@
+"""Calibrations that know their limits (issue 21): how models calibrated on one set of poses predict another —
+another day and joint range (UR10 series C → D), a simulated cell calibrated in a small volume and held out over
+the full one — what the envelope flags, and whether each prediction's σ covers its error.
+
+    python bench/limits.py [--data ../shared/data] [--only ur10,sim]
+
+Per model: held-out RMS 3D [mm] (the tracker frame alone fitted again on the held-out data where it is another
+day); how many held-out poses lie outside the training envelope; the share of held-out readings whose error lies
+inside the 95 % interval of its σ (σ_tot² = σ_pred² + σ_noise² per axis, |e|² / σ_tot² ≤ χ²₃(0.95)), inside and
+outside the envelope (aim: 90–98 % inside, ≥ 85 % outside); the fitted parameters outside what real robots have.
+The held-out data choose nothing: every model is fitted on the training data alone (the diagnosis' model too:
+its held-out set is only scored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from kinematics.calibrate import calibrate, refit_tracker  # noqa: E402
+from kinematics.diagnosis import DiagnoseOptions, diagnose  # noqa: E402
+from kinematics.envelope import Envelope, tcp_pose_world  # noqa: E402
+from kinematics.errors import CockpitError  # noqa: E402
+from kinematics.measurements import Dataset, read_measurements  # noqa: E402
+from kinematics.model import FlexibleModel  # noqa: E402
+from kinematics.plausibility import implausible  # noqa: E402
+from kinematics.prediction import point_sigma  # noqa: E402
+from kinematics.robot import Robot, load_robot  # noqa: E402
+from kinematics.threads import keep_freed_memory, limit_blas_threads  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+CHI2_95 = float(scipy.stats.chi2.ppf(0.95, 3))
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
+SMALL = np.array([1.5, 1.8, 0.9, 2.5, 2.5, 1.5])
+
+
+def score(model: FlexibleModel, hold: Dataset, sigma_noise: float, refit: bool) -> dict:
+    """Held-out RMS, envelope flags and σ coverage of ``model`` on ``hold``."""
+    seen = refit_tracker(model, hold) if refit else model
+    pred = seen.predict(hold.q, hold.context(), frame="tracker").points[hold.obs_pose, hold.obs_target]
+    e = pred - hold.xyz
+    e3 = np.linalg.norm(e, axis=1)
+    out = {"rms_mm": float(np.sqrt(np.mean(e3**2)) * 1e3), "implausible": len(implausible(model))}
+    env = Envelope.from_json(model.envelope) if model.envelope else None
+    outside = np.zeros(hold.n_poses, dtype=bool)
+    if env is not None:
+        tcp, z = tcp_pose_world(model.robot, hold.q, hold.context())
+        judged = ("temp_c", "payload_kg") + (("time_s",) if model.has("tracker_drift") else ())
+        outside = np.array([bool(o) for o in env.outside(model.robot, hold.q, hold.context(), tcp, z, judged)])
+    out["outside_poses"] = int(outside.sum())
+    sig = point_sigma(model, hold.q, hold.context(), "world")
+    s_pred = np.zeros(hold.n_obs) if sig is None else sig[hold.obs_pose, hold.obs_target]
+    covered = e3**2 / (s_pred**2 + sigma_noise**2) <= CHI2_95
+    o = outside[hold.obs_pose]
+    out["cover_in"] = float(covered[~o].mean()) if (~o).any() else float("nan")
+    out["cover_out"] = float(covered[o].mean()) if o.any() else float("nan")
+    out["sigma_mm"] = float(np.median(s_pred) * 1e3)
+    return out
+
+
+def fit(robot: Robot, spec: str, train: Dataset) -> FlexibleModel | str:
+    try:
+        return calibrate(FlexibleModel(robot, spec), train, None).model
+    except CockpitError as exc:
+        return f"failed: {str(exc).splitlines()[0][:90]}"
+
+
+def table(title: str, rows: list[tuple[str, dict | str]], n_hold: int) -> None:
+    print(f"== {title}")
+    print(f"{'model':<52}{'held-out mm':>12}{'outside':>9}{'σ med mm':>9}{'95 % in':>9}{'95 % out':>9}"
+          f"{'implaus.':>9}")
+    for name, r in rows:
+        if isinstance(r, str):
+            print(f"{name:<52}{r}")
+            continue
+        print(f"{name:<52}{r['rms_mm']:>12.3f}{r['outside_poses']:>5}/{n_hold:<3}{r['sigma_mm']:>9.4f}"
+              f"{100 * r['cover_in']:>8.0f}%{100 * r['cover_out']:>8.0f}%{r['implausible']:>9}", flush=True)
+
+
+def ur10(root: Path) -> None:
+    c_path, d_path = root / "ur10-ipa" / "series_C.csv", root / "ur10-ipa" / "series_D.csv"
+    if not (c_path.is_file() and d_path.is_file()):
+        print(f"skipped: {c_path} or {d_path} is not present")
+        return
+    robot = load_robot("ur10-tmac")
+    c, d = read_measurements(c_path, robot), read_measurements(d_path, robot)
+    noise = 0.01e-3  # the T-Mac's σ per axis (../shared/data/README.md)
+    rows: list[tuple[str, dict | str]] = []
+    nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
+    cal = calibrate(nominal, c, None)
+    rows.append(("nominal (tracker frame + target)", score(cal.model, d, noise, True)))
+    for spec in ("rigid", "rigid+joint_compliance", "rigid+joint_compliance+joint_harmonic(orders=2)", "seed",
+                 "full"):
+        t0 = time.perf_counter()
+        m = fit(robot, spec, c)
+        rows.append((f"{spec} ({time.perf_counter() - t0:.0f} s)", m if isinstance(m, str) else score(m, d, noise,
+                                                                                                        True)))
+    t0 = time.perf_counter()
+    diag = diagnose(robot, c, d, "rigid", DiagnoseOptions(noise_mm=0.01, holdout_tracker="refit"))
+    label = "diagnosis: rigid + " + ", ".join(s["label"] for s in diag.report["steps"])
+    rows.append((f"{label[:44]}… ({time.perf_counter() - t0:.0f} s)", score(diag.model, d, noise, True)))
+    table(f"UR10 trained on series C ({c.n_poses} poses), scored on series D ({d.n_poses}, tracker refitted)", rows,
+          d.n_poses)
+
+
+def sim() -> None:
+    from kinematics.poses import random_pose_set
+    from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+
+    robot = load_robot("kr360-rail")
+    rows: list[tuple[str, dict | str]] = []
+    for label, truth_spec, spec, volume in (("seed truth, rigid, small volume", "seed", "rigid", SMALL),
+                                            ("seed truth, seed, small volume", "seed", "seed", SMALL),
+                                            ("seed truth, seed, whole volume", "seed", "seed", VOLUME)):
+        rng = np.random.default_rng(7)
+        truth = draw_truth(robot, effects_for(robot, truth_spec), rng)
+        q_train = random_pose_set(robot, volume, 200, np.radians(35), rng).q
+        q_hold = random_pose_set(robot, VOLUME, 300, np.radians(35), rng).q
+        s = simulate(robot, np.vstack([q_train, q_hold]), truth, rng, SimOptions(noise="tracker"))
+        n_tr = int(np.sum(np.unique(s.data.obs_pose) < len(q_train)))
+        train, hold = s.data.subset(np.arange(n_tr)), s.data.subset(np.arange(n_tr, s.data.n_poses))
+        m = fit(robot, spec, train)
+        rows.append((label, m if isinstance(m, str) else score(m, hold, 15e-6 * 1.5, False)))
+        if spec == "rigid":
+            diag = diagnose(robot, train, hold, spec)
+            rows.append((f"  diagnosis: rigid + {', '.join(x['label'] for x in diag.report['steps'])}"[:52],
+                         score(diag.model, hold, 15e-6 * 1.5, False)))
+    table("simulated KR360 cells: 200 training poses, 300 held out over the whole volume", rows, 300)
+
+
+def main(argv: list[str] | None = None) -> None:
+    limit_blas_threads()
+    keep_freed_memory()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--only", default="ur10,sim")
+    args = ap.parse_args(argv)
+    parts = set(args.only.split(","))
+    if "sim" in parts:
+        sim()
+    if "ur10" in parts:
+        ur10(args.data)
+
+
+if __name__ == "__main__":
+    main()
