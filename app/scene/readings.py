@@ -10,7 +10,7 @@ from kinematics.transforms import Array
 
 from .framing import box_edges
 from .robot_view import RobotView
-from .vectors import error_colors, legend, vector_magnification
+from .vectors import error_colors, legend, thinned, thinned_note, vector_magnification
 
 
 class Readings(RobotView):
@@ -78,10 +78,12 @@ class Readings(RobotView):
             norm = np.linalg.norm(e, axis=1)
             mag = vector_magnification(norm, self.diagonal, float(self.length.value) / 100.0)
             p95 = float(np.percentile(norm, 95)) if len(norm) else 0.0
-            colors = error_colors(norm, p95)
+            keep = thinned(len(norm))  # 14,946 arrows froze the browser: at most MAX_VECTORS, the scale from all
             self.vectors = {"model": self.which.value, "magnification": mag, "p95_mm": p95 * 1e3,
                             "max_mm": float(norm.max(initial=0.0)) * 1e3, "count": int(len(norm)),
-                            "legend": legend(p95 * 1e3)}
+                            "shown": int(len(keep)), "legend": legend(p95 * 1e3)}
+            p, e, norm = p[keep], e[keep], norm[keep]
+            colors = error_colors(norm, p95)
             s = self.server.scene
             tip = p + e * mag
             w = 0.0015 * max(self.diagonal, 1.0)
@@ -95,6 +97,7 @@ class Readings(RobotView):
                                                     head_radius=2.5 * w, head_length=6 * w))
                 self._layer("vectors", s.add_point_cloud("/errors/at", p, colors=colors, point_size=3 * w,
                                                          point_shape="circle"))
-            self.mag_text.content = (f"{len(norm)} readings, {self.which.value} model: 95th percentile "
-                                     f"{p95 * 1e3:.3f} mm drawn ×{mag:.0f}")
+            v = self.vectors
+            self.mag_text.content = (f"{v['count']} readings, {self.which.value} model: 95th percentile "
+                                     f"{p95 * 1e3:.3f} mm drawn ×{mag:.0f}" + thinned_note(v))
             self._update_legend()

@@ -71,11 +71,14 @@ class RobotView(Layers):
         self.handles.append(s.add_grid("/floor", width=float(hi[0] - lo[0]) + 2.0, height=float(hi[1] - lo[1]) + 2.0,
                                        cell_size=0.25 if size < 4 else 0.5, position=(c[0], c[1], 0.0)))
         T = robot.T_world_tracker
-        if robot.tracker_known:
-            self.handles.append(s.add_frame("/tracker", axes_length=0.3, axes_radius=0.02,
-                                            wxyz=tuple(rot_to_wxyz(T[:3, :3])), position=tuple(T[:3, 3])))
-            s.add_label("/tracker/label", "laser tracker", position=(0.0, 0.0, 0.35))  # removed with /tracker
-            s.add_box("/tracker/body", color=(30, 30, 30), dimensions=(0.25, 0.25, 0.35), position=(0, 0, -0.2))
+        # the tracker where the cell (and its simulation) places it; a cell that does not know it (the UR10's,
+        # TIAGo's: calibrations fit it from the data) says so on its label (it was not drawn at all)
+        self.handles.append(s.add_frame("/tracker", axes_length=0.3, axes_radius=0.02,
+                                        wxyz=tuple(rot_to_wxyz(T[:3, :3])), position=tuple(T[:3, 3])))
+        s.add_label("/tracker/label", "laser tracker" if robot.tracker_known else
+                    "laser tracker (placement not known: a calibration fits it)",
+                    position=(0.0, 0.0, 0.35))  # removed with /tracker
+        s.add_box("/tracker/body", color=(30, 30, 30), dimensions=(0.25, 0.25, 0.35), position=(0, 0, -0.2))
         gui = self.server.gui
         folder = gui.add_folder(f"Joints of {robot.name}", order=0)
         self.folder = folder

@@ -9,6 +9,8 @@ from kinematics.transforms import Array
 
 VECTOR_FRACTION = 0.04
 """On-screen length of the 95th-percentile error vector, as a fraction of the framing box's diagonal."""
+MAX_VECTORS = 3000
+"""Error vectors drawn at most: above it every k-th reading is drawn (the scale, colours and legend from all)."""
 LEGEND_STOPS = ((0.0, (0, 170, 60)), (0.5, (240, 200, 0)), (1.0, (215, 25, 28)))
 """Colour map of the error magnitude, 0 … the 95th percentile: (fraction, RGB)."""
 
@@ -36,6 +38,20 @@ def legend(top_mm: float, n: int = 5) -> list[dict]:
             for x, col in zip(v, error_colors(v, top_mm), strict=True)]
 
 
+def thinned(n: int, limit: int = MAX_VECTORS) -> np.ndarray:
+    """Indices of the readings whose vectors are drawn: all up to ``limit``, else an even stride of at most it."""
+    if n <= limit:
+        return np.arange(n)
+    return np.arange(0, n, -(-n // limit))
+
+
+def thinned_note(v: dict) -> str:
+    """'; N of M vectors drawn (one reading in k)' when the vectors were thinned, else ''."""
+    if v.get("shown", v["count"]) >= v["count"]:
+        return ""
+    return f"; {v['shown']} of {v['count']} vectors drawn (one reading in {-(-v['count'] // v['shown'])})"
+
+
 def legend_markup(v: dict) -> str:
     """The colour legend of drawn error vectors (``Scene.vectors``) as HTML: the map, its ticks in mm, the scale."""
     stops = ", ".join(f"{s['color']} {100 * k / (len(v['legend']) - 1):.0f}%" for k, s in enumerate(v["legend"]))
@@ -44,5 +60,6 @@ def legend_markup(v: dict) -> str:
         f'<div style="font:12px sans-serif;padding:2px 4px">error [mm], {v["model"]} model, ×{v["magnification"]:.0f}'
         f'<div style="height:10px;background:linear-gradient(90deg,{stops});border-radius:2px;margin:3px 0"></div>'
         f'<div style="display:flex;justify-content:space-between">{ticks}</div>'
-        f'<div style="color:#666">red: ≥ 95th percentile ({v["p95_mm"]:.3g} mm), max {v["max_mm"]:.3g} mm</div>'
+        f'<div style="color:#666">red: ≥ 95th percentile ({v["p95_mm"]:.3g} mm), max {v["max_mm"]:.3g} mm'
+        f'{thinned_note(v)}</div>'
         "</div>")
