@@ -26,6 +26,7 @@ function writeHash() {
   if (state.cal || state.calFailed) p.set("cal", state.cal ? state.cal.id : state.calFailed);
   if (state.cmp) p.set("cmp", state.cmp.id);
   if (state.diag) p.set("diag", state.diag.id);
+  if (modelChoice() && modelChoice() !== "seed") p.set("model", modelChoice());
   const next = "#" + p.toString();
   if (location.hash !== next) history.replaceState(null, "", location.pathname + location.search + next);
 }
@@ -61,7 +62,10 @@ async function poll(kind, id, bar, out, cancelBtn) {
       $(bar).value = j.progress;
       if (TERMINAL.includes(j.status)) { if (j.status !== "done") $(bar).value = 0; return j; }
       let line = `${j.status} ${(100 * j.progress).toFixed(0)} %  ${j.message || ""}`;
-      if (j.live && j.live.iteration !== undefined) line += `\niteration ${j.live.iteration}, cost ${Number(j.live.cost).toExponential(3)} m²`;
+      if (j.live && j.live.iteration !== undefined) {  // one line, the fit's RMS in mm (the message's cost is in m²)
+        line = `${j.status} ${(100 * j.progress).toFixed(0)} %  iteration ${j.live.iteration}`
+          + (typeof j.live.rms_mm === "number" ? `, training RMS ≈ ${fmt(j.live.rms_mm)} mm` : "");
+      }
       if (kind === "measurements" && j.status === "running") api(`/scene/live?job=${id}`).catch(() => {});
       show(out, line);
       await sleep(400);
@@ -94,7 +98,7 @@ function resetSteps() {
   for (const id of ["poses-out", "scrub-out", "measure-out", "upload-out", "cal-out", "diag-out", "comp-out", "robot-out", "ident", "diag-actions"]) show(id, "");
   for (const id of ["measure-progress", "cal-progress", "diag-progress"]) $(id).value = 0;
   $("scrub").hidden = true; $("btn-measure").disabled = true; $("btn-vectors").disabled = true; $("btn-comp").disabled = true;
-  $("upload").value = ""; $("comp-file").value = ""; $("spec").value = "";
+  $("upload").value = ""; $("comp-file").value = ""; setModel("seed");
   closeCalibration(); closeCompare(); closeDiagnosis();
   show("exports", "Calibrate first.");
 }
@@ -166,9 +170,24 @@ function fillDatasets() {
 }
 $("dataset").onchange = () => { state.dataset = $("dataset").value; writeHash(); };
 
+// ------------------------------------------------------------------------------------------ warm-up
+/** While the server compiles its kernels (a fresh install's first start), the header says "preparing". */
+let warming = false;
+async function watchWarmup() {
+  for (;;) {
+    let w;
+    try { w = await api("/warmup"); } catch { return; }
+    warming = w.status === "preparing";
+    $("warm").hidden = !warming;
+    $("warm").textContent = warming ? "preparing: compiling the solver's kernels (the first start of an install: up to a minute)…" : "";
+    if (!warming) return;
+    await sleep(1000);
+  }
+}
+
 // ------------------------------------------------------------------------------------------ pose sets
 $("btn-poses").onclick = async () => {
-  show("poses-out", "generating…");
+  show("poses-out", warming ? "generating… (the server is still preparing its kernels: this first pose set waits for them)" : "generating…");
   try {
     const volume = $("volume").value.split(",").map(Number);
     const ps = await post("/posesets", { robot: state.robot, volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value),
@@ -189,7 +208,8 @@ async function openPoseset(id) {
 }
 function showPoseset(ps) {
   state.poseset = ps;
-  show("poses-out", [`pose set ${ps.id}: ${ps.count} poses (${ps.method}` + (ps.revisits ? `, ${ps.revisits} of them revisits of repeated configurations` : "") + ")"
+  show("poses-out", [`pose set ${ps.id}: ` + (ps.revisits ? `${ps.count} poses in all: ${ps.count - ps.revisits} (${ps.method}) + ${ps.revisits} revisits of repeated configurations`
+    : `${ps.count} poses (${ps.method})`)
     + (ps.visible !== undefined ? `, ${ps.visible} SMR readings expected` : "")
     + (ps.collection_time_s ? `, collection ≈ ${(ps.collection_time_s / 3600).toFixed(2)} h` : "")
     + (ps.condition_number ? `, condition number ${ps.condition_number.toFixed(1)}` : "") + "\nshown as ghosts in the 3D scene · ",
@@ -240,11 +260,28 @@ async function openDataset(id) {
   state.dataset = id; fillDatasets(); writeHash();
   try {
     const d = await api(`/datasets/${id}`);
+    if (d.source === "cell") show("measure-out", `measured: dataset ${d.id}, ${d.n_poses} poses, ${d.n_readings} readings`);
     show("upload-out", [`data set ${d.id}: ${d.name}, ${d.n_poses} poses, ${d.n_readings} readings (${d.source}) · `, download("CSV", `/datasets/${id}/csv`, `measurements_${id}.csv`)]);
   } catch (e) { show("upload-out", e.message, true); }
 }
 
 // ------------------------------------------------------------------------------------------ calibrate
+// The model: one source of truth. The dropdown shows what is used: a preset, or "spec:" with the spec typed beside
+// it (typing a spec selects "spec:", choosing a preset clears the spec); opening a calibration shows its model.
+const PRESETS = ["seed", "rigid", "full"];
+function modelChoice() { return $("model").value === "spec" ? $("spec").value.trim() : $("model").value; }
+function setModel(spec) {
+  const s = String(spec || "seed");
+  if (PRESETS.includes(s)) { $("model").value = s; $("spec").value = ""; } else { $("model").value = "spec"; $("spec").value = s; }
+  showModelUsed();
+}
+function showModelUsed() {
+  const m = modelChoice();
+  $("model-used").textContent = m ? `calibrates with ${short(m)}` : "type a spec (or choose a preset)";
+  $("model-used").title = m;
+}
+$("model").onchange = () => { if ($("model").value !== "spec") $("spec").value = ""; showModelUsed(); writeHash(); };
+$("spec").oninput = () => { if ($("spec").value.trim()) $("model").value = "spec"; showModelUsed(); writeHash(); };
 async function runCalibration(model, dataset) {
   const gen = state.robotGen;
   startLine("cal-out", "cal-progress", "queued");
@@ -257,7 +294,8 @@ async function runCalibration(model, dataset) {
 }
 $("btn-cal").onclick = async () => {
   $("btn-cal").disabled = true;
-  try { await runCalibration($("spec").value.trim() || $("model").value, $("dataset").value); }
+  const model = modelChoice();
+  try { if (!model) throw new Error("no model: type a spec, or choose a preset"); await runCalibration(model, $("dataset").value); }
   catch (e) { show("cal-out", e.message, true); }
   $("btn-cal").disabled = !$("dataset").value;
 };
@@ -279,7 +317,7 @@ async function showCalibrationJob(j) {
   const v = await api(`/views/calibrations/${j.id}`);
   state.calFailed = null;
   if (state.cmp && state.cmp.id === v.id) closeCompare();
-  state.cal = v; state.dataset = v.params.dataset; fillDatasets();
+  state.cal = v; state.dataset = v.params.dataset; fillDatasets(); setModel(v.params.model);
   const t = v.training, bad = t.converged === false;
   show("cal-out", `calibration ${v.id} (${short(v.params.model)}): ${v.n_parameters_fitted} parameters, training RMS ${fmt(t.rms_mm)} mm, `
     + `${t.iterations} iterations${bad ? " — NOT converged" : ""}; ${v.outliers.length} outliers flagged`
@@ -287,6 +325,7 @@ async function showCalibrationJob(j) {
   renderInspect();
   renderExports();
   $("btn-comp").disabled = false;
+  show("comp-out", ""); restoreCompensation(v.id);
   focus({ kind: "calibration", id: v.id });
   writeHash(); markOpen();
   if (state.cmp) renderCompare();
@@ -492,7 +531,7 @@ async function adopt(j) {
   const dataset = j.params.dataset, base = j.params.model;
   const opts = (o) => { const kv = Object.entries(o || {}); return kv.length ? `(${kv.map(([k, v]) => `${k}=${v}`).join(";")})` : ""; };
   const model = [base, ...j.result.report.steps.map((s) => `${s.effect}@${s.location}${opts(s.options)}`)].join("+");
-  $("spec").value = model;
+  setModel(model);
   try {
     let before = state.cal && state.cal.params.dataset === dataset ? state.cal.id : null;
     if (!before) {
@@ -512,14 +551,31 @@ $("btn-comp").onclick = async () => {
   show("comp-out", `compensating ${f.name} with calibration ${state.cal.id}…`);
   try {
     const out = await upload("/compensations", { file: f, calibration: state.cal.id, frame: $("comp-frame").value, tcp: $("comp-tcp").value || undefined });
-    show("comp-out", [`${out.targets} targets (TCP ${out.tcp}), max reached error ${fmt(out.max_pos_err_um, 3)} µm / ${fmt(out.max_rot_err_urad, 3)} µrad`
-      + (out.not_reached ? `; ${out.not_reached} NOT reached within tolerance and limits` : "; all reached") + " · ",
-    textDownload("joint commands CSV", out.csv, `joints_${state.cal.id}.csv`)], out.not_reached > 0);
-    $("plot-comp").hidden = false; compensationChart($("plot-comp"), out);
-    const unit = (n) => { const j = robotInfo() && robotInfo().joints.find((x) => x.name === n); return j ? ` [${j.unit}]` : ""; };
-    fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached"], out.rows.map((r) =>
-      [r.pose, ...out.joints.map((n) => fmt(r.joints[n], 4)), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || ""]));
+    renderCompensation(out, state.cal.id);
+    try { sessionStorage.setItem(`cockpit.comp.${state.cal.id}`, JSON.stringify(out)); } catch { /* too large to keep: not restored */ }
   } catch (e) { show("comp-out", e.message, true); }
+};
+/** The compensation's result: its line, chart and table (also restored from this tab's storage on a reload). */
+function renderCompensation(out, calId) {
+  const tcp = out.tcp === "TCP" ? "TCP" : `TCP ${out.tcp}`;
+  show("comp-out", [`${out.targets} targets (${tcp}), IK residual max ${fmt(out.max_pos_err_um, 3)} µm / ${fmt(out.max_rot_err_urad, 3)} µrad`
+    + " (how closely the joint commands put the calibrated model on the targets, not its accuracy)"
+    + (out.not_reached ? `; ${out.not_reached} NOT reached within tolerance and limits` : "; all reached") + " · ",
+  textDownload("joint commands CSV", out.csv, `joints_${calId}.csv`)], out.not_reached > 0);
+  $("plot-comp").hidden = false; compensationChart($("plot-comp"), out);
+  const unit = (n) => { const j = robotInfo() && robotInfo().joints.find((x) => x.name === n); return j ? ` [${j.unit}]` : ""; };
+  fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached"], out.rows.map((r) =>
+    [r.pose, ...out.joints.map((n) => fmt(r.joints[n], 4)), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || ""]));
+}
+function restoreCompensation(calId) {
+  let out = null;
+  try { out = JSON.parse(sessionStorage.getItem(`cockpit.comp.${calId}`) || "null"); } catch { out = null; }
+  if (out && Array.isArray(out.rows)) renderCompensation(out, calId);
+}
+
+$("btn-scene-full").onclick = () => {
+  const f = $("scene");
+  (f.requestFullscreen ? f.requestFullscreen() : Promise.reject(new Error("no full screen in this browser"))).catch((e) => show("robot-out", `full screen: ${e.message}`, true));
 };
 
 // ------------------------------------------------------------------------------------------ a click in the 3D scene
@@ -547,13 +603,16 @@ window.addEventListener("hashchange", () => location.reload());
 (async () => {
   try {
     const hh = await api("/health"); $("health").textContent = hh.status;
+    watchWarmup();
     const c = await api("/cell");
     if (c.headless) { $("scene").hidden = true; $("scene-off").hidden = false; }
     else $("scene").src = c.scene_url;  // the 3D scene through this server (behind the token)
     const want = readHash();
+    setModel(want.get("model") || "seed");
     await refreshRobots(want.get("robot") || undefined);
     const robot = state.robots.some((r) => r.name === want.get("robot")) ? want.get("robot") : state.robot;
     await chooseRobot(robot, { reset: false });
+    if (!want.get("cal")) focus({ kind: "clear" });  // no error vectors left in the scene by another page
     if (want.get("ps")) await openPoseset(want.get("ps"));
     if (want.get("ds")) await openDataset(want.get("ds"));
     if (want.get("cal")) await openCalibration(want.get("cal"));

@@ -188,7 +188,7 @@ def test_operator_path_and_labelled_plots(page, server):
     page.click("#btn-poses")
     _wait(page, "document.getElementById('poses-out').textContent.startsWith('pose set')")
     # the page's pose sets revisit 3 configurations by default (ISO 9283), so its data measure the repeatability
-    assert "6 of them revisits of repeated configurations" in _text(page, "#poses-out")
+    assert "66 poses in all: 60 (random) + 6 revisits of repeated configurations" in _text(page, "#poses-out")
     _shot(page, "01_poseset", full=False)
     page.click("#btn-measure")
     _wait(page, "document.getElementById('measure-out').textContent.startsWith('measured')",
@@ -348,7 +348,8 @@ def test_compensation_round_trip(page, server, no_scene):
     with page.expect_response(lambda r: r.url.endswith("/api/compensations")) as resp:
         page.click("#btn-comp")
     out = resp.value.json()
-    _wait(page, "/targets .TCP .*, max reached error/.test(document.getElementById('comp-out').textContent)", timeout=180000)
+    _wait(page, "/targets \\(TCP TCP2\\), IK residual max/.test(document.getElementById('comp-out').textContent)",
+          timeout=180000)
     assert "all reached" in _text(page, "#comp-out")
     assert out["not_reached"] == 0 and out["max_pos_err_um"] < 1.0 and out["tcp"] == "TCP2"
     # the joint commands CSV, read back, puts the calibrated TCP on the targets

@@ -52,8 +52,9 @@ def cmd_poses(args: argparse.Namespace) -> int:
     atomic_write(args.out, "\n".join(lines) + "\n")
     n_rev = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
     n_conf = 0 if ps.repeat_of is None else len(np.unique(ps.repeat_of[ps.repeat_of >= 0]))
-    msg = f"{args.out}: {len(ids) - n_rev} poses ({args.method})" \
-          + (f" + {n_rev} revisits of {n_conf} configurations (repeatability)" if n_rev else "") \
+    msg = (f"{args.out}: {len(ids)} poses in all: {len(ids) - n_rev} ({args.method}, --count) + {n_rev} revisits of "
+           f"{n_conf} configurations (repeatability; --repeats 0 for none)" if n_rev else
+           f"{args.out}: {len(ids)} poses ({args.method})") \
           + f", {int(ps.visible.sum())} targets visible, " \
           f"estimated collection time {ps.collection_time_s / 3600:.2f} h"
     if ps.condition_number is not None:

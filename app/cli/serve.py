@@ -9,11 +9,13 @@ from pathlib import Path
 def cmd_serve(args: argparse.Namespace) -> int:
     import os
 
+    from ..routes.page import start_warmup
     from ..server import Settings, run
 
     token = args.token or os.environ.get("COCKPIT_TOKEN")
     data_dir = Path(args.data_dir) if args.data_dir else Settings().data_dir
     hosts = [*args.allowed_host, *filter(None, os.environ.get("COCKPIT_ALLOWED_HOSTS", "").split(","))]
+    start_warmup()  # the solver's kernels compiled or loaded in the background; the page says "preparing"
     run(Settings(data_dir=data_dir, host=args.host, port=args.port, token=token, headless=args.headless,
                  viser_port=args.viser_port, allowed_hosts=tuple(h.strip() for h in hosts)))
     # (create_app refuses a non-loopback host without a token: context.check_binding)

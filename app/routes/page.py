@@ -8,6 +8,8 @@
 - ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp`` by name):
   the joint commands of the calibrated model with their reached errors and why a target is missed, as rows and as
   the CSV of ``cockpit compensate`` (the same code: ``services.compensate_targets``).
+- ``GET /api/warmup`` — whether the server is still preparing (``cockpit serve`` compiles and loads the solver's
+  kernels in the background at start: the first pose set of a fresh install waited 14–63 s for them).
 - ``GET /vendor/plotly.min.js`` — plotly.js from the installed ``plotly`` Python package (no CDN, no copy in
   the repository); a library file, the same for everyone, so it is served like the page itself.
 """
@@ -16,12 +18,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, File, Form, UploadFile
+from fastapi import APIRouter, File, Form, Response, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 
@@ -34,6 +39,7 @@ from .deps import RegistryDep, SettingsDep, StoreDep, upload_text
 from .jobs import need_job
 
 router = APIRouter(tags=["page"], responses=ERRORS)
+log = logging.getLogger("cockpit.page")
 vendor = APIRouter(include_in_schema=False)
 MAX_TARGETS = 2000
 
@@ -238,3 +244,52 @@ def plotly_js() -> FileResponse:
     if not path.is_file():
         raise NotFound("the installed plotly package has no plotly.min.js")
     return FileResponse(path, media_type="text/javascript", headers={"Cache-Control": "max-age=86400"})
+
+
+FAVICON = (b'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 16 16"><rect width="16" height="16" rx="3" '
+           b'fill="#1d2733"/><circle cx="8" cy="8" r="3.5" fill="none" stroke="#4caf50" stroke-width="1.6"/>'
+           b'<circle cx="8" cy="8" r="1.2" fill="#fff"/></svg>')
+"""The page's icon (a tracker's target on the header's colour): the browser asked for /favicon.ico and got 404."""
+
+
+@vendor.get("/favicon.svg")
+@vendor.get("/favicon.ico")
+def favicon() -> Response:
+    return Response(FAVICON, media_type="image/svg+xml", headers={"Cache-Control": "max-age=86400"})
+
+
+WARMUP: dict[str, Any] = {"status": "idle", "seconds": None, "error": None}
+"""The background warm-up's state: idle (none started: an app made without ``cockpit serve``), preparing, ready,
+failed (said, never fatal: the kernels then compile on first use)."""
+
+
+def start_warmup() -> threading.Thread:
+    """Compile (or load from numba's cache) every kernel and make one small pose set, in a thread of its own."""
+    WARMUP.update(status="preparing", seconds=None, error=None)
+
+    def run() -> None:
+        t0 = time.perf_counter()
+        try:
+            from kinematics.poses import random_pose_set
+            from kinematics.robot import load_robot
+            from kinematics.warmup import compile_kernels
+
+            from ..services import DEFAULT_VOLUME_MM
+
+            compile_kernels(parallel=False)
+            random_pose_set(load_robot("kr360-rail"), np.asarray(DEFAULT_VOLUME_MM) / 1000.0, 3, np.radians(30.0),
+                            np.random.default_rng(0), None)
+            WARMUP.update(status="ready", seconds=round(time.perf_counter() - t0, 2))
+        except Exception as exc:  # noqa: BLE001 - the warm-up only saves time: a failure is one line, not fatal
+            log.warning("warm-up failed (the kernels compile on first use instead): %s", exc)
+            WARMUP.update(status="failed", error=str(exc), seconds=round(time.perf_counter() - t0, 2))
+
+    t = threading.Thread(target=run, name="cockpit-warmup", daemon=True)
+    t.start()
+    return t
+
+
+@router.get("/warmup")
+def warmup_state() -> dict:
+    """``{"status": "idle" | "preparing" | "ready" | "failed", "seconds", "error"}``."""
+    return dict(WARMUP)
