@@ -26,7 +26,7 @@ import numpy as np
 
 from .calibrate import calibrate
 from .compensate import nominal_ik
-from .engine import Engine, SerialEngine
+from .engine import Engine, EngineError, NoWorkers, SerialEngine
 from .errors import CockpitError
 from .model import FlexibleModel
 from .poses import optimal_pose_set, random_pose_set
@@ -209,6 +209,10 @@ class Study:
     total: int
     cancelled: bool = False
     designs: list[str] = field(default_factory=list)
+    stopped: str | None = None
+    """Why the study ended before every run was done (the engine's message, or an interrupt); None otherwise."""
+    interrupted: bool = False
+    """Ended by Ctrl-C (KeyboardInterrupt): the document holds the runs done."""
 
 
 def _summary(cfg: StudyConfig, results: dict[tuple[int, int], RunResult], n_points: int) -> tuple[list, dict]:
@@ -238,7 +242,10 @@ def run_study(cfg: StudyConfig, engine: Engine | None = None,
               should_stop: Callable[[], bool] | None = None, grid: GridPoses | None = None) -> Study:
     """Every run of every design of ``cfg`` on ``engine`` (default: this process); ``progress(done, total)``
     after each run; ``should_stop()`` true cancels what has not run (the document then holds the runs done).
-    ``grid``: the test poses when already computed (the server computes them on the engine)."""
+    ``grid``: the test poses when already computed (the server computes them on the engine).
+
+    An engine that fails (a cluster left without workers, a job that does not come back) or Ctrl-C ends the study
+    with the runs done: ``stopped`` says why (in the document too), nothing done is lost."""
     robot = validate(cfg)
     engine = engine or SerialEngine()
     t0 = time.perf_counter()
@@ -248,7 +255,8 @@ def run_study(cfg: StudyConfig, engine: Engine | None = None,
     keys = [(d, r) for d in range(len(designs)) for r in range(cfg.runs)]
     items = [(cfg, designs[d][0], designs[d][1], r, seeds[r], grid.q) for d, r in keys]
     results: dict[tuple[int, int], RunResult] = {}
-    cancelled = False
+    cancelled = interrupted = False
+    stopped: str | None = None
     it = engine.map_unordered(run_one, items)
     try:
         for i, res in it:
@@ -258,6 +266,12 @@ def run_study(cfg: StudyConfig, engine: Engine | None = None,
             if should_stop and should_stop() and len(results) < len(items):
                 cancelled = True
                 break
+    except NoWorkers as exc:  # its message counts the runs (jobs) that came back
+        stopped = str(exc)
+    except EngineError as exc:
+        stopped = f"{exc}; {len(results)} of {len(items)} runs done"
+    except KeyboardInterrupt:
+        stopped, interrupted = f"interrupted; {len(results)} of {len(items)} runs done", True
     finally:
         close = getattr(it, "close", None)
         if close:
@@ -276,8 +290,9 @@ def run_study(cfg: StudyConfig, engine: Engine | None = None,
         "map": {"points_mm": [[float(c * 1e3) for c in p] for p in grid.p_world],
                 "p95_mm": p95, "unreachable_grid_points": grid.unreachable,
                 "what": "per test pose: RMS over the targets of the 3D error, 95th percentile over the runs"},
-        "engine": engine.description,
-        "done": len(results), "total": len(items), "cancelled": cancelled,
+        "engine": dict(engine.description),
+        "done": len(results), "total": len(items), "cancelled": cancelled, "stopped": stopped,
         "wall_time_s": time.perf_counter() - t0,
     }
-    return Study(doc, len(results), len(items), cancelled, [design_label(m, n) for m, n in designs])
+    return Study(doc, len(results), len(items), cancelled, [design_label(m, n) for m, n in designs], stopped,
+                 interrupted)

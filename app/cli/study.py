@@ -9,7 +9,7 @@ import sys
 from kinematics.errors import CockpitError
 from kinematics.measurements import atomic_write
 
-from .args import count_arg, engine_args, engine_flags, floats
+from .args import count_arg, engine_args, engine_flags, floats, no_worker_timeout_flag
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -36,9 +36,13 @@ def cmd_study(args: argparse.Namespace) -> int:
             step[0] = done / total + 0.05
             print(f"[{done:>5} / {total} runs]", file=sys.stderr)
 
-    with engine_args(args) as engine:
-        print(f"engine: {engine.description}", file=sys.stderr)
-        study = run_study(cfg, engine, progress)
+    try:
+        with engine_args(args) as engine:
+            print(f"engine: {engine.description}", file=sys.stderr)
+            study = run_study(cfg, engine, progress)
+    except KeyboardInterrupt:  # while the engine started or closed: no run to keep
+        print("cockpit study: interrupted before any run was done; nothing written", file=sys.stderr)
+        return 130
     doc = study.document
     atomic_write(args.out, json.dumps(doc, indent=1) + "\n")
     if args.html:
@@ -50,6 +54,9 @@ def cmd_study(args: argparse.Namespace) -> int:
         print(f"{s['design']:<14}{s['runs']:>6}{s['failed']:>7}{vals}")
     print(f"{args.out}" + (f", {args.html}" if args.html else "") + f": {doc['done']} runs in {doc['wall_time_s']:.1f} s "
           f"on {doc['engine']['kind']} ({doc['engine']['workers']} workers)")
+    if study.stopped:
+        print(f"cockpit study: stopped: {study.stopped} (kept in {args.out})", file=sys.stderr)
+        return 130 if study.interrupted else 1
     return 0
 
 
@@ -68,6 +75,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--noise-mm", default="tracker", help="tracker σ [mm] or 'tracker' (15 µm + 6 µm/m)")
     s.add_argument("--dropout", type=float, default=0.02, help="chance a visible target is not read")
     engine_flags(s)
+    no_worker_timeout_flag(s)
     s.add_argument("--out", required=True, help="STUDY.json")
     s.add_argument("--html", help="STUDY.html: the curve and the accuracy map (self-contained)")
     s.set_defaults(func=cmd_study)

@@ -206,7 +206,9 @@ def refit_best(base: Base, train: Dataset, hold: Callable[[FlexibleModel], float
     if opts.engine is None:
         fits = [fit_candidate(*it) for it in items]
     else:
-        got = dict(opts.engine.map_unordered(fit_candidate, items))
+        share = getattr(opts.engine, "share", None)  # base and train once per step, not with every candidate
+        b, t = share(base, train) if share else (base, train)
+        got = dict(opts.engine.map_unordered(fit_candidate, [(b, s["candidate"], t, sigma, folds) for s in picked]))
         fits = [got[i] for i in range(len(items))]
     return [fit_record(s, *fit, base, train, hold, sigma) for s, fit in zip(picked, fits, strict=True)]
 
