@@ -1,5 +1,6 @@
-"""Self-contained HTML pages of a study (accuracy vs poses per design, the accuracy map) and of a fleet (the
-summary table), drawn with plotly; plotly.js is inlined from the installed package, so the page needs no network.
+"""Self-contained HTML pages of a study (accuracy vs poses per design, the accuracy map; drawn with plotly, whose
+plotly.js is inlined from the installed package, so the page needs no network) and of a fleet (the summary table:
+no script at all), and the fleet's table as ``cockpit fleet`` prints it.
 """
 
 from __future__ import annotations
@@ -54,12 +55,20 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def _page(title: str, body: str) -> str:
+def _page(title: str, body: str, plotly: bool = True) -> str:
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>" + html.escape(title) + "</title>"
             "<style>body{font-family:sans-serif;margin:1.5em;max-width:1100px}table{border-collapse:collapse}"
-            "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#f3f3f3}</style>"
-            "<script>" + get_plotlyjs() + "</script></head><body><h1>" + html.escape(title) + "</h1>"
-            + body + "</body></html>")
+            "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#f3f3f3}"
+            "td.warn{color:#a40;text-align:left}</style>"
+            + ("<script>" + get_plotlyjs() + "</script>" if plotly else "") + "</head><body><h1>"
+            + html.escape(title) + "</h1>" + body + "</body></html>")
+
+
+def engine_text(e: dict) -> str:
+    """An engine description as words: 'local (2 workers)', 'scheduler (3 workers at tcp://…)', 'serial (1 worker)'."""
+    n = e.get("workers")
+    return f"{e.get('kind', '?')} ({n} worker{'' if n == 1 else 's'}" + (f" at {e['address']})" if e.get("address")
+                                                                          else ")")
 
 
 def _fmt(v: object, nd: int = 4) -> str:
@@ -72,8 +81,7 @@ def render_study(doc: dict) -> str:
              _fmt(s.get("p95_three_sigma_mm"))] for s in doc["summary"]]
     done = [s for s in doc["summary"] if s.get("runs")]
     best = min(done, key=lambda s: s["p95_three_sigma_mm"])["design"] if done else None
-    e = doc["engine"]
-    eng = f"{e['kind']} ({e['workers']} workers" + (f" at {e['address']})" if "address" in e else ")")
+    eng = engine_text(doc["engine"])
     body = (f"<p>robot {html.escape(str(c['robot']))}, volume {html.escape(str(c['volume_mm']))} mm, model "
             f"{html.escape(c['model'])}, truth {html.escape(c['truth'])}, {c['runs']} runs per design, seed {c['seed']}; "
             f"{doc['done']} of {doc['total']} runs on {html.escape(eng)}. {html.escape(doc['scoring'])}; pose sets "
@@ -85,11 +93,40 @@ def render_study(doc: dict) -> str:
     return _page("Calibration study", body)
 
 
+def _verdict(e: dict) -> str:
+    """The diagnosis' verdict, marked when it warns (its warning is shown beside it)."""
+    v = _fmt(e.get("verdict"))
+    return f"{v} (warning)" if e.get("warning") else v
+
+
 def render_fleet(doc: dict) -> str:
-    rows = [[e["name"], e["robot"], e["model"], e["status"], _fmt(e.get("holdout_before_mm")),
-             _fmt(e.get("holdout_after_mm")), _fmt(e.get("verdict")), _fmt(e.get("top_effect")),
-             e.get("error", "")] for e in doc["entries"]]
+    """FLEET.html: the summary table, each entry's diagnosis warning or error beside it (no plotly: a table)."""
+    head = ["entry", "robot", "model", "status", "held-out before [mm]", "after [mm]", "verdict", "top effect",
+            "warning or error"]
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = ""
+    for e in doc["entries"]:
+        cells = [e["name"], e["robot"], e["model"], e["status"], _fmt(e.get("holdout_before_mm")),
+                 _fmt(e.get("holdout_after_mm")), _verdict(e), _fmt(e.get("top_effect"))]
+        note = e.get("warning") or e.get("error") or ""
+        body += ("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells)
+                 + f"<td class='warn'>{html.escape(note)}</td></tr>")
+    stopped = f" Stopped: {html.escape(doc['stopped'])}." if doc.get("stopped") else ""
     return _page("Fleet calibration and diagnosis",
-                 f"<p>{len(rows)} entries of {html.escape(doc['manifest'])} on {html.escape(str(doc['engine']))}.</p>"
-                 + _table(["entry", "robot", "model", "status", "held-out before [mm]", "after [mm]", "verdict",
-                           "top effect", "error"], rows))
+                 f"<p>{len(doc['entries'])} entries of {html.escape(doc['manifest'])} on "
+                 f"{html.escape(engine_text(doc['engine']))}.{stopped}</p>"
+                 f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>", plotly=False)
+
+
+def fleet_lines(doc: dict) -> list[str]:
+    """The table ``cockpit fleet`` prints: one line per entry, then each entry's diagnosis warning."""
+    out = [f"{'entry':<22}{'robot':<12}{'model':<10}{'nominal':>9}{'before':>9}{'after':>9}  {'verdict':<27}top effect"]
+    for r in doc["entries"]:
+        if r["status"] != "done":
+            out.append(f"{r['name']:<22}{r['robot']:<12}{r['model']:<10}  failed: {r['error']}")
+            continue
+        out.append(f"{r['name']:<22}{r['robot']:<12}{r['model']:<10}{r['holdout_nominal_mm']:>9.4f}"
+                   f"{r['holdout_before_mm']:>9.4f}{r['holdout_after_mm']:>9.4f}  {_verdict(r):<27}"
+                   f"{r['top_effect'] or '-'}")
+    out += [f"  {r['name']}: warning: {r['warning']}" for r in doc["entries"] if r.get("warning")]
+    return out

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .calibrate import calibrate, split_holdout
 from .diagnosis import DiagnoseOptions, diagnose
-from .engine import Engine, SerialEngine
+from .engine import Engine, EngineError, SerialEngine
 from .errors import CockpitError
 from .measurements import Dataset, read_measurements
 from .model import FlexibleModel
@@ -164,17 +164,20 @@ def run_entry(entry: Entry) -> dict:
                holdout_after_mm=rep["verdict"]["remaining_rms_mm"],
                calibrated_three_sigma_mm=h["calibrated"]["targets"]["three_sigma_mm"],
                noise_floor_mm=rep["noise_floor_mm"], verdict=rep["verdict"]["status"], top_effect=top,
+               warning=rep["verdict"].get("warning"),
                added=[f"{s['effect']}@{s['location']}" for s in steps],
                converged=bool(cal.result.converged), diagnosis=rep, wall_time_s=time.perf_counter() - t0)
     return row
 
 
 def run_fleet(manifest: str | Path, engine: Engine | None = None, progress=None, should_stop=None) -> dict:
-    """FLEET.json: every entry of ``manifest`` calibrated and diagnosed on ``engine`` (default: this process)."""
+    """FLEET.json: every entry of ``manifest`` calibrated and diagnosed on ``engine`` (default: this process).
+    An engine that fails (no worker left) or Ctrl-C ends it with the entries done; ``stopped`` says why."""
     entries = read_manifest(manifest)
     engine = engine or SerialEngine()
     t0 = time.perf_counter()
     rows: dict[int, dict] = {}
+    stopped: str | None = None
     it = engine.map_unordered(run_entry, [(e,) for e in entries])
     try:
         for i, row in it:
@@ -183,11 +186,15 @@ def run_fleet(manifest: str | Path, engine: Engine | None = None, progress=None,
                 progress(len(rows), len(entries), row)
             if should_stop and should_stop():
                 break
+    except EngineError as exc:
+        stopped = f"{exc}; {len(rows)} of {len(entries)} entries done"
+    except KeyboardInterrupt:
+        stopped = f"interrupted; {len(rows)} of {len(entries)} entries done"
     finally:
         close = getattr(it, "close", None)
         if close:
             close()
-    return {"format": FORMAT, "manifest": str(manifest), "engine": engine.description,
+    return {"format": FORMAT, "manifest": str(manifest), "engine": dict(engine.description),
             "entries": [rows[k] for k in sorted(rows)], "done": len(rows), "total": len(entries),
-            "failed": sum(1 for r in rows.values() if r["status"] == "failed"),
+            "failed": sum(1 for r in rows.values() if r["status"] == "failed"), "stopped": stopped,
             "wall_time_s": time.perf_counter() - t0}

@@ -328,3 +328,33 @@ def test_a_failed_run_is_recorded_and_the_study_goes_on(monkeypatch):
     assert "holdout_rms_mm" not in first and second["status"] == "done"
     s = doc["summary"][0]
     assert (s["runs"], s["failed"]) == (1, 1) and s["mean_rms_mm"] == second["holdout_rms_mm"]
+
+
+def test_the_fleet_table_and_page_show_the_diagnosis_warning(fleet_dir, capsys, monkeypatch):
+    """Issue 23 #5: a diagnosis whose added effects raise the held-out RMS (TIAGo 4.02 -> 4.66 mm) read
+    'partly_explained' in the table and FLEET.html; the page inlined 4.8 MB of plotly and the engine as a dict."""
+    import kinematics.fleet as fleet
+
+    real = fleet.diagnose
+    warning = ("the added effects raise the held-out RMS (4.0200 → 4.6600 mm): what the training poses chose does "
+               "not carry over to the held-out poses")
+
+    def warned(*a, **k):  # the real diagnosis, its verdict carrying the warning the verdict writes in that case
+        d = real(*a, **k)
+        d.report["verdict"]["warning"] = warning
+        return d
+
+    monkeypatch.setattr(fleet, "diagnose", warned)
+    m = _manifest(fleet_dir, '[[entry]]\nname = "tiago"\nrobot = "kr360-rail"\ndata = "a.csv"\nmax_steps = 1\n')
+    html_path = fleet_dir / "w.html"
+    assert main(["fleet", str(m), "--workers", "0", "--out", str(fleet_dir / "w.json"), "--html", str(html_path)]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((fleet_dir / "w.json").read_text())
+    row = doc["entries"][0]
+    assert row["warning"] == warning
+    assert f"{row['verdict']} (warning)" in out and f"  tiago: warning: {warning}" in out
+    assert "on serial (1 worker)" in out
+    page = html_path.read_text()
+    assert f"<td class='warn'>{warning}</td>" in page and f"<td>{row['verdict']} (warning)</td>" in page
+    assert "<script" not in page and len(page) < 20_000  # a table, no plotly
+    assert "on serial (1 worker)." in page and "{" not in page.split("<body>")[1]
