@@ -14,7 +14,24 @@ const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const robotInfo = () => state.robots.find((r) => r.name === state.robot);
 /** A model spec short enough for a heading (the whole spec stays in the tooltip and the tables). */
 const short = (spec) => (String(spec).length > 48 ? String(spec).slice(0, 45) + "…" : String(spec));
-const focus = (body) => post("/scene/focus", body).catch(() => {});
+// One 3D scene serves every tab: the tab in use shows its own state in it. A page marks itself the scene's owner
+// (localStorage, shared by this browser's tabs) whenever it changes the scene; back in front after another tab
+// changed it, a page puts its robot, pose set and calibration (or none) back: no other page's stale vectors.
+const PAGE_ID = Math.random().toString(36).slice(2);
+document.body.dataset.page = PAGE_ID;
+function ownScene() { try { localStorage.setItem("cockpit.scene.owner", PAGE_ID); } catch { /* no storage: shared as before */ } }
+const focus = (body) => { ownScene(); return post("/scene/focus", body).catch(() => {}); };
+async function reclaimScene() {
+  let owner = null;
+  try { owner = localStorage.getItem("cockpit.scene.owner"); } catch { return; }
+  if (!owner || owner === PAGE_ID || document.hidden || $("scene").hidden || document.body.dataset.ready !== "1") return;
+  await focus({ kind: "robot", id: state.robot });
+  if (state.poseset && state.poseset.id) await focus({ kind: "poseset", id: state.poseset.id });
+  if (state.cal) { const pose = $("res-pose").value; await focus(Object.assign({ kind: "calibration", id: state.cal.id }, pose ? { pose } : {})); }
+  else await focus({ kind: "clear" });
+}
+window.addEventListener("focus", reclaimScene);
+document.addEventListener("visibilitychange", reclaimScene);
 
 // ------------------------------------------------------------------------------------------ the address bar
 function readHash() { return new URLSearchParams(location.hash.slice(1)); }
@@ -376,6 +393,7 @@ $("res-pose").onchange = () => { drawResiduals(); showVectors(); };
 function showVectors() {
   if (!state.cal) return;
   const pose = $("res-pose").value;
+  ownScene();
   post("/scene/focus", Object.assign({ kind: "calibration", id: state.cal.id }, pose ? { pose } : {})).catch((e) => { if (e.status !== 409) show("cal-out", e.message, true); });
 }
 $("btn-vectors").onclick = showVectors;

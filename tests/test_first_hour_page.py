@@ -206,3 +206,32 @@ def test_scene_desktop_layout_legend_and_the_ur10_tracker(browser, server, calib
     pg.screenshot(path=str(SHOTS / "first_hour_scene_ur10.png"))
     assert pg.errors == []  # type: ignore[attr-defined]
     pg.close()
+
+
+def test_the_page_in_front_shows_its_own_scene(browser, server, calibration):  # noqa: F811
+    """Issue 22 #4: one scene for every tab showed another page's robot and vectors; the page brought to the front
+    puts its own back (robot, pose set, calibration's vectors, or none)."""
+    ctx = browser.new_context(viewport=DESKTOP)  # two tabs of one browser: they share localStorage
+    ctx.route(_scene_frame, _empty_scene)
+    a, b = ctx.new_page(), ctx.new_page()
+    for pg, frag in ((a, f"#robot=kr360-rail&cal={calibration}"), (b, "#robot=ur10-tmac")):
+        pg.goto(f"{server.url}/?token={TOKEN}{frag}")
+        _wait(pg, "document.body.dataset.ready === '1'")
+
+    def scene_is(robot: str, vectors: bool) -> bool:
+        t_end = time.time() + 30
+        while time.time() < t_end:
+            st = server.call("/scene/state")
+            if st["robot"] == robot and (st["vectors"] is not None) == vectors:  # type: ignore[index]
+                return True
+            a.wait_for_timeout(200)  # not time.sleep: the pages' requests pass the context's route in this thread
+        return False
+
+    assert scene_is("ur10-tmac", False)  # b was opened last
+    a.bring_to_front()
+    a.evaluate("window.dispatchEvent(new Event('focus'))")  # headless: no OS focus change to fire it
+    assert scene_is("kr360-rail", True)  # a's robot and its calibration's vectors again
+    b.bring_to_front()
+    b.evaluate("window.dispatchEvent(new Event('focus'))")
+    assert scene_is("ur10-tmac", False)
+    ctx.close()
