@@ -215,6 +215,23 @@ class Study:
     """Ended by Ctrl-C (KeyboardInterrupt): the document holds the runs done."""
 
 
+def p95_interval(values: Array, level: float = 0.95) -> tuple[float | None, float | None]:
+    """A distribution-free interval of the 95th percentile from ``values`` (the runs' 3σ): order statistics whose
+    one-sided coverage is ``level`` each (together 2·level − 1, 90 %). None where the runs cannot bound it: below
+    with fewer than 59 runs the largest run may still lie under the true p95 (0.95⁵⁹ < 0.05), so there is no
+    upper bound; a lower bound needs about 3 runs."""
+    from scipy.stats import binom
+
+    x = np.sort(np.asarray(values, dtype=float))
+    n = len(x)
+    k = np.arange(1, n + 1)
+    lo_ok = binom.sf(k - 1, n, 0.95) >= level  # P(x_(k) <= q95) = P(Bin(n, .95) >= k)
+    hi_ok = binom.cdf(k - 1, n, 0.95) >= level  # P(x_(m) > q95) = P(Bin(n, .95) <= m - 1)
+    lo = float(x[np.flatnonzero(lo_ok)[-1]]) if lo_ok.any() else None
+    hi = float(x[np.flatnonzero(hi_ok)[0]]) if hi_ok.any() else None
+    return lo, hi
+
+
 def _summary(cfg: StudyConfig, results: dict[tuple[int, int], RunResult], n_points: int) -> tuple[list, dict]:
     summary: list[dict] = []
     p95_map: dict[str, list[float | None]] = {}
@@ -225,8 +242,9 @@ def _summary(cfg: StudyConfig, results: dict[tuple[int, int], RunResult], n_poin
         if ok:
             rms = np.array([r.record["holdout_rms_mm"] for r in ok])
             ts = np.array([r.record["holdout_three_sigma_mm"] for r in ok])
+            lo, hi = p95_interval(ts)
             row.update(mean_rms_mm=float(rms.mean()), p50_three_sigma_mm=float(np.percentile(ts, 50)),
-                       p95_three_sigma_mm=float(np.percentile(ts, 95)),
+                       p95_three_sigma_mm=float(np.percentile(ts, 95)), p95_interval_mm=[lo, hi],
                        mean_max_mm=float(np.mean([r.record["max_mm"] for r in ok])),
                        not_converged=sum(1 for r in ok if r.record["status"] == "not_converged"))
             pts = np.stack([r.point_rms_mm for r in ok if r.point_rms_mm is not None])

@@ -84,17 +84,28 @@
       const color = method === "random" ? "#1f77b4" : "#d62728";
       traces.push({ x: rows.map((r) => r.count), y: rows.map((r) => r.p50_three_sigma_mm), mode: "lines+markers", name: `${method}: median 3σ`,
         line: { color }, error_y: { type: "data", symmetric: false, array: rows.map((r) => r.p95_three_sigma_mm - r.p50_three_sigma_mm), arrayminus: rows.map(() => 0), color } });
-      traces.push({ x: rows.map((r) => r.count), y: rows.map((r) => r.p95_three_sigma_mm), mode: "markers", name: `${method}: p95 3σ`,
-        marker: { color, symbol: "triangle-up" } });
+      // the p95's distribution-free 90 % interval (no upper bound from fewer than 59 runs: an arrow up, no bar)
+      const iv = rows.map((r) => r.p95_interval_mm || [null, null]);
+      traces.push({ x: rows.map((r) => r.count), y: rows.map((r) => r.p95_three_sigma_mm), mode: "markers", name: `${method}: p95 3σ (90 % interval)`,
+        marker: { color, size: 9, symbol: iv.map((b) => (b[1] === null ? "triangle-up" : "diamond")) },
+        error_y: { type: "data", symmetric: false, color, array: rows.map((r, k) => (iv[k][1] === null ? 0 : iv[k][1] - r.p95_three_sigma_mm)),
+          arrayminus: rows.map((r, k) => (iv[k][0] === null ? 0 : r.p95_three_sigma_mm - iv[k][0])) },
+        text: rows.map((r, k) => `p95 from ${r.runs} runs; 90 % interval ${num(iv[k][0])} to ${iv[k][1] === null ? "unbounded (fewer than 59 runs)" : num(iv[k][1]) + " mm"}`),
+        hoverinfo: "text" });
+      traces.push({ x: rows.map((r) => r.count), y: rows.map((r) => r.mean_rms_mm), mode: "lines+markers", name: `${method}: mean RMS`,
+        line: { color, dash: "dash" } });
     }
-    window.Plotly.react(plot, traces, { height: 320, margin: { l: 60, r: 10, t: 10, b: 45 }, legend: { orientation: "h" },
-      xaxis: { title: { text: "poses" } }, yaxis: { title: { text: "held-out 3σ [mm]" } } }, { responsive: true, displaylogo: false });
+    window.Plotly.react(plot, traces, { height: 360, margin: { l: 60, r: 10, t: 60, b: 45 },
+      legend: { orientation: "h", yanchor: "bottom", y: 1.02, x: 0 },  // above the plot: never over the x title
+      xaxis: { title: { text: "poses" } }, yaxis: { title: { text: "held-out [mm]" } } }, { responsive: true, displaylogo: false });
   }
 
   function summaryTable(doc) {
-    table.replaceChildren(el("tr", {}, ...["design", "runs", "failed", "mean RMS [mm]", "median 3σ [mm]", "p95 3σ [mm]"].map((h) => el("th", { text: h }))));
+    table.replaceChildren(el("tr", {}, ...["design", "runs", "failed", "mean RMS [mm]", "median 3σ [mm]", "p95 3σ [mm]", "p95 90 % interval [mm]"].map((h) => el("th", { text: h }))));
     for (const s of doc.summary) {
-      table.append(el("tr", {}, ...[s.design, String(s.runs), String(s.failed), num(s.mean_rms_mm), num(s.p50_three_sigma_mm), num(s.p95_three_sigma_mm)].map((c) => el("td", { text: c }))));
+      const iv = s.p95_interval_mm || [null, null];
+      const ivText = s.runs ? `${num(iv[0])} – ${iv[1] === null ? "unbounded" : num(iv[1])}` : "–";
+      table.append(el("tr", {}, ...[s.design, String(s.runs), String(s.failed), num(s.mean_rms_mm), num(s.p50_three_sigma_mm), num(s.p95_three_sigma_mm), ivText].map((c) => el("td", { text: c }))));
     }
     designSel.replaceChildren(...doc.summary.filter((s) => s.runs > 0).map((s) => el("option", { value: s.design, text: s.design })));
     const best = doc.summary.filter((s) => s.runs > 0).sort((a, b) => a.p95_three_sigma_mm - b.p95_three_sigma_mm)[0];
@@ -108,7 +119,12 @@
     summaryTable(doc);
     curve(doc);
     mapBtn.disabled = false;
-    out.textContent = `study ${j.id}: ${doc.done} runs on ${doc.engine.kind} (${doc.engine.workers} workers) in ${num(doc.wall_time_s, 1)} s`;
+    const un = (doc.map && doc.map.unreachable_grid_points) || 0;
+    const grid = doc.map ? doc.map.points_mm.length + un : 0;
+    out.textContent = `study ${j.id}: ${doc.done} runs on ${doc.engine.kind} (${doc.engine.workers} workers) in ${num(doc.wall_time_s, 1)} s`
+      + (un ? `; ${un} of ${grid} test-grid points unreachable with the tool facing the tracker (not scored)` : "")
+      + (doc.stopped ? `; stopped: ${doc.stopped}` : "")
+      + "; a p95 from a few runs is noisy (its 90 % interval is drawn)";
   }
 
   async function poll(id) {

@@ -358,3 +358,45 @@ def test_the_fleet_table_and_page_show_the_diagnosis_warning(fleet_dir, capsys, 
     assert f"<td class='warn'>{warning}</td>" in page and f"<td>{row['verdict']} (warning)</td>" in page
     assert "<script" not in page and len(page) < 20_000  # a table, no plotly
     assert "on serial (1 worker)." in page and "{" not in page.split("<body>")[1]
+
+
+def test_p95_interval_covers_the_true_percentile_and_says_when_it_cannot_bound_it():
+    """Issue 23 #6: a p95 from 4-8 runs is noisy; its distribution-free interval (two one-sided 95 % bounds from
+    order statistics) covers the true 95th percentile at least 90 % of the time (more: the order statistics are
+    discrete), and has no upper bound below 59 runs."""
+    from kinematics.study import p95_interval
+
+    rng = np.random.default_rng(1)
+    hits = []
+    for _ in range(400):
+        lo, hi = p95_interval(rng.uniform(size=120))  # the true p95 of U(0, 1) is 0.95
+        hits.append(lo <= 0.95 <= hi)
+    assert 0.88 <= np.mean(hits) < 1.0
+    for n in (4, 8, 58):
+        x = rng.uniform(size=n)
+        lo, hi = p95_interval(x)
+        assert hi is None and lo in x
+    x = rng.uniform(size=59)
+    assert p95_interval(x)[1] == x.max()  # 59 runs: the largest bounds it (1 - 0.95^59 > 0.95)
+
+
+def test_the_study_page_maps_every_design_draws_the_mean_and_names_the_unreachable(serial_study):
+    from app.study_report import curve_figure, map_figure, render_study
+
+    doc = json.loads(json.dumps(serial_study.document))
+    doc["map"]["unreachable_grid_points"] = 3  # as a volume partly out of reach gives
+    designs = [s["design"] for s in doc["summary"]]
+    fig = map_figure(doc, designs[1])
+    assert [t.name for t in fig.data] == designs and [t.visible for t in fig.data] == [False, True]
+    assert [b.label for b in fig.layout.updatemenus[0].buttons] == designs
+    n = len(doc["map"]["points_mm"])
+    assert fig.layout.annotations[0].text == (f"{n} of {n + 3} test-grid points scored; 3 unreachable with the tool "
+                                              "facing the tracker (not drawn)")
+    names = [t.name for t in curve_figure(doc).data]
+    assert {"random: mean RMS", "optimal: mean RMS", "random: p95 3σ (90 % interval)"} <= set(names)
+    assert curve_figure(doc).layout.legend.y > 1  # above the plot: the x title no longer under the legend
+    for s in doc["summary"]:
+        assert s["p95_interval_mm"][1] is None  # 2 runs: no upper bound
+    page = render_study(doc)
+    assert f"3 of {n + 3} test-grid points are unreachable with the tool facing the tracker and not scored." in page
+    assert "unbounded" in page and "(no upper bound from fewer than 59 runs)" in page
