@@ -17,7 +17,7 @@ import urllib.request
 from collections.abc import Iterator
 from typing import Any
 
-from fastapi import APIRouter, Depends, Response, WebSocket
+from fastapi import APIRouter, Depends, Response, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 
 from .errors import Conflict
@@ -141,8 +141,10 @@ async def scene_socket(ws: WebSocket) -> None:
     finally:
         for t in tasks:
             t.cancel()
+            if t.done() and not t.cancelled():
+                t.exception()  # a page reloaded or closed: the relay's send failed; nothing to log
         await upstream.close()
         try:
             await ws.close()
-        except RuntimeError:
-            pass  # already closed by the client
+        except (RuntimeError, WebSocketDisconnect):
+            pass  # already closed by the client (a reload, a closed tab): a normal end, no traceback
