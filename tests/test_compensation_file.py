@@ -80,3 +80,21 @@ def test_targets_written_in_the_other_frame_are_named(kr360):
     tg2 = read_targets("targets.csv", kr360, text=_target_text(T_mixed))
     res2, lines2, _ = compensate_targets(truth, tg2, "tracker", None, "test")
     assert res2.reached[-1] and not any(hint in r for r in res2.reason)
+
+
+def test_cockpit_compensate_says_the_targets_look_written_in_world_coordinates(kr360, tmp_path, capsys):
+    from app.cli import main
+    from kinematics.params_io import save_params
+
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), np.random.default_rng(1))
+    params = tmp_path / "params.json"
+    save_params(truth, params)
+    targets = tmp_path / "targets.csv"
+    targets.write_text(_target_text(_world_targets(kr360, 5, [0.3, 2.0, 0.8, 1.5, 2.6, 1.8], 5)))
+    out = tmp_path / "joints.csv"
+    assert main(["compensate", str(targets), "--params", str(params), "--out", str(out)]) == 1
+    printed = capsys.readouterr().out
+    assert "5 not reached:" in printed and printed.count("choose the world frame") == 5
+    rows = _table(out.read_text().splitlines())
+    assert all(r[1:1 + kr360.dof] == [""] * kr360.dof for r in rows[1:])  # no joint command in any row
+    assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--out", str(out)]) == 0
