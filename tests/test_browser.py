@@ -79,16 +79,11 @@ class Server:
         raise TimeoutError(f"{kind} {jid}")
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    if CHROMIUM is None:
-        if os.environ.get("CI") == "true":
-            pytest.fail("CI must have Debian's chromium (.ci/run installs it)")
-        pytest.skip("no chromium on this machine (apt-get install chromium to run the browser test)")
+def start_server(data, stdout) -> tuple[subprocess.Popen, str]:
+    """``cockpit serve`` with the token on free loopback ports, its output to ``stdout``, once it answers."""
     port, vport = _free_port(), _free_port()
-    data = tmp_path_factory.mktemp("cockpit-data")
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--viser-port", str(vport),
-                             "--data-dir", str(data), "--token", TOKEN], cwd=REPO, stdout=subprocess.PIPE,
+                             "--data-dir", str(data), "--token", TOKEN], cwd=REPO, stdout=stdout,
                             stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"
     t_end = time.time() + 300  # a first start on a fresh clone compiles the numba kernels: tens of s under load
@@ -96,7 +91,7 @@ def server(tmp_path_factory):
         try:
             urllib.request.urlopen(urllib.request.Request(url + "/api/health", headers={"X-Cockpit-Token": TOKEN}),
                                    timeout=5)
-            break
+            return proc, url
         except OSError:
             if proc.poll() is not None:
                 raise RuntimeError(proc.stdout.read() if proc.stdout else "server died") from None
@@ -104,6 +99,15 @@ def server(tmp_path_factory):
                 proc.kill()
                 raise RuntimeError("the server did not answer /api/health within 300 s") from None
             time.sleep(0.25)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    if CHROMIUM is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("CI must have Debian's chromium (.ci/run installs it)")
+        pytest.skip("no chromium on this machine (apt-get install chromium to run the browser test)")
+    proc, url = start_server(tmp_path_factory.mktemp("cockpit-data"), subprocess.PIPE)
     yield Server(url)
     proc.terminate()
     proc.wait(timeout=10)

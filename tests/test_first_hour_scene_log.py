@@ -4,13 +4,10 @@ normal disconnect logs nothing."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
-import urllib.request
 
 import pytest
-from test_browser import ARGS, CHROMIUM, REPO, TOKEN, _free_port, _wait
+from test_browser import ARGS, CHROMIUM, TOKEN, _wait, start_server
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
 
@@ -19,23 +16,10 @@ def test_reload_and_tab_close_log_no_traceback(tmp_path):
     if CHROMIUM is None:
         pytest.skip("no chromium on this machine")
     pw = pytest.importorskip("playwright.sync_api")
-    port, vport = _free_port(), _free_port()
     log = tmp_path / "server.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--viser-port",
-                                 str(vport), "--data-dir", str(tmp_path / "data"), "--token", TOKEN], cwd=REPO,
-                                stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
+        proc, url = start_server(tmp_path / "data", out)
     try:
-        t_end = time.time() + 120
-        while True:
-            try:
-                urllib.request.urlopen(urllib.request.Request(url + "/api/health", headers={"X-Cockpit-Token": TOKEN}),
-                                       timeout=5)
-                break
-            except OSError:
-                assert proc.poll() is None and time.time() < t_end, log.read_text()
-                time.sleep(0.25)
         with pw.sync_playwright() as p:
             b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             pg = b.new_page(viewport={"width": 1440, "height": 900})
