@@ -3,7 +3,9 @@
     python bench/study.py [--quick] [--only scaling,curve,big] [--runs N] [--curve-runs K] [--big-runs N]
 
 - scaling: the wall time of a 200-run study (random, 60 poses, ``seed`` model and truth) on 1 and 2 local dask
-  workers (a LocalCluster each, started before the clock runs), the speed-up, and that both gave identical runs.
+  workers (a LocalCluster each, started before the clock runs), the speed-up, and that both gave identical runs;
+  the CPU time per run in this process (serial) and on the workers (their processes' CPU time over the study:
+  what a worker costs beyond the run itself).
 - curve: random vs optimal at 40/60/100/200 poses, K runs each (the README's table), on 2 local workers.
 - big: a 1,000-run study (random at 40 and 60 poses, 500 runs each) on 2 local workers: that it completes, and
   the 95th percentiles from 500 runs.
@@ -28,22 +30,32 @@ def _progress(done: int, total: int) -> None:
         print(f"  [{done} / {total} runs]", file=sys.stderr, flush=True)
 
 
-def _timed(cfg: StudyConfig, workers: int):
+def _timed(cfg: StudyConfig, workers: int, cpu: list[float] | None = None):
+    """(wall time, study); ``cpu`` gets the CPU seconds the study took (the workers' processes', or this one's)."""
     with open_engine(workers=workers) as eng:
+        client = getattr(eng, "client", None)
+        c0 = sum(client.run(time.process_time).values()) if client else time.process_time()
         t0 = time.perf_counter()
         study = run_study(cfg, eng, _progress)
-        return time.perf_counter() - t0, study
+        wall = time.perf_counter() - t0
+        if cpu is not None:
+            cpu.append((sum(client.run(time.process_time).values()) if client else time.process_time()) - c0)
+        return wall, study
 
 
 def bench_scaling(runs: int) -> None:
     cfg = StudyConfig("kr360-rail", VOLUME, (60,), ("random",), model="seed", truth="seed", runs=runs, seed=1)
     print(f"== scaling: a {runs}-run study (random, 60 poses, seed model), local dask workers; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    t1, s1 = _timed(cfg, 1)
-    t2, s2 = _timed(cfg, 2)
-    same = s1.document["runs"] == s2.document["runs"]
-    print(f"1 worker: {t1:.1f} s ({runs / t1:.1f} runs/s)")
-    print(f"2 workers: {t2:.1f} s ({runs / t2:.1f} runs/s); load average now {os.getloadavg()[0]:.1f}")
+    cpu: list[float] = []
+    t0, s0 = _timed(cfg, 0, cpu)
+    t1, s1 = _timed(cfg, 1, cpu)
+    t2, s2 = _timed(cfg, 2, cpu)
+    same = s1.document["runs"] == s2.document["runs"] == s0.document["runs"]
+    print(f"in this process: {t0:.1f} s, CPU {cpu[0] / runs * 1e3:.0f} ms per run")
+    print(f"1 worker: {t1:.1f} s ({runs / t1:.1f} runs/s), CPU {cpu[1] / runs * 1e3:.0f} ms per run on the worker")
+    print(f"2 workers: {t2:.1f} s ({runs / t2:.1f} runs/s), CPU {cpu[2] / runs * 1e3:.0f} ms per run on the workers; "
+          f"load average now {os.getloadavg()[0]:.1f}")
     print(f"speed-up: {t1 / t2:.2f}× on 2 workers; identical runs: {'yes' if same else 'NO'}")
     r = s1.document["summary"][0]
     print(f"random-60: mean RMS {r['mean_rms_mm']:.4f} mm, median 3σ {r['p50_three_sigma_mm']:.4f} mm, "
