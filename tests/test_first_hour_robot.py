@@ -46,7 +46,8 @@ def test_a_file_without_a_robot_in_its_header_keeps_the_default(tmp_path, capsys
     f = tmp_path / "poses.csv"
     assert main(["poses", "--volume", "0,1500,300,4000,3200,2300", "--count", "5", "--seed", "1",
                  "--out", str(f)]) == 0
-    capsys.readouterr()
+    # issue 22 #13: --count 5 with the default 3 repeated configurations gives 11 poses, and says so
+    assert f"{f}: 11 poses in all: 5 (random, --count) + 6 revisits of 3 configurations" in capsys.readouterr().out
     assert main(["simulate", "--poses", str(f), "--out", str(tmp_path / "m.csv")]) == 0  # cockpit poses: kr360-rail
     assert "named in the file's header" not in capsys.readouterr().err  # the default robot: nothing to say
     bare = tmp_path / "bare.csv"
