@@ -31,7 +31,7 @@ from kinematics.errors import CockpitError  # noqa: E402
 from kinematics.measurements import Dataset, read_measurements  # noqa: E402
 from kinematics.model import FlexibleModel  # noqa: E402
 from kinematics.plausibility import implausible  # noqa: E402
-from kinematics.prediction import point_sigma  # noqa: E402
+from kinematics.prediction import needed_context, point_sigma  # noqa: E402
 from kinematics.robot import Robot, load_robot  # noqa: E402
 from kinematics.threads import keep_freed_memory, limit_blas_threads  # noqa: E402
 
@@ -52,10 +52,10 @@ def score(model: FlexibleModel, hold: Dataset, sigma_noise: float, refit: bool) 
     outside = np.zeros(hold.n_poses, dtype=bool)
     if env is not None:
         tcp, z = tcp_pose_world(model.robot, hold.q, hold.context())
-        judged = ("temp_c", "payload_kg") + (("time_s",) if model.has("tracker_drift") else ())
+        judged = ("temp_c", "payload_kg") + (("time_s",) if "time_s" in needed_context(model, "tracker") else ())
         outside = np.array([bool(o) for o in env.outside(model.robot, hold.q, hold.context(), tcp, z, judged)])
     out["outside_poses"] = int(outside.sum())
-    sig = point_sigma(model, hold.q, hold.context(), "world")
+    sig = point_sigma(model, hold.q, hold.context(), "tracker")
     s_pred = np.zeros(hold.n_obs) if sig is None else sig[hold.obs_pose, hold.obs_target]
     covered = e3**2 / (s_pred**2 + sigma_noise**2) <= CHI2_95
     o = outside[hold.obs_pose]

@@ -55,20 +55,17 @@ def limits(model: FlexibleModel, q: Array, ctx: Context | None, envelope: Envelo
     if envelope is None:
         return Limits(sigma, [[] for _ in range(len(q))])
     tcp, z = tcp_pose_world(model.robot, q, ctx)
-    judged = ("temp_c", "payload_kg") + (("time_s",) if model.has("tracker_drift") else ())
+    judged = ("temp_c", "payload_kg") + (("time_s",) if "time_s" in needed_context(model, "tracker") else ())
     return Limits(sigma, envelope.outside(model.robot, q, ctx, tcp, z, judged))
 
 
-NEEDS = {"thermal_expansion": "temp_c", "tracker_drift": "time_s"}
-"""The context column each effect reads (tracker drift only in the tracker frame)."""
-
-
 def needed_context(model: FlexibleModel, frame: str) -> dict[str, str]:
-    """Column → the effect that reads it, for the effects of ``model`` that read a context column."""
+    """Column → the effect that reads it (:attr:`Effect.reads`), for the effects of ``model`` that act in
+    ``frame`` (the tracker's own effects, like its drift, not in the world frame)."""
     out: dict[str, str] = {}
     for e in model.effects:
-        col = NEEDS.get(e.effect)
-        if col is not None and not (e.effect == "tracker_drift" and frame == "world"):
+        col = e.kind.reads
+        if col is not None and not (e.kind.stage == "tracker" and frame == "world"):
             out.setdefault(col, e.effect)
     return out
 

@@ -68,8 +68,27 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"  {v['remaining_text']}")
     if v.get("warning"):
         print(f"  warning: {v['warning']}")
+    _print_limits(rep)
     print(f"{args.out}" + (f", {args.html}" if args.html else "") + (f", {args.params_out}" if args.params_out else ""))
     return 0
+
+
+def _print_limits(rep: dict) -> None:
+    """What the diagnosis could not do: too few training poses, candidates the data cannot determine or whose fit
+    is not a robot, and the effects it recommends (those up to the best held-out figure)."""
+    enough = rep["data"].get("enough") or {}
+    if enough.get("text"):
+        warn([enough["text"]])
+    unphysical = [r for r in rep.get("rejected_implausible", []) if "step" in r]
+    for r in unphysical[:3]:
+        print(f"  not taken: {r['label']}: {r['why']}")
+    n_undetermined = sum(r.get("candidates", 0) for r in rep.get("rejected_implausible", []) if "step" not in r)
+    if n_undetermined:
+        print(f"  not tried: {n_undetermined} candidates whose variable the training data do not vary enough "
+              "(REPORT.json rejected_implausible)")
+    if rep["steps"]:
+        rec = rep.get("recommended", [])
+        print("  recommended: " + (" + ".join(rec) if rec else "none (no added effect lowers the held-out RMS)"))
 
 
 def _diagnose_engine(args: argparse.Namespace):

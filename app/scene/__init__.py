@@ -25,10 +25,11 @@ from __future__ import annotations
 from .framing import box_edges, camera_basis, camera_for_box, framing_box, home_pose
 from .robot_view import LinkKinematics
 from .selection import PICK_ANGLE, pick
-from .shapes import ROBOT_COLOR, MeshRefused, Visual, box_primitives, link_geometry, parse_visuals, resolve_mesh
+from .shapes import ROBOT_COLOR, MeshRefused, Visual, box_primitives, parse_visuals, resolve_mesh
+from .shapes import link_geometry as link_geometry  # re-exported (not in __all__: an effect's name as a string)
 from .vectors import LEGEND_STOPS, VECTOR_FRACTION, error_colors, legend, vector_magnification
 from .view import Scene
 
 __all__ = ["LEGEND_STOPS", "PICK_ANGLE", "ROBOT_COLOR", "VECTOR_FRACTION", "LinkKinematics", "MeshRefused", "Scene",
            "Visual", "box_edges", "box_primitives", "camera_basis", "camera_for_box", "error_colors", "framing_box",
-           "home_pose", "legend", "link_geometry", "parse_visuals", "pick", "resolve_mesh", "vector_magnification"]
+           "home_pose", "legend", "parse_visuals", "pick", "resolve_mesh", "vector_magnification"]

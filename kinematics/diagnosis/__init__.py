@@ -62,7 +62,7 @@ from .fit import hold_near_dependent
 from .floor import log10_chi2_sf, noise_floor, noise_sigma, rms_at
 from .options import AT_FLOOR, NOISE_MM_MAX, DiagnoseOptions, NoNoiseFloor, Progress
 from .select import search
-from .verdict import hold_breakdown, make_report, make_verdict
+from .verdict import enough_data, hold_breakdown, make_report, make_verdict, recommended
 from .where import where
 
 __all__ = ["AT_FLOOR", "NOISE_MM_MAX", "Candidate", "DiagnoseOptions", "Diagnosis", "NoNoiseFloor", "Progress",
@@ -101,6 +101,8 @@ class _Run:
         self.sigma, self.floor_source = noise_sigma(train, opts)
         self.floor = float(np.sqrt(3) * self.sigma)
         self.insts = parse_spec(robot, spec) if isinstance(spec, str) else list(spec)
+        self.enough: dict = {}
+        """Whether the training poses are enough for the candidates (REPORT ``data.enough``)."""
         self.unidentified: list[dict] = []
         """The candidates whose variable the training data do not vary enough (REPORT ``rejected_implausible``)."""
         if opts.holdout_tracker not in ("same", "refit"):
@@ -126,6 +128,8 @@ class _Run:
         report["baseline"]["held_parameters"] = held
         report["rejected_after_fit"] = rejected
         report["rejected_implausible"] = self.unidentified + unphysical
+        report["recommended"] = recommended(report["steps"], base[1])
+        report["data"]["enough"] = self.enough
         self.say(1.0, "done")
         return Diagnosis(report, model, cal.model)
 
@@ -149,6 +153,10 @@ class _Run:
         opts = self.opts
         proposed = candidates(model, opts) + (data_candidates(model, self.train) if opts.data_sized else [])
         cands = self.identifiable(proposed)
+        self.enough = enough_data(model, [sum(len(i.kind.declare(self.robot, i)) for i in c.instances)
+                                          for c in cands], self.train)
+        if not self.enough["enough"]:
+            self.say(0.18, self.enough["text"])
         found = search(model, self.train, self.hold_rms, cands, self.sigma, self.floor, opts, folds, base,
                        self.say, self.should_stop)
         return (*found, len(cands))

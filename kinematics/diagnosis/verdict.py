@@ -33,6 +33,37 @@ def make_verdict(steps: list[dict], base_hold: float, current_hold: float, floor
     return verdict
 
 
+def recommended(steps: list[dict], base_hold: float) -> list[str]:
+    """The labels of the steps worth adding: the first steps up to the one of lowest held-out RMS, none when no step
+    lowers it below the baseline's (a model worse than the current one on poses it has not seen is never offered:
+    the demo's 33 training poses added five effects, two of them raising the held-out RMS)."""
+    best, k_best = base_hold * 1e3, 0
+    for k, s in enumerate(steps, 1):
+        if s["holdout_rms_mm_after"] < best:
+            best, k_best = s["holdout_rms_mm_after"], k
+    return [s["label"] for s in steps[:k_best]]
+
+
+RESIDUALS_PER_PARAMETER = 10
+"""Residuals per fitted parameter a diagnosis wants (three a reading) before it can tell effects of a candidate's
+size apart from noise."""
+
+
+def enough_data(model: FlexibleModel, sizes: list[int], train: Dataset) -> dict:
+    """Whether the training poses are enough for the candidates: the baseline's parameters plus a typical
+    candidate's (the 90th percentile of their sizes) at :data:`RESIDUALS_PER_PARAMETER` each, in poses of this
+    data set's readings per pose. ``text`` says so when they are not."""
+    p_base = int(model.registry.active.sum())
+    p_cand = int(np.percentile(sizes, 90)) if sizes else 0
+    per_pose = 3.0 * train.n_obs / max(train.n_poses, 1)
+    need = int(np.ceil(RESIDUALS_PER_PARAMETER * (p_base + p_cand) / max(per_pose, 1e-9)))
+    out: dict = {"training_poses": train.n_poses, "needed_poses": need, "enough": train.n_poses >= need}
+    if not out["enough"]:
+        out["text"] = (f"{train.n_poses} training poses: effects of this size ({p_base} parameters of the current "
+                       f"model and {p_cand} of a typical candidate) need about {need}; measure more or hold out less")
+    return out
+
+
 def make_report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectInstance], cal: Calibration,
             sets: tuple[Dataset, Dataset, np.ndarray], noise: tuple[float, float, str], base: tuple[float, float],
             wheres: tuple[list[dict], list[dict]],

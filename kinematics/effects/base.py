@@ -200,6 +200,9 @@ class Effect:
     """What real robots have: per display unit, [low, high] of a parameter's value less its nominal (empty: any
     value, like the tracker's placement). A fit outside it is not a robot (:mod:`kinematics.plausibility`):
     series C's diagnosis fitted thermal α of +698,737 and −363,386 ppm/K to a temperature that moved 0.44 K."""
+    reads: ClassVar[str | None] = None
+    """The context column it is a function of (``temp_c``, ``time_s``), if any: a prediction without it is
+    refused (:func:`kinematics.prediction.context_for`)."""
     plausible_about_mean: ClassVar[bool] = False
     """Tables: the range bounds each value less the table's mean (the mean trades against the joint offset)."""
 

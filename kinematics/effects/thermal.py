@@ -28,6 +28,7 @@ class ThermalExpansion(Effect):
     plausible = {"ppm/K": (0.0, 40.0)}
     stage = "placement"
     robot_wide = True
+    reads = "temp_c"
     locations_doc = "every joint"
     params_doc = "`alpha` (ppm/K): the joint origin offset grows by α (T − 20 °C), `temp_c` of the pose"
 

@@ -57,6 +57,7 @@ class TrackerDrift(Effect):
     name = "tracker_drift"
     plausible = {"mm/h": (-1.0, 1.0), "deg/h": (-0.05, 0.05)}
     stage = "tracker"
+    reads = "time_s"
     locations_doc = "`-`"
     params_doc = "`vx vy vz` (mm/h), `wx wy wz` (deg/h): tracker frame drift × `time_s`"
 
