@@ -622,7 +622,7 @@ def compensate_targets(model: FlexibleModel, tg: Targets, frame: str, tcp: str |
     if hint:
         res.reason = [f"{r}; {hint}" for r in res.reason]
     env = Envelope.from_json(model.envelope) if model.envelope is not None else None
-    lim = limits(model, res.q, ctx, env, "world")
+    lim = limits(model, res.q, ctx, env, frame)
     q_file = robot.to_file(res.q)
     header = ["pose", *robot.joint_names, "pos_err_um", "rot_err_urad", "converged", "within_limits", "reason",
               "sigma_mm", "outside", "outside_by"]
