@@ -404,7 +404,9 @@ def read_pose_context(path: str | Path, robot: Robot, text: str | None = None) -
     return {c: np.array([np.mean(v) for v in per[c].values()]) for c in opt}
 
 
-_ROBOT_IN_HEADER = re.compile(r"\brobot ([A-Za-z0-9][A-Za-z0-9_.+-]*[A-Za-z0-9_+]|[A-Za-z0-9])")
+_ROBOT_IN_HEADER = re.compile(r"^#(?:.*?:\s*robot |\s*robot\s*[:=]\s*)([A-Za-z0-9](?:[A-Za-z0-9_.+-]*[A-Za-z0-9_+])?)")
+"""The cockpit's headers (``# simulated by cockpit simulate: robot NAME, …``) or a plain ``# robot: NAME``; a
+comment that merely mentions a robot ("# robot warm after 1 h") names none."""
 
 
 def file_robot(path: str | Path, text: str | None = None) -> tuple[str, int, str] | None:

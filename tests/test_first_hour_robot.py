@@ -65,3 +65,12 @@ def test_upload_to_another_robot_names_the_files_robot(ur10_file, tmp_path):
         r = c.post("/api/datasets", files={"file": ("ur10.csv", io.BytesIO(text))})  # no robot: the file's
         assert r.status_code == 201, r.text
         assert c.get(f"/api/datasets/{r.json()['id']}").json()["robot"] == "ur10-tmac"
+
+
+def test_only_a_header_naming_the_robot_counts():
+    from kinematics.measurements import file_robot
+
+    assert file_robot("a.csv", text="# cockpit poses: robot kr360-rail, volume 0\npose,e1\n")[:2] == ("kr360-rail", 1)
+    assert file_robot("a.csv", text="# robot: tiago-hand\npose,e1\n")[:2] == ("tiago-hand", 1)
+    assert file_robot("a.csv", text="# robot warm after 1 h, robot ur10 nearby\npose,e1\n") is None
+    assert file_robot("a.csv", text="pose,e1\n# simulated by cockpit simulate: robot ur10-tmac\n") is None  # below
