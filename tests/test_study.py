@@ -400,3 +400,20 @@ def test_the_study_page_maps_every_design_draws_the_mean_and_names_the_unreachab
     page = render_study(doc)
     assert f"3 of {n + 3} test-grid points are unreachable with the tool facing the tracker and not scored." in page
     assert "unbounded" in page and "(no upper bound from fewer than 59 runs)" in page
+
+
+def test_a_fleet_on_a_scheduler_without_workers_stops_naming_it(fleet_dir, capsys):
+    """Issue 23 #1 for fleets: the manifest's entries wait on a scheduler with no worker; the fleet stops after
+    --no-worker-timeout with the message, writes FLEET.json with what is done and exits 1."""
+    from distributed import LocalCluster
+
+    m = _manifest(fleet_dir, '[[entry]]\nrobot = "kr360-rail"\ndata = "b.csv"\nmax_steps = 1\n')
+    out = fleet_dir / "none.json"
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        addr = cluster.scheduler_address
+        code = main(["fleet", str(m), "--scheduler", addr, "--no-worker-timeout", "1", "--out", str(out)])
+    doc = json.loads(out.read_text())
+    msg = (f"the dask scheduler at {addr} has had no worker for 1 s; 0 of 1 jobs came back (the rest are cancelled; "
+           f"start workers with `dask worker {addr}`); 0 of 1 entries done")
+    assert code == 1 and doc["stopped"] == msg and doc["entries"] == [] and doc["done"] == 0
+    assert f"cockpit fleet: stopped: {msg} (kept in {out})" in capsys.readouterr().err
