@@ -6,7 +6,8 @@ the full one — what the envelope flags, and whether each prediction's σ cover
 
 Per model: held-out RMS 3D [mm] (the tracker frame alone fitted again on the held-out data where it is another
 day); how many held-out poses lie outside the training envelope; the share of held-out readings whose error lies
-inside the 95 % interval of its σ (σ_tot² = σ_pred² + σ_noise² per axis, |e|² / σ_tot² ≤ χ²₃(0.95)), inside and
+inside the 95 % interval of its σ (σ_tot² = σ_pred² + σ_noise² per axis, σ_noise from the training data's target
+distances or the tracker's stated σ, |e|² / σ_tot² ≤ χ²₃(0.95)), inside and
 outside the envelope (aim: 90–98 % inside, ≥ 85 % outside); the fitted parameters outside what real robots have.
 The held-out data choose nothing: every model is fitted on the training data alone (the diagnosis' model too:
 its held-out set is only scored).
@@ -25,7 +26,7 @@ import scipy.stats
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from kinematics.calibrate import calibrate, refit_tracker  # noqa: E402
-from kinematics.diagnosis import DiagnoseOptions, diagnose  # noqa: E402
+from kinematics.diagnosis import DiagnoseOptions, diagnose, noise_floor  # noqa: E402
 from kinematics.envelope import Envelope, tcp_pose_world  # noqa: E402
 from kinematics.errors import CockpitError  # noqa: E402
 from kinematics.measurements import Dataset, read_measurements  # noqa: E402
@@ -127,11 +128,13 @@ def sim() -> None:
         n_tr = int(np.sum(np.unique(s.data.obs_pose) < len(q_train)))
         train, hold = s.data.subset(np.arange(n_tr)), s.data.subset(np.arange(n_tr, s.data.n_poses))
         m = fit(robot, spec, train)
-        rows.append((label, m if isinstance(m, str) else score(m, hold, 15e-6 * 1.5, False)))
+        # the noise σ per axis as the data give it (the SMRs' mutual distances): what a user's tracker has
+        noise = (noise_floor(train)[0] or 15e-6)
+        rows.append((label, m if isinstance(m, str) else score(m, hold, noise, False)))
         if spec == "rigid":
             diag = diagnose(robot, train, hold, spec)
             rows.append((f"  diagnosis: rigid + {', '.join(x['label'] for x in diag.report['steps'])}"[:52],
-                         score(diag.model, hold, 15e-6 * 1.5, False)))
+                         score(diag.model, hold, noise, False)))
     table("simulated KR360 cells: 200 training poses, 300 held out over the whole volume", rows, 300)
 
 
