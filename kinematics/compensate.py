@@ -525,13 +525,19 @@ def compensated_ik(model: FlexibleModel, T_target: Array, q_seed: Array | None =
         branch[t] = np.broadcast_to(b, idx.shape)[better]
 
     if arm is not None:
+        from .analytic_ik import straight_elbow
+
         q_start, nowhere = _branch_starts(robot, arm, T_world, ref, attempt, conv, lim, reason)
-        far = np.flatnonzero(nowhere & ~conv)
+        # beyond the calibrated arm: no nominal branch, or the best attempt stopped with the elbow straight (the
+        # nominal arm, a little longer, reached it; the calibrated one stretched out and stopped short)
+        bend = np.angle(np.exp(1j * (q_out[:, arm.n_pre + 2] - straight_elbow(arm))))
+        far = np.flatnonzero((nowhere | (np.abs(bend) < STRETCH_BEND)) & ~conv)
         if len(far):
             gap = _reach_gap(model, T_target[far], q_out[far], hold, _sub_context(ctx, far), frame)
             for k, g in zip(far, gap, strict=True):
-                reason[k] = (f"out of reach by {g * 1e3:.3f} mm: the wrist centre is beyond the calibrated arm's "
-                             "reach on every branch")
+                if nowhere[k] or g > 10 * tol:  # a straight elbow that does reach: not out of reach (below)
+                    reason[k] = (f"out of reach by {g * 1e3:.3f} mm: the wrist centre is beyond the calibrated "
+                                 "arm's reach on every branch")
     else:
         q_start = _numerical_starts(robot, T_world, q_seed, hold, ref, held, q_out, attempt, conv, lim, reason)
     rest = np.flatnonzero(~(conv & lim) & np.array([not x for x in reason], dtype=bool))

@@ -591,3 +591,29 @@ def test_no_targets_and_every_joint_held_give_results_not_exceptions(robot_name)
     res = compensated_ik(truth, _nominal_targets(robot, q), q, hold=list(robot.joint_names))
     assert not res.reached.any() and np.array_equal(res.q, q)
     assert res.reason[0].startswith("out of reach: every joint is held; ") and res.reason[0].endswith(" deg left")
+
+
+def test_beyond_the_calibrated_arm_where_the_nominal_one_reaches_is_out_of_reach(kr360):
+    """A target the nominal arm reaches (every closed-form branch exists) but the calibrated one, a little shorter,
+    does not: its Newton stops with the elbow straight, and the reason is how far it is out of reach (it was called
+    a singularity there)."""
+    from kinematics.analytic_ik import arm_of, near_stretched, solve_branches
+
+    rng = np.random.default_rng(7)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)  # stands for a calibrated model
+    q = near_stretched(kr360, arm_of(kr360), 80, rng, (0.05, 0.5))
+    p = truth.predict(q, frame="world")
+    T = make_T(p.R_tcp, p.points[:, -1])
+    out = T[:, :3, 3] - p.points[:, 0]
+    T[:, :3, 3] += 0.003 * out / np.linalg.norm(out, axis=1, keepdims=True)  # 3 mm further out along the tool
+    br = solve_branches(kr360, arm_of(kr360), T @ np.linalg.inv(kr360.T_flange_tcp), q[:, :1], q)
+    seed = np.zeros_like(q)
+    seed[:, 0] = q[:, 0]
+    res = compensated_ik(truth, T, seed, ["e1"])
+    nominal_reaches = br.exists.any(axis=1) & ~res.reached
+    said = [res.reason[k] for k in np.flatnonzero(nominal_reaches)]
+    assert sum(r.startswith("out of reach by ") for r in said) >= 2, said
+    assert not any(r.startswith("not converged") for r in res.reason)
+    for k in np.flatnonzero(~res.reached):  # the gap is what is left with the orientation held: below the push
+        if res.reason[k].startswith("out of reach by "):
+            assert 0 < float(res.reason[k].split()[4]) < 3.0
