@@ -196,3 +196,24 @@ def test_the_diagnosis_scatters_base_and_train_once_per_step(kr360):
         assert all(it[0] is handles[0] and it[2] is handles[1] for it in items) and len(items) > 1
     assert [s["label"] for s in there["steps"]] == [s["label"] for s in here["steps"]]
     assert [c["cv_rms_mm"] for c in there["candidates"]] == [c["cv_rms_mm"] for c in here["candidates"]]
+
+
+def _worker_state() -> tuple:
+    import os
+
+    from kinematics import threads
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), threads._kept
+
+
+def test_every_worker_process_keeps_freed_memory():
+    """Issue 23 #4: a worker cost ~15 % more CPU per run than this process: the nanny starts it with
+    MALLOC_TRIM_THRESHOLD_=65536 (freed pages handed back at once) and keep_freed_memory was never called there.
+    Every worker of an engine now runs WorkerSetup (mallopt after the nanny's setting)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("mallopt is glibc's")
+    with open_engine(workers=1) as eng:
+        states = list(eng.client.run(_worker_state).values())
+    assert states == [("65536", True)]  # the nanny's setting is there, and overridden by mallopt
