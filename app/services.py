@@ -373,7 +373,7 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
 
         def prog(it: int, cost: float, step: float) -> None:
             ctx.progress(min(0.1 + 0.8 * it / 30, 0.9), f"iteration {it}, cost {cost:.4e} m², step {step:.2e}",
-                         iteration=it, cost=cost)
+                         iteration=it, cost=cost, rms_mm=1e3 * float(np.sqrt(2 * cost / max(train.n_obs, 1))))
 
         cal = calibrate(model, train, hold, select=params.get("select", "none"), progress=prog,
                         should_stop=ctx.should_stop, holdout_ids=hold_ids,
