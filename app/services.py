@@ -24,6 +24,7 @@ from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
 from kinematics.model import Context, FlexibleModel
+from kinematics.model_error import attach
 from kinematics.params_io import params_document, params_text
 from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
@@ -378,8 +379,10 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
         cal = calibrate(model, train, hold, select=params.get("select", "none"), progress=prog,
                         should_stop=ctx.should_stop, holdout_ids=hold_ids,
                         holdout_tracker=params.get("holdout_tracker", "same"))
-        ctx.progress(0.95, "validation", force=True)
+        ctx.progress(0.93, "the model's own error (leave-block-out over the training poses)", force=True)
         rep = cal.report
+        rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
+        ctx.progress(0.95, "validation", force=True)
         result = {"report": rep, "holdout": rep.get("holdout"), "training": rep["training"],
                   "residuals": _residual_table(cal.model, cal.nominal, hold if hold is not None else train)}
         params_json = params_text(params_document(cal.model, calibration={"dataset": params["dataset"]}))
@@ -410,6 +413,7 @@ def diagnosis_job(store: Store, get_robot: Callable[[str], Robot] = load_robot) 
         if ctx.should_stop():
             raise Cancelled("cancelled")
         rep = diag.report
+        rep["model_error"] = attach(diag.model, train, rep["noise_sigma_axis_mm"] / 1e3)
         note_seen_holdout(rep, train, hold, f"dataset {params.get('holdout') or params['dataset']}")
         if hold_ids is not None:  # as the CLI's report: which poses were held out
             rep["holdout_pose_ids"] = hold_ids

@@ -31,6 +31,7 @@ from kinematics.envelope import Envelope, tcp_pose_world  # noqa: E402
 from kinematics.errors import CockpitError  # noqa: E402
 from kinematics.measurements import Dataset, read_measurements  # noqa: E402
 from kinematics.model import FlexibleModel  # noqa: E402
+from kinematics.model_error import attach, model_sigma  # noqa: E402
 from kinematics.plausibility import implausible  # noqa: E402
 from kinematics.prediction import needed_context, point_sigma  # noqa: E402
 from kinematics.robot import Robot, load_robot  # noqa: E402
@@ -57,32 +58,40 @@ def score(model: FlexibleModel, hold: Dataset, sigma_noise: float, refit: bool) 
         outside = np.array([bool(o) for o in env.outside(model.robot, hold.q, hold.context(), tcp, z, judged)])
     out["outside_poses"] = int(outside.sum())
     sig = point_sigma(model, hold.q, hold.context(), "tracker")
-    s_pred = np.zeros(hold.n_obs) if sig is None else sig[hold.obs_pose, hold.obs_target]
-    covered = e3**2 / (s_pred**2 + sigma_noise**2) <= CHI2_95
+    s_par = np.zeros(hold.n_obs) if sig is None else sig[hold.obs_pose, hold.obs_target]
+    s_mod = model_sigma(model.model_error, env, model, hold.q)
+    s_tot = s_par if s_mod is None else np.sqrt(s_par**2 + s_mod[hold.obs_pose] ** 2)
     o = outside[hold.obs_pose]
-    out["cover_in"] = float(covered[~o].mean()) if (~o).any() else float("nan")
-    out["cover_out"] = float(covered[o].mean()) if o.any() else float("nan")
-    out["sigma_mm"] = float(np.median(s_pred) * 1e3)
+    for key, s in (("par", s_par), ("tot", s_tot)):
+        covered = e3**2 / (s**2 + sigma_noise**2) <= CHI2_95
+        out[f"cover_in_{key}"] = float(covered[~o].mean()) if (~o).any() else float("nan")
+        out[f"cover_out_{key}"] = float(covered[o].mean()) if o.any() else float("nan")
+        out[f"sigma_mm_{key}"] = float(np.median(s) * 1e3)
     return out
 
 
-def fit(robot: Robot, spec: str, train: Dataset) -> FlexibleModel | str:
+def fit(robot: Robot, spec: str, train: Dataset, noise: float) -> FlexibleModel | str:
+    """The calibrated model with its own error measured on ``train`` (:func:`kinematics.model_error.attach`)."""
     try:
-        return calibrate(FlexibleModel(robot, spec), train, None).model
+        cal = calibrate(FlexibleModel(robot, spec), train, None)
     except CockpitError as exc:
         return f"failed: {str(exc).splitlines()[0][:90]}"
+    attach(cal.model, train, noise)
+    return cal.model
 
 
 def table(title: str, rows: list[tuple[str, dict | str]], n_hold: int) -> None:
     print(f"== {title}")
-    print(f"{'model':<52}{'held-out mm':>12}{'outside':>9}{'σ med mm':>9}{'95 % in':>9}{'95 % out':>9}"
-          f"{'implaus.':>9}")
+    print(f"{'':<73}{'σ of the parameters':^27}{'σ with the model error':^27}")
+    print(f"{'model':<52}{'held-out mm':>12}{'outside':>9}{'median':>9}{'95 % in':>9}{'95 % out':>9}"
+          f"{'median':>9}{'95 % in':>9}{'95 % out':>9}{'implaus.':>9}")
     for name, r in rows:
         if isinstance(r, str):
             print(f"{name:<52}{r}")
             continue
-        print(f"{name:<52}{r['rms_mm']:>12.3f}{r['outside_poses']:>5}/{n_hold:<3}{r['sigma_mm']:>9.4f}"
-              f"{100 * r['cover_in']:>8.0f}%{100 * r['cover_out']:>8.0f}%{r['implausible']:>9}", flush=True)
+        print(f"{name:<52}{r['rms_mm']:>12.3f}{r['outside_poses']:>5}/{n_hold:<3}"
+              + "".join(f"{r[f'sigma_mm_{k}']:>9.4f}{100 * r[f'cover_in_{k}']:>8.0f}%{100 * r[f'cover_out_{k}']:>8.0f}%"
+                        for k in ("par", "tot")) + f"{r['implausible']:>9}", flush=True)
 
 
 def ur10(root: Path) -> None:
@@ -96,15 +105,17 @@ def ur10(root: Path) -> None:
     rows: list[tuple[str, dict | str]] = []
     nominal = FlexibleModel(robot, "tracker_frame+smr_offset")
     cal = calibrate(nominal, c, None)
+    attach(cal.model, c, noise)
     rows.append(("nominal (tracker frame + target)", score(cal.model, d, noise, True)))
     for spec in ("rigid", "rigid+joint_compliance", "rigid+joint_compliance+joint_harmonic(orders=2)", "seed",
                  "full"):
         t0 = time.perf_counter()
-        m = fit(robot, spec, c)
+        m = fit(robot, spec, c, noise)
         rows.append((f"{spec} ({time.perf_counter() - t0:.0f} s)", m if isinstance(m, str) else score(m, d, noise,
                                                                                                         True)))
     t0 = time.perf_counter()
     diag = diagnose(robot, c, d, "rigid", DiagnoseOptions(noise_mm=0.01, holdout_tracker="refit"))
+    attach(diag.model, c, noise)
     label = "diagnosis: rigid + " + ", ".join(s["label"] for s in diag.report["steps"])
     rows.append((f"{label[:44]}… ({time.perf_counter() - t0:.0f} s)", score(diag.model, d, noise, True)))
     table(f"UR10 trained on series C ({c.n_poses} poses), scored on series D ({d.n_poses}, tracker refitted)", rows,
@@ -127,12 +138,13 @@ def sim() -> None:
         s = simulate(robot, np.vstack([q_train, q_hold]), truth, rng, SimOptions(noise="tracker"))
         n_tr = int(np.sum(np.unique(s.data.obs_pose) < len(q_train)))
         train, hold = s.data.subset(np.arange(n_tr)), s.data.subset(np.arange(n_tr, s.data.n_poses))
-        m = fit(robot, spec, train)
         # the noise σ per axis as the data give it (the SMRs' mutual distances): what a user's tracker has
         noise = (noise_floor(train)[0] or 15e-6)
+        m = fit(robot, spec, train, noise)
         rows.append((label, m if isinstance(m, str) else score(m, hold, noise, False)))
         if spec == "rigid":
             diag = diagnose(robot, train, hold, spec)
+            attach(diag.model, train, noise)
             rows.append((f"  diagnosis: rigid + {', '.join(x['label'] for x in diag.report['steps'])}"[:52],
                          score(diag.model, hold, noise, False)))
     table("simulated KR360 cells: 200 training poses, 300 held out over the whole volume", rows, 300)

@@ -110,6 +110,9 @@ class FlexibleModel:
         self.envelope: dict | None = None
         """What the data it was calibrated on cover (:func:`kinematics.envelope.envelope_of`, as JSON); None for
         a model never calibrated."""
+        self.model_error: dict | None = None
+        """Its own error inside and outside the envelope, measured on its training data
+        (:func:`kinematics.model_error.estimate`); None: not measured."""
 
     def has(self, effect: str, location: str = "-") -> bool:
         return (effect, location) in self._index
@@ -139,6 +142,7 @@ class FlexibleModel:
         out = FlexibleModel(self.robot, sort_instances(self.robot, merged))
         out.registry.take(self.registry)  # values, active flags, priors and penalties of the shared parameters
         out.envelope = self.envelope
+        out.model_error = self.model_error if not add else None  # more effects: another model, another error
         return out
 
     # ------------------------------------------------------------------ evaluation

@@ -34,6 +34,7 @@ def params_document(model: FlexibleModel, **extra: object) -> dict:
         **({"penalties": model.registry.penalty_records()} if model.registry.penalties else {}),
         **({"covariance": cov} if (cov := model.registry.covariance_record()) is not None else {}),
         **({"envelope": model.envelope} if model.envelope is not None else {}),
+        **({"model_error": model.model_error} if model.model_error is not None else {}),
         **({"cell": rec} if (rec := robot_record(model.robot)) is not None else {}),  # a robot from a cell file
         **extra,
     }
@@ -90,4 +91,9 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
     if env is not None and not (isinstance(env, dict) and isinstance(env.get("joints", {}), dict)):
         raise ParamsFileError(f"{path}: envelope must be an object (joints, context, tcp_box_mm, …)")
     model.envelope = env
+    me = doc.get("model_error")
+    if me is not None and not (isinstance(me, dict) and all(isinstance(me.get(k), (int, float)) and me[k] >= 0
+                                                              for k in ("a_mm2", "b_mm2_per_unit2"))):
+        raise ParamsFileError(f"{path}: model_error needs a_mm2 and b_mm2_per_unit2, numbers >= 0")
+    model.model_error = me
     return model, doc

@@ -1,10 +1,11 @@
 """Predictions that know their limits: each predicted point with its σ and whether its pose lies outside the
 calibration's envelope.
 
-- ``sigma_mm``: the σ per axis [mm] of a predicted point, √(tr(J C Jᵀ)/3) with J the point's Jacobian with
-  respect to the fitted parameters and C their posterior covariance (priors included; PARAMS.json
-  ``covariance``). It is what the parameters' uncertainty leaves at that pose — not the model's structural error
-  (an effect the model lacks), which no covariance of its own parameters can show.
+- ``sigma_mm``: the σ per axis [mm] of a predicted point, √(tr(J C Jᵀ)/3 + σ_model²) with J the point's Jacobian
+  with respect to the fitted parameters and C their posterior covariance (priors included; PARAMS.json
+  ``covariance``): what the parameters' uncertainty leaves at that pose; and σ_model, the model's own error
+  (an effect it lacks) as a leave-block-out cross-validation over its training poses measured it, growing with
+  the pose's distance outside the envelope (:mod:`kinematics.model_error`; PARAMS.json ``model_error``).
 - ``outside`` / ``outside_by``: :meth:`kinematics.envelope.Envelope.outside` of the pose and its context.
 """
 
@@ -54,6 +55,13 @@ def limits(model: FlexibleModel, q: Array, ctx: Context | None, envelope: Envelo
     sigma = point_sigma(model, q, ctx, frame)
     if envelope is None:
         return Limits(sigma, [[] for _ in range(len(q))])
+    if model.model_error is not None:
+        from .model_error import model_sigma
+
+        s_model = model_sigma(model.model_error, envelope, model, q)
+        assert s_model is not None
+        base = np.zeros((len(q), 1)) if sigma is None else sigma
+        sigma = np.sqrt(base**2 + s_model[:, None] ** 2)
     tcp, z = tcp_pose_world(model.robot, q, ctx)
     judged = ("temp_c", "payload_kg") + (("time_s",) if "time_s" in needed_context(model, "tracker") else ())
     return Limits(sigma, envelope.outside(model.robot, q, ctx, tcp, z, judged))

@@ -11,6 +11,7 @@ from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.measurements import Dataset, atomic_write
 from kinematics.model import FlexibleModel
+from kinematics.model_error import attach
 from kinematics.params_io import load_params, save_params
 from kinematics.robot import Robot, load_robot
 from kinematics.spec import EffectInstance
@@ -108,6 +109,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
         raise
     rep = cal.report
+    rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
     if coverage is not None:
         rep["coverage"] = coverage
     if extrapolation is not None:

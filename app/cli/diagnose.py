@@ -9,6 +9,7 @@ import sys
 
 from kinematics.errors import CockpitError
 from kinematics.measurements import atomic_write
+from kinematics.model_error import attach
 from kinematics.params_io import save_params
 from kinematics.robot import load_robot
 from kinematics.threads import available_cpus
@@ -49,6 +50,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     rep["holdout_file"] = args.holdout
     if hold_ids is not None:
         rep["holdout_pose_ids"] = hold_ids
+    if args.params_out:  # the model's own error, for predict's and compensate's sigma_mm
+        rep["model_error"] = attach(diag.model, train, rep["noise_sigma_axis_mm"] / 1e3)
     atomic_write(args.out, json.dumps(rep, indent=1, default=float) + "\n")
     if args.html:
         atomic_write(args.html, render(diag, hold, f"Diagnosis of {args.data} ({robot.name}, model {args.model})"))

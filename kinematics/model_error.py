@@ -1,0 +1,93 @@
+"""The model's own error, and how it grows outside the envelope — measured on the training data alone.
+
+The posterior covariance says how well the data pin the parameters (:mod:`kinematics.prediction`); it says nothing
+of an effect the model lacks. That error is measured by a leave-block-out cross-validation over the training poses
+(:func:`kinematics.extrapolation.block_folds`: per joint its quarter of lowest and its quarter of highest poses
+held back): each fold's refit predicts poses beyond its own envelope, as a calibration predicts a program that
+runs where it was not measured. Per held-back reading, the squared error beyond what the noise and the refit's
+parameter σ explain, against how far the pose lies outside the refit's envelope (``d``: the largest distance over
+the joints, deg or mm), is fitted by
+
+    σ_model²(d) = a + b · d²        (a, b ≥ 0, per axis, m²; d in the joint's unit)
+
+— a model error that is constant inside the data and grows in proportion to the distance outside them. The
+prediction's σ is then √(σ_parameters² + σ_model²(d)) (:func:`kinematics.prediction.limits`). The held-out data
+of a report play no part in it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.optimize
+
+from .envelope import Envelope, envelope_of, tcp_pose_world
+from .extrapolation import EXTRAPOLATION_FRACTION, block_folds
+from .measurements import Dataset
+from .model import FlexibleModel
+from .prediction import point_sigma
+from .residuals import residuals
+from .solver import SolveOptions, solve
+from .transforms import Array
+from .validation import gross_errors
+
+MIN_POSES = 24
+"""Fewer training poses than this leave folds too small to say anything: no model error is estimated."""
+
+
+def distance_out(envelope: Envelope, model: FlexibleModel, q: Array) -> Array:
+    """(N,) how far each pose lies outside ``envelope``: the largest of its joints' distances (deg or mm)."""
+    found = envelope.outside(model.robot, q, None, *tcp_pose_world(model.robot, q), context=())
+    names = set(model.robot.joint_names)
+    return np.array([max((d for n, d, _ in o if n in names), default=0.0) for o in found])
+
+
+def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
+             fraction: float = EXTRAPOLATION_FRACTION) -> dict | None:
+    """``{"a_mm2", "b_mm2_per_unit2", "folds", "readings", "method"}`` for PARAMS.json's ``model_error`` (display:
+    mm² per axis, per deg² or mm² of distance), or None with too few poses. ``model`` is the calibrated model;
+    each fold is refitted from its values on the other poses (robust solver, the model's priors)."""
+    if train.n_poses < MIN_POSES:
+        return None
+    d_all, ex_all = [], []
+    for f in block_folds(train.q, fraction):
+        rest_idx = np.setdiff1d(np.arange(train.n_poses), f)
+        rest, held = train.subset(rest_idx), train.subset(f)
+        m = model.with_effects([])
+        try:
+            solve(m, rest, SolveOptions(sigma_ref=sigma_noise))
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        e = residuals(m, held, jacobian=False).r.reshape(-1, 3)
+        e3 = np.linalg.norm(e, axis=1)
+        keep = ~gross_errors(e3)
+        sig = point_sigma(m, held.q, held.context(), "tracker")
+        s_par = np.zeros(held.n_obs) if sig is None else sig[held.obs_pose, held.obs_target]
+        d = distance_out(Envelope.from_json(envelope_of(model.robot, rest).to_json()), model, held.q)[held.obs_pose]
+        d_all.append(d[keep])
+        ex_all.append(e3[keep] ** 2 / 3.0 - s_par[keep] ** 2 - sigma_noise**2)
+    if not d_all:
+        return None
+    d, ex = np.concatenate(d_all), np.concatenate(ex_all)
+    # least squares of the excess variance on [1, d²], both coefficients ≥ 0 (a mean of squared errors: unbiased)
+    A = np.column_stack([np.ones_like(d), d**2])
+    sol = scipy.optimize.lsq_linear(A, ex, bounds=(0.0, np.inf))
+    a, b = (float(v) for v in sol.x)
+    return {"a_mm2": a * 1e6, "b_mm2_per_unit2": b * 1e6, "folds": len(d_all), "readings": int(len(d)),
+            "fraction": fraction, "method": "leave-block-out over the training poses: sigma_model^2 = a + b d^2, "
+                                             "d the largest joint distance outside the refit's envelope"}
+
+
+def attach(model: FlexibleModel, train: Dataset, sigma_noise: float) -> dict | None:
+    """Measure ``model``'s own error on its training data (:func:`estimate`) and keep it on the model (PARAMS.json
+    ``model_error``); what it returns. Run where a calibration is written for use, not inside the fits of a
+    cross-validation (each fold would refit its folds again)."""
+    model.model_error = estimate(model, train, sigma_noise)
+    return model.model_error
+
+
+def model_sigma(rec: dict | None, envelope: Envelope | None, model: FlexibleModel, q: Array) -> Array | None:
+    """(N,) σ_model per axis [m] of each pose from a ``model_error`` record; None without one."""
+    if rec is None or envelope is None:
+        return None
+    d = distance_out(envelope, model, q)
+    return np.sqrt(np.maximum(rec["a_mm2"] + rec["b_mm2_per_unit2"] * d**2, 0.0)) * 1e-3

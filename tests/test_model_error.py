@@ -1,0 +1,80 @@
+"""The model's own error measured on its training data (issue 21): a leave-block-out cross-validation over the
+training poses, growing with the distance outside the envelope, so that a prediction's σ covers what the
+parameters' covariance cannot (an effect the model lacks)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from kinematics.calibrate import calibrate
+from kinematics.envelope import Envelope
+from kinematics.model import FlexibleModel
+from kinematics.model_error import attach, distance_out, model_sigma
+from kinematics.params_io import load_params, save_params
+from kinematics.poses import random_pose_set
+from kinematics.prediction import limits, point_sigma
+from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+
+VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
+SMALL = np.array([1.5, 1.8, 0.9, 2.5, 2.5, 1.5])
+
+
+@pytest.fixture(scope="module")
+def flexible_robot_rigid_model(kr360):
+    """A seed-like robot (compliance, eccentricity) calibrated as rigid in a small volume; poses over the whole."""
+    rng = np.random.default_rng(11)
+    truth = draw_truth(kr360, effects_for(kr360, "seed"), rng)
+    q_train = random_pose_set(kr360, SMALL, 80, np.radians(35), rng).q
+    q_hold = random_pose_set(kr360, VOLUME, 80, np.radians(35), rng).q
+    s = simulate(kr360, np.vstack([q_train, q_hold]), truth, rng, SimOptions(noise=15e-6))
+    n_tr = int(np.sum(np.unique(s.data.obs_pose) < len(q_train)))
+    train, hold = s.data.subset(np.arange(n_tr)), s.data.subset(np.arange(n_tr, s.data.n_poses))
+    cal = calibrate(FlexibleModel(kr360, "rigid"), train, None)
+    return cal.model, train, hold
+
+
+def test_the_model_error_grows_outside_and_its_sigma_covers_what_the_parameters_do_not(flexible_robot_rigid_model):
+    model, train, hold = flexible_robot_rigid_model
+    rec = attach(model, train, 15e-6)
+    assert rec is not None and rec["folds"] == 2 * model.robot.dof and rec["a_mm2"] >= 0 and rec["b_mm2_per_unit2"] > 0
+    env = Envelope.from_json(model.envelope)
+    d = distance_out(env, model, hold.q)
+    s_mod = model_sigma(rec, env, model, hold.q)
+    assert s_mod is not None and np.all(np.diff(s_mod[np.argsort(d)]) >= -1e-15)  # grows with the distance
+    e3 = np.linalg.norm(model.predict(hold.q, hold.context(), frame="tracker").points[hold.obs_pose, hold.obs_target]
+                        - hold.xyz, axis=1)
+    s_par = point_sigma(model, hold.q, hold.context(), "tracker")[hold.obs_pose, hold.obs_target]
+    chi = scipy.stats.chi2.ppf(0.95, 3)
+    covered_par = np.mean(e3**2 / (s_par**2 + 15e-6**2) <= chi)
+    s_tot = limits(model, hold.q, hold.context(), env, "tracker").sigma[hold.obs_pose, hold.obs_target]
+    covered_tot = np.mean(e3**2 / (s_tot**2 + 15e-6**2) <= chi)
+    # the rigid model lacks the flexibility: the parameters' σ covers half the errors, the model error most (this
+    # cell 75 %; bench/limits.py: 77 % on 200 poses, the UR10's C -> D 94 %)
+    assert covered_par < 0.55 and covered_tot > covered_par + 0.2 and covered_tot > 0.7
+    assert np.allclose(s_tot, np.sqrt(s_par**2 + s_mod[hold.obs_pose] ** 2))
+
+
+def test_the_model_error_round_trips_and_another_model_drops_it(flexible_robot_rigid_model, kr360, tmp_path):
+    model, train, hold = flexible_robot_rigid_model
+    attach(model, train, 15e-6)
+    path = tmp_path / "p.json"
+    save_params(model, path)
+    back, doc = load_params(path, kr360)
+    assert back.model_error == model.model_error == doc["model_error"]
+    assert model.with_effects([]).model_error == model.model_error
+    assert model.with_effects("joint_compliance@q2").model_error is None
+    doc["model_error"] = {"a_mm2": -1.0, "b_mm2_per_unit2": 0.0}
+    path.write_text(json.dumps(doc))
+    from kinematics.errors import ParamsFileError
+    with pytest.raises(ParamsFileError, match="model_error needs a_mm2 and b_mm2_per_unit2, numbers >= 0"):
+        load_params(path, kr360)
+
+
+def test_too_few_poses_measure_no_model_error(kr360, flexible_robot_rigid_model):
+    model, train, _ = flexible_robot_rigid_model
+    few = train.subset(np.arange(10))
+    assert attach(model.with_effects([]), few, 15e-6) is None
