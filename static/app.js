@@ -578,12 +578,15 @@ function renderCompensation(out, calId) {
   const tcp = out.tcp === "TCP" ? "TCP" : `TCP ${out.tcp}`;
   show("comp-out", [`${out.targets} targets (${tcp}), IK residual max ${fmt(out.max_pos_err_um, 3)} µm / ${fmt(out.max_rot_err_urad, 3)} µrad`
     + " (how closely the joint commands put the calibrated model on the targets, not its accuracy)"
-    + (out.not_reached ? `; ${out.not_reached} NOT reached within tolerance and limits` : "; all reached") + " · ",
+    + (out.not_reached ? `; ${out.not_reached} NOT reached within tolerance and limits` : "; all reached")
+    + (out.outside ? `; ${out.outside} outside the calibration's envelope (the model was not measured there: see the last column)` : "") + " · ",
   textDownload("joint commands CSV", out.csv, `joints_${calId}.csv`)], out.not_reached > 0);
   $("plot-comp").hidden = false; compensationChart($("plot-comp"), out);
   const unit = (n) => { const j = robotInfo() && robotInfo().joints.find((x) => x.name === n); return j ? ` [${j.unit}]` : ""; };
-  fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached"], out.rows.map((r) =>
-    [r.pose, ...out.joints.map((n) => fmt(r.joints[n], 4)), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || ""]));
+  // a target not reached has no joint command (joints null): its cells stay empty, as in the CSV
+  fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached", "outside the calibration"], out.rows.map((r) =>
+    [r.pose, ...out.joints.map((n) => (r.joints ? fmt(r.joints[n], 4) : "")), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || "",
+      r.outside ? `${r.outside} (${r.outside_by})` : ""]));
 }
 function restoreCompensation(calId) {
   let out = null;

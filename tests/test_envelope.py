@@ -220,3 +220,30 @@ def test_compensate_marks_targets_outside_gives_sigma_and_reads_the_context(kr36
     assert "reads column 'temp_c', and the file has none: add the column, or give --temp-c" in capsys.readouterr().err
     assert main(["compensate", str(targets), "--params", str(params), "--frame", "world", "--temp-c", "20.5",
                  "--out", str(out)]) == 0
+
+
+def test_rest_compensation_rows_say_outside_and_give_no_joints_to_an_unreached_target(tmp_path):
+    """POST /api/compensations: a target far beyond the arm has joints null (no command), as its CSV row has
+    empty joint cells; each row says what of it lies outside the calibration's envelope; the count is given."""
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+    from tests.test_api import LOOPBACK, _wait
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True)), base_url=LOOPBACK) as c:
+        ps = c.post("/api/posesets", json={"count": 40, "seed": 3}).json()
+        meas = _wait(c, "measurements", c.post("/api/measurements", json={"poseset": ps["id"]}).json()["id"])
+        cal = _wait(c, "calibrations", c.post("/api/calibrations", json={"dataset": meas["result"]["dataset"],
+                                                                          "model": "rigid"}).json()["id"])
+        assert cal["status"] == "done", cal
+        text = "pose,x,y,z,rx,ry,rz\nnear,2500,2000,1200,0,90,0\nfar,9000,9000,9000,0,90,0\n"
+        r = c.post("/api/compensations", files={"file": ("t.csv", text, "text/csv")},
+                   data={"calibration": cal["id"], "frame": "world"})
+        assert r.status_code == 200, r.text
+        out = r.json()
+        far = next(row for row in out["rows"] if row["pose"] == "far")
+        assert far["joints"] is None and far["reason"].startswith("out of reach")
+        assert "far," + "," * (len(out["joints"]) - 1) in out["csv"]  # its joint cells empty
+        assert out["outside"] == sum(bool(row["outside"]) for row in out["rows"]) and far["outside"]
+        header = next(ln for ln in out["csv"].splitlines() if ln.startswith("pose,"))
+        assert header.endswith("reason,sigma_mm,outside,outside_by")

@@ -221,7 +221,9 @@ def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, fram
     res, lines, outside = compensate_targets(_model_of(store, robot, cid), tg, frame, tcp, f"calibration {cid}",
                                              read_pose_context(name, robot, text=text), where=name)
     q_file = robot.to_file(res.q)
-    rows = [{"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True)),
+    # a target not reached has no joint command (null), as its CSV row has empty joint cells
+    rows = [{"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True))
+             if res.reached[k] else None,
              "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
              "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k]),
              "reason": res.reason[k], "outside": outside_columns(outside[k])[0],
