@@ -541,14 +541,24 @@ function showDiagnosis(j) {
     [`${s.effect}@${s.location}`, fmt(s.holdout_rms_mm_before), fmt(s.holdout_rms_mm_after), `${(100 * s.gap_closed).toFixed(0)} %`, fmt(s.log10_p, 1)]) : [["none", "", "", "", ""]]);
   const act = $("diag-actions"); clear(act);
   act.append(download("open the full report (HTML)", `/diagnoses/${j.id}/html`, `diagnosis_${j.id}.html`, { open: true }));
-  if (r.steps.length) act.append(" · ", h("button", { id: "btn-adopt", onclick: () => adopt(j) }, "Add the effects to the model and recalibrate"));
+  // only the effects that lowered the held-out RMS (REPORT.json recommended): never a model worse than the current one
+  const rec = recommendedSteps(r);
+  if (rec.length) act.append(" · ", h("button", { id: "btn-adopt", onclick: () => adopt(j) }, rec.length === r.steps.length
+    ? "Add the effects to the model and recalibrate" : `Add the ${rec.length} effect${rec.length > 1 ? "s" : ""} that lowered the held-out RMS and recalibrate`));
+  else if (r.steps.length) act.append(" · the added effects did not lower the held-out RMS: keep the current model");
+  const enough = r.data && r.data.enough;
+  if (enough && typeof enough.text === "string") act.append(" · ", h("span", { class: "warn" }, enough.text));
+}
+/** The steps worth adopting: those the report recommends (older reports: every step). */
+function recommendedSteps(r) {
+  return Array.isArray(r.recommended) ? r.steps.filter((s) => r.recommended.includes(s.label)) : r.steps;
 }
 /** Recalibrate with the diagnosed model; the diagnosis stays open and the calibration before it is compared. */
 async function adopt(j) {
   // the current model and the added effects (the report's final model, written the way the operator wrote it)
   const dataset = j.params.dataset, base = j.params.model;
   const opts = (o) => { const kv = Object.entries(o || {}); return kv.length ? `(${kv.map(([k, v]) => `${k}=${v}`).join(";")})` : ""; };
-  const model = [base, ...j.result.report.steps.map((s) => `${s.effect}@${s.location}${opts(s.options)}`)].join("+");
+  const model = [base, ...recommendedSteps(j.result.report).map((s) => `${s.effect}@${s.location}${opts(s.options)}`)].join("+");
   setModel(model);
   try {
     let before = state.cal && state.cal.params.dataset === dataset ? state.cal.id : null;

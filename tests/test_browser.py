@@ -295,6 +295,11 @@ def test_diagnosis_then_recalibrate_keeps_it_and_compares(page, server, no_scene
         "What the remaining gap is made of"
     assert "diagnosis REPORT.json" in _text(page, "#exports")
     _shot(page, "05_diagnosis")
+    # only effects that lowered the held-out RMS are offered (issue 21: the demo's 33 training poses added five
+    # effects, two raising it, and "add the effects" gave a model 3× worse than seed)
+    rec = [s for s in rep["steps"] if s["label"] in rep["recommended"]]
+    assert all(s["holdout_rms_mm_after"] < s["holdout_rms_mm_before"] or k < len(rec) - 1 for k, s in enumerate(rec))
+    assert page.locator("#btn-adopt").count() == (1 if rec else 0)
     if page.locator("#btn-adopt").count():
         n_before = len(server.call("/calibrations"))  # type: ignore[arg-type]
         page.click("#btn-adopt")
