@@ -125,6 +125,7 @@ async function chooseRobot(name, { reset = true } = {}) {
   $("robot").value = name;
   header();
   const r = robotInfo();
+  $("btn-robot-remove").hidden = !(r && r.custom);  // built-in robots stay (the server refuses them: 409)
   if (r) show("robot-out", `${r.joints.map((j) => `${j.name} [${j.unit}]`).join(", ")}; targets ${r.targets.map((t) => t.name).join(", ")}`);
   const tcp = $("comp-tcp"); clear(tcp);
   for (const t of (r && r.tcps) || []) tcp.append(h("option", { value: t.name }, `${t.name} (${t.position_mm.join(", ")} mm in the flange)`));
@@ -139,6 +140,17 @@ $("btn-robot").onclick = async () => {
   if (!cell) { show("robot-out", "choose a cell file (.toml) first", true); return; }
   try { const r = await upload("/robots", { cell, urdf }); await refreshRobots(r.name); await chooseRobot(r.name); }
   catch (e) { show("robot-out", e.message, true); }
+};
+
+$("btn-robot-remove").onclick = async () => {
+  const name = state.robot, r = robotInfo();
+  if (!r || !r.custom) return;  // its data sets and results stay; adding the files again brings it back
+  try {
+    await api(`/robots/${encodeURIComponent(name)}`, { method: "DELETE" });
+    await refreshRobots(state.robots.find((x) => !x.custom) ? state.robots.find((x) => !x.custom).name : undefined);
+    await chooseRobot($("robot").value);
+    show("robot-out", `${name} removed (its data sets and results stay; add its cell file again to bring it back)`);
+  } catch (e) { show("robot-out", e.message, true); }
 };
 
 // ------------------------------------------------------------------------------------------ history

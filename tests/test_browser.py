@@ -514,3 +514,24 @@ def test_study_card(page, server, no_scene):
     _wait(page, "!!window.Plotly && !!document.querySelector('#plot-study svg')")
     page.locator("#study-card").screenshot(path=str(SHOTS / "study.png"))
     assert page.errors == []  # type: ignore[attr-defined]
+
+
+def test_an_added_robot_is_removed_from_the_page(page, server):
+    """Issue 27 #2: 'remove robot' beside an added robot (DELETE /api/robots/{name}); built-in robots have none."""
+    from kinematics.robot import ROBOTS_DIR
+
+    _open(page, server, "#robot=kr360-rail")
+    assert page.is_hidden("#btn-robot-remove")  # a built-in robot stays
+    cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('name = "kr360-rail"', 'name = "gone-kr360"')
+    page.click("#add-robot summary")
+    page.set_input_files("#robot-cell", {"name": "gone.toml", "mimeType": "text/plain", "buffer": cell.encode()})
+    page.set_input_files("#robot-urdf", {"name": "kr360_rail.urdf", "mimeType": "application/xml",
+                                         "buffer": (ROBOTS_DIR / "kr360_rail.urdf").read_bytes()})
+    page.click("#btn-robot")
+    _wait(page, "document.getElementById('robot').value === 'gone-kr360'")
+    assert page.is_visible("#btn-robot-remove")
+    page.click("#btn-robot-remove")
+    _wait(page, "/gone-kr360 removed/.test(document.getElementById('robot-out').textContent)")
+    assert "gone-kr360" not in [r["name"] for r in server.call("/robots")]  # type: ignore[index, union-attr]
+    assert page.locator("#robot option[value='gone-kr360']").count() == 0
+    assert page.evaluate("document.getElementById('robot').value") == "kr360-rail"

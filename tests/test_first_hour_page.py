@@ -14,7 +14,7 @@ import urllib.request
 import pytest
 from test_browser import ARGS, CHROMIUM, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, server  # noqa: F401
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]  # beside test_browser: one worker
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]  # the second browser chain: the other worker
 DESKTOP = {"width": 1440, "height": 900}
 PHONE = {"width": 390, "height": 844}
 

@@ -9,7 +9,7 @@ import time
 import pytest
 from test_browser import ARGS, CHROMIUM, TOKEN, _wait, start_server
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]
 
 
 def test_reload_and_tab_close_log_no_traceback(tmp_path):

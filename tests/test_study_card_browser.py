@@ -7,7 +7,7 @@ import pytest
 
 from tests.test_browser import _open, _wait, no_scene, page, server  # noqa: F401 (the browser module's fixtures)
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]
 
 
 def test_study_card_draws_the_mean_and_the_p95_interval(page, server, no_scene):  # noqa: F811
