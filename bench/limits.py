@@ -150,18 +150,53 @@ def sim() -> None:
     table("simulated KR360 cells: 200 training poses, 300 held out over the whole volume", rows, 300)
 
 
+def tiago(root: Path) -> None:
+    """TIAGo: trained on FIGAROH's 37 postures, scored on the 62 of another day (no re-registration, as FIGAROH
+    scores): the postures outside the training envelope flagged, the σ against their error."""
+    from kinematics.extrapolation import posture_groups
+
+    tr_path, va_path = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
+    if not (tr_path.is_file() and va_path.is_file()):
+        print(f"skipped: {tr_path} or {va_path} is not present")
+        return
+    robot = load_robot("tiago-hand")
+    train, val = read_measurements(tr_path, robot), read_measurements(va_path, robot)
+    noise = 0.1e-3  # assumed (the markers are virtual points of one body: the data cannot give the floor)
+    m = fit(robot, "rigid", train, noise)
+    assert not isinstance(m, str), m
+    env = Envelope.from_json(m.envelope)
+    tcp, z = tcp_pose_world(robot, val.q, val.context())
+    outside = np.array([bool(o) for o in env.outside(robot, val.q, val.context(), tcp, z)])
+    e3 = np.linalg.norm(m.predict(val.q, val.context(), frame="tracker").points[val.obs_pose, val.obs_target]
+                        - val.xyz, axis=1)
+    s_par = point_sigma(m, val.q, val.context(), "tracker")[val.obs_pose, val.obs_target]
+    s_mod = model_sigma(m.model_error, env, m, val.q)
+    s_tot = np.sqrt(s_par**2 + (0.0 if s_mod is None else s_mod[val.obs_pose]) ** 2)
+    print(f"== TIAGo rigid, trained on {train.n_poses} postures, scored on the {val.n_poses} of another day "
+          "(all markers; no re-registration)")
+    print(f"{'postures':<16}{'count':>6}{'flagged outside':>17}{'RMS mm':>8}{'σ med mm':>10}{'95 % covered':>14}")
+    for name, mask in posture_groups(robot, train.q, val.q).items():
+        r = mask[val.obs_pose]
+        cov = float(np.mean(e3[r] ** 2 / (s_tot[r] ** 2 + noise**2) <= CHI2_95)) if r.any() else float("nan")
+        print(f"{name:<16}{int(mask.sum()):>6}{int(outside[mask].sum()):>17}"
+              f"{float(np.sqrt(np.mean(e3[r] ** 2)) * 1e3) if r.any() else float('nan'):>8.3f}"
+              f"{float(np.median(s_tot[r]) * 1e3) if r.any() else float('nan'):>10.3f}{100 * cov:>13.0f}%", flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     limit_blas_threads()
     keep_freed_memory()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
-    ap.add_argument("--only", default="ur10,sim")
+    ap.add_argument("--only", default="ur10,sim,tiago")
     args = ap.parse_args(argv)
     parts = set(args.only.split(","))
     if "sim" in parts:
         sim()
     if "ur10" in parts:
         ur10(args.data)
+    if "tiago" in parts:
+        tiago(args.data)
 
 
 if __name__ == "__main__":
