@@ -164,12 +164,15 @@ def tiago(root: Path) -> None:
     noise = 0.1e-3  # assumed (the markers are virtual points of one body: the data cannot give the floor)
     m = fit(robot, "rigid", train, noise)
     assert not isinstance(m, str), m
+    assert m.envelope is not None
     env = Envelope.from_json(m.envelope)
     tcp, z = tcp_pose_world(robot, val.q, val.context())
     outside = np.array([bool(o) for o in env.outside(robot, val.q, val.context(), tcp, z)])
     e3 = np.linalg.norm(m.predict(val.q, val.context(), frame="tracker").points[val.obs_pose, val.obs_target]
                         - val.xyz, axis=1)
-    s_par = point_sigma(m, val.q, val.context(), "tracker")[val.obs_pose, val.obs_target]
+    sig = point_sigma(m, val.q, val.context(), "tracker")
+    assert sig is not None
+    s_par = sig[val.obs_pose, val.obs_target]
     s_mod = model_sigma(m.model_error, env, m, val.q)
     s_tot = np.sqrt(s_par**2 + (0.0 if s_mod is None else s_mod[val.obs_pose]) ** 2)
     print(f"== TIAGo rigid, trained on {train.n_poses} postures, scored on the {val.n_poses} of another day "

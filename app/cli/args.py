@@ -62,6 +62,19 @@ def finite_float(text: str) -> float:
     return v
 
 
+def context_flags(s: argparse.ArgumentParser, what: str, outside: str) -> None:
+    """``--temp-c``, ``--payload-kg``, ``--time-s`` (a value for every ``what`` where the file has no such column)
+    and ``--outside warn|refuse`` (``outside``: what is judged against the calibration's envelope): predict's and
+    compensate's."""
+    for flag, name, unit in (("--temp-c", "temperature", "°C"), ("--payload-kg", "payload mass", "kg"),
+                             ("--time-s", "time", "s")):
+        col = flag[2:].replace("-", "_")
+        s.add_argument(flag, type=finite_float, help=f"{name} [{unit}] of every {what}, where the file has no {col}")
+    s.add_argument("--outside", choices=("warn", "refuse"), default="warn",
+                   help=f"{outside} outside the calibration's envelope: warn (default; marked in the outside and "
+                        "outside_by columns) or refuse (exit 2 naming the first, nothing written)")
+
+
 def floats(text: str, n: int, flag: str) -> list[float]:
     try:
         vals = [float(v) for v in text.split(",")]

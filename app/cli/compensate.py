@@ -8,7 +8,7 @@ import numpy as np
 
 from kinematics.measurements import atomic_write
 
-from .args import finite_float, params_model, threads_arg, warn
+from .args import context_flags, params_model, threads_arg, warn
 
 
 def cmd_compensate(args: argparse.Namespace) -> int:
@@ -53,12 +53,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--tcp", help="the named TCP of the cell file to put on the targets (default: the first, TCP)")
     s.add_argument("--threads", type=threads_arg, default=1,
                    help="split batches of targets over N of numba's threads (default 1; the same joints bit for bit)")
-    s.add_argument("--temp-c", type=finite_float, help="temperature [°C] of every target, where the file has no temp_c")
-    s.add_argument("--payload-kg", type=finite_float,
-                   help="payload [kg] of every target, where the file has no payload_kg")
-    s.add_argument("--time-s", type=finite_float, help="time [s] of every target, where the file has no time_s")
-    s.add_argument("--outside", choices=("warn", "refuse"), default="warn",
-                   help="targets whose solution lies outside the calibration's envelope: warn (default; marked in "
-                        "the outside and outside_by columns) or refuse (exit 2 naming the first, nothing written)")
+    context_flags(s, "target", "targets whose solution lies")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_compensate)

@@ -15,7 +15,7 @@ from kinematics.params_io import load_params
 from kinematics.prediction import context_for, limits
 from kinematics.robot import load_robot
 
-from .args import finite_float, warn
+from .args import context_flags, warn
 
 
 def outside_note(ids: list[str], outside: list[list[tuple[str, float, str]]]) -> str | None:
@@ -69,11 +69,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--params", help="PARAMS.json (calibration or simulator truth); default: nominal robot")
     s.add_argument("--frame", choices=("world", "tracker"), default="world")
-    s.add_argument("--temp-c", type=finite_float, help="temperature [°C] of every pose, where the file has no temp_c")
-    s.add_argument("--payload-kg", type=finite_float, help="payload [kg] of every pose, where the file has no payload_kg")
-    s.add_argument("--time-s", type=finite_float, help="time [s] of every pose, where the file has no time_s")
-    s.add_argument("--outside", choices=("warn", "refuse"), default="warn",
-                   help="poses outside the calibration's envelope: warn (default; marked in the outside and "
-                        "outside_by columns) or refuse (exit 2 naming the first, nothing written)")
+    context_flags(s, "pose", "poses")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_predict)

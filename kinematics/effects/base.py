@@ -292,6 +292,14 @@ def joint_of(robot: Robot, location: str) -> Joint:
     return robot.joints[robot.joint_names.index(location)]
 
 
+def too_short(values: Array | None, least: float, what: str, shown: str, need: str) -> str | None:
+    """Why training ``values`` (a context column) vary too little to identify an effect of them — their span below
+    ``least`` — or None: '``what`` spans ``shown`` (the span's format with its unit) in the training data;
+    ``need``'."""
+    span = 0.0 if values is None else float(np.ptp(values))
+    return f"{what} spans {shown.format(span)} in the training data; {need}" if span < least else None
+
+
 def joint_unit(robot: Robot, location: str, component: str) -> Decl:
     """A parameter in deg on a revolute joint, in mm on a prismatic one."""
     return length_or_angle(component, joint_of(robot, location).kind == "revolute")

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import Decl, Effect, World
+from .base import Decl, Effect, World, too_short
 
 if TYPE_CHECKING:
     from ..chain import Stage
@@ -45,11 +45,8 @@ class ThermalExpansion(Effect):
             chain.term((0, 0), False, t / L, chain.index(inst)[0], L * (chain.temp - T_REF_C))
 
     def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
-        span = 0.0 if train.temp_c is None else float(np.ptp(train.temp_c))
-        if span < MIN_TEMP_SPAN_K:
-            return (f"the temperature spans {span:.2f} K in the training data; a thermal expansion needs at least "
-                    f"{MIN_TEMP_SPAN_K:g} K")
-        return None
+        return too_short(train.temp_c, MIN_TEMP_SPAN_K, "the temperature", "{:.2f} K",
+                         f"a thermal expansion needs at least {MIN_TEMP_SPAN_K:g} K")
 
     def draw(self, world: World, inst: EffectInstance, d: Decl, rng: np.random.Generator) -> float:
         return (11.5 + world.magnitude * rng.normal(0, 1.0)) * 1e-6  # steel

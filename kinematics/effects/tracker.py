@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..transforms import Array, pose_to_T
-from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls
+from .base import COMPONENTS, DEG, MM, Decl, Effect, World, axis_of, emit_offset, offset_decls, too_short
 
 MIN_TIME_SPAN_S = 600.0
 """The least span of the training data's clock that identifies a tracker drift."""
@@ -76,11 +76,8 @@ class TrackerDrift(Effect):
         return (0.0005 * np.radians(1.0) if d.rotation else 0.03 * MM) / 3600.0
 
     def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
-        span = 0.0 if train.time_s is None else float(np.ptp(train.time_s))
-        if span < MIN_TIME_SPAN_S:
-            return (f"the time spans {span:.0f} s in the training data; a drift needs at least "
-                    f"{MIN_TIME_SPAN_S / 60:g} min")
-        return None
+        return too_short(train.time_s, MIN_TIME_SPAN_S, "the time", "{:.0f} s",
+                         f"a drift needs at least {MIN_TIME_SPAN_S / 60:g} min")
 
     def fd_step(self, d: Decl) -> float:
         return 1e-8
