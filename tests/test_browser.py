@@ -516,10 +516,11 @@ def test_study_card(page, server, no_scene):
     assert page.errors == []  # type: ignore[attr-defined]
 
 
-def test_an_added_robot_is_removed_from_the_page(page, server):
+def test_an_added_robot_is_removed_from_the_page(no_scene, server):
     """Issue 27 #2: 'remove robot' beside an added robot (DELETE /api/robots/{name}); built-in robots have none."""
     from kinematics.robot import ROBOTS_DIR
 
+    page = no_scene
     _open(page, server, "#robot=kr360-rail")
     assert page.is_hidden("#btn-robot-remove")  # a built-in robot stays
     cell = (ROBOTS_DIR / "kr360-rail.toml").read_text().replace('name = "kr360-rail"', 'name = "gone-kr360"')
