@@ -247,3 +247,29 @@ def test_rest_compensation_rows_say_outside_and_give_no_joints_to_an_unreached_t
         assert out["outside"] == sum(bool(row["outside"]) for row in out["rows"]) and far["outside"]
         header = next(ln for ln in out["csv"].splitlines() if ln.startswith("pose,"))
         assert header.endswith("reason,sigma_mm,outside,outside_by")
+
+
+def test_the_scene_shows_the_open_calibrations_envelope(tmp_path):
+    """Issue 21: focusing a calibration draws its TCP box and names each joint's calibrated range on its slider."""
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+    from tests.test_api import LOOPBACK, _wait
+    from tests.test_scene import _free_port
+
+    app = create_app(Settings(data_dir=tmp_path, viser_port=_free_port()))
+    with TestClient(app, base_url=LOOPBACK) as c:
+        assert c.get("/api/scene/state").json()["envelope"] is None
+        ps = c.post("/api/posesets", json={"count": 30, "seed": 2}).json()
+        meas = _wait(c, "measurements", c.post("/api/measurements", json={"poseset": ps["id"]}).json()["id"])
+        cal = _wait(c, "calibrations", c.post("/api/calibrations", json={"dataset": meas["result"]["dataset"],
+                                                                          "model": "rigid"}).json()["id"])
+        assert c.post("/api/scene/focus", json={"kind": "calibration", "id": cal["id"]}).status_code == 200
+        st = c.get("/api/scene/state").json()
+        env = cal["result"]["report"]["envelope"]
+        assert st["envelope"]["tcp_box_mm"] == env["tcp_box_mm"]
+        q1 = env["joints"]["q1"]["intervals"]
+        label = next(s for s in st["envelope"]["sliders"] if s.startswith("q1 [deg]"))
+        assert label.startswith(f"q1 [deg] · calibrated {q1[0][0]:.0f}…{q1[-1][1]:.0f}")
+        assert c.post("/api/scene/focus", json={"kind": "robot", "id": "ur10-tmac"}).status_code == 200
+        assert c.get("/api/scene/state").json()["envelope"] is None  # another robot: none of it left

@@ -62,6 +62,7 @@ def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
         if body.pose is not None and body.pose not in res["pose"]:
             raise NotFound(f"pose {body.pose!r} is not among the held-out readings of {body.id}")
         scene.show_errors(res, body.pose)
+        scene.show_envelope(j["result"]["report"].get("envelope"))
     elif body.kind == "poseset" and body.id:
         from kinematics.measurements import read_poses
 

@@ -37,6 +37,28 @@ class Readings(RobotView):
             if len(q):
                 self._set_q(q[0])
 
+    def show_envelope(self, envelope: dict | None) -> None:
+        """What the open calibration's training data cover (REPORT.json ``envelope``): its TCP box in orange in the
+        volume layer, and on each joint slider's label the exercised range (with the number of gaps; the hint names
+        every interval); none (an older calibration): both cleared."""
+        with self.lock:
+            for h in [h for h in self.layer_handles["volume"] if h.name == "/envelope"]:
+                h.remove()
+            self.layer_handles["volume"] = [h for h in self.layer_handles["volume"] if h.name != "/envelope"]
+            self.envelope = envelope
+            box = (envelope or {}).get("tcp_box_mm")
+            if box:
+                lo, hi = np.asarray(box[0], dtype=float) / 1000.0, np.asarray(box[1], dtype=float) / 1000.0
+                self._layer("volume", self.server.scene.add_line_segments(
+                    "/envelope", box_edges(lo, hi), colors=(255, 140, 0), thickness=2.0, thickness_units="screen"))
+            joints = (envelope or {}).get("joints", {})
+            for jt, sl in zip(self.robot.joints, self.sliders, strict=True):
+                ivs = (joints.get(jt.name) or {}).get("intervals") or []
+                gaps = f", {len(ivs) - 1} gap{'s' if len(ivs) > 2 else ''}" if len(ivs) > 1 else ""
+                sl.label = f"{jt.name} [{jt.unit}]" + (f" · calibrated {ivs[0][0]:.0f}…{ivs[-1][1]:.0f}{gaps}"
+                                                       if ivs else "")
+                sl.hint = f"calibrated over {'; '.join(f'{a:.0f}…{b:.0f}' for a, b in ivs)} {jt.unit}" if ivs else None
+
     def show_live(self, points_mm: list[list[float]]) -> None:
         """Live readings (tracker frame, mm) shown in the world through the cell's tracker placement."""
         if not points_mm:

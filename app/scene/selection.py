@@ -74,5 +74,8 @@ class Selection(Readings):
                     "selected": dict(self.selected) if self.selected else None,
                     "layers": {k: bool(cb.value) for k, cb in self.show.items()},
                     "vectors": dict(self.vectors) if self.vectors else None,
+                    "envelope": None if self.envelope is None else
+                    {"tcp_box_mm": self.envelope.get("tcp_box_mm"),
+                     "sliders": [sl.label for sl in self.sliders]},
                     "framing": {"lo": self.box[0].tolist(), "hi": self.box[1].tolist(),
                                 "camera": self.camera[0].tolist(), "look_at": self.camera[1].tolist()}}

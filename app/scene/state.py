@@ -28,6 +28,8 @@ class SceneState:
     selections: int
     vectors: dict | None
     """Scale, counts and legend of the drawn error vectors (``state()["vectors"]``)."""
+    envelope: dict | None
+    """The open calibration's envelope drawn (its TCP box, the sliders' marks), or none."""
     handles: list
     layer_handles: dict[str, list]
     folder: object | None

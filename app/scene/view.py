@@ -24,6 +24,7 @@ class Scene(Panel):
         self.selected = None
         self.selections = 0
         self.vectors = None
+        self.envelope = None
         self.handles = []
         self.layer_handles = {"ghosts": [], "vectors": [], "volume": []}
         self.folder = None
@@ -61,6 +62,7 @@ class Scene(Panel):
                 except Exception:  # noqa: BLE001 - the node may not exist
                     pass
             self.errors, self.error_pose, self.poses, self.selected, self.vectors = None, None, None, None, None
+            self.envelope = None
             self.robot = robot
             self._build(robot)
             self._update_legend()
