@@ -115,6 +115,41 @@ class Envelope:
         return out
 
 
+def check_envelope(doc: object, source: str) -> None:
+    """A PARAMS.json ``envelope`` as :meth:`Envelope.to_json` writes it, or a :class:`ParamsFileError` naming the
+    key that is not (a hand-edited file must not reach ``predict`` as a traceback)."""
+    from .errors import ParamsFileError
+
+    def number(x: object) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(float(x))
+
+    def pair(x: object) -> bool:
+        return isinstance(x, list) and len(x) == 2 and all(number(v) for v in x) and x[0] <= x[1]
+
+    def bad(key: str, need: str) -> ParamsFileError:
+        return ParamsFileError(f"{source}: envelope.{key} is not as the cockpit writes it ({need})")
+
+    if not isinstance(doc, dict):
+        raise ParamsFileError(f"{source}: envelope must be an object (joints, context, tcp_box_mm, …)")
+    for name, rec in (doc.get("joints") or {}).items():
+        if not (isinstance(rec, dict) and rec.get("unit") in TOL and isinstance(rec.get("intervals"), list)
+                and all(pair(iv) for iv in rec["intervals"])):
+            raise bad(f"joints.{name}", "a unit, deg or mm, and intervals [[low, high], …]")
+    for name, rng in (doc.get("context") or {}).items():
+        if name not in ("temp_c", "payload_kg", "time_s") or not pair(rng):
+            raise bad(f"context.{name}", "[low, high] of temp_c, payload_kg or time_s")
+    box = doc.get("tcp_box_mm")
+    if box is not None and not (isinstance(box, list) and len(box) == 2
+                                and all(isinstance(c, list) and len(c) == 3 and all(number(v) for v in c) for c in box)):
+        raise bad("tcp_box_mm", "[[x, y, z] low, [x, y, z] high]")
+    axis = doc.get("tool_axis")
+    if axis is not None and not (isinstance(axis, list) and len(axis) == 3 and all(number(v) for v in axis)):
+        raise bad("tool_axis", "[x, y, z]")
+    spread = doc.get("tool_axis_spread_deg")
+    if spread is not None and not number(spread):
+        raise bad("tool_axis_spread_deg", "a number")
+
+
 def tcp_pose_world(robot: Robot, q: Array, ctx: Context | None = None) -> tuple[Array, Array]:
     """World TCP positions [mm] (N, 3) and tool z axes (N, 3) of the nominal robot: the envelope's volume and
     orientation are those of the commanded poses, whatever the calibration adds."""

@@ -88,8 +88,10 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
             model.registry.active[model.registry.index(rec["name"])] = bool(rec["active"])
     model.registry.load_covariance(doc.get("covariance"), path)
     env = doc.get("envelope")
-    if env is not None and not (isinstance(env, dict) and isinstance(env.get("joints", {}), dict)):
-        raise ParamsFileError(f"{path}: envelope must be an object (joints, context, tcp_box_mm, …)")
+    if env is not None:
+        from .envelope import check_envelope
+
+        check_envelope(env, path)
     model.envelope = env
     me = doc.get("model_error")
     if me is not None and not (isinstance(me, dict) and all(isinstance(me.get(k), (int, float)) and me[k] >= 0

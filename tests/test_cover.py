@@ -70,3 +70,12 @@ def test_poses_needs_a_volume_or_a_program(tmp_path, capsys):
     assert "none of the program's 1 targets is within the nominal robot's reach" in capsys.readouterr().err
 
 
+
+
+def test_a_program_that_cannot_be_read_is_named(tmp_path, capsys):
+    assert main(["poses", "--cover", str(tmp_path / "nope.csv"), "--count", "5", "--out", str(tmp_path / "x.csv")]) == 2
+    assert f"{tmp_path / 'nope.csv'}: cannot read the program (No such file or directory)" in capsys.readouterr().err
+    binary = tmp_path / "b.csv"
+    binary.write_bytes(b"\xff\xfe\x00\x81" * 10)
+    assert main(["poses", "--cover", str(binary), "--count", "5", "--out", str(tmp_path / "x.csv")]) == 2
+    assert "not a text file (a CSV of targets or joint rows)" in capsys.readouterr().err

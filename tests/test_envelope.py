@@ -273,3 +273,17 @@ def test_the_scene_shows_the_open_calibrations_envelope(tmp_path):
         assert label.startswith(f"q1 [deg] · calibrated {q1[0][0]:.0f}…{q1[-1][1]:.0f}")
         assert c.post("/api/scene/focus", json={"kind": "robot", "id": "ur10-tmac"}).status_code == 200
         assert c.get("/api/scene/state").json()["envelope"] is None  # another robot: none of it left
+
+
+def test_a_hand_edited_envelope_is_refused_naming_its_key(kr360, small_cell, tmp_path, capsys):
+    _, train, cal, _ = small_cell
+    params = tmp_path / "p.json"
+    save_params(cal.model, params)
+    doc = json.loads(params.read_text())
+    doc["envelope"]["joints"]["q1"]["intervals"] = "x"
+    params.write_text(json.dumps(doc))
+    poses = tmp_path / "poses.csv"
+    _pose_file(poses, kr360, train.q[:2])
+    assert main(["predict", str(poses), "--params", str(params), "--out", str(tmp_path / "o.csv")]) == 2
+    assert (f"{params}: envelope.joints.q1 is not as the cockpit writes it (a unit, deg or mm, and intervals "
+            "[[low, high], …])") in capsys.readouterr().err

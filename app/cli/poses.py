@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -80,8 +81,13 @@ def _program(path: str, robot):
 
     from .args import warn
 
-    header = next((ln for ln in open(path, encoding="utf-8-sig").read().splitlines()
-                   if ln.strip() and not ln.startswith("#")), "")
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise CockpitError(f"{path}: cannot read the program ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise CockpitError(f"{path}: not a text file (a CSV of targets or joint rows)") from None
+    header = next((ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")), "")
     cols = {c.strip() for c in header.split(",")}
     if set(robot.joint_names) <= cols and not {"x", "y", "z"} <= cols:
         _, q, warns = read_poses(path, robot)
