@@ -94,11 +94,21 @@ def table(title: str, rows: list[tuple[str, dict | str]], n_hold: int) -> None:
                         for k in ("par", "tot")) + f"{r['implausible']:>9}", flush=True)
 
 
+def present(root: Path, *rel: str) -> list[Path] | None:
+    """The data files under ``root``, or None (and a line saying so) when one is not there."""
+    paths = [root / r for r in rel]
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        print(f"skipped: {', '.join(map(str, missing))} not present")
+        return None
+    return paths
+
+
 def ur10(root: Path) -> None:
-    c_path, d_path = root / "ur10-ipa" / "series_C.csv", root / "ur10-ipa" / "series_D.csv"
-    if not (c_path.is_file() and d_path.is_file()):
-        print(f"skipped: {c_path} or {d_path} is not present")
+    paths = present(root, "ur10-ipa/series_C.csv", "ur10-ipa/series_D.csv")
+    if paths is None:
         return
+    c_path, d_path = paths
     robot = load_robot("ur10-tmac")
     c, d = read_measurements(c_path, robot), read_measurements(d_path, robot)
     noise = 0.01e-3  # the T-Mac's σ per axis (../shared/data/README.md)
@@ -155,10 +165,10 @@ def tiago(root: Path) -> None:
     scores): the postures outside the training envelope flagged, the σ against their error."""
     from kinematics.extrapolation import posture_groups
 
-    tr_path, va_path = root / "tiago-figaroh" / "train.csv", root / "tiago-figaroh" / "validation.csv"
-    if not (tr_path.is_file() and va_path.is_file()):
-        print(f"skipped: {tr_path} or {va_path} is not present")
+    paths = present(root, "tiago-figaroh/train.csv", "tiago-figaroh/validation.csv")
+    if paths is None:
         return
+    tr_path, va_path = paths
     robot = load_robot("tiago-hand")
     train, val = read_measurements(tr_path, robot), read_measurements(va_path, robot)
     noise = 0.1e-3  # assumed (the markers are virtual points of one body: the data cannot give the floor)

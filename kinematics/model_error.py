@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.optimize
 
-from .envelope import Envelope, envelope_of, tcp_pose_world
+from .envelope import Envelope, envelope_of
 from .extrapolation import EXTRAPOLATION_FRACTION, block_folds
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -36,9 +36,8 @@ MIN_POSES = 24
 
 def distance_out(envelope: Envelope, model: FlexibleModel, q: Array) -> Array:
     """(N,) how far each pose lies outside ``envelope``: the largest of its joints' distances (deg or mm)."""
-    found = envelope.outside(model.robot, q, None, *tcp_pose_world(model.robot, q), context=())
-    names = set(model.robot.joint_names)
-    return np.array([max((d for n, d, _ in o if n in names), default=0.0) for o in found])
+    found = envelope.outside(model.robot, q, None, context=())  # no TCP or tool axis given: the joints alone
+    return np.array([max((d for _, d, _ in o), default=0.0) for o in found])
 
 
 def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
@@ -62,7 +61,7 @@ def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
         keep = ~gross_errors(e3)
         sig = point_sigma(m, held.q, held.context(), "tracker")
         s_par = np.zeros(held.n_obs) if sig is None else sig[held.obs_pose, held.obs_target]
-        d = distance_out(Envelope.from_json(envelope_of(model.robot, rest).to_json()), model, held.q)[held.obs_pose]
+        d = distance_out(envelope_of(model.robot, rest), model, held.q)[held.obs_pose]
         d_all.append(d[keep])
         ex_all.append(e3[keep] ** 2 / 3.0 - s_par[keep] ** 2 - sigma_noise**2)
     if not d_all:
