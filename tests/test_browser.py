@@ -495,8 +495,8 @@ def test_hostile_csv_runs_no_script_and_the_token_stays_unreadable(page, server)
     assert page.errors == []  # type: ignore[attr-defined]
 
 
-def test_study_card(page, server, no_scene):
-    """A small study from the page: its table row, the accuracy map's legend, the curve as a plotly chart."""
+def small_study(page, server) -> None:
+    """A study of 2 runs at 12 random poses (rigid) started from the page's card, until its table has its row."""
     _open(page, server, "#robot=kr360-rail")
     page.fill("#study-counts", "12")
     page.fill("#study-runs", "2")
@@ -505,6 +505,11 @@ def test_study_card(page, server, no_scene):
     page.uncheck("#study-optimal")
     page.click("#btn-study")
     _wait(page, "document.querySelectorAll('#study-table tr').length === 2")
+
+
+def test_study_card(page, server, no_scene):
+    """A small study from the page: its table row, the accuracy map's legend, the curve as a plotly chart."""
+    small_study(page, server)
     cells = page.locator("#study-table tr").nth(1).locator("td").all_text_contents()
     assert cells[:3] == ["random-12", "2", "0"] and float(cells[5]) > 0
     page.click("#btn-study-map")

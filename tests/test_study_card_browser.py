@@ -5,20 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from tests.test_browser import _open, _wait, no_scene, page, server  # noqa: F401 (the browser module's fixtures)
+from tests.test_browser import _wait, no_scene, page, server, small_study  # noqa: F401 (the browser module's fixtures)
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]
 
 
 def test_study_card_draws_the_mean_and_the_p95_interval(page, server, no_scene):  # noqa: F811
-    _open(page, server, "#robot=kr360-rail")
-    page.fill("#study-counts", "12")
-    page.fill("#study-runs", "2")
-    page.fill("#study-model", "rigid")
-    page.fill("#study-truth", "rigid")
-    page.uncheck("#study-optimal")
-    page.click("#btn-study")
-    _wait(page, "document.querySelectorAll('#study-table tr').length === 2")
+    small_study(page, server)
     head = page.locator("#study-table tr").nth(0).locator("th").all_text_contents()
     cells = page.locator("#study-table tr").nth(1).locator("td").all_text_contents()
     assert head[-1] == "p95 90 % interval [mm]" and cells[-1].endswith(" – unbounded")  # 2 runs: no upper bound
