@@ -13,7 +13,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import RobotError
+from .errors import CockpitError, RobotError
 
 MAX_CELL_BYTES = 64 << 10
 """A cell file is a few hundred bytes to a few KiB."""
@@ -28,14 +28,14 @@ MAX_LENGTH_MM = 1e9
 """Largest magnitude of a cell file's lengths [mm] (1000 km: anything past it is a typo)."""
 
 
-def check_toml_shape(text: str, where: str) -> None:
-    """Bounds on a cell file checked before tomllib reads it (its time and depth grow with them): size
-    (:data:`MAX_CELL_BYTES`), dotted parts and characters of a key (:data:`MAX_KEY_PARTS`,
-    :data:`MAX_KEY_CHARS`), nesting of arrays and inline tables (:data:`MAX_NESTING`). Strings and comments are
-    skipped; the message names the line."""
+def check_toml_shape(text: str, where: str, what: str = "cell file", error: type[CockpitError] = RobotError) -> None:
+    """Bounds on a cell file (or another small TOML: ``what`` names it, ``error`` is raised) checked before tomllib
+    reads it (its time and depth grow with them): size (:data:`MAX_CELL_BYTES`), dotted parts and characters of a
+    key (:data:`MAX_KEY_PARTS`, :data:`MAX_KEY_CHARS`), nesting of arrays and inline tables (:data:`MAX_NESTING`).
+    Strings and comments are skipped; the message names the line."""
     size = len(text.encode("utf-8", "surrogatepass"))
     if size > MAX_CELL_BYTES:
-        raise RobotError(f"{where}: the cell file has {size} bytes, more than the limit of {MAX_CELL_BYTES >> 10} KiB")
+        raise error(f"{where}: the {what} has {size} bytes, more than the limit of {MAX_CELL_BYTES >> 10} KiB")
     stack: list[str] = []  # open '[' / '{' of values
     line, i, n = 1, 0, len(text)
     in_key, header, parts, chars = True, False, 1, 0
@@ -44,7 +44,7 @@ def check_toml_shape(text: str, where: str) -> None:
         nonlocal chars
         chars += count
         if chars > MAX_KEY_CHARS:
-            raise RobotError(f"{where}:{line}: a key longer than the limit of {MAX_KEY_CHARS} characters")
+            raise error(f"{where}:{line}: a key longer than the limit of {MAX_KEY_CHARS} characters")
 
     while i < n:
         c = text[i]
@@ -76,13 +76,13 @@ def check_toml_shape(text: str, where: str) -> None:
             elif c == ".":
                 parts += 1
                 if parts > MAX_KEY_PARTS:
-                    raise RobotError(f"{where}:{line}: a key of more than the limit of {MAX_KEY_PARTS} dotted parts")
+                    raise error(f"{where}:{line}: a key of more than the limit of {MAX_KEY_PARTS} dotted parts")
             elif not c.isspace():
                 key_char()
         elif c in "[{":
             stack.append(c)
             if len(stack) > MAX_NESTING:
-                raise RobotError(f"{where}:{line}: arrays and inline tables nested deeper than the limit of "
+                raise error(f"{where}:{line}: arrays and inline tables nested deeper than the limit of "
                                  f"{MAX_NESTING}")
             if c == "{":
                 in_key, parts, chars = True, 1, 0
@@ -171,13 +171,14 @@ def _schema_message(exc: ValidationError, where: str) -> str:
     return f"{where}: {loc + ': ' if loc else ''}{msg}" + ("" if e["type"] == "value_error" else f", got {got}")
 
 
-def read_toml(text: str, where: str) -> dict:
-    """A cell file's TOML read within bounds (:func:`check_toml_shape` first), not yet checked."""
-    check_toml_shape(text, where)
+def read_toml(text: str, where: str, what: str = "cell file", error: type[CockpitError] = RobotError) -> dict:
+    """A cell file's TOML (or another small TOML's: ``what``, ``error``) read within bounds
+    (:func:`check_toml_shape` first), not yet checked."""
+    check_toml_shape(text, where, what, error)
     try:
         return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, RecursionError) as exc:
-        raise RobotError(f"{where}: not a valid TOML cell file: {exc}") from None
+        raise error(f"{where}: not a valid TOML {what}: {exc}") from None
 
 
 def parse_cell(text: str, where: str) -> dict:

@@ -26,6 +26,10 @@ class DataFileError(CockpitError):
         super().__init__(f"{where}: {problem}")
 
 
+class MappingError(CockpitError):
+    """A tracker mapping (TOML) that cannot be used; the message names the file and the key."""
+
+
 class ParamsFileError(CockpitError):
     """A parameter file that does not fit the robot or model."""
 

@@ -10,6 +10,7 @@
     cockpit export ...                  the calibrated model as a URDF (geometry folded into the joint origins)
     cockpit study ...                   a Monte-Carlo study: accuracy vs pose count and design, and where it is worst
     cockpit fleet MANIFEST.toml ...     calibrate and diagnose many (robot, data, model) entries, one summary table
+    cockpit import EXPORT.txt ...       a tracker's text export mapped to a measurement file (TRACKER.toml)
     cockpit serve ...                   the web cockpit (REST API, browser page, 3D scene); --headless: REST only
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.threads import keep_freed_memory, limit_blas_threads
 
-from . import calibrate, compensate, diagnose, export, fleet, poses, predict, robots, serve, simulate, study
+from . import calibrate, compensate, diagnose, export, fleet, poses, predict, robots, serve, simulate, study, tracker_import
 from .calibrate import cmd_calibrate
 from .compensate import cmd_compensate
 from .diagnose import cmd_diagnose
@@ -35,13 +36,28 @@ from .robots import cmd_robots
 from .serve import cmd_serve
 from .simulate import cmd_simulate
 from .study import cmd_study
+from .tracker_import import cmd_import
 
-__all__ = ["build_parser", "main", "cmd_calibrate", "cmd_compensate", "cmd_diagnose", "cmd_export", "cmd_fleet",
-           "cmd_poses", "cmd_predict", "cmd_robots", "cmd_serve", "cmd_simulate", "cmd_study"]
+__all__ = ["build_parser", "main", "version", "cmd_calibrate", "cmd_compensate", "cmd_diagnose", "cmd_export", "cmd_fleet",
+           "cmd_import", "cmd_poses", "cmd_predict", "cmd_robots", "cmd_serve", "cmd_simulate", "cmd_study"]
+
+
+def version() -> str:
+    """The installed package's version (importlib.metadata), else pyproject.toml's (a source tree run as is)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("accurate-robot-cockpit")
+    except PackageNotFoundError:
+        import tomllib
+
+        return tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]["version"]
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cockpit", description="Calibration cockpit for large serial robots.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     robots.add_parser(sub)
     simulate.add_parser(sub)
@@ -52,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     diagnose.add_parser(sub)
     study.add_parser(sub)
     fleet.add_parser(sub)
+    tracker_import.add_parser(sub)
     serve.add_parser(sub)
     export.add_parser(sub)
     defer_robot_defaults(sub)  # --robot absent: the robot the input file names, else the default
