@@ -259,7 +259,9 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     """TIAGo's 37 postures (four markers of one body: 6 independent numbers each): a 246-parameter torso map
     interpolates them, where the linearised cross-validation sees nothing left out of fold (0.0001 mm). Fitted to
     convergence it is tested again and rejected (REPORT.json rejected_after_fit); every step added lowers the
-    cross-validated RMS; the other day does not confirm what the 37 postures chose, and the verdict says so."""
+    cross-validated RMS; the other day does not confirm what the 37 postures chose, and the verdict says so.
+    Since issue 24 the map's knots are under a prior whose σ the cross-validation chooses: it then shrinks to
+    nothing and fails the step's test before any fit to convergence (no gain out of fold)."""
     from conftest import data_file
 
     from kinematics.measurements import read_measurements
@@ -269,7 +271,11 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     # once fitted, the torso map puts the column tens of mm off (issue 21: not a robot), or fails its test again
     torso = [r for r in rep["rejected_after_fit"] + rep["rejected_implausible"]
              if r["label"].startswith("rail_local_anomaly@torso_lift_joint")]
-    assert torso and (torso[0].get("cv_rms_mm_fitted", 0.0) > 1.0 or "mm (plausible -2…2)" in torso[0]["why"])
+    tried = [c for c in rep["candidates"] if c["label"].startswith("rail_local_anomaly@torso_lift_joint")]
+    if torso:
+        assert torso[0].get("cv_rms_mm_fitted", 0.0) > 1.0 or "mm (plausible -2…2)" in torso[0]["why"]
+    else:  # shrunk by its prior: no gain out of fold, so it never passed
+        assert tried and tried[0]["cv_rms_mm"] > 0.99 * rep["baseline"]["cv_rms_mm"]
     assert not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
     for s in rep["steps"]:
         assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]

@@ -2,6 +2,11 @@
 
 ``s`` is the rail position scaled to [−1, 1], ``h_k`` piecewise-linear hats over evenly spaced knots of the
 rail: a smooth bow (straightness) and local steps or bumps (a joint between rail sections).
+
+The local table's knots are tied to zero by a Gaussian prior of σ ``sigma`` [mm] (rotations: the angle that moves a
+point 1 m away by σ), which the diagnosis chooses by cross-validation: a rail is straight but where it is not, and
+a 126-unknown table over 200 poses fitted free (σ = 0) loses on new poses what it gains on a bump the data show
+clearly (the 0.15 mm bump over 400 mm of issue 24: log10 p = −40, and a cross-validated RMS 2 % worse than none).
 """
 
 from __future__ import annotations
@@ -11,6 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import SpecError
+from ..params import Penalty
 from .base import (
     COMPONENTS,
     MM,
@@ -24,6 +31,7 @@ from .base import (
     parse_count,
     prismatic,
 )
+from .transmission import _number
 
 if TYPE_CHECKING:
     from ..chain import Stage
@@ -102,6 +110,8 @@ class RailStraightness(_RailShape):
 class AnomalyOptions:
     knots: int
     components: tuple[str, ...]
+    sigma: float = 0.0
+    """σ of each knot's prior [mm] (0: none)."""
 
 
 class RailLocalAnomaly(_RailShape):
@@ -109,13 +119,28 @@ class RailLocalAnomaly(_RailShape):
 
     name = "rail_local_anomaly"
     plausible = {"mm": (-2.0, 2.0), "deg": (-0.2, 0.2)}
-    defaults = {"knots": "21", "components": "x,y,z,rx,ry,rz"}
-    test_options = "knots=9"
-    params_doc = "`{c}.k{i}` (mm or deg): piecewise-linear table over `knots` (default 21) for local or discontinuous error"
+    defaults = {"knots": "21", "components": "x,y,z,rx,ry,rz", "sigma": "0"}
+    prior_grid = ("sigma", ("0.003", "0.01", "0.03", "0.1", "0.3"))
+    test_options = "knots=9;sigma=0.1"
+    params_doc = ("`{c}.k{i}` (mm or deg): piecewise-linear table over `knots` (default 21) for local or "
+                  "discontinuous error, each knot under a prior of σ `sigma` mm (rotations: σ per metre; default 0: "
+                  "none; the diagnosis chooses it by cross-validation)")
 
     def parse(self, opts: dict[str, str], where: str) -> AnomalyOptions:
+        sigma = _number(opts["sigma"], where, "sigma")
+        if sigma < 0:
+            raise SpecError(f"{where}: sigma must be ≥ 0 (0: no prior)")
         return AnomalyOptions(parse_count(opts["knots"], where, "knots", 2),
-                              parse_components(opts["components"], where))
+                              parse_components(opts["components"], where), sigma)
+
+    def penalties(self, robot: Robot, inst: EffectInstance, idx: np.ndarray) -> list[Penalty]:
+        cfg: AnomalyOptions = inst.config
+        if not len(idx):
+            return []
+        # σ [m]; a rotation's σ [rad]: the angle moving a point 1 m away by σ. Weight 0 (σ = 0: no prior) keeps
+        # the penalty in the registry, where the diagnosis sets the weights of its grid.
+        weight = 1.0 / (cfg.sigma * MM) ** 2 if cfg.sigma > 0 else 0.0
+        return [Penalty(f"ridge.{self.name}.{inst.location}", idx, np.eye(len(idx)), weight)]
 
     def declare(self, robot: Robot, inst: EffectInstance) -> list[Decl]:
         o = inst.config
