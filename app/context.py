@@ -16,9 +16,10 @@ from typing import TYPE_CHECKING
 from kinematics.errors import CockpitError
 from kinematics.robot import Robot
 
+from .cells import DEFAULT, CellAdapter, cell_factory, parse_cell_spec
 from .errors import Conflict
 from .robots import RobotRegistry
-from .services import Jobs, SimulatedCell
+from .services import Jobs
 from .store import Store
 
 if TYPE_CHECKING:
@@ -42,6 +43,10 @@ class Settings:
     max_upload: int = MAX_UPLOAD
     workers: int = 2
     cell_seed: int = 7
+    """The simulated cell's seed (``--cell simulated`` without one)."""
+    cell: str = DEFAULT
+    """The cell driver and its config, ``NAME[:CONFIG]`` (``file-exchange:cell.toml``; ``cockpit serve --cell``):
+    an entry point of the group ``cockpit.cells`` (app/cells/)."""
     allowed_hosts: tuple[str, ...] = ()
     """Further names the server answers to (Host header), besides loopback and ``host``; with a wildcard ``host``
     (0.0.0.0) and none given, any name (the token is the guard)."""
@@ -64,7 +69,7 @@ def check_binding(settings: Settings) -> None:
 
 
 class Cockpit:
-    """What the routes share: settings, store, job pool, robot registry, simulated cells and the 3D scene."""
+    """What the routes share: settings, store, job pool, robot registry, the cells and the 3D scene."""
 
     def __init__(self, settings: Settings):
         check_binding(settings)
@@ -73,7 +78,13 @@ class Cockpit:
         self.jobs = Jobs(self.store, settings.workers)
         self.registry = RobotRegistry(self.store, isolated=True)  # added robots built in a limited process
         self.default_robot = self.registry.get("kr360-rail")
-        self._cells: dict[str, SimulatedCell] = {}
+        self.cell_kind, self._cell_config = parse_cell_spec(settings.cell)
+        if self.cell_kind == DEFAULT and self._cell_config is None:
+            self._cell_config = str(settings.cell_seed)
+        self._make_cell = cell_factory(self.cell_kind)
+        self._cells: dict[str, CellAdapter] = {}
+        if self.cell_kind != DEFAULT:  # a driver's config is checked at start, not at the first measurement
+            self.cell_for(self.default_robot.name)
         self.scene: Scene | None = None
         self.scene_secret = secrets.token_urlsafe(32)
         """Per start: viser's port answers only requests that carry it, which only the /scene/ relay adds."""
@@ -84,14 +95,14 @@ class Cockpit:
             with viser_guarded(self.scene_secret):
                 self.scene = Scene(self.default_robot, settings.viser_port, "127.0.0.1")
 
-    def cell_for(self, name: str) -> SimulatedCell:
-        """The simulated cell of a robot (made on first use, kept for the server's life)."""
+    def cell_for(self, name: str) -> CellAdapter:
+        """The cell of a robot (the ``--cell`` driver's, made on first use, kept for the server's life)."""
         if name not in self._cells:
-            self._cells[name] = SimulatedCell(self.registry.get(name), self.settings.cell_seed)
+            self._cells[name] = self._make_cell(self.registry.get(name), self._cell_config)
         return self._cells[name]
 
     def forget_robot(self, name: str) -> None:
-        """Remove an added robot and its simulated cell."""
+        """Remove an added robot and its cell."""
         self.registry.remove(name)
         self._cells.pop(name, None)
 

@@ -1,4 +1,4 @@
-"""Services between the routes and the library: the cell adapter, background jobs, and the job bodies.
+"""Services between the routes and the library: background jobs and the job bodies (the cells: ``app/cells/``).
 
 Long work runs in a small thread pool, never on the event loop; each job has a cancel flag that the library's
 ``should_stop`` reads, and writes its progress to the store (throttled) so any number of clients can poll it.
@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -27,52 +27,22 @@ from kinematics.model import Context, FlexibleModel
 from kinematics.model_error import attach
 from kinematics.params_io import params_document, params_text
 from kinematics.robot import Robot, load_robot
-from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.solver import Cancelled
 from kinematics.threads import limit_blas_threads
 from kinematics.urdf_export import export_urdf
 from kinematics.validation import evaluate
 
+from .cells import CellAdapter
+from .cells.simulated import SimulatedCell
 from .errors import NotFound, job_message
 from .store import Store
+
+__all__ = ["CellAdapter", "SimulatedCell"]  # the cell's interface and the demo cell live in app/cells/
 
 log = logging.getLogger("cockpit.jobs")
 DEFAULT_VOLUME_MM = (0.0, 1500.0, 300.0, 4000.0, 3200.0, 2300.0)
 """The default robot's working volume X0,Y0,Z0,X1,Y1,Z1 [mm] (world frame): the one literal of it."""
 JobBody = Callable[["JobContext", dict], tuple[dict, dict]]
-
-
-class CellAdapter(Protocol):
-    """A robot cell the cockpit can measure poses on: a simulator here, a controller + tracker later."""
-
-    robot: Robot
-
-    def measure(self, q: np.ndarray) -> list[tuple[str, np.ndarray, float, float]]:
-        """Drive to ``q`` (dof,) [rad, m] and read every visible target: (name, xyz [m] tracker, time_s, temp_c)."""
-        ...
-
-
-class SimulatedCell:
-    """The demo cell: a hidden "real" robot with seed-like effects and tracker noise, one collection clock."""
-
-    def __init__(self, robot: Robot, seed: int = 7, effects: str = "seed"):
-        self.robot = robot
-        self.rng = np.random.default_rng(seed)
-        self.truth = draw_truth(robot, effects_for(robot, effects), self.rng)
-        self.opts = SimOptions(noise="tracker")
-        self.clock = 0.0
-        self.q_last: np.ndarray | None = None
-        self.lock = threading.Lock()
-
-    def measure(self, q: np.ndarray) -> list[tuple[str, np.ndarray, float, float]]:
-        with self.lock:
-            sim = simulate(self.robot, q[None], self.truth, self.rng, self.opts, t0=self.clock, q_before=self.q_last)
-            self.q_last = q.copy()
-            d = sim.data
-            if d.n_obs:
-                self.clock = float(np.max(sim.time_obs)) + self.opts.read_s
-            temp = float(d.temp_c[0]) if d.temp_c is not None and d.n_poses else 20.0
-            return [(d.target_names[d.obs_target[k]], d.xyz[k], float(sim.time_obs[k]), temp) for k in range(d.n_obs)]
 
 
 @dataclass
@@ -315,13 +285,17 @@ def measure_job(cell_for: Callable[[str], CellAdapter], store: Store,
         robot = cell.robot
         from kinematics.measurements import read_poses
         ids, q, _ = read_poses(f"pose set {ps['id']}", robot, text=ps["csv"])
-        rows: list[tuple[int, str, np.ndarray, float, float]] = []
+        rows: list[tuple[int, str, np.ndarray, float, float | None]] = []
         live: list[list[float]] = []
-        shown = 0.0
+        shown = took = 0.0
         for k in range(len(ids)):
-            for name, xyz, t, temp in cell.measure(q[k]):
+            # a cell that takes its time (a real one: seconds a pose) shows each pose it waits for
+            ctx.progress(k / len(ids), f"pose {k + 1} of {len(ids)}: measuring", force=k == 0 or took > 0.05)
+            t_pose = time.time()
+            for name, xyz, t, temp in cell.measure(q[k], ids[k], ctx.should_stop):
                 rows.append((k, name, xyz, t, temp))
                 live.append([round(float(v) * 1000, 3) for v in xyz])
+            took = time.time() - t_pose
             ctx.progress((k + 1) / len(ids), f"pose {k + 1} of {len(ids)}", live_points=live[-300:],
                          measured=k + 1)
             if show_live is not None and live and (time.time() - shown > 0.3 or k == len(ids) - 1):
@@ -329,19 +303,21 @@ def measure_job(cell_for: Callable[[str], CellAdapter], store: Store,
                 show_live(live[-300:])
         if not rows:
             raise CockpitError("no target was visible in any pose of the set")
-        return _store_measured(store, robot, ps["id"], ids, q, rows), {}
+        return _store_measured(store, robot, ps["id"], ids, q, rows, cell.description), {}
     return body
 
 
 def _store_measured(store: Store, robot: Robot, poseset: str, ids: list[str], q: np.ndarray,
-                    rows: list[tuple[int, str, np.ndarray, float, float]]) -> dict:
+                    rows: list[tuple[int, str, np.ndarray, float, float | None]], cell: str) -> dict:
     obs_pose = np.array([r[0] for r in rows])
-    temp_pose = np.zeros(len(ids))
-    for r in rows:
-        temp_pose[r[0]] = r[4]
+    temp_pose = None
+    if all(r[4] is not None for r in rows):  # a cell without a thermometer reads None
+        temp_pose = np.zeros(len(ids))
+        for r in rows:
+            temp_pose[r[0]] = r[4]
     text = format_measurements(robot, ids, q, obs_pose, [r[1] for r in rows], np.array([r[2] for r in rows]),
                                time_s=np.array([r[3] for r in rows]), temp_c=temp_pose,
-                               comments=[f"measured on the simulated cell from pose set {poseset}"])
+                               comments=[f"measured on the {cell} from pose set {poseset}"])
     data = read_measurements("measured", robot, text=text)
     ds = store.add_dataset(robot.name, f"measured pose set {poseset}", data.n_poses, data.n_obs, "cell", text)
     return {"dataset": ds, "poses": data.n_poses, "readings": data.n_obs}

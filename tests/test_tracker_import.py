@@ -3,6 +3,7 @@ simulated collection written as a tracker would export them import back to the d
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -251,3 +252,50 @@ def test_cockpit_import_previews_then_writes(gappy: Collection, tmp_path: Path, 
     capsys.readouterr()
     assert main([*args[:-1], str(tmp_path / "none.toml"), "--out", str(tmp_path / "x.csv")]) == 2
     assert capsys.readouterr().err == f"cockpit import: error: {tmp_path / 'none.toml'}: no such file\n"
+
+
+def test_the_rest_import_previews_then_stores(tmp_path: Path) -> None:
+    """POST /api/datasets/import: a measurement of the simulated cell exported as a tracker would (time stamps on
+    its own clock, metres, decimal commas) previews its rows and the unmatched one, then stores the same dataset."""
+    from fastapi.testclient import TestClient
+
+    from app.server import Settings, create_app
+
+    with TestClient(create_app(Settings(data_dir=tmp_path, headless=True)), base_url="http://127.0.0.1:8000") as c:
+        ps = c.post("/api/posesets", json={"count": 6, "seed": 4, "repeats": 0}).json()
+        job = c.post("/api/measurements", json={"poseset": ps["id"]}).json()
+        for _ in range(600):
+            j = c.get(f"/api/measurements/{job['id']}").json()
+            if j["status"] not in ("queued", "running"):
+                break
+            time.sleep(0.05)
+        assert j["status"] == "done", j
+        measured = read_measurements("m.csv", ROBOT, text=c.get(f"/api/datasets/{j['result']['dataset']}/csv").text)
+        rows = ["Point;X;Y;Z;Time;Temp", "<img src=x onerror=alert(1)>;1;2;3;4;5"] + [
+            ";".join([measured.target_names[measured.obs_target[k]],
+                      *(f"{v:.9f}".replace(".", ",") for v in measured.xyz[k]),
+                      f"{measured.time_s[measured.obs_pose[k]] + 7e4:.3f}".replace(".", ","),  # type: ignore[index]
+                      "20,5"]) for k in range(measured.n_obs)]
+        files = {"file": ("at960.txt", "\n".join(rows) + "\n"), "mapping": ("at960.toml", TIME_MAPPING)}
+        r = c.post("/api/datasets/import", files=files, data={"poseset": ps["id"]})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["preview"] is True and body["id"] is None and c.get("/api/datasets").json()[0]["source"] == "cell"
+        assert (body["poses"], body["readings"], body["n_unmatched"]) == (measured.n_poses, measured.n_obs, 1)
+        assert body["unmatched"] == ["at960.txt:2: target '<img src=x onerror=alert(1)>' is not one of kr360-rail's "
+                                     "targets (S1, S2, S3): map it under [targets]"]
+        first = body["rows"][0]
+        assert first["line"] == 3 and first["pose"] == measured.pose_ids[0] and first["temp_c"] == 20.5
+        np.testing.assert_allclose([first["x"], first["y"], first["z"]], measured.xyz[0] * 1000, atol=1e-4)
+        r = c.post("/api/datasets/import", files=files, data={"poseset": ps["id"], "preview": "false"})
+        assert r.status_code == 201 and r.json()["id"]
+        row = c.get(f"/api/datasets/{r.json()['id']}").json()
+        assert (row["source"], row["name"], row["n_readings"]) == ("import", "at960.txt", measured.n_obs)
+        stored = read_measurements("s.csv", ROBOT, text=c.get(f"/api/datasets/{row['id']}/csv").text)
+        assert stored.pose_ids == measured.pose_ids
+        np.testing.assert_allclose(stored.xyz, measured.xyz, atol=1e-9)
+        bad = c.post("/api/datasets/import", files={**files, "mapping": ("m.toml", "units = 'cm'\n")},
+                     data={"poseset": ps["id"]})
+        assert bad.status_code == 422 and bad.json() == {"detail": "m.toml: units: Input should be 'mm', 'm' or 'in', "
+                                                                   "got 'cm'"}
+        assert c.post("/api/datasets/import", files=files, data={"poseset": "nope"}).status_code == 404

@@ -17,7 +17,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     hosts = [*args.allowed_host, *filter(None, os.environ.get("COCKPIT_ALLOWED_HOSTS", "").split(","))]
     start_warmup()  # the solver's kernels compiled or loaded in the background; the page says "preparing"
     run(Settings(data_dir=data_dir, host=args.host, port=args.port, token=token, headless=args.headless,
-                 viser_port=args.viser_port, allowed_hosts=tuple(h.strip() for h in hosts)))
+                 viser_port=args.viser_port, allowed_hosts=tuple(h.strip() for h in hosts), cell=args.cell))
     # (create_app refuses a non-loopback host without a token: context.check_binding)
     return 0
 
@@ -34,4 +34,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="a further name the server answers to in the Host header (repeatable; or $COCKPIT_ALLOWED_HOSTS, "
                         "comma-separated); loopback names and --host always")
+    s.add_argument("--cell", default="simulated", metavar="NAME[:CONFIG]",
+                   help="the cell the measure step drives: simulated[:SEED] (default), file-exchange:CELL.toml (the "
+                        "pose out to a folder, the tracker's export in), or an installed plugin's (entry point group "
+                        "cockpit.cells)")
     s.set_defaults(func=cmd_serve)

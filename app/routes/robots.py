@@ -58,6 +58,10 @@ class Volume(BaseModel):
 class CellInfo(BaseModel):
     robot: str
     simulated: bool
+    cell: str
+    """The cell driver (``cockpit serve --cell``): ``simulated``, ``file-exchange`` or a plugin's name."""
+    description: str
+    """What the default robot's cell is (its driver's words)."""
     tracker_mm: list[float]
     viser_port: int | None
     """viser's own port: it listens on 127.0.0.1 only; browsers reach the scene at ``scene_url``."""
@@ -114,6 +118,8 @@ def robot_volume(registry: RegistryDep, name: str) -> Volume:
 def cell_info(cockpit: CockpitDep) -> CellInfo:
     T = cockpit.default_robot.T_world_tracker
     headless = cockpit.settings.headless
-    return CellInfo(robot=cockpit.default_robot.name, simulated=True, tracker_mm=(T[:3, 3] * 1000).round(3).tolist(),
+    cell = cockpit.cell_for(cockpit.default_robot.name)
+    return CellInfo(robot=cockpit.default_robot.name, simulated=cockpit.cell_kind == "simulated", cell=cockpit.cell_kind,
+                    description=cell.description, tracker_mm=(T[:3, 3] * 1000).round(3).tolist(),
                     viser_port=None if headless else cockpit.settings.viser_port,
                     scene_url=None if headless else "/scene/", headless=headless)
