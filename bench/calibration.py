@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.optimize
@@ -54,6 +56,9 @@ from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.solver import SolveOptions, solve
 from kinematics.threads import limit_blas_threads
 from kinematics.transforms import make_T
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])  # 4 m × 1.7 m × 2 m beside the rail [m]
 ORIENT = np.radians(35)
@@ -405,7 +410,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     ap.add_argument("--only", default="accuracy,poses,ratio,speed,refit,ik")
     ap.add_argument("--draws", type=int, default=10, help="draws of the design ratio (default 10)")
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "calibration", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     robot = load_robot("kr360-rail")
     parts = args.only.split(",")
     if "accuracy" in parts:

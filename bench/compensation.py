@@ -23,8 +23,10 @@ the calibrated model: the share reached, the true TCP error there, and why the o
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -37,6 +39,9 @@ from kinematics.robot import Robot, load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
 from kinematics.threads import limit_blas_threads
 from kinematics.transforms import make_T
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 ORIENT = np.radians(40.0)
@@ -121,7 +126,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     ap.add_argument("--targets", type=int, default=200)
     ap.add_argument("--seed", type=int, default=3)
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "compensation", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     n_cal, n_t = (60, 20) if args.quick else (200, args.targets)
     print(f"== compensation round trip: seed-like true robot, `seed` calibrated on {n_cal} poses (σ = 15 µm), "
           f"{n_t} target TCP poses the nominal robot reaches inside its limits (rail given)")

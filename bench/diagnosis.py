@@ -17,8 +17,10 @@ Aim: ≥ 90 % right, zero false alarms, remaining RMS ≤ 1.3× the floor.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +29,9 @@ from kinematics.poses import add_repeats, random_pose_set
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, apply_given, draw_truth, effects_for, simulate
 from kinematics.threads import keep_freed_memory, limit_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 SMALL = np.array([1.5, 1.8, 0.9, 2.5, 2.5, 1.5])  # 1 m × 0.7 m × 0.6 m inside it
@@ -180,7 +185,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--quick", action="store_true", help="the fast subset run in the tests")
     ap.add_argument("--cases", help="comma-separated case names")
     ap.add_argument("--seed", type=int, default=1)
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "diagnosis", argv) as rec:
+        return _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> list[dict]:
     robot = load_robot("kr360-rail")
     cases = CASES
     if args.quick:

@@ -37,6 +37,9 @@ from kinematics.prediction import needed_context, point_sigma  # noqa: E402
 from kinematics.robot import Robot, load_robot  # noqa: E402
 from kinematics.threads import keep_freed_memory, limit_blas_threads  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
+
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 CHI2_95 = float(scipy.stats.chi2.ppf(0.95, 3))
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
@@ -202,7 +205,13 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--only", default="ur10,sim,tiago")
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "limits", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     parts = set(args.only.split(","))
     if "sim" in parts:
         sim()

@@ -13,7 +13,9 @@ Aim (issue 8): one ``seed`` evaluation ≤ 1 ms, ``full`` ≤ 3 ms.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +25,9 @@ from kinematics.residuals import residuals
 from kinematics.robot import load_robot
 from kinematics.simulate import SimOptions, draw_truth, effects_for, random_poses, simulate
 from kinematics.threads import limit_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 
 def best_of(fn, repeat: int) -> float:
@@ -63,7 +68,13 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=15, help="timing repeats (best of)")
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "model", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     robot = load_robot("kr360-rail")
     rng = np.random.default_rng(0)
     q = random_poses(robot, args.poses, rng)
@@ -91,6 +102,8 @@ def main(argv: list[str] | None = None) -> None:
 
         t_l = best_of(loop, max(1, args.repeat // 8))
         print(f"{spec:<6} {res.J.shape[1]:>7} {t_b * 1e3:>13.2f} {t_l * 1e3:>19.1f} {t_l / t_b:>8.0f}×")
+        rec.figure(f"{spec}: batched evaluation", t_b * 1e3, "ms", "≤ 20 ms" if spec == "seed" else None)
+        rec.figure(f"{spec}: per-pose loop", t_l * 1e3, "ms")
     print("aim: seed ≤ 20 ms")
     print(f"{'spec':<6} {'params':>7} {'build tape [ms]':>16} {'evaluate kept tape [ms]':>24} "
           f"{'+ residual rows [ms]':>21}")
@@ -114,6 +127,9 @@ def main(argv: list[str] | None = None) -> None:
 
         t_build, t_eval, t_rows = best_of(build, args.repeat), best_of(warm, args.repeat), best_of(rows, args.repeat)
         print(f"{spec:<6} {len(model.registry):>7} {t_build * 1e3:>16.2f} {t_eval * 1e3:>24.2f} {t_rows * 1e3:>21.2f}")
+        rec.figure(f"{spec}: build tape", t_build * 1e3, "ms")
+        rec.figure(f"{spec}: evaluate kept tape", t_eval * 1e3, "ms", "≤ 1 ms" if spec == "seed" else "≤ 3 ms")
+        rec.figure(f"{spec}: + residual rows", t_rows * 1e3, "ms")
     print("aim: evaluation seed ≤ 1 ms, full ≤ 3 ms")
 
 

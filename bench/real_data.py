@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -41,6 +42,9 @@ from kinematics.model import FlexibleModel
 from kinematics.registration import register
 from kinematics.robot import load_robot
 from kinematics.threads import available_cpus, keep_freed_memory, limit_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 FIGAROH_TOL_DEG = 2.0
@@ -342,7 +346,13 @@ def main(argv: list[str] | None = None) -> None:
                     help="only `--coverage` on the UR10 (series C, rigid): fixed ratio and auto vs none")
     ap.add_argument("--extrapolation-check", action="store_true",
                     help="only `--extrapolation auto` on the UR10 (series C split, series C → D) vs rigid")
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "real_data", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     if args.coverage_check:
         coverage_check(args.data)
         return

@@ -39,6 +39,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = uuid.uuid4().hex
 
@@ -232,7 +235,13 @@ def main() -> int:
     p.add_argument("--model", default="seed", help="model of the calibrations")
     p.add_argument("--hostile-robot", action="store_true", help="keep issue 27's 400-joint POST /api/robots in flight")
     p.add_argument("--large-study", action="store_true", help="one large study running all along, cancelled at the end")
+    benchjson.add_flag(p)
     args = p.parse_args()
+    with benchjson.recording(args.json, "server_load", None) as rec:
+        return _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         proc, port = start_server(Path(tmp))
         try:

@@ -17,10 +17,14 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 
 from kinematics.engine import open_engine
 from kinematics.study import StudyConfig, run_study
 from kinematics.threads import limit_blas_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
 
 VOLUME = (0.0, 1.5, 0.3, 4.0, 3.2, 2.3)  # 4 m × 1.7 m × 2 m beside the rail [m]
 
@@ -99,7 +103,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=int, default=200, help="runs of the scaling study")
     ap.add_argument("--curve-runs", type=int, default=20)
     ap.add_argument("--big-runs", type=int, default=1000)
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
+    with benchjson.recording(args.json, "study", argv) as rec:
+        _run(args, rec)
+
+
+def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     parts = args.only.split(",")
     if "scaling" in parts:
         bench_scaling(8 if args.quick else args.runs)

@@ -39,6 +39,9 @@ from app.cli import main as cockpit
 from kinematics.threads import limit_blas_threads
 from kinematics.warmup import compile_kernels
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, also under runpy
+import benchjson  # noqa: E402
+
 JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
           "wrist_3_joint")
 SERIES = {"A": "Series_A/measurements_grid.csv", "B": "Series_B/measurements_joint_configurations.csv",
@@ -106,12 +109,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-poses", type=int, help="a seeded subset of each series")
     ap.add_argument("--workers", type=int, help="cockpit diagnose --workers: local dask workers for the candidate "
                                                 "refits (default: in this process)")
+    benchjson.add_flag(ap)
     args = ap.parse_args(argv)
     limit_blas_threads()
     names = [s.strip().upper() for s in args.series.split(",") if s.strip()]
     bad = [s for s in names if s not in SERIES]
     if bad:
         ap.error(f"--series: unknown {', '.join(bad)} (A, B, C, D)")
+    with benchjson.recording(args.json, "ur10_series", argv) as rec:
+        _run(args, names, rec)
+
+
+def _run(args: argparse.Namespace, names: list[str], rec: benchjson.Recorder) -> None:
     print("== UR10 (ipa-robot-accuracy), each series half held out: cockpit diagnose --model rigid --noise-mm 0.01")
     print(f"numba kernels compiled, or loaded from their cache, first (once per install; not in the times below): "
           f"{compile_kernels(parallel=False):.1f} s")

@@ -27,6 +27,37 @@ from .validation import evaluate
 
 RIGID_EFFECTS = tuple(e.name for e in REGISTRY if e.rigid)
 
+REPORT_KEYS = {
+    "robot": "the robot's name",
+    "model": "the model's effect labels (`effect@location(options)`)",
+    "n_parameters_fitted": "active parameters",
+    "n_effective_parameters": "the trace of the hat matrix: below `n_parameters_fitted` where priors pin parameters",
+    "training": "`poses`, `readings`, `rms_mm`, `sigma_hat_mm`, `iterations`, `converged`, `calibrated` (the "
+                "statistics of an evaluation, below)",
+    "identifiability": "`condition_number`, `n_identifiable`, `dependent` (`[{parameter, depends_on: [{parameter, "
+                       "coefficient}]}]`), `unobservable`",
+    "fixed_parameters": "the parameters fixed as dependent",
+    "correlations": "`[{a, b, correlation}]`, strongest first",
+    "outliers": "`[{pose, smr, error_mm}]`: readings beyond 6 robust σ, left out of the fit",
+    "selection": "`--select bic`: `[{term, action: dropped|kept, bic_before, bic_after | delta_bic_if_dropped}]`",
+    "holdout": "with held-out poses: `poses`, `readings`, `tracker` (`same`|`refit`), `pose_ids`, `calibrated` and "
+               "`nominal` (evaluations)",
+    "status": "`ok`, or `failed` for an absurd or non-converged fit (then with `failure` and `hints`)",
+    "warnings": "what the fit's checks found worth saying (a solver that levelled off at its iteration limit)",
+    "failure": "a failed fit: the message",
+    "hints": "a failed fit: the causes found in the data (radians, metres, another robot, one configuration, …)",
+    "tcp_uncertainty": "what the data cannot determine at each named TCP: `noise_sigma_mm`, `nest_tolerance_mm`, "
+                       "`bounded`, `tcps` (`sigma_position_mm`, `sigma_rotation_deg`, `undetermined`)",
+    "envelope": "what the training data cover: joint intervals, context, TCP box, tool axis",
+    "implausible": "fitted parameters outside what real robots have: `parameter`, `value`, `sigma`, `determined`",
+}
+"""REPORT.json of a calibration, its top-level keys (the reference's schema). An evaluation (`training.calibrated`,
+`holdout.calibrated`, `holdout.nominal`) has `targets` and `all_targets` (`n`, `rms_mm`, `max_mm`,
+`three_sigma_mm`, `per_axis_rms_mm`, `per_axis_three_sigma_mm`), `tcp`, `two_tcp_150mm`, `named_tcps`,
+`orientation` and `outliers`."""
+REPORT_OPTIONAL = frozenset({"holdout", "failure", "hints"})
+"""The keys of REPORT_KEYS written only where they apply."""
+
 
 @dataclass
 class Calibration:

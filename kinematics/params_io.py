@@ -23,6 +23,34 @@ from .spec import EffectInstance, sort_instances
 
 FORMAT = "accurate-robot-cockpit/params/1"
 
+PARAMS_KEYS = {
+    "format": "the file's format and version: `accurate-robot-cockpit/params/1`",
+    "robot": "the robot's name",
+    "model": "`effects`: the model's effects, each `{effect, location, options}` (the vocabulary's names)",
+    "parameters": "every parameter: `name` (`effect.location.component`), `effect`, `location`, `component`, `unit`, "
+                  "`value`, `sigma` (null where not estimated), `nominal`, `active`; `prior_sigma`, `prior_mean` "
+                  "where it has a prior (display units)",
+    "penalties": "quadratic penalties (a map's smoothness): `name`, `parameters` by name, `L` and `target` in SI, "
+                 "`weight` in 1/SI²",
+    "covariance": "a fitted model's posterior covariance: `parameters` by name, `upper` (the upper triangle row by "
+                  "row, display units)",
+    "envelope": "what the training data cover (kinematics.envelope): joint intervals, context, TCP box, tool axis",
+    "model_error": "the model's own error inside and outside the envelope (kinematics.model_error)",
+    "cell": "a robot loaded from a cell file, carried whole: `file`, `text`, `sha256`, `urdf`, `urdf_text`, "
+            "`urdf_sha256`",
+    "calibration": "written by a calibration: `data` (the file, or the server's `dataset`), `holdout` (the file or "
+                   "the held-out pose ids), `training_rms_mm`",
+    "diagnosis": "written by `cockpit diagnose --params-out`: `data` (the file) and `steps` (the added effects)",
+    "truth": "`true` in the truth file of `cockpit simulate --truth`, with `seed`, `noise_mm` and `outliers` "
+             "(`[{pose, smr}]`: the readings given gross errors)",
+    "seed": "the truth file's simulation seed",
+    "noise_mm": "the truth file's tracker noise (σ in mm, or `tracker`)",
+    "outliers": "the truth file's readings given gross errors",
+}
+"""PARAMS.json's top-level keys and what each holds (the reference's schema; a test compares a written file)."""
+PARAMS_OPTIONAL = frozenset(PARAMS_KEYS) - {"format", "robot", "model", "parameters"}
+"""The keys of PARAMS_KEYS written only where they apply."""
+
 
 def params_document(model: FlexibleModel, **extra: object) -> dict:
     """The JSON document of a model and its parameter values."""

@@ -38,6 +38,28 @@ from .transforms import Array, make_T
 
 METHODS = ("random", "optimal")
 FORMAT = "accurate-robot-cockpit/study/1"
+STUDY_KEYS = {
+    "format": "the file's format and version: `accurate-robot-cockpit/study/1`",
+    "config": "the study's settings: `robot`, `volume_mm`, `counts`, `methods`, `model`, `truth`, `runs`, `seed`, "
+              "`orientation_deg`, `grid`, `noise`, `dropout`, …",
+    "pose_sets": "how the pose sets are drawn (each run its own)",
+    "scoring": "what the figures score (every target at every test pose, calibrated vs true, mm)",
+    "runs": "one row per run: `design`, `method`, `count`, `run`, `seed`, `status` (`done`, `not_converged`, "
+            "`failed` with `error`), `holdout_rms_mm`, `holdout_three_sigma_mm`, `max_mm`, `iterations`, "
+            "`poses_measured`, `readings`, `training_rms_mm`",
+    "summary": "one row per design: `design`, `method`, `count`, `runs`, `failed`, `mean_rms_mm`, "
+               "`p50_three_sigma_mm`, `p95_three_sigma_mm`, `p95_interval_mm` ([low, high], null where the runs "
+               "cannot bound it), `mean_max_mm`, `not_converged`",
+    "map": "the accuracy map: `points_mm` (the test poses' TCP), `p95_mm` per design, `unreachable_grid_points`, "
+           "`what`",
+    "engine": "where it ran (`kind`, `workers`, …)",
+    "done": "runs done",
+    "total": "runs in all",
+    "cancelled": "whether it was cancelled",
+    "stopped": "why it ended before every run was done, else null",
+    "wall_time_s": "its wall time, s",
+}
+"""STUDY.json's top-level keys and what each holds (the reference's schema; a test compares a written file)."""
 MIN_POSES = 8
 
 

@@ -44,15 +44,14 @@ def test_the_check_sees_a_long_function(tmp_path: Path) -> None:
     assert long_functions([f], tmp_path) == ["long.py:1 f (81 lines)"]
 
 
-def test_the_readme_layout_names_every_module() -> None:
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    layout = readme[readme.index("## Layout\n"):readme.index("## Robots\n")]
+def test_the_layout_page_names_every_module() -> None:
+    layout = (ROOT / "docs" / "reference" / "layout.md").read_text(encoding="utf-8")  # the site's "Code layout"
     folders = ("kinematics", "kinematics/effects", "kinematics/diagnosis", "app", "app/cli", "app/routes", "app/scene")
     files = [p for d in folders for p in (ROOT / d).glob("*.py")
              if p.name != "__init__.py" or d == "kinematics/effects"]
     files += [p for p in (ROOT / "static").iterdir() if p.suffix in (".html", ".js", ".css")]
     missing = [str(p.relative_to(ROOT)) for p in files if f"`{p.name}`" not in layout]
-    assert missing == [], "name these modules in the README's layout table"
+    assert missing == [], "name these modules in the layout table of docs/reference/layout.md"
 
 
 def test_every_package_is_installed() -> None:

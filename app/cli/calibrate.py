@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from kinematics.calibrate import REPORT_KEYS, REPORT_OPTIONAL
 from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.measurements import Dataset, atomic_write
@@ -17,6 +18,18 @@ from kinematics.robot import Robot, load_robot
 from kinematics.spec import EffectInstance
 
 from .args import count_arg, coverage_arg, load_data, warn
+
+REPORT_FILE_KEYS = {
+    **REPORT_KEYS,
+    "model_error": "the model's own error inside and outside the training envelope (kinematics.model_error)",
+    "coverage": "`--coverage R|auto`: `ratio`, `cv_rms_mm` per ratio (auto), `fixed`, `uncovered`, `lowest`",
+    "extrapolation": "`--extrapolation auto`: `procedure`, `fraction`, `folds`, `fold_poses`, `fold_reach`, "
+                     "`cv_rms_mm` per candidate, `failed`, `chosen`, `prior_sigma`, `coverage_ratio`, `fixed`",
+    "data": "the measurement file",
+    "holdout_file": "the held-out file (`--holdout`), else null",
+}
+"""REPORT.json as `cockpit calibrate --report` writes it: the library's keys and the command's."""
+REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation"}
 
 
 def _spec(robot: Robot, text: str) -> list[EffectInstance]:

@@ -16,6 +16,14 @@ from kinematics.threads import available_cpus
 
 from .args import count_arg, engine_args, engine_flags, load_data, noise_mm_arg, threads_arg, warn
 
+REPORT_FILE_KEYS = {  # besides the library's (kinematics.diagnosis.verdict.REPORT_KEYS: not imported here, it is slow)
+    "holdout_file": "the held-out file (`--holdout`), else null",
+    "holdout_pose_ids": "without `--holdout`: the ids of the poses held out",
+    "model_error": "with `--params-out`: the final model's own error (kinematics.model_error)",
+}
+"""The keys `cockpit diagnose --out` adds to the library's REPORT.json."""
+REPORT_FILE_OPTIONAL = frozenset({"holdout_pose_ids", "model_error"})
+
 
 def cmd_diagnose(args: argparse.Namespace) -> int:
     from kinematics.diagnosis import DiagnoseOptions, NoNoiseFloor, diagnose

@@ -15,6 +15,35 @@ from ..spec import EffectInstance, sort_instances
 from ..validation import gross_errors
 from .options import AT_FLOOR, DiagnoseOptions
 
+REPORT_KEYS = {
+    "noise_floor_mm": "the noise floor: √3 σ per axis, mm",
+    "noise_sigma_axis_mm": "the tracker's σ per axis, mm",
+    "noise_floor_source": "where the floor comes from (target distances, or `--noise-mm`)",
+    "baseline": "the current model calibrated: `model`, `calibration_rms_mm`, `cv_rms_mm`, `holdout_rms_mm`, "
+                "`n_parameters`, `held_parameters` (near-dependent ones held during the search)",
+    "data": "`training_poses`, `training_readings`, `holdout_poses`, `holdout_readings`, `holdout_tracker`, "
+            "`enough` (whether the training poses are enough for the candidates), `holdout_poses_in_training`, "
+            "`file`",
+    "sources": "which data each figure comes from (`selection`, `holdout_rms_mm`, `where`, `remaining_breakdown`)",
+    "where": "structure in the held-out residuals: `[{factor, what, strength, p_value, log10_p}]`, most "
+             "significant first",
+    "where_after": "the same after the added effects",
+    "candidates": "the refitted candidates of the first step: `effect`, `location`, `options`, `label`, `cv_rms_mm`, "
+                  "`holdout_rms_mm`, `p_value`, `log10_p`, `n_parameters`, `n_effective`, `bic`, `score_log10_p`",
+    "n_candidates": "how many candidates the score test ranked",
+    "steps": "the added effects in order: `label`, `cv_rms_mm_before`/`_after`, `holdout_rms_mm_before`/`_after`, "
+             "`p_value`, `log10_p`, `n_parameters`, `n_effective`, `gap_closed`",
+    "verdict": "`status` (`none`, `explained`, `partly_explained`, `unexplained`), `remaining_rms_mm`, "
+               "`remaining_vs_floor`, `baseline_vs_floor`, `unexplained_where`, `remaining_breakdown`, "
+               "`remaining_text`, `warning`",
+    "final_model": "the final model's effect labels",
+    "rejected_after_fit": "choices rejected once fitted to convergence (both figures)",
+    "rejected_implausible": "candidates the training data do not vary enough, and choices whose fit leaves what real "
+                            "robots have (`label`, `why`, …)",
+    "recommended": "the added effects worth keeping: the steps up to the lowest held-out RMS",
+}
+"""REPORT.json of a diagnosis, its top-level keys (the reference's schema)."""
+
 
 def make_verdict(steps: list[dict], base_hold: float, current_hold: float, floor: float, where_after: list[dict]) -> dict:
     if not steps:
