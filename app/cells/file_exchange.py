@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -108,6 +109,7 @@ class FileExchangeCell:
         self.sequence = 0
         self.t0: float | None = None
         self.read_dir = self.folder / "read"
+        self.lock = threading.Lock()
 
     @property
     def pose_path(self) -> Path:
@@ -130,6 +132,15 @@ class FileExchangeCell:
                 "units": {j.name: j.unit for j in self.robot.joints}}
 
     def measure(self, q: np.ndarray, pose_id: str, should_stop: Callable[[], bool]) -> list[Reading]:
+        while not self.lock.acquire(timeout=self.cfg.poll_s):  # one pose at a time in the folder (two jobs: turns)
+            if should_stop():
+                raise Cancelled("cancelled")
+        try:
+            return self._measure(q, pose_id, should_stop)
+        finally:
+            self.lock.release()
+
+    def _measure(self, q: np.ndarray, pose_id: str, should_stop: Callable[[], bool]) -> list[Reading]:
         self.sequence += 1
         if self.export_path.exists():
             log.warning("%s: a stale export before pose %s: kept as read/%04d-stale-%s", self.export_path, pose_id,
