@@ -555,22 +555,30 @@ def model_for_tcp(model: FlexibleModel, name: str | None) -> FlexibleModel:
     A TCP that sits at a target (``target`` in the cell file, a direct TCP measurement) takes that target's
     calibrated position: nominal plus its ``smr_offset``.
     """
-    from dataclasses import replace
-
     from .tcps import find_tcp
 
-    robot = model.robot
-    tcp = find_tcp(robot, name)
+    tcp = find_tcp(model.robot, name)
     T = np.array(tcp.T_flange_tcp, dtype=float)
     if tcp.target is not None and model.has(SmrOffset.name, tcp.target):
         reg = model.registry
         T[:3, 3] += reg.values[reg.select(SmrOffset.name, tcp.target)]
+    return model_with_tcp(model, T)
+
+
+def model_with_tcp(model: FlexibleModel, T_flange_tcp: Array) -> FlexibleModel:
+    """The calibrated model whose last point (and orientation) is ``T_flange_tcp`` (4, 4) [m] of the tool link
+    (a tool a robot program declares); the model itself where that is its TCP already."""
+    from dataclasses import replace
+
+    robot = model.robot
+    T = np.array(T_flange_tcp, dtype=float)
     if np.array_equal(T, robot.T_flange_tcp):
         return model
     out = FlexibleModel(replace(robot, T_flange_tcp=T), model.effects)
     out.registry.values[:] = model.registry.values
     out.registry.active[:] = model.registry.active
     out.registry.sigma[:] = model.registry.sigma
+    out.envelope, out.model_error = model.envelope, model.model_error  # (was lost: TCP2 was never judged)
     return out
 
 

@@ -11,6 +11,8 @@
     cockpit study ...                   a Monte-Carlo study: accuracy vs pose count and design, and where it is worst
     cockpit fleet MANIFEST.toml ...     calibrate and diagnose many (robot, data, model) entries, one summary table
     cockpit import EXPORT.txt ...       a tracker's text export mapped to a measurement file (TRACKER.toml)
+    cockpit program POSES.csv ...       the measurement program of a pose set (KRL, RAPID, URScript, G-code)
+    cockpit filter PROGRAM ...          a robot program's Cartesian targets corrected through a calibration
     cockpit serve ...                   the web cockpit (REST API, browser page, 3D scene); --headless: REST only
 """
 
@@ -23,7 +25,21 @@ from pathlib import Path
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.threads import keep_freed_memory, limit_blas_threads
 
-from . import calibrate, compensate, diagnose, export, fleet, poses, predict, robots, serve, simulate, study, tracker_import
+from . import (
+    calibrate,
+    compensate,
+    diagnose,
+    export,
+    fleet,
+    poses,
+    predict,
+    programs,
+    robots,
+    serve,
+    simulate,
+    study,
+    tracker_import,
+)
 from .calibrate import cmd_calibrate
 from .compensate import cmd_compensate
 from .diagnose import cmd_diagnose
@@ -65,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     poses.add_parser(sub)
     calibrate.add_parser(sub)
     compensate.add_parser(sub)
+    programs.add_parser(sub)
     diagnose.add_parser(sub)
     study.add_parser(sub)
     fleet.add_parser(sub)

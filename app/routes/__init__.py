@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from . import datasets, exports, health, jobs, page, posesets, robots, scene, studies
+from . import datasets, exports, health, jobs, page, posesets, programs, robots, scene, studies
 
 ROUTERS: list[APIRouter] = [health.router, robots.router, posesets.router, datasets.router, jobs.router,
                             exports.router, scene.router, studies.router,
-                            page.router]
+                            page.router, programs.router]

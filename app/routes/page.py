@@ -1,7 +1,7 @@
 """Routes the browser page needs beyond the core API: the history, one calibration's view, compensation, plotly.
 
-- ``GET /api/history?robot=`` — every pose set, data set (identical uploads folded into one entry), calibration
-  and diagnosis of a robot, newest first, each with the summary the page lists.
+- ``GET /api/history?robot=`` — every pose set, data set (identical uploads folded into one entry), calibration,
+  diagnosis and filtered robot program of a robot, newest first, each with the summary the page lists.
 - ``GET /api/views/calibrations/{id}`` — one calibration as the page shows it: the residual table with each
   reading's time and temperature, the parameter table (value, σ, unit, active, strongest correlations) and the
   identifiability result.
@@ -112,10 +112,14 @@ def history(store: StoreDep, robot: str) -> dict:
                      "poseset": (j["params"] or {}).get("poseset"), "error": j["error"]}
                     for j in store.jobs("measurement") if _job_robot(store, j) == robot]
 
+    programs = [{"id": j["id"], "created": j["created"], **(j["params"] or {})}  # filtered robot programs
+                for j in store.jobs("program_filter") if _job_robot(store, j) == robot]
+
     def newest(xs: list[dict]) -> list[dict]:
         return sorted(xs, key=lambda x: -x["created"])
     return {"robot": robot, "posesets": newest(posesets), "datasets": newest(datasets),
-            "measurements": newest(measurements), "calibrations": newest(cals), "diagnoses": newest(diags)}
+            "measurements": newest(measurements), "calibrations": newest(cals), "diagnoses": newest(diags),
+            "programs": newest(programs)}
 
 
 def _done_calibration(store: Store, cid: str) -> dict:
