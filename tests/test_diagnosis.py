@@ -324,3 +324,16 @@ def test_threads_give_the_same_diagnosis(kr360):
     assert two["verdict"]["remaining_rms_mm"] == pytest.approx(one["verdict"]["remaining_rms_mm"], rel=1e-9)
     assert [c["cv_rms_mm"] for c in two["candidates"]] == pytest.approx([c["cv_rms_mm"] for c in one["candidates"]],
                                                                         rel=1e-9)
+
+
+def test_a_diagnosis_without_held_out_readings_names_it(kr360):
+    """Every held-out target hidden (issue 24's bench met it: a where() traceback on an empty array): refused with
+    the file's name."""
+    from kinematics.errors import NotEnoughData
+
+    sim = simulate(kr360, random_pose_set(kr360, VOLUME, 12, np.radians(30), np.random.default_rng(3)).q,
+                   draw_truth(kr360, effects_for(kr360, "rigid"), np.random.default_rng(4)), np.random.default_rng(5),
+                   SimOptions(noise="tracker"))
+    empty = sim.data.subset(np.arange(0))
+    with pytest.raises(NotEnoughData, match="the diagnosis has no held-out readings"):
+        diagnose(kr360, sim.data, empty, "rigid")

@@ -51,6 +51,7 @@ import numpy as np
 from ..breakdown import describe
 from ..calibrate import Calibration, calibrate, refit_tracker
 from ..crossval import cv_rms, pose_folds
+from ..errors import NotEnoughData
 from ..measurements import Dataset
 from ..model import FlexibleModel
 from ..plausibility import unidentified
@@ -96,6 +97,10 @@ class _Run:
 
     def __init__(self, robot: Robot, train: Dataset, hold: Dataset, spec: str | list[EffectInstance],
                  opts: DiagnoseOptions, progress: Progress | None, should_stop: Callable[[], bool] | None):
+        if hold.n_obs == 0 or train.n_obs == 0:
+            which = "held-out" if hold.n_obs == 0 else "training"
+            raise NotEnoughData(f"{(hold if hold.n_obs == 0 else train).source}: the diagnosis has no {which} "
+                                "readings (every target hidden or left out): it needs both to score its findings")
         self.robot, self.train, self.hold, self.spec, self.opts = robot, train, hold, spec, opts
         self.progress, self.should_stop = progress, should_stop
         self.sigma, self.floor_source = noise_sigma(train, opts)

@@ -15,7 +15,7 @@ from ..plausibility import describe, implausible
 from ..spec import EFFECTS
 from .candidates import Candidate
 from .fit import linearise_base, refit_best, settle, solve_chosen
-from .options import AT_FLOOR, DiagnoseOptions, Progress
+from .options import DiagnoseOptions, Progress
 from .score import score_candidates
 from .verdict import step_record
 
@@ -58,7 +58,7 @@ def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMod
         added = {(i.effect, i.location) for i in best["_candidate"].instances}
         cands = [c for c in cands if (c.effect, c.location) not in added and not (
             c.location == "*" and any((c.effect, loc) in added for loc in c.spread))]
-        if current_cv <= AT_FLOOR * floor:
+        if current_cv <= floor:  # nothing left to find (within 15 % of the floor a real effect still is)
             break
     return model, steps, ranked_first, current_hold, rejected_all, implausible_all
 
