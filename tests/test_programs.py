@@ -131,3 +131,20 @@ def test_rest_measurement_program_and_filter_kept_in_the_history(tmp_path):
                          data={"calibration": cal["id"]})
         assert unknown.status_code == 422 and "cannot tell the program's language" in unknown.json()["detail"]
         assert c.get("/api/programs/filtered/nope").status_code == 404
+        big = c.post("/api/programs/filter", files={"file": ("big.src", ";" * (8 * 1024 * 1024 + 1), "text/plain")},
+                     data={"calibration": cal["id"]})
+        assert big.status_code == 413 and "big.src: upload larger than 8 MiB" in big.json()["detail"]
+        latin = src.replace("; spot", "; Schweißpunkt").encode("cp1252")
+        r = c.post("/api/programs/filter", files={"file": ("w.src", latin, "text/plain")},
+                   data={"calibration": cal["id"]})
+        got = c.get(f"/api/programs/filtered/{r.json()['id']}/files/w.src")
+        assert got.status_code == 200 and got.content.split(b"\r\n")[0] == latin.split(b"\r\n")[0]
+        assert "Schweißpunkt".encode("cp1252") in got.content and b"cockpit: corrected" in got.content
+
+
+def test_a_program_of_too_many_lines_is_refused_naming_the_line():
+    from kinematics.errors import DataFileError
+    from kinematics.programs.common import MAX_PROGRAM_LINES, decode
+
+    with pytest.raises(DataFileError, match=rf"^p.nc:{MAX_PROGRAM_LINES + 1}: more than {MAX_PROGRAM_LINES} lines"):
+        decode(b"G0\n" * (MAX_PROGRAM_LINES + 1), "p.nc")

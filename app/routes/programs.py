@@ -5,8 +5,9 @@ calibration (kept in the history).
   ``.src`` + ``.dat``: a zip of both).
 - ``POST /api/programs/filter`` — multipart ``file`` (the program; KRL: its ``.src``), ``dat`` (KRL's ``.dat``,
   optional), ``calibration``, ``format`` (default: from the file's extension), ``tcp`` (the named TCP where the
-  program declares no tool) → 201 ``{id, files: {name: text}, rows, warnings, targets, corrected, not_corrected,
-  outside}``: stored as a done job of kind ``program_filter`` with the filtered files as its artifacts.
+  program declares no tool), ``temp_c``/``payload_kg``/``time_s`` (where the model reads them) → 201 ``{id,
+  files: {name: text}, rows, warnings, targets, corrected, not_corrected, outside}``: stored as a done job of kind
+  ``program_filter`` with the filtered files as its artifacts.
 - ``GET /api/programs/filtered``, ``GET /api/programs/filtered/{id}`` — the stored ones (oldest first), one;
   ``GET /api/programs/filtered/{id}/files/{name}`` one filtered file as a download, in its upload's encoding.
 """
@@ -64,8 +65,9 @@ def measurement_program(store: StoreDep, registry: RegistryDep, body: Measuremen
 
 async def _upload(f: UploadFile, limit: int) -> tuple[str, str, str]:
     """(a file name only, text, encoding) of an uploaded program; 413 past the size limit."""
-    from kinematics.programs.common import decode
+    from kinematics.programs.common import MAX_PROGRAM_BYTES, decode
 
+    limit = min(limit, MAX_PROGRAM_BYTES)
     raw = await f.read(limit + 1)
     name = Path(f.filename or "program").name  # a name only: nothing of it reaches the file system
     if len(raw) > limit:
@@ -79,8 +81,12 @@ async def filter_upload(store: StoreDep, registry: RegistryDep, settings: Settin
                         file: Annotated[UploadFile, File()], calibration: Annotated[str, Form()],
                         dat: Annotated[UploadFile | None, File()] = None,
                         format: Annotated[str | None, Form(pattern="^(krl|rapid|urscript|gcode)$")] = None,
-                        tcp: Annotated[str | None, Form()] = None) -> dict:
-    """An uploaded program's Cartesian targets corrected through a done calibration; kept in the history."""
+                        tcp: Annotated[str | None, Form()] = None,
+                        temp_c: Annotated[float | None, Form(ge=-100, le=200)] = None,
+                        payload_kg: Annotated[float | None, Form(ge=0, le=1e5)] = None,
+                        time_s: Annotated[float | None, Form(ge=-1e9, le=1e9)] = None) -> dict:
+    """An uploaded program's Cartesian targets corrected through a done calibration; kept in the history.
+    ``temp_c``, ``payload_kg``, ``time_s``: the context of every target where the model reads it."""
     from .page import _done_calibration
 
     j = _done_calibration(store, calibration)
@@ -88,11 +94,12 @@ async def filter_upload(store: StoreDep, registry: RegistryDep, settings: Settin
     files = [await _upload(file, settings.max_upload)]
     if dat is not None:
         files.append(await _upload(dat, settings.max_upload))
-    return await run_in_threadpool(_filter, store, robot, calibration, files, format, tcp or None)
+    given = {"temp_c": temp_c, "payload_kg": payload_kg, "time_s": time_s}
+    return await run_in_threadpool(_filter, store, robot, calibration, files, format, tcp or None, given)
 
 
 def _filter(store: Store, robot: Robot, cid: str, uploads: list[tuple[str, str, str]], fmt: str | None,
-            tcp: str | None) -> dict:
+            tcp: str | None, given: dict[str, float | None]) -> dict:
     from kinematics.programs import filter_program, format_of, language
 
     from .page import _model_of
@@ -102,7 +109,7 @@ def _filter(store: Store, robot: Robot, cid: str, uploads: list[tuple[str, str, 
         from kinematics.errors import CockpitError
 
         raise CockpitError(f"{uploads[0][0]}: the program and its .dat have the same name")
-    res = filter_program(language(fmt), {n: t for n, t, _ in uploads}, _model_of(store, robot, cid), tcp,
+    res = filter_program(language(fmt), {n: t for n, t, _ in uploads}, _model_of(store, robot, cid), tcp, given,
                          source=uploads[0][0])
     summary = {"targets": len(res.rows), "corrected": sum(r["status"] == "corrected" for r in res.rows),
                "not_corrected": len(res.not_corrected), "outside": len(res.outside)}

@@ -29,7 +29,9 @@ NUMBER = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
 MAX_PROGRAM_BYTES = 8 * 1024 * 1024
 """A program (every file of it) larger than this is refused: a robot program of 100,000 motions is ~6 MB."""
 MAX_TARGETS = 100_000
-"""Targets per program; the read stops beyond."""
+"""Targets (motions) per program; more are refused."""
+MAX_PROGRAM_LINES = 1_000_000
+"""Lines per program file; more are refused."""
 LABEL = re.compile(r"[^A-Za-z0-9_.+-]")
 """What a pose id may keep in a comment, message or string of a program (anything else becomes ``_``)."""
 
@@ -177,6 +179,9 @@ def decode(raw: bytes, path: str) -> tuple[str, str]:
         raise DataFileError(path, None, f"larger than {MAX_PROGRAM_BYTES // (1024 * 1024)} MiB: not a robot program")
     if b"\x00" in raw:
         raise DataFileError(path, line_of(raw.decode("latin-1"), raw.index(b"\x00")), "a NUL byte: not a text file")
+    lines = raw.count(b"\n")
+    if lines > MAX_PROGRAM_LINES:
+        raise DataFileError(path, MAX_PROGRAM_LINES + 1, f"more than {MAX_PROGRAM_LINES} lines: the filter's limit")
     try:
         return raw.decode("utf-8"), "utf-8"
     except UnicodeDecodeError:

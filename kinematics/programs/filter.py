@@ -20,12 +20,13 @@ import numpy as np
 
 from ..compensate import compensated_ik, model_for_tcp, model_with_tcp
 from ..envelope import Envelope
+from ..errors import DataFileError
 from ..model import Context, FlexibleModel
 from ..prediction import context_for, limits
 from ..robot import Robot
 from ..tcps import find_tcp
 from ..transforms import Array, inv_T, make_T, rotation_angle
-from .common import Target, axis_names
+from .common import MAX_TARGETS, Target, axis_names
 
 UNCHANGED_MM, UNCHANGED_DEG = 5e-4, 2e-5
 """A target whose correction is below both [mm, deg] stays as written (a few times the IK's tolerance, 0.1 µm and
@@ -127,6 +128,10 @@ def filter_program(language: ModuleType, files: dict[str, str], model: FlexibleM
     ``payload_kg``, ``time_s`` of every target where the model reads them."""
     robot = model.robot
     targets = language.targets(files, robot)
+    if len(targets) > MAX_TARGETS:
+        t = targets[MAX_TARGETS]
+        raise DataFileError(t.file, t.used or t.line, f"more than {MAX_TARGETS} targets: the filter's limit (split the "
+                            "program)")
     root = robot.T_world_base if language.ROOT == "base" else np.eye(4)
     frames = {i: root @ (np.eye(4) if t.base is None else t.base) for i, t in enumerate(targets) if t.T is not None}
     T_world = {i: frames[i] @ t.T for i, t in enumerate(targets) if t.T is not None}

@@ -266,6 +266,4 @@ def targets(files: dict[str, str], robot: Robot) -> list[Target]:
                         if t is not None:
                             out.append(t)
             at += len(raw)
-            if len(out) > 100_000:
-                raise DataFileError(f, n, "more than 100000 motions: the filter's limit")
     return out
