@@ -54,6 +54,8 @@ nav:
       - Add a robot (URDF + cell file): howto/add-a-robot.md
       - Add an effect: howto/add-an-effect.md
       - Add an area to the REST API: howto/add-a-route.md
+      - Connect a real cell: howto/connect-a-real-cell.md
+      - Import tracker exports: howto/import-tracker-exports.md
       - Run a study on a cluster: howto/cluster.md
       - Run with Docker: howto/docker.md
   - Concepts:
