@@ -184,7 +184,13 @@ async function refreshHistory() {
     d.verdict ? ` · ${d.verdict}: ${fmt(d.baseline_rms_mm)} → ${fmt(d.remaining_rms_mm)} mm` : "",
     d.added && d.added.length ? h("div", { class: "hint" }, "added " + d.added.join(", ")) : "",
     d.status === "failed" ? h("div", { class: "err small" }, d.error || "") : "", h("div", { class: "hint" }, when(d.created))));
+  section("Filtered programs", hs.programs || [], (g) => h("li", { "data-id": g.id }, `${g.program} (${g.format})`,
+    ` · ${g.corrected}/${g.targets} corrected`, g.not_corrected ? h("span", { class: "err" }, `, ${g.not_corrected} not`) : "",
+    ` · calibration ${g.calibration} `, ...Object.keys(g.encodings || {}).map((n) => h("a", {
+      class: "mini", download: n, href: `/api/programs/filtered/${encodeURIComponent(g.id)}/files/${encodeURIComponent(n)}` }, n)),
+    h("div", { class: "hint" }, when(g.created))));
 }
+window.addEventListener("cockpit:history", () => refreshHistory());  // static/programs.js filtered one
 function datasetName(id) {
   const d = state.history && state.history.datasets.find((x) => x.id === id || x.duplicates.includes(id));
   return d ? d.name : `dataset ${id}`;
