@@ -284,6 +284,10 @@ class _Matcher:
         if t is not None and self.offset is None:
             self.offset = self.mapping.time_offset_s if self.mapping.time_offset_s is not None else t - read0
         tp = None if t is None or self.offset is None else t - self.offset
+        lo, hi, _ = RANGES["time_s"]
+        if tp is not None and not lo <= tp <= hi:
+            raise _Skip(f"time {tp:g} s on the program's clock is outside the plausible range ±{hi:g} s (time_offset_s "
+                        f"{self.offset:g} s)")
         if self.mapping.match == "id":
             key = {_pose_key(p): k for k, p in enumerate(self.ids)}.get(_pose_key(pose or ""))
             if key is None:

@@ -159,7 +159,8 @@ def test_every_row_that_does_not_match_is_named_with_its_line(full: Collection) 
             "S3;2.5;0.1",                           # 8
             f"S3;2.5;0.1;200;{t + 8};20",           # 9 200 m
             f"S3;2.5;0.1;0.3;{t + 8};300",          # 10
-            f"S3;2.5;0.1;0.3;{t + 8};20"]           # 11 matched
+            f"S3;2.5;0.1;0.3;{t + 8};20",           # 11 matched
+            f"S3;2.5;0.1;0.3;{t + 2e9};20"]         # 12 a clock off by 63 years
     imp = import_export("e.txt", ROBOT, full.ids, full.q, mapping, text="\n".join(rows) + "\n")
     arrive, leave = schedule(ROBOT, full.q)
     assert [r.line for r in imp.readings] == [2, 11]
@@ -174,6 +175,7 @@ def test_every_row_that_does_not_match_is_named_with_its_line(full: Collection) 
         "e.txt:8: 3 fields: no column 4 (z)",
         "e.txt:9: z = 200000 mm is outside the plausible range ±100000 mm (units = 'm')",
         "e.txt:10: temp 300 °C is outside the plausible range -100 … 200 °C",
+        "e.txt:12: time 2e+09 s on the program's clock is outside the plausible range ±1e+09 s (time_offset_s 0 s)",
     ]
     assert imp.warnings[-1].startswith(f"e.txt: {len(full.ids) - 1} of the pose set's {len(full.ids)} poses have no "
                                        "reading: 2, 3")
