@@ -52,3 +52,41 @@ def test_bench_real_data_quick(capsys, monkeypatch):
     nominal = float(re.search(r"^nominal .*?([\d.]+)\s+0\.99$", out, re.M).group(1))
     # the README's independent reference: 0.99 mm nominal, 0.49 mm rigid on the held-out poses
     assert abs(nominal - 0.99) < 0.03 and abs(rigid - 0.49) < 0.03
+
+
+def _cockpit_lines(markdown: str) -> list[list[str]]:
+    """The `cockpit …` command lines of a page's sh blocks, as argument lists."""
+    import shlex
+
+    blocks = re.findall(r"```sh\n(.*?)```", markdown, re.S)
+    return [shlex.split(line.split("#")[0])[1:] for b in blocks for line in b.splitlines()
+            if line.startswith("cockpit ")]
+
+
+def _targets(markdown: str) -> str:
+    """The CLI tutorial's target file (its text block that starts with the target header)."""
+    return next(b for b in re.findall(r"```text\n(.*?)```", markdown, re.S) if b.startswith("pose,x,y,z,rx,ry,rz"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", ["README.md", "docs/tutorial/cli.md"])
+def test_the_documented_commands_run(page, tmp_path, monkeypatch, capsys):
+    """The README's CLI quick path and the CLI tutorial, command by command as written (the README's 200 poses cut
+    to 60 to stay quick); the program they compensate is the tutorial's target file."""
+    from app.cli import main
+
+    text = (REPO / page).read_text()
+    lines = _cockpit_lines(text)
+    assert [a[0] for a in lines][:4] == ["poses", "simulate", "calibrate", "diagnose"] and ["compensate"] in [
+        a[:1] for a in lines]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "targets.csv").write_text(_targets((REPO / "docs" / "tutorial" / "cli.md").read_text()))
+    for args in lines:
+        if args[0] == "serve":
+            continue
+        args = ["60" if a == "200" and args[0] == "poses" else a for a in args]
+        assert main(args) == 0, f"cockpit {' '.join(args)}: {capsys.readouterr().err[-2000:]}"
+    for f in ("poses.csv", "meas.csv", "params.json", "report.json", "diagnosis.json", "joints.csv", "calibrated.urdf"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    joints = (tmp_path / "joints.csv").read_text()
+    assert joints.count("\nhole") == 3 and ",true,true," in joints
