@@ -257,3 +257,25 @@ def test_latin1_bytes_and_a_tool_the_program_does_not_declare(tmp_path, capsys, 
     a, b = src.split(b"\r\n"), out.read_bytes().split(b"\r\n")
     assert b[1] == a[1] and b"cockpit: corrected" in b[3] and [x for k, x in enumerate(b) if k != 3] == [
         x for k, x in enumerate(a) if k != 3]
+
+
+def test_an_ilf_fold_takes_tool_and_base_from_its_fdat(calibrated):
+    """KSS inline forms: ``FDAT_ACT=FP1`` names the motion's tool and base by number (``TOOL_NO``, ``BASE_NO``):
+    base 0 is the world (corrected), tool 1 lives in the controller (the calibration's TCP, said); a base number
+    other than 0 leaves the target as written."""
+    src = ("DEF ilf( )\r\n"
+           ";FOLD LIN P1 CONT Vel=2 m/s CPDAT1 Tool[1] Base[0];%{PE}%R 8.3.31,%MKUKATPBASIS,%CMOVE,%VLIN,%P 1:LIN\r\n"
+           "$BWDSTART=FALSE\r\nLDAT_ACT=LCPDAT1\r\nFDAT_ACT=FP1\r\nBAS(#CP_PARAMS,2)\r\nLIN XP1 C_DIS\r\n;ENDFOLD\r\n"
+           "FDAT_ACT=FP2\r\nLIN XP2\r\nEND\r\n")
+    dat = ("DEFDAT ilf\r\n"
+           "DECL E6POS XP1={X 2500.0,Y 2500.0,Z 1200.0,A 0.0,B 90.0,C 0.0,S 2,T 10,E1 2000.0,E2 0.0}\r\n"
+           'DECL FDAT FP1={TOOL_NO 1,BASE_NO 0,IPO_FRAME #BASE,POINT2[] " "}\r\n'
+           "DECL E6POS XP2={X 2400.0,Y 2500.0,Z 1200.0,A 0.0,B 90.0,C 0.0,S 2,T 10,E1 2000.0,E2 0.0}\r\n"
+           'DECL FDAT FP2={TOOL_NO 1,BASE_NO 2,IPO_FRAME #BASE,POINT2[] " "}\r\nENDDAT\r\n')
+    res = filter_program(LANGUAGES["krl"], {"ilf.src": src, "ilf.dat": dat}, calibrated["kr360-rail"][1])
+    assert [(r["file"], r["line"], r["status"]) for r in res.rows] == [("ilf.dat", 2, "corrected"),
+                                                                        ("ilf.dat", 4, "not corrected")]
+    assert res.rows[1]["reason"].startswith("base 2 (BASE_DATA[2]) lives in the controller, not the program")
+    assert res.warnings == ["ilf.src:5 (FP1): tool 1 (TOOL_DATA[1]) lives in the controller, not the program: the "
+                            "calibration's TCP (--tcp) is used"]
+    assert res.files["ilf.src"] == src and res.files["ilf.dat"].split("\r\n")[2:3] == dat.split("\r\n")[2:3]

@@ -228,8 +228,9 @@ def _point(arg: str, at: int, f: str, text: str, line: int, decls: dict, files: 
     t = Target(tf, line_of(files[tf], a), a, b, T, axes, used=line)
     if T is not None:
         t.tool, t.base, t.not_corrected = st.tool, st.base, st.base_why
-        if st.tool is None and st.tool_why and st.tool_why not in st.warned:
-            st.warned.add(st.tool_why)
+        said = st.tool_why.split(": ", 1)[-1]  # once per tool, not per motion of an ILF program
+        if st.tool is None and st.tool_why and said not in st.warned:
+            st.warned.add(said)
             t.warnings.append(f"{st.tool_why}: the calibration's TCP (--tcp) is used")
     return t
 
