@@ -244,11 +244,10 @@ def schedule(robot: Robot, q: Array, times: Array | None = None, settle_s: float
     return arrive, arrive + settle_s + dwell
 
 
-def _by_time(t: float, arrive: Array, leave: Array, tol: float, ids: list[str]) -> int:
-    order = np.argsort(arrive, kind="stable")
-    lo, hi = arrive[order] - tol, leave[order] + tol
-    k = int(np.searchsorted(lo, t, side="right")) - 1
-    if k >= 0 and t <= hi[k]:
+def _by_time(t: float, arrive: Array, leave: Array, order: np.ndarray, tol: float, ids: list[str]) -> int:
+    """The pose whose window holds ``t`` (``order``: the poses by arrival), or :class:`_Skip` naming its neighbours."""
+    k = int(np.searchsorted(arrive[order], t + tol, side="right")) - 1
+    if k >= 0 and t <= leave[order[k]] + tol:
         return int(order[k])
     before = f"after pose {ids[order[k]]} (still until {leave[order[k]]:.1f} s)" if k >= 0 else "before pose " \
         f"{ids[order[0]]} (still from {arrive[order[0]]:.1f} s)"
@@ -278,6 +277,13 @@ class _Matcher:
     offset: float | None = None
     current: int = -1
     last: int = -1
+    by_key: dict[str, int] = field(default_factory=dict)
+    by_arrival: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    def __post_init__(self) -> None:
+        self.by_key = {_pose_key(p): k for k, p in enumerate(self.ids)}
+        if self.window is not None:
+            self.by_arrival = np.argsort(self.window[0], kind="stable")
 
     def pose(self, target: str, t: float | None, pose: str | None, read0: float) -> tuple[int, float | None]:
         """(pose index, time on the program's clock) of a row."""
@@ -289,14 +295,14 @@ class _Matcher:
             raise _Skip(f"time {tp:g} s on the program's clock is outside the plausible range ±{hi:g} s (time_offset_s "
                         f"{self.offset:g} s)")
         if self.mapping.match == "id":
-            key = {_pose_key(p): k for k, p in enumerate(self.ids)}.get(_pose_key(pose or ""))
+            key = self.by_key.get(_pose_key(pose or ""))
             if key is None:
                 raise _Skip(f"pose {pose!r} is not in the pose set ({len(self.ids)} poses: "
                             f"{', '.join(self.ids[:5])}{', …' if len(self.ids) > 5 else ''})")
             return key, tp
         if self.mapping.match == "time":
             assert self.window is not None and tp is not None
-            return _by_time(tp, *self.window, self.mapping.time_tolerance_s, self.ids), tp
+            return _by_time(tp, *self.window, self.by_arrival, self.mapping.time_tolerance_s, self.ids), tp
         rank = self.order.index(target)
         if self.current < 0 or rank <= self.last:
             self.current += 1
