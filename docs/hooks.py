@@ -124,6 +124,47 @@ def _body(op: dict) -> str:
     return "; ".join(out)
 
 
+def _type(s: dict) -> str:
+    """A JSON schema's type in a few words."""
+    if "$ref" in s:
+        return s["$ref"].rsplit("/", 1)[-1]
+    if "anyOf" in s:
+        return " or ".join(_type(x) for x in s["anyOf"])
+    if s.get("type") == "array":
+        n = s.get("minItems")
+        return f"array of {_type(s.get('items', {}))}" + (f" ({n})" if n is not None and n == s.get("maxItems") else "")
+    if "enum" in s:
+        return " \\| ".join(f"`{v}`" for v in s["enum"])
+    return str(s.get("type", "any"))
+
+
+def _limits(s: dict) -> str:
+    parts = [f"{k} {s[k]:g}" for k in ("minimum", "maximum") if isinstance(s.get(k), (int, float)) and abs(s[k]) < 1e15]
+    if "pattern" in s:
+        parts.append(f"`{s['pattern']}`")
+    return ", ".join(parts)
+
+
+def _fields(doc: dict, op: dict) -> list[str]:
+    """The request body's fields (name, type, default, limits, description) from its component schema."""
+    rows = []
+    for c in op.get("requestBody", {}).get("content", {}).values():
+        ref = c.get("schema", {}).get("$ref", "")
+        schema = doc.get("components", {}).get("schemas", {}).get(ref.rsplit("/", 1)[-1], {}) if ref else {}
+        required = set(schema.get("required", []))
+        for name, s in schema.get("properties", {}).items():
+            default = "required" if name in required else (json.dumps(s["default"]) if "default" in s else "")
+            rows.append(f"| `{name}` | {_cell(_type(s))} | {_cell(default)} | {_cell(_limits(s))} | "
+                        f"{_cell(s.get('description', ''))} |")
+    return ["| field | type | default | limits | what |", "|---|---|---|---|---|", *rows, ""] if rows else []
+
+
+def _answer(code: str, r: dict) -> str:
+    refs = [c.get("schema", {}).get("$ref", "") for c in r.get("content", {}).values()]
+    schema = next((ref.rsplit("/", 1)[-1] for ref in refs if ref), "")
+    return f"{code} {_cell(r.get('description', ''))}" + (f" (`{schema}`)" if schema else "")
+
+
 def rest_reference(doc: dict | None = None) -> str:
     """The REST API, from the app's OpenAPI document."""
     doc = doc or openapi_document()
@@ -143,8 +184,8 @@ def rest_reference(doc: dict | None = None) -> str:
                         f"{_cell(p.get('description', p.get('schema', {}).get('title', '')))} |" for p in params]
                 out += [""]
             if "requestBody" in op:
-                out += [f"Body: {_cell(_body(op))}", ""]
-            answers = ", ".join(f"{code} {_cell(r.get('description', ''))}" for code, r in op["responses"].items())
+                out += [f"Body: {_cell(_body(op))}", "", *_fields(doc, op)]
+            answers = ", ".join(_answer(code, r) for code, r in op["responses"].items())
             out += [f"Answers: {answers}."]
     return "\n".join(out) + "\n"
 

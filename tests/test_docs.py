@@ -58,6 +58,13 @@ def test_the_rest_reference_names_every_route():
     assert len(routes) > 25 and ("GET", "/api/health") in routes and ("DELETE", "/api/robots/{name}") in routes
     missing = [f"{m} {p}" for m, p in routes if f"\n## {m} {p}\n" not in text]
     assert missing == []
+    sections = _sections(text)
+    schemas = doc["components"]["schemas"]
+    fields = [(f"{m.upper()} {p}", name) for p, ops in doc["paths"].items() for m, op in ops.items()
+              for c in op.get("requestBody", {}).get("content", {}).values() if "$ref" in c.get("schema", {})
+              for name in schemas[c["schema"]["$ref"].rsplit("/", 1)[-1]].get("properties", {})]
+    assert ("POST /api/posesets", "volume") in fields
+    assert [f for f in fields if f"| `{f[1]}` |" not in sections[f[0]]] == []
 
 
 def test_the_reference_pages_hold_their_generated_parts():
