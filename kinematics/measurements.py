@@ -169,9 +169,10 @@ def _lines(path: str | Path, text: str | None, spath: str) -> Iterator[tuple[int
         yield from _parse_lines(source, spath)
 
 
-def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, list[str]]]:
+def text_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, str]]:
+    """(line number, text without its line end) of every physical line, read one at a time; a line ended by a CR
+    alone, longer than :data:`MAX_LINE_CHARS` or not UTF-8 ends the read (:class:`DataFileError`)."""
     n = 0
-    rows = 0
     while True:
         raw = source.readline(MAX_LINE_CHARS + 1)
         if not raw:
@@ -182,7 +183,12 @@ def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, 
                                 "'CSV (Macintosh)'): save it with LF or CRLF line endings ('CSV UTF-8')")
         if len(raw) > MAX_LINE_CHARS and raw[-1:] not in (b"\n", "\n"):
             raise DataFileError(path, n, f"the line is longer than {MAX_LINE_CHARS} characters")
-        text = _decode_line(raw, path, n)
+        yield n, _decode_line(raw, path, n)
+
+
+def _parse_lines(source: IO[bytes] | IO[str], path: str) -> Iterator[tuple[int, list[str]]]:
+    rows = 0
+    for n, text in text_lines(source, path):
         if not text.strip() or text.lstrip().startswith("#"):
             continue
         if "\x00" in text:

@@ -40,14 +40,13 @@ from .errors import DataFileError
 from .measurements import (
     _NUMBER,
     LENGTH_RANGE_MM,
-    MAX_LINE_CHARS,
     MAX_ROWS,
     RANGES,
     Dataset,
-    _decode_line,
     _open,
     format_measurements,
     read_measurements,
+    text_lines,
 )
 from .poses import READ_S, SETTLE_S, move_time
 from .robot import Robot
@@ -124,21 +123,13 @@ def _split(text: str, sep: str | None, path: str, line: int) -> list[str]:
 
 def export_rows(path: str | Path, mapping: Mapping, text: str | None = None) -> list[tuple[int, list[str]]]:
     """(line number, cells) of every line the mapping reads: after ``skip_rows``, without blank and comment lines;
-    the header (if any) first. A line longer than the measurement reader's limit, not UTF-8, with a NUL, or more
-    data rows than its limit stop the read (:class:`DataFileError`)."""
+    the header (if any) first. What the measurement reader refuses stops the read (:class:`DataFileError`): a
+    line ended by a CR alone, longer than its limit, not UTF-8 or with a NUL, more data rows than its limit."""
     spath = str(path)
     out: list[tuple[int, list[str]]] = []
     sep: str | None | bool = False  # not chosen yet
     with _open(path, text) as source:
-        n = 0
-        while True:
-            raw = source.readline(MAX_LINE_CHARS + 1)
-            if not raw:
-                break
-            n += 1
-            if len(raw) > MAX_LINE_CHARS and raw[-1:] not in (b"\n", "\n"):
-                raise DataFileError(spath, n, f"the line is longer than {MAX_LINE_CHARS} characters")
-            line = _decode_line(raw, spath, n)
+        for n, line in text_lines(source, spath):
             if n <= mapping.skip_rows or not line.strip() or (mapping.comment and
                                                                 line.lstrip().startswith(mapping.comment)):
                 continue

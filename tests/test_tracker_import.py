@@ -301,3 +301,13 @@ def test_the_rest_import_previews_then_stores(tmp_path: Path) -> None:
         assert bad.status_code == 422 and bad.json() == {"detail": "m.toml: units: Input should be 'mm', 'm' or 'in', "
                                                                    "got 'cm'"}
         assert c.post("/api/datasets/import", files=files, data={"poseset": "nope"}).status_code == 404
+
+
+def test_what_the_measurement_reader_refuses_stops_the_import(full: Collection, tmp_path: Path) -> None:
+    m = parse_mapping('skip_rows = 2\n[columns]\ntarget = 1\nx = 2\ny = 3\nz = 4\n', "t.toml")
+    (tmp_path / "mac.txt").write_bytes(b"title\rjob\rS1,1,2,3\r")
+    with pytest.raises(DataFileError, match=r"mac.txt:1: the lines end in a carriage return \(CR\) alone"):
+        import_export(tmp_path / "mac.txt", ROBOT, full.ids, full.q, m)
+    with pytest.raises(DataFileError) as e:
+        import_export("e.txt", ROBOT, full.ids, full.q, m, text="title\njob\n\n")
+    assert str(e.value) == "e.txt: no rows to read after the 2 skipped lines"
