@@ -311,3 +311,21 @@ def test_what_the_measurement_reader_refuses_stops_the_import(full: Collection, 
     with pytest.raises(DataFileError) as e:
         import_export("e.txt", ROBOT, full.ids, full.q, m, text="title\njob\n\n")
     assert str(e.value) == "e.txt: no rows to read after the 2 skipped lines"
+
+
+def test_clock_time_stamps_with_a_time_format(gappy: Collection) -> None:
+    """Time stamps as the tracker's wall clock (``2026-11-03 10:00:07.000``) through ``time_format``."""
+    from datetime import datetime, timedelta
+
+    start = datetime(2026, 11, 3, 10, 0, 0)
+    lines = export(gappy, ";", ",", 1e-3).splitlines()
+    clock = [lines[0]] + [";".join([*r.split(";")[:4], (start + timedelta(seconds=float(t))).strftime(
+        "%Y-%m-%d %H:%M:%S.%f"), r.split(";")[5]]) for r, t in zip(lines[1:], gappy.t_obs, strict=True)]
+    mapping = parse_mapping(TIME_MAPPING.replace('match = "time"', 'match = "time"\ntime_format = "%Y-%m-%d %H:%M:%S.%f"'),
+                            "clock.toml")
+    imp = import_export("clock.txt", ROBOT, gappy.ids, gappy.q, mapping, text="\n".join(clock) + "\n")
+    assert imp.unmatched == []
+    same_dataset(imp.dataset, gappy.ref)
+    bad = import_export("clock.txt", ROBOT, gappy.ids, gappy.q, mapping, text="\n".join(clock) + "\nS1;1;2;3;10:00;4\n")
+    assert bad.unmatched == [f"clock.txt:{len(clock) + 1}: time '10:00' does not fit time_format "
+                             "'%Y-%m-%d %H:%M:%S.%f'"]
