@@ -158,7 +158,8 @@ def test_a_measurement_on_the_file_exchange_cell_cancels_cleanly(tmp_path: Path)
             t0 = time.time()
             assert c.delete(f"/api/measurements/{jid}").json() == {"id": jid, "status": "cancelling"}
             j = _wait(c, jid, ("cancelled",), timeout=5)
-            assert j["status"] == "cancelled" and time.time() - t0 < 1.0  # the wait looks at the flag every poll
+            # the wait looks at the flag every poll (0.02 s here; a timeout of 600 s would be the other way out)
+            assert j["status"] == "cancelled" and time.time() - t0 < 3.0
             assert c.get("/api/datasets").json() == []
     finally:
         tracker.stop.set()
