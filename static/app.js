@@ -105,7 +105,7 @@ async function refreshRobots(select) {
 }
 function header() {
   const r = robotInfo();
-  $("cell").textContent = r ? `${r.name}: ${r.description || ""} · simulated cell with a laser tracker` : state.robot;
+  $("cell").textContent = r ? `${r.name}: ${r.description || ""} · ${state.cell || "simulated cell with a laser tracker"}` : state.robot;
   $("history-robot").textContent = `(${state.robot})`;
 }
 /** Everything of the previous robot leaves the steps: pose set, data, results, exports, plots, messages. */
@@ -654,6 +654,7 @@ window.addEventListener("hashchange", () => location.reload());
     const hh = await api("/health"); $("health").textContent = hh.status;
     watchWarmup();
     const c = await api("/cell");
+    state.cell = c.description;  // the cell the server drives (cockpit serve --cell), named in the header
     if (c.headless) { $("scene").hidden = true; $("scene-off").hidden = false; }
     else $("scene").src = c.scene_url;  // the 3D scene through this server (behind the token)
     const want = readHash();
