@@ -279,3 +279,15 @@ def test_an_ilf_fold_takes_tool_and_base_from_its_fdat(calibrated):
     assert res.warnings == ["ilf.src:5 (FP1): tool 1 (TOOL_DATA[1]) lives in the controller, not the program: the "
                             "calibration's TCP (--tcp) is used"]
     assert res.files["ilf.src"] == src and res.files["ilf.dat"].split("\r\n")[2:3] == dat.split("\r\n")[2:3]
+
+
+def test_the_howto_shows_what_the_filter_writes(calibrated):
+    """docs/howto/robot-programs.md: every corrected line it shows is a line of a golden program filtered with the
+    tests' calibration, byte for byte."""
+    doc = (Path(__file__).parents[1] / "docs" / "howto" / "robot-programs.md").read_text()
+    shown = [ln for ln in doc.splitlines() if "cockpit: corrected" in ln]
+    written = set()
+    for names, fmt, robot_name, _ in CASES:
+        res = filter_program(LANGUAGES[fmt], _files(names), calibrated[robot_name][1])
+        written |= {ln for text in res.files.values() for ln in text.splitlines()}
+    assert len(shown) >= 4 and [ln for ln in shown if ln not in written] == []
