@@ -7,6 +7,8 @@ site_description: Calibrate large serial robots from laser-tracker measurements,
 docs_dir: docs
 site_dir: site
 strict: true
+validation:          # with strict, a link to a missing page or heading fails the build
+  anchors: warn
 exclude_docs: |
   hooks.py
   screenshots.py
@@ -56,6 +58,7 @@ nav:
       - Add an area to the REST API: howto/add-a-route.md
       - Connect a real cell: howto/connect-a-real-cell.md
       - Import tracker exports: howto/import-tracker-exports.md
+      - Robot programs out and back: howto/robot-programs.md
       - Run a study on a cluster: howto/cluster.md
       - Run with Docker: howto/docker.md
   - Concepts:
