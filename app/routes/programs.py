@@ -25,13 +25,17 @@ from pydantic import BaseModel, Field
 
 from kinematics.robot import Robot
 
-from ..errors import ERRORS, NotFound, TooLarge
+from ..errors import ERRORS, NotFound, Responses, TooLarge
 from ..store import Store
 from .deps import RegistryDep, SettingsDep, StoreDep
 from .jobs import need_job
 
 router = APIRouter(prefix="/programs", tags=["programs"], responses=ERRORS)
 KIND = "program_filter"
+PROGRAM: Responses = {200: {"description": "the program (KRL's .src and .dat: a zip of both)", "content": {
+    "text/plain": {"schema": {"type": "string"}}, "application/zip": {"schema": {"type": "string", "format": "binary"}}}}}
+FILTERED: Responses = {200: {"description": "the filtered file, in its upload's encoding", "content": {
+    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}}
 
 
 class MeasurementProgram(BaseModel):
@@ -41,7 +45,7 @@ class MeasurementProgram(BaseModel):
     name: str = Field("cockpit_meas", pattern="^[A-Za-z][A-Za-z0-9_]{0,23}$")
 
 
-@router.post("/measurement")
+@router.post("/measurement", response_class=Response, responses=PROGRAM)
 def measurement_program(store: StoreDep, registry: RegistryDep, body: MeasurementProgram) -> Response:
     """The measurement program of a stored pose set, as a download."""
     from kinematics.measurements import read_poses
@@ -135,7 +139,7 @@ def filtered_one(store: StoreDep, fid: str) -> dict:
     return {"id": fid, "created": j["created"], **(j["params"] or {}), **(j["result"] or {})}
 
 
-@router.get("/filtered/{fid}/files/{name}")
+@router.get("/filtered/{fid}/files/{name}", response_class=Response, responses=FILTERED)
 def filtered_file(store: StoreDep, fid: str, name: str) -> Response:
     """One filtered file as a download, in the encoding it was uploaded in (byte for byte but the corrections)."""
     from kinematics.programs.common import label
