@@ -189,6 +189,14 @@ def test_a_malformed_target_is_named_by_file_and_line(tmp_path, capsys, calibrat
     assert not out.exists()
 
 
+def test_the_program_itself_is_never_overwritten(tmp_path, capsys, calibrated):
+    shutil.copy(DATA / "kr360.nc", tmp_path / "p.nc")
+    before = (tmp_path / "p.nc").read_bytes()
+    assert main(["filter", str(tmp_path / "p.nc"), "--params", str(calibrated["kr360-rail"][0]), "--out",
+                 str(tmp_path / "." / "p.nc")]) == 2
+    assert "that is the program itself" in capsys.readouterr().err and (tmp_path / "p.nc").read_bytes() == before
+
+
 def test_unknown_format_and_missing_file(tmp_path, capsys, calibrated):
     (tmp_path / "p.txt").write_text("PTP HOME\n")
     params = str(calibrated["kr360-rail"][0])

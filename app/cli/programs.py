@@ -66,6 +66,13 @@ def cmd_filter(args: argparse.Namespace) -> int:
     paths = {src: out}
     if fmt == "krl" and (other := _partner(src)) is not None:
         paths[other] = out.with_suffix(other.suffix)
+    same = [str(p) for p, d in paths.items() if d.resolve() == p.resolve()]
+    if same:
+        raise CockpitError(f"--out {out}: that is the program itself ({same[0]}): write the filtered one elsewhere "
+                           "(the original is what its corrections are measured from)")
+    if fmt == "krl" and out.stem.lower() != src.stem.lower():
+        warn([f"--out {out}: a KRL program's DEF name is its file's name ({src.stem}): keep the name, in another "
+              "folder"])
     texts = {str(p): read_file(p) for p in paths}
     robot, model = params_model(args)
     given = {"temp_c": args.temp_c, "payload_kg": args.payload_kg, "time_s": args.time_s}
@@ -103,7 +110,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--out", dest="out_dir", required=True, metavar="DIR", help="the folder to write the program to")
     s.set_defaults(func=cmd_program)
 
-    f = sub.add_parser("filter", help="a robot program's Cartesian targets corrected through a calibration")
+    f = sub.add_parser("filter", help="a robot program's Cartesian targets corrected through a calibration",
+                       description="Every Cartesian target of PROGRAM replaced by the one that puts the calibrated "
+                                   "TCP on it; everything else byte for byte. Exit 0: every target corrected "
+                                   "(outside the envelope: warned); 1: a target not corrected (left as written, "
+                                   "with a comment); 2: bad input, or --outside refuse and a target outside.")
     f.add_argument("program", help="PROGRAM: KRL .src (its .dat beside it is filtered too), RAPID .mod, URScript "
                                    ".script, G-code .nc")
     f.add_argument("--params", required=True)
