@@ -50,8 +50,8 @@ class Target:
     T: Array | None = None
     """(4, 4) Cartesian target ``T_frame_tcp`` [m] in the program's frame (``base``); None: a joint target."""
     q: dict[str, float] = field(default_factory=dict)
-    """A joint target: axis name (``A1``…, ``E1``…) → value in the program's units; a Cartesian one: its external
-    axes where it gives them (``E1`` [mm])."""
+    """A joint target: axis name (``A1``…, ``E1``…) → value [deg, mm] (URScript's radians converted); a Cartesian
+    one: its external axes where it gives them (``E1`` [mm])."""
     tool: Array | None = None
     """``T_flange_tcp`` (4, 4) [m] the program declares for this motion; None: the calibration's TCP."""
     base: Array | None = None
