@@ -1,13 +1,16 @@
 """Diagnosis checked on data whose effect was withheld: a suite of simulated cells, diagnosed blind.
 
-    python bench/diagnosis.py [--quick] [--cases NAME,NAME]
+    python bench/diagnosis.py [--quick] [--cases NAME,NAME] [--case SUBSTRING]
 
 Each case simulates the default robot with the effects of the diagnosed model (random, realistic sizes) plus
 one effect the model does not contain, at realistic magnitude (some at the edge of detectability: thermal growth
 of 3.5 °C over a 3-hour collection), measured by a tracker with σ = 15 µm + 6 µm/m: 200 training poses, 300
 held-out poses in a 4 m × 1.7 m × 2 m volume. Also: effect-free data (false alarms), an effect outside the
-vocabulary (an axis tilt whose direction turns at twice the joint angle), and the seed's own story (rigid,
-calibrated in a small volume, held out over the full volume: the diagnosis must point at flexibility).
+vocabulary (q1's axis tilting at twice the q3 angle: it must stay unexplained or partly explained, its rest placed
+at q3), and the seed's own story (rigid, calibrated in a small volume, held out over the full volume: the diagnosis
+must point at flexibility). The pose order is the collection's (training poses first): a backlash's side.
+
+    python bench/diagnosis.py --case backlash       # the cases whose name contains it, seeded as in the whole run
 
 Prints a confusion table (true effect@location against what the diagnosis added and its verdict), the
 false-alarm count, and the held-out RMS before/after against the noise floor for each case.
@@ -104,6 +107,10 @@ CASES = [
     Case("rail_straightness@e1", RIGID + "+rail_straightness@e1", RIGID, {"rail_straightness@e1",
                                                                           "rail_local_anomaly@e1"}),
     Case("rail_local_anomaly@e1", RIGID + "+rail_local_anomaly@e1", RIGID, {"rail_local_anomaly@e1"}),
+    # a rail joint alone: a 0.15 mm bump over 400 mm (one hat of the 21-knot table) of the 4 m rail, nothing else
+    Case("rail_local_anomaly@e1 (a 0.15 mm bump over 400 mm)", RIGID + "+rail_local_anomaly@e1(components=z)", RIGID,
+         {"rail_local_anomaly@e1"}, given={f"rail_local_anomaly.e1.z.k{k:02d}": 0.15 if k == 7 else 0.0
+                                           for k in range(21)}),
     Case("rail_geometry@e1 (absorbed by the tracker frame)", RIGID, rigid_without("rail_geometry"), {"none"}),
     Case("transmission_error@q2 (gear error: 3 orders + a local defect)", RIGID + "+transmission_error@q2", RIGID,
          {"transmission_error@q2", "transmission_error@*", "joint_harmonic@q2", "joint_error_map@q2",
@@ -116,13 +123,21 @@ CASES = [
          {"harmonic_spectrum@q3", "transmission_error@q3", "joint_harmonic@q3"}, magnitude=2.0),
     Case("repeatability 0.002° per joint (revisited configurations)", RIGID, RIGID, {"none"},
          repeatability_deg=0.002),
-    Case("outside the vocabulary: axis wobble 2θ at q3", RIGID + "+axis_wobble@q3(order=2)", RIGID, {"unexplained"},
-         magnitude=25.0),
+    # the axis tilt turning at 2θ in the turning frame is a joint error motion (tilt, order 1 counter-rotating)
+    Case("axis wobble 2θ at q3 (an error motion)", RIGID + "+axis_wobble@q3(order=2)", RIGID,
+         {"joint_error_motion@q3"}, magnitude=3.0),
+    Case("joint_error_motion@q3 (radial, axial, tilt; orders 1, 2)", RIGID + "+joint_error_motion@q3(orders=1,2)",
+         RIGID, {"joint_error_motion@q3"}, magnitude=3.0),
+    Case("backlash@q4 (0.5 arcmin)", RIGID + "+backlash@q4", RIGID, {"backlash@q4"}),
+    Case("thermal_gradient@q3 (upper arm warming, τ 30 min)", RIGID + "+thermal_gradient@q3(tau=1800)", RIGID,
+         {"thermal_gradient@q3", "thermal_gradient@*"}),
+    Case("outside the vocabulary: q1 axis tilt at 2× the q3 angle", RIGID + "+cross_tilt@q1(by=q3;order=2)", RIGID,
+         {"unexplained"}, magnitude=3.0),
     Case("seed story: rigid in a small volume", "seed", RIGID, {"joint_compliance@*", "link_compliance@*"},
          small_volume=True),
 ]
 QUICK = ("effect-free (rigid)", "joint_compliance@q2", "joint_harmonic@q2 (31/turn)",
-         "outside the vocabulary: axis wobble 2θ at q3", "seed story: rigid in a small volume")
+         "outside the vocabulary: q1 axis tilt at 2× the q3 angle", "seed story: rigid in a small volume")
 
 
 def _repeatability_mm(robot, truth, q: np.ndarray, sigma_deg: float, rng: np.random.Generator) -> float:
@@ -175,6 +190,8 @@ def run_case(robot, case: Case, seed: int) -> dict:
             "false_alarm": case.expect == {"none"} and bool(added) and not any(match(a) for a in added),
             "floor": rep["noise_floor_mm"], "before": rep["baseline"]["holdout_rms_mm"],
             "after": rep["verdict"]["remaining_rms_mm"], "seconds": dt,
+            "gap_at": [w["factor"] for w in (rep["verdict"].get("remaining_breakdown") or {}).get(
+                "pose_dependent_where", [])],
             "where": (rep["where"][0]["factor"] + ": " + rep["where"][0]["what"] if rep["where"] else "") + rep_check}
 
 
@@ -184,6 +201,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the fast subset run in the tests")
     ap.add_argument("--cases", help="comma-separated case names")
+    ap.add_argument("--case", help="the cases whose name contains SUBSTRING, each with the seed the whole bench gives "
+                    "it", metavar="SUBSTRING")
     ap.add_argument("--seed", type=int, default=1)
     benchjson.add_flag(ap)
     args = ap.parse_args(argv)
@@ -199,11 +218,13 @@ def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> list[dict]:
     if args.cases:
         want = set(args.cases.split(","))
         cases = [c for c in CASES if c.name in want]
+    if args.case:
+        cases = [c for c in cases if args.case in c.name]
     rows = []
     print(f"{'true effect':<48} {'diagnosis added':<44} {'verdict':<17} {'before':>8} {'after':>8} {'floor':>7} "
           f"{'after/floor':>11}  right")
     for k, case in enumerate(cases):
-        row = run_case(robot, case, args.seed + 17 * k)
+        row = run_case(robot, case, args.seed + 17 * (CASES.index(case) if args.case else k))
         rows.append(row)
         print(f"{case.name:<48} {', '.join(row['added']) or '-':<44} {row['status']:<17} {row['before']:>8.4f} "
               f"{row['after']:>8.4f} {row['floor']:>7.4f} {row['after'] / row['floor']:>11.2f}  "
@@ -218,6 +239,8 @@ def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> list[dict]:
     for r in rows:
         if "repeatability" in r["where"] and r["right"]:
             print(f"checked: {r['case']}: {r['where']}")
+        if r["case"].startswith("outside the vocabulary"):
+            print(f"checked: {r['case']}: the pose-dependent rest lies at {', '.join(r['gap_at']) or 'no joint'}")
         if not r["right"]:
             print(f"wrong: {r['case']}: added {r['added'] or 'nothing'}, verdict {r['status']}; top finding {r['where']}")
     return rows

@@ -109,8 +109,14 @@ class Stage:
         self._joint = joint
         self.k = k
         """Index of the joint of a per-joint stage."""
+        self.q: Array = chain.q
+        """(N, dof) every joint's value at each pose [rad | m]."""
         self.th: Array = chain.q[:, k] if joint is not None else np.zeros(0)
         """(N,) the joint's value at each pose [rad | m]."""
+        self.direction: Array = chain.direction[:, k] if joint is not None else np.zeros(0)
+        """(N,) the sign of the joint's last move before each pose (+1, −1; 0 unknown: see ``Context.direction``)."""
+        self.temp_joint: Array = chain.temp_joint[:, k] if joint is not None else np.zeros(0)
+        """(N,) the joint's motor-side temperature [°C] (NaN where the data have none)."""
         self.ops: dict[Key, list] = {}
         self.locals: list[tuple[int, int, int]] = []
 
@@ -148,8 +154,14 @@ class Stage:
 
     def motion_harmonic(self, param: int, order: int, cosine: bool) -> None:
         """Add ``sin(order · θ) · x[param]`` (``cosine``: cos) to the joint's motion value θ."""
+        self.harmonic(self.MOTION, None, None, param, order, cosine)
+
+    def harmonic(self, key: Key, is_rot: bool | None, axis: Array | None, param: int, order: float,
+                 cosine: bool) -> None:
+        """Add ``sin(order · θ) · x[param]`` (``cosine``: cos) to factor ``key`` (see :meth:`term`); a negative
+        order gives −sin."""
         th = order * self.th
-        self.term(self.MOTION, None, None, param, np.cos(th) if cosine else np.sin(th),
+        self.term(key, is_rot, axis, param, np.cos(th) if cosine else np.sin(th),
                   (R_COS if cosine else R_SIN, self.k, float(order), None))
 
     def load(self) -> Wrench:
@@ -290,6 +302,10 @@ class _Chain:
         self.n = n = len(q)
         self.time = np.zeros(n) if ctx.time_s is None else np.asarray(ctx.time_s, dtype=float)
         self.temp = np.full(n, 20.0) if ctx.temp_c is None else np.asarray(ctx.temp_c, dtype=float)
+        dof = model.robot.dof
+        self.direction = np.zeros((n, dof)) if ctx.direction is None else np.asarray(ctx.direction, dtype=float)
+        self.temp_joint = (np.full((n, dof), np.nan) if ctx.temp_joint_c is None
+                           else np.asarray(ctx.temp_joint_c, dtype=float))
         self.depends: set[int] = set()
         self.locals: list[tuple[int, int, int]] = []
         self.known = ctx.payload_kg is None

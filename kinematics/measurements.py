@@ -2,8 +2,11 @@
 
 Columns: ``pose`` (identifier), one column per actuated joint named after it (revolute in degrees,
 prismatic in mm), ``smr`` (target name), ``x, y, z`` (measured centre [mm] in the tracker frame), optionally
-``time_s`` [s since collection start], ``temp_c`` [°C], ``payload_kg`` [kg]. A header row comes first; lines
-starting with ``#`` are comments. Every row of a pose carries the same joint values. Other columns are ignored.
+``time_s`` [s since collection start], ``temp_c`` [°C], ``payload_kg`` [kg], ``temp_<joint>_c`` [°C] (an axis'
+motor-side temperature, e.g. ``temp_q2_c``). The order of the poses (``time_s``'s where the file has it, else
+the file's) is the collection order: it gives each joint's direction of approach (``Dataset.direction``). A
+header row comes first; lines starting with ``#`` are comments. Every row of a pose carries the same joint values.
+Other columns are ignored.
 
 Bad input raises :class:`DataFileError` naming file, line and problem; suspicious input is reported in
 ``Dataset.warnings``. Inside, a :class:`Dataset` is SI (rad, m).
@@ -19,12 +22,14 @@ import re
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
+from .effects.backlash import approach
+from .effects.thermal_gradient import motor_column
 from .errors import DataFileError
 from .model import Context
 from .robot import Robot
@@ -57,6 +62,10 @@ class Dataset:
     payload_kg: Array | None = None
     source: str = "<memory>"
     warnings: list[str] = field(default_factory=list)
+    direction: Array | None = None
+    """(P, dof) the sign of each joint's last move before the pose in the collection order (0 unknown)."""
+    temp_joint_c: Array | None = None
+    """(P, dof) motor-side temperature per axis [°C] (NaN for an axis without a column)."""
 
     @property
     def n_poses(self) -> int:
@@ -70,14 +79,14 @@ class Dataset:
         """Per-pose conditions for the model (optionally for a subset of poses)."""
         def pick(a: Array | None) -> Array | None:
             return None if a is None else (a if poses is None else a[poses])
-        return Context(time_s=pick(self.time_s), temp_c=pick(self.temp_c), payload_kg=pick(self.payload_kg))
+        return Context(time_s=pick(self.time_s), temp_c=pick(self.temp_c), payload_kg=pick(self.payload_kg),
+                       direction=pick(self.direction), temp_joint_c=pick(self.temp_joint_c))
 
     def without_readings(self, drop: np.ndarray) -> Dataset:
         """The dataset without the readings masked by ``drop`` (K,) bool (e.g. flagged outliers)."""
         keep = ~np.asarray(drop, dtype=bool)
-        return Dataset(self.robot, self.joint_names, self.pose_ids, self.q, self.target_names, self.obs_pose[keep],
-                       self.obs_target[keep], self.xyz[keep], self.time_s, self.temp_c, self.payload_kg,
-                       self.source, list(self.warnings))
+        return replace(self, obs_pose=self.obs_pose[keep], obs_target=self.obs_target[keep], xyz=self.xyz[keep],
+                       warnings=list(self.warnings))
 
     def subset(self, poses: np.ndarray) -> Dataset:
         """The dataset restricted to the given pose indices (re-indexed)."""
@@ -85,13 +94,14 @@ class Dataset:
         remap = np.full(self.n_poses, -1)
         remap[poses] = np.arange(len(poses))
         keep = remap[self.obs_pose] >= 0
-        return Dataset(
-            self.robot, self.joint_names, [self.pose_ids[i] for i in poses], self.q[poses], self.target_names,
-            remap[self.obs_pose[keep]], self.obs_target[keep], self.xyz[keep],
-            None if self.time_s is None else self.time_s[poses],
-            None if self.temp_c is None else self.temp_c[poses],
-            None if self.payload_kg is None else self.payload_kg[poses],
-            self.source, list(self.warnings))
+
+        def pick(a: Array | None) -> Array | None:
+            return None if a is None else a[poses]
+        return replace(self, pose_ids=[self.pose_ids[i] for i in poses], q=self.q[poses],
+                       obs_pose=remap[self.obs_pose[keep]], obs_target=self.obs_target[keep], xyz=self.xyz[keep],
+                       time_s=pick(self.time_s), temp_c=pick(self.temp_c), payload_kg=pick(self.payload_kg),
+                       warnings=list(self.warnings), direction=pick(self.direction),
+                       temp_joint_c=pick(self.temp_joint_c))
 
 
 _SPACES = " \t\r\n"
@@ -124,6 +134,20 @@ def _ranges(robot: Robot) -> dict[str, tuple[float, float, str]]:
     for j in robot.joints:
         lim = ANGLE_RANGE_DEG if j.kind == "revolute" else LENGTH_RANGE_MM
         out[j.name] = (-lim, lim, j.unit)
+        out[motor_column(j.name)] = RANGES["temp_c"]
+    return out
+
+
+def _motor_columns(header: list[str], robot: Robot, path: str, line: int) -> list[str]:
+    """The header's motor-side temperature columns ``temp_<joint>_c``; one that names no joint is refused."""
+    out = []
+    for h in header:
+        m = re.fullmatch(r"temp_(.+)_c", h)
+        if m and m.group(1) not in robot.joint_names:
+            raise DataFileError(path, line, f"column '{h}' names no joint of {robot.name}: a motor-side temperature "
+                                f"column is temp_<joint>_c, the joints are {', '.join(robot.joint_names)}")
+        if m:
+            out.append(h)
     return out
 
 
@@ -309,7 +333,7 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
     jn = robot.joint_names
     rg = _ranges(robot)
     idx = _columns(header, ["pose", *jn, "smr", "x", "y", "z"], spath, header_line)
-    opt = [c for c in OPTIONAL if c in idx]
+    opt = [c for c in OPTIONAL if c in idx] + _motor_columns(header, robot, spath, header_line)
     targets = robot.target_names + ["TCP"]
     allowed = set(targets if allow_tcp else robot.target_names)
     tindex = {t: i for i, t in enumerate(targets)}
@@ -364,9 +388,14 @@ def read_measurements(path: str | Path, robot: Robot, text: str | None = None,
     if "payload_kg" in per_pose and np.any(per_pose["payload_kg"] < 0):
         k = int(np.argmin(per_pose["payload_kg"]))
         raise DataFileError(spath, pose_line[k], f"pose {ids[k]}: payload_kg is negative")
-    return Dataset(robot.name, jn, ids, robot.to_si(q_file), targets, np.array(obs_p, dtype=int),
+    motor = [motor_column(j) for j in jn]
+    temp_joint = (np.stack([per_pose.get(c, np.full(len(ids), np.nan)) for c in motor], axis=1)
+                  if any(c in per_pose for c in motor) else None)
+    q_si = robot.to_si(q_file)
+    order = None if "time_s" not in per_pose else np.argsort(per_pose["time_s"], kind="stable")
+    return Dataset(robot.name, jn, ids, q_si, targets, np.array(obs_p, dtype=int),
                    np.array(obs_t, dtype=int), np.array(xyz) / 1000.0, per_pose.get("time_s"),
-                   per_pose.get("temp_c"), per_pose.get("payload_kg"), spath, warns)
+                   per_pose.get("temp_c"), per_pose.get("payload_kg"), spath, warns, approach(q_si, order), temp_joint)
 
 
 def read_poses(path: str | Path, robot: Robot, text: str | None = None) -> tuple[list[str], Array, list[str]]:
@@ -490,10 +519,15 @@ def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
 
 def dataset_from_arrays(robot: Robot, pose_ids: list[str], q: Array, obs_pose: np.ndarray,
                         obs_target: np.ndarray, xyz: Array, **extra: Array | None) -> Dataset:
-    """A dataset built in memory (the simulator's), SI units."""
-    return Dataset(robot.name, robot.joint_names, list(pose_ids), np.asarray(q, float), robot.target_names + ["TCP"],
+    """A dataset built in memory (the simulator's), SI units; ``extra``: ``time_s``, ``temp_c``, ``payload_kg``,
+    ``temp_joint_c`` per pose and ``direction`` (default: the poses' order is the collection's, see
+    :func:`~kinematics.effects.backlash.approach`)."""
+    q = np.asarray(q, float)
+    direction = extra.get("direction")
+    return Dataset(robot.name, robot.joint_names, list(pose_ids), q, robot.target_names + ["TCP"],
                    np.asarray(obs_pose, int), np.asarray(obs_target, int), np.asarray(xyz, float),
-                   extra.get("time_s"), extra.get("temp_c"), extra.get("payload_kg"))
+                   extra.get("time_s"), extra.get("temp_c"), extra.get("payload_kg"),
+                   direction=approach(q) if direction is None else direction, temp_joint_c=extra.get("temp_joint_c"))
 
 
 @dataclass

@@ -53,6 +53,11 @@ class Context:
     """Temperature [°C]."""
     payload_kg: Array | None = None
     """Payload mass [kg] per pose (NaN: the model's payload mass)."""
+    direction: Array | None = None
+    """(N, dof) per joint, the sign of its last move before the pose in the collection order: +1 up, −1 down,
+    0 unknown (the first pose without the configuration before it; :func:`kinematics.effects.backlash.approach`)."""
+    temp_joint_c: Array | None = None
+    """(N, dof) motor-side temperature of each axis [°C] (the file's ``temp_<joint>_c``; NaN: no column)."""
 
 
 class Prediction(NamedTuple):
@@ -202,7 +207,7 @@ class FlexibleModel:
         between training and held-out poses: the last :data:`KEPT_TAPES` are kept). The tracker-frame tape of
         poses whose world-frame tape is kept (a registration's, just before the solve) is that tape with the
         tracker's factors in front (:func:`~kinematics.chain.in_tracker_frame`; equal to a build)."""
-        key = (q, ctx.time_s, ctx.temp_c, ctx.payload_kg)
+        key = (q, ctx.time_s, ctx.temp_c, ctx.payload_kg, ctx.direction, ctx.temp_joint_c)
         kept = self._kept(frame, key, x)
         if kept is not None:
             return kept.tape
@@ -229,7 +234,8 @@ class FlexibleModel:
         are given, else built by the effects (:func:`kinematics.chain.build`); not kept."""
         from .tape import numba_enabled
 
-        empty = ctx is None or (ctx.time_s is None and ctx.temp_c is None and ctx.payload_kg is None)
+        empty = ctx is None or all(a is None for a in (ctx.time_s, ctx.temp_c, ctx.payload_kg, ctx.direction,
+                                                       ctx.temp_joint_c))
         if not (empty and numba_enabled()):
             return build(self, q, ctx or Context(), x, frame).tape
         if frame not in self._recipes:

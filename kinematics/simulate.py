@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .effects import T_world_tracker, World
+from .effects.backlash import approach
 from .gravity import gravity_wrench, nominal_chain
 from .measurements import Dataset, dataset_from_arrays
 from .model import FlexibleModel
@@ -126,7 +127,9 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     """Measure poses ``q`` (N, dof) [SI], in that order, on the hidden robot ``truth``.
 
     ``t0`` [s] and ``q_before`` (the robot's configuration before the first pose) continue an earlier
-    collection, so a cell can be measured pose by pose on one clock."""
+    collection, so a cell can be measured pose by pose on one clock; ``q_before`` also gives the first pose's
+    direction of approach (a backlash's side; without it that direction is unknown, for the truth as for the
+    model: :func:`~kinematics.effects.backlash.approach`)."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n = len(q)
     ids = pose_ids or [str(i + 1) for i in range(n)]
@@ -140,13 +143,14 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     temp = (opts.temp_start_c + opts.temp_rise_c * pose_start / (3 * 3600.0)
             + 0.4 * np.sin(2 * np.pi * pose_start / 3000.0 + 0.7))
     from .model import Context
+    direction = approach(q, q_before=None if q_before is None else np.ravel(q_before))
     q_true = q
     if opts.repeatability_deg > 0:
         rev = np.array([j.kind == "revolute" for j in robot.joints])
         q_true = q + rng.normal(size=q.shape) * np.where(rev, np.radians(opts.repeatability_deg),
                                                           opts.repeatability_deg * 1e-3)
     # Visibility from the hidden robot's pose and the true tracker position.
-    truth_world = truth.predict(q_true, Context(time_s=pose_start, temp_c=temp), frame="world")
+    truth_world = truth.predict(q_true, Context(time_s=pose_start, temp_c=temp, direction=direction), frame="world")
     T_wt = T_world_tracker(truth)
     R_wf = truth_world.R_tcp @ robot.T_flange_tcp[:3, :3].T
     vis = visible(robot, truth_world.points[:, :-1], R_wf, T_wt[:3, 3])
@@ -155,7 +159,8 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     order_in_pose = np.cumsum(vis, axis=1)[pose_idx, targ_idx] - 1
     t_obs = pose_start[pose_idx] + order_in_pose * opts.read_s
     # Each reading at its own time (tracker drift acts per reading).
-    meas = truth.predict(q_true[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx]), frame="tracker")
+    meas = truth.predict(q_true[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx], direction=direction[pose_idx]),
+                         frame="tracker")
     xyz = meas.points[np.arange(len(pose_idx)), targ_idx]
     rng_dist = np.linalg.norm(truth_world.points[pose_idx, targ_idx] - T_wt[:3, 3], axis=1)
     sigma = (TRACKER_SIGMA0 + TRACKER_SIGMA_PER_M * rng_dist) if opts.noise == "tracker" else \
@@ -168,7 +173,8 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         xyz[k] += dirs * rng.uniform(0.3e-3, 2e-3, size=(int(k.sum()), 1))
         outl = [(ids[pose_idx[i]], robot.targets[targ_idx[i]].name) for i in np.flatnonzero(k)]
-    data = dataset_from_arrays(robot, ids, q, pose_idx, targ_idx, xyz, time_s=pose_start, temp_c=temp)
+    data = dataset_from_arrays(robot, ids, q, pose_idx, targ_idx, xyz, time_s=pose_start, temp_c=temp,
+                               direction=direction)
     used = np.unique(pose_idx)
     if len(used) < n:
         data = data.subset(used)

@@ -59,8 +59,20 @@ def test_jacobian_every_effect_kr360(kr360, effect):
     rng = np.random.default_rng(sum(map(ord, effect)))
     model = FlexibleModel(kr360, _spec(ALL))
     q = rng.uniform(kr360.lower, kr360.upper, size=(12, kr360.dof))
-    ctx = Context(time_s=np.linspace(0, 7200, 12), temp_c=np.linspace(19, 24, 12))
+    ctx = Context(time_s=np.linspace(0, 7200, 12), temp_c=np.linspace(19, 24, 12),
+                  direction=rng.choice([-1.0, 0.0, 1.0], size=q.shape), temp_joint_c=rng.uniform(20, 45, q.shape))
     _fd_check(model, q, ctx, rng, effect)
+
+
+def test_jacobian_thermal_gradient_from_motor_temperatures(kr360, ur10):
+    # the motor-side mode (tau=motor) reads the per-axis temperatures; the registry test runs the warm-up mode
+    from kinematics.effects.thermal_gradient import ThermalGradient
+
+    for robot in (kr360, ur10):
+        rng = np.random.default_rng(4)
+        q = rng.uniform(robot.lower, robot.upper, size=(10, robot.dof))
+        ctx = Context(temp_c=np.linspace(19, 22, 10), temp_joint_c=rng.uniform(20, 45, q.shape))
+        _fd_check(FlexibleModel(robot, f"rigid+{ThermalGradient.name}(tau=motor)"), q, ctx, rng, ThermalGradient.name)
 
 
 @pytest.mark.parametrize("effect", ["joint_compliance", "link_compliance", "payload", "encoder_eccentricity"])

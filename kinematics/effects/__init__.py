@@ -7,8 +7,11 @@ the diagnosis, the finite-difference test and the README's table pick it up from
 
 from __future__ import annotations
 
+from .backlash import Backlash
 from .base import COMPONENTS, DEFLECTIONS, STAGES, WRENCH, Decl, Effect, World
 from .compliance import JointCompliance, LinkCompliance
+from .cross_tilt import CrossTilt
+from .error_motion import JointErrorMotion
 from .geometry import LinkGeometry, RailGeometry
 from .harmonics import EncoderEccentricity, JointHarmonic
 from .joint_error_map import JointErrorMap
@@ -18,6 +21,7 @@ from .rail import RailLocalAnomaly, RailStraightness
 from .smr_offset import SmrOffset
 from .spectrum import HarmonicSpectrum
 from .thermal import ThermalExpansion
+from .thermal_gradient import ThermalGradient
 from .tracker import T_world_tracker, TrackerDrift, TrackerFrame
 from .transmission import TransmissionError
 from .wobble import AxisWobble
@@ -31,16 +35,20 @@ REGISTRY: tuple[Effect, ...] = (
     EncoderEccentricity(),
     JointHarmonic(),
     JointErrorMap(),
+    JointErrorMotion(),
+    Backlash(),
     JointCompliance(),
     LinkCompliance(),
     Payload(),
     ThermalExpansion(),
+    ThermalGradient(),
     TrackerDrift(),
     RailStraightness(),
     RailLocalAnomaly(),
     TransmissionError(),
     HarmonicSpectrum(),
     AxisWobble(),
+    CrossTilt(),
 )
 """Every effect, in the vocabulary's order (the order of instances in a model and of ties in the diagnosis)."""
 

@@ -20,6 +20,17 @@ if TYPE_CHECKING:
     from ..spec import EffectInstance
 
 
+def turning_tilt(chain: Stage, rank: int, u: np.ndarray, u2: np.ndarray, idx: np.ndarray, c: np.ndarray,
+                 s: np.ndarray) -> None:
+    """Rot(u, a c + b s) · Rot(u₂, −a s + b c), keys ``(rank, 0)`` and ``(rank, 1)``, (a, b) the parameters ``idx``:
+    a tilt (a, b) whose direction turns with the angle whose cos and sin (N,) are ``c`` and ``s``."""
+    ia, ib = idx
+    chain.term((rank, 0), True, u, ia, c)
+    chain.term((rank, 0), True, u, ib, s)
+    chain.term((rank, 1), True, u2, ia, -s)
+    chain.term((rank, 1), True, u2, ib, c)
+
+
 @dataclass(frozen=True)
 class WobbleOptions:
     order: int
@@ -49,12 +60,7 @@ class AxisWobble(Effect):
         u /= np.linalg.norm(u)
         u2 = np.cross(axis, u)
         k = inst.config.order
-        ck, sk = np.cos(k * chain.th), np.sin(k * chain.th)
-        ia, ib = chain.index(inst)
-        chain.term((5, 0), True, u, ia, ck)
-        chain.term((5, 0), True, u, ib, sk)
-        chain.term((5, 1), True, u2, ia, -sk)
-        chain.term((5, 1), True, u2, ib, ck)
+        turning_tilt(chain, 5, u, u2, chain.index(inst), np.cos(k * chain.th), np.sin(k * chain.th))
 
     def truth_scale(self, world: World, inst: EffectInstance, d: Decl) -> float:
         return 0.004 * np.radians(1.0)
