@@ -5,7 +5,7 @@
     args = ap.parse_args(argv)
     with benchjson.recording(args.json, "model", argv) as rec:
         ...                                   # prints as before; what it prints is recorded line for line
-        rec.figure("seed: batched evaluation", t * 1e3, "ms", aim="≤ 20 ms")
+        rec.figure("seed: batched evaluation", t * 1e3, "ms", aim="≤ 20 ms")  # or benchjson.figure(...) in a helper
 
 OUT (e.g. ``docs/bench/model.json``) gets ``format``, ``bench``, ``command``, ``date`` (UTC), ``commit``
 (``git rev-parse --short HEAD``) and ``dirty`` (local changes), ``machine`` (``cores``, ``cpu``, ``python``,
@@ -61,6 +61,15 @@ class Recorder:
         self.figures.append({"name": name, "value": value, "unit": unit, "aim": aim})
 
 
+_ACTIVE: list[Recorder] = []
+
+
+def figure(name: str, value: float | int | str, unit: str = "", aim: str | None = None) -> None:
+    """One figure of the run being recorded (a bench's helpers call this; nothing happens outside a recording)."""
+    if _ACTIVE:
+        _ACTIVE[-1].figure(name, value, unit, aim)
+
+
 def _git(*args: str) -> str:
     try:
         return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
@@ -94,9 +103,17 @@ def _load() -> list[float]:
 def recording(out: Path | None, bench: str, argv: list[str] | None = None) -> Iterator[Recorder]:
     """Record the run (its printed lines, its figures) and, with ``out``, write it there at the end."""
     rec = Recorder()
-    if out is None:
-        yield rec
-        return
+    _ACTIVE.append(rec)
+    try:
+        if out is None:
+            yield rec
+            return
+        yield from _recorded(rec, out, bench, argv)
+    finally:
+        _ACTIVE.remove(rec)
+
+
+def _recorded(rec: Recorder, out: Path, bench: str, argv: list[str] | None) -> Iterator[Recorder]:
     args = sys.argv[1:] if argv is None else argv
     start = {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), "load": _load()}
     t0 = time.perf_counter()

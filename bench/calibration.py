@@ -102,6 +102,7 @@ def bench_accuracy(robot, reps: int) -> None:
     print(f"{'truth: ' + ACCURACY_TRUTH:<34}{o[0]:>12.4f}{o[1]:>10.4f}")
     print(f"{'noise-only limit (truth = seed)':<34}{lim[0]:>12.4f}{lim[1]:>10.4f}")
     print(f"ratio (vs measured): {o[0] / lim[0]:.3f}   (aim ≤ 1.15; {reps} repetitions)")
+    benchjson.figure("accuracy: held-out 3σ over the noise-only limit", round(o[0] / lim[0], 4), "", "≤ 1.15")
 
 
 def bench_poses(robot, counts: list[int], reps: int) -> None:
@@ -237,9 +238,12 @@ def bench_speed(robot) -> None:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"speed ratio: {t_ref / t_ours:.1f}× (CPU time {c_ref / c_ours:.1f}×; aim ≥ 20×; load average {load:.1f} "
           f"on {os.cpu_count()} CPUs, best of 10 runs each)")
+    benchjson.figure("speed: the seed solve", t_ours * 1e3, "ms")
+    benchjson.figure("speed: scipy least_squares 2-point FD", t_ref * 1e3, "ms")
+    benchjson.figure("speed: ratio (wall)", round(t_ref / t_ours, 2), "×", "≥ 20×")
 
 
-def _refits(base, data, cands: list[str], prior_deg: float | None = None) -> list[int]:
+def _refits(base, data, cands: list[str], prior_deg: float | None = None, label: str = "") -> list[int]:
     """Iterations of each refit: the converged ``base`` with one candidate added, solved as the diagnosis does
     (``prior_deg``: a prior of that σ [deg] on the candidate's angle parameters)."""
     its = []
@@ -259,6 +263,7 @@ def _refits(base, data, cands: list[str], prior_deg: float | None = None) -> lis
     a = np.array(its)
     print(f"  iterations per refit: mean {a.mean():.1f}, median {np.median(a):.0f}, max {a.max()} over {len(a)} "
           f"(aim ≤ 8)")
+    benchjson.figure(f"refit, {label}: mean iterations over {len(a)}", round(float(a.mean()), 2), "", "≤ 8")
     return its
 
 
@@ -277,7 +282,7 @@ def bench_refit(robot, quick: bool) -> None:
     joints = ["q2", "q3"] if quick else ["q1", "q2", "q3", "q5"]
     cands = ([f"joint_compliance@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
              + [f"joint_error_map@{j}" for j in joints] + [f"joint_harmonic@{j}(orders=2,3)" for j in joints[:2]])
-    _refits(cal.model, data, cands)
+    _refits(cal.model, data, cands, label="simulated kr360-rail")
     path = Path(__file__).resolve().parents[2] / "shared" / "data" / "ur10-ipa" / "series_C.csv"
     if quick or not path.is_file():
         print("UR10: skipped" + ("" if quick else f" ({path} is not present)"))
@@ -293,15 +298,15 @@ def bench_refit(robot, quick: bool) -> None:
     joints = [j.name for j in ur.joints]
     cands = ([f"joint_error_map@{j}" for j in joints] + [f"encoder_eccentricity@{j}" for j in joints]
              + [f"joint_harmonic@{j}(orders=2,3)" for j in joints] + [f"joint_compliance@{j}" for j in joints[1:4]])
-    _refits(cal.model, train, cands)
+    _refits(cal.model, train, cands, label="UR10 series C")
     from kinematics.diagnosis.fit import hold_near_dependent
 
     held, names = hold_near_dependent(cal.model, train, 1e-5)
     print(f"the same refits as the diagnosis runs them, its near-dependent parameters held ({', '.join(names)}):")
-    _refits(held, train, cands)
+    _refits(held, train, cands, label="UR10, near-dependent held")
     print("the same refits with a 0.05° prior on the candidate's angle parameters (what a physical prior does to "
           "directions the data hardly see):")
-    _refits(cal.model, train, cands, prior_deg=0.05)
+    _refits(cal.model, train, cands, prior_deg=0.05, label="UR10, 0.05° prior on the candidate")
     base = FlexibleModel(ur, "rigid")
     for p in base.registry.params:
         if p.effect in ("link_geometry", "joint_offset", "smr_offset"):
@@ -309,7 +314,7 @@ def bench_refit(robot, quick: bool) -> None:
     cal = calibrate(base, train, None)
     print(f"weak physical priors on the rigid geometry too (1° and 1 mm): rigid calibration {cal.result.iterations} "
           f"iterations, RMS {cal.result.rms * 1e3:.4f} mm, {len(cal.result.fixed)} parameters fixed; refits:")
-    _refits(cal.model, train, cands, prior_deg=0.05)
+    _refits(cal.model, train, cands, prior_deg=0.05, label="UR10, weak priors on the geometry too")
 
 
 def _ik_batch(truth, T, seed, threads: int, reps: int = 3):
@@ -349,6 +354,7 @@ def bench_ik(robot, n: int) -> None:
           f"{np.linalg.norm(e[ok, :3], axis=1).max() * 1e6:.4f} µm / {np.linalg.norm(e[ok, 3:], axis=1).max() * 1e6:.4f}"
           f" µrad; {res.evaluations} batched model evaluations (aim ≥ 100 000 poses/s); CPU {dc * 1e3:.0f} ms "
           f"({n / dc:,.0f} poses/s of CPU time)")
+    benchjson.figure(f"compensated IK: {n} targets, one thread", round(n / dt), "poses/s", "≥ 100 000 poses/s")
     res2, dt2, dc2 = _ik_batch(truth, T, seed, 2)
     same = np.array_equal(res2.q, res.q)
     print(f"  the same batch with the pose-parallel kernels on 2 of numba's threads (parallel_kernels(2); the "
@@ -381,6 +387,7 @@ def bench_ik(robot, n: int) -> None:
           f"machine preempts a call now and then), CPU {np.median(cpu) * 1e3:.2f} ms median / "
           f"{np.min(cpu) * 1e3:.2f} ms best; {np.mean(evals):.1f} model evaluations a call, one evaluation of "
           f"one pose {np.median(t1) * 1e3:.2f} ms median; aim ≤ 1 ms); one nominal pinocchio FK call: {fk * 1e6:.1f} µs")
+    benchjson.figure("compensated IK: single call, median", np.median(lat) * 1e3, "ms", "≤ 1 ms")
     _ik_first_call(robot, truth, T, ps.q)
 
 
