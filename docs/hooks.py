@@ -287,17 +287,35 @@ def _run(run: dict, source: str) -> list[str]:
            f"{run.get('wall_time_s', 0):.1f} s |", ""]
     if run.get("figures"):
         out += ["| figure | value | unit | aim |", "|---|---|---|---|"]
-        out += [f"| {_cell(f['name'])} | {f['value']:.6g} | {_cell(f.get('unit', ''))} | {_cell(f.get('aim') or '')} |"
-                if isinstance(f.get("value"), (int, float)) else
-                f"| {_cell(f['name'])} | {_cell(f.get('value'))} | {_cell(f.get('unit', ''))} | "
-                f"{_cell(f.get('aim') or '')} |" for f in run["figures"]]
+        out += [f"| {_cell(f['name'])} | {_value(f)} | {_cell(f.get('unit', ''))} | {_cell(f.get('aim') or '')} |"
+                for f in run["figures"]]
         out += [""]
     out += ["What it printed:", "", "```text", *run.get("output", []), "```", ""]
     return out
 
 
+def _value(f: dict) -> str:
+    v = f.get("value")
+    return f"{v:.6g}" if isinstance(v, (int, float)) else _cell(v)
+
+
+def _aims(folder: Path) -> list[str]:
+    """One table of every recorded figure that has an aim, across the runs."""
+    rows = []
+    for script in bench_scripts():
+        for path in sorted(folder.glob(f"{script.stem}.json")) + sorted(folder.glob(f"{script.stem}-*.json")):
+            run = json.loads(path.read_text(encoding="utf-8"))
+            rows += [f"| [{script.stem}](#{script.stem}) | {_cell(f['name'])} | {_value(f)} {_cell(f.get('unit', ''))} | "
+                     f"{_cell(f['aim'])} | {run.get('date', '?')[:10]} | {_load(run)} |"
+                     for f in run.get("figures", []) if f.get("aim")]
+    if not rows:
+        return []
+    return ["## Figures with an aim", "", "| bench | figure | value | aim | date | load at start / end |",
+            "|---|---|---|---|---|---|", *rows, ""]
+
+
 def benchmarks_reference(folder: Path = BENCH) -> str:
-    out = []
+    out = _aims(folder)
     for script in bench_scripts():
         name = script.stem
         out += [f"## {name}", "", _cell(_first_line(script)), ""]
