@@ -45,7 +45,7 @@ def cmd_compensate(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("compensate", help="joint commands that put the real TCP on target poses")
     s.add_argument("targets", help="TARGETS.csv: pose, x, y, z [mm] + rx, ry, rz [deg] or qw, qx, qy, qz")
-    s.add_argument("--params", required=True)
+    s.add_argument("--params", required=True, help="PARAMS.json of the calibration to compensate with")
     s.add_argument("--robot", help="default: the robot named in PARAMS.json")
     s.add_argument("--frame", choices=("tracker", "world"), default="tracker",
                    help="frame of the targets: the tracker (cell measurement) frame the calibration is tied to, "
@@ -54,5 +54,5 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--threads", type=threads_arg, default=1,
                    help="split batches of targets over N of numba's threads (default 1; the same joints bit for bit)")
     context_flags(s, "target", "targets whose solution lies")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, help="JOINTS.csv to write (joints, residuals, reasons)")
     s.set_defaults(func=cmd_compensate)

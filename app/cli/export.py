@@ -19,7 +19,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("export", help="export the calibrated model as a URDF")
-    s.add_argument("--params", required=True)
+    s.add_argument("--params", required=True, help="PARAMS.json of the calibration")
     s.add_argument("--robot", help="default: the robot named in PARAMS.json")
-    s.add_argument("--urdf", required=True)
+    s.add_argument("--urdf", required=True, help="the calibrated URDF to write")
     s.set_defaults(func=cmd_export)

@@ -27,6 +27,10 @@ def defer_robot_defaults(sub: argparse._SubParsersAction) -> None:
         if isinstance(default, str):
             ROBOT_DEFAULTS[name] = default
             parser.set_defaults(robot=None)
+            for action in parser._actions:
+                if "--robot" in action.option_strings and not action.help:
+                    action.help = (f"built-in name or cell file (.toml); absent: the robot the input file's header "
+                                   f"comment names, else {default}")
 
 
 def resolve_robot(args: argparse.Namespace) -> None:

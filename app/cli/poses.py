@@ -138,10 +138,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="a program (targets: pose, x, y, z [mm] + orientation, world frame; or joint rows): poses "
                         "whose envelope covers its joints and volume, I-optimal for the prediction at its poses")
     s.add_argument("--params", help="with --cover: the calibration whose envelope the program is compared with")
-    s.add_argument("--count", type=int, required=True)
+    s.add_argument("--count", type=int, required=True, help="poses in the set (revisits of repeated configurations on top)")
     s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
     s.add_argument("--rail", help="A,B: rail positions to use [mm]")
-    s.add_argument("--method", choices=("random", "optimal"), default="random")
+    s.add_argument("--method", choices=("random", "optimal"), default="random",
+                   help="optimal: greedy D-optimal (or --criterion i) from a pool five times larger, for --model")
     s.add_argument("--model", default="seed", help="model spec the optimal set is chosen for")
     s.add_argument("--criterion", choices=("d", "i"), default="d",
                    help="optimal design: d = D-optimal (log det), i = I-optimal (prediction variance over the volume)")
@@ -149,6 +150,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="configurations visited several times, spread over the collection (ISO 9283 repeatability; "
                         "0: none)")
     s.add_argument("--repeat-visits", type=int, default=3, help="visits of each repeated configuration in all")
-    s.add_argument("--seed", type=count_arg, default=0)
-    s.add_argument("--out", required=True)
+    s.add_argument("--seed", type=count_arg, default=0, help="seed of the random draws")
+    s.add_argument("--out", required=True, help="POSES.csv to write")
     s.set_defaults(func=cmd_poses)

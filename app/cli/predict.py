@@ -68,7 +68,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                                  "temp_c and payload_kg columns are read")
     s.add_argument("--robot", default="kr360-rail")
     s.add_argument("--params", help="PARAMS.json (calibration or simulator truth); default: nominal robot")
-    s.add_argument("--frame", choices=("world", "tracker"), default="world")
+    s.add_argument("--frame", choices=("world", "tracker"), default="world",
+                   help="the frame of the predicted points (tracker: the parameters' or the cell's tracker frame)")
     context_flags(s, "pose", "poses")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, help="the measurement file of predicted points to write")
     s.set_defaults(func=cmd_predict)

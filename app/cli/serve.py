@@ -25,7 +25,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     s = sub.add_parser("serve", help="the web cockpit: REST API, browser page and 3D scene")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (anything but loopback needs a token)")
-    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--port", type=int, default=8000, help="port of the page and the REST API")
     s.add_argument("--viser-port", type=int, default=8080, help="port of the 3D scene")
     s.add_argument("--headless", action="store_true", help="REST only: no 3D scene")
     s.add_argument("--data-dir", help="where the SQLite store lives (default ~/.local/share/cockpit or "

@@ -84,7 +84,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s = sub.add_parser("simulate", help="simulate a laser-tracker collection on a hidden 'real' robot")
     s.add_argument("--robot", default="kr360-rail", help="built-in name or cell file (.toml)")
     s.add_argument("--poses", default="200", help="a number of random poses, or a pose file (CSV) measured in order")
-    s.add_argument("--seed", type=count_arg, default=0)
+    s.add_argument("--seed", type=count_arg, default=0, help="seed of the hidden robot, the noise and the draws")
     s.add_argument("--effects", default="seed",
                    help="effects of the hidden robot: none, a preset (rigid, seed, full) or a spec")
     s.add_argument("--noise-mm", default="tracker", help="isotropic σ [mm], or 'tracker' (15 µm + 6 µm/m)")

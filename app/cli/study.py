@@ -69,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--model", default="seed", help="the model calibrated in every run (preset or spec)")
     s.add_argument("--truth", default="seed", help="effects of the hidden robots (preset or spec), realistic sizes")
     s.add_argument("--runs", type=int, default=20, help="runs per design")
-    s.add_argument("--seed", type=count_arg, default=0)
+    s.add_argument("--seed", type=count_arg, default=0, help="seed of the runs (run k draws from seed and k)")
     s.add_argument("--orientation-deg", type=float, default=30.0, help="spread of the tool orientation [deg]")
     s.add_argument("--grid", default="5,4,3", help="test poses per axis of the volume: NX,NY,NZ")
     s.add_argument("--noise-mm", default="tracker", help="tracker σ [mm] or 'tracker' (15 µm + 6 µm/m)")
