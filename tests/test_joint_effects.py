@@ -180,3 +180,33 @@ def test_gradient_reads_the_motor_temperature(kr360):
     p = model.predict(q, Context(temp_c=np.full(2, 20.0), temp_joint_c=temps), frame="world").points[:, -1]
     L = float(np.linalg.norm(kr360.joints[kr360.joint_names.index("q3")].t_prev_joint))
     assert np.linalg.norm(p[1] - p[0]) == pytest.approx(10e-6 * L * 10.0, rel=1e-9)
+
+
+def test_params_round_trip_keeps_the_new_effects(kr360, tmp_path):
+    from kinematics.model import Context
+    from kinematics.params_io import load_params, save_params
+
+    spec = (f"rigid+{EM}@q3(orders=1,3;motions=tilt,axial)+{BL}@q4+{TG}@q3(tau=motor)+{TG}@q2(tau=600)")
+    model = FlexibleModel(kr360, spec)
+    model.registry.values += np.random.default_rng(0).normal(0, 1e-5, len(model.registry))
+    save_params(model, tmp_path / "P.json")
+    back, _ = load_params(tmp_path / "P.json", kr360)
+    assert [e.label for e in back.effects] == [e.label for e in model.effects]
+    q = np.random.default_rng(1).uniform(kr360.lower, kr360.upper, (5, kr360.dof))
+    ctx = Context(time_s=np.arange(5.0) * 100, temp_c=np.full(5, 21.0), direction=np.ones((5, kr360.dof)),
+                  temp_joint_c=np.full((5, kr360.dof), 30.0))
+    assert np.array_equal(back.predict(q, ctx).points, model.predict(q, ctx).points)
+
+
+def test_the_diagnosis_finds_a_backlash_from_the_collection_order(kr360):
+    from kinematics.diagnosis import diagnose
+    from kinematics.poses import random_pose_set
+
+    rng = np.random.default_rng(4)
+    truth = draw_truth(kr360, parse_spec(kr360, f"tracker_frame+smr_offset+rigid+{BL}@q4"), rng)
+    q = random_pose_set(kr360, np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3]), 300, np.radians(35), rng).q
+    d = simulate(kr360, q, truth, rng, SimOptions()).data
+    rep = diagnose(kr360, d.subset(np.arange(150)), d.subset(np.arange(150, d.n_poses)), "rigid").report
+    assert [(s["effect"], s["location"]) for s in rep["steps"]] == [(BL, "q4")]
+    assert rep["where"][0]["what"] == "q4 direction of approach (backlash)"
+    assert rep["verdict"]["status"] == "explained"
