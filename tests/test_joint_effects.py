@@ -210,3 +210,32 @@ def test_the_diagnosis_finds_a_backlash_from_the_collection_order(kr360):
     assert [(s["effect"], s["location"]) for s in rep["steps"]] == [(BL, "q4")]
     assert rep["where"][0]["what"] == "q4 direction of approach (backlash)"
     assert rep["verdict"]["status"] == "explained"
+
+
+def test_what_the_training_data_cannot_determine(kr360):
+    from dataclasses import replace
+
+    from kinematics.spec import make_instance
+
+    rng = np.random.default_rng(6)
+    q = random_poses(kr360, 40, rng)
+    data = dataset_from_arrays(kr360, [str(i) for i in range(40)], q, np.arange(40), np.zeros(40, dtype=int),
+                               np.zeros((40, 3)), time_s=np.arange(40.0) * 30)
+    bl, em = make_instance(BL, "q4"), make_instance(EM, "q3", {"orders": "2"})
+    assert Backlash().unidentified(kr360, bl, data) is None
+    one_side = replace(data, direction=np.ones_like(data.direction))
+    assert Backlash().unidentified(kr360, bl, one_side) == (
+        "q4 is approached 40 times from below and 0 times from above in the training data (in their collection "
+        "order); backlash needs at least 5 of each")
+    narrow = replace(data, q=np.where(np.arange(kr360.dof) == 3, np.radians(rng.uniform(0, 60, (40, 1))), q))
+    assert JointErrorMotion().unidentified(kr360, em, narrow).endswith("less than the 180.0° an error motion of "
+                                                                       "order 2 needs")
+    warm, motor = make_instance(TG, "q3", {"tau": "600"}), make_instance(TG, "q3", {"tau": "motor"})
+    assert ThermalGradient().unidentified(kr360, warm, data) is None  # 0 … 1170 s: the curve rises by 0.86
+    late = replace(data, time_s=data.time_s + 20000)
+    assert "the warm-up curve (τ = 600 s over t = 20000 … 21170 s) spans 0.00" in ThermalGradient().unidentified(
+        kr360, warm, late)
+    assert ThermalGradient().unidentified(kr360, warm, replace(data, time_s=None)).startswith(
+        "the training data have no time_s")
+    assert ThermalGradient().unidentified(kr360, motor, data) == (
+        "the training data have no column temp_q3_c on every pose")
