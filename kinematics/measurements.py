@@ -484,10 +484,11 @@ def atomic_write(path: str | Path, text: str) -> None:
 def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: np.ndarray, names: list[str],
                         xyz: Array, time_s: Array | None = None, temp_c: Array | None = None,
                         payload_kg: Array | None = None, comments: list[str] | None = None,
-                        extra: dict[str, list[str]] | None = None) -> str:
+                        extra: dict[str, list[str]] | None = None, temp_joint_c: Array | None = None) -> str:
     """Measurement-file text: ``q`` (P, dof) [SI] per pose, observations (K,) with target ``names`` and
     ``xyz`` (K, 3) [m]; ``time_s`` per observation, ``temp_c`` and ``payload_kg`` per pose; ``extra``: more
-    columns, one cell per observation, after those."""
+    columns, one cell per observation, after those; ``temp_joint_c`` (P, dof) per pose, a ``temp_<joint>_c``
+    column for each joint with a value."""
     buf = io.StringIO()
     for c in comments or []:
         buf.write(f"# {c}\n")
@@ -499,7 +500,8 @@ def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
         cols.append("temp_c")
     if payload_kg is not None:
         cols.append("payload_kg")
-    cols += list(extra or {})
+    motor = [] if temp_joint_c is None else [k for k in range(robot.dof) if np.all(np.isfinite(temp_joint_c[:, k]))]
+    cols += [motor_column(robot.joint_names[k]) for k in motor] + list(extra or {})
     w.writerow(cols)
     q_file = robot.to_file(q)
     for k in range(len(obs_pose)):
@@ -512,6 +514,7 @@ def format_measurements(robot: Robot, pose_ids: list[str], q: Array, obs_pose: n
             row.append(f"{temp_c[p]:.3f}")
         if payload_kg is not None:
             row.append(f"{payload_kg[p]:.3f}")
+        row += [f"{temp_joint_c[p, j]:.3f}" for j in motor] if temp_joint_c is not None else []
         row += [v[k] for v in (extra or {}).values()]
         w.writerow(row)
     return buf.getvalue()

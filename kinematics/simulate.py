@@ -27,6 +27,8 @@ TRACKER_SIGMA0 = 15e-6
 """Tracker noise at zero range [m]."""
 TRACKER_SIGMA_PER_M = 6e-6
 """Tracker noise growth per metre of range [m/m]."""
+MOTOR_TAU_S = 1200.0
+"""Time constant of the simulated motors' warm-up [s]."""
 
 
 @dataclass
@@ -49,6 +51,9 @@ class SimOptions:
     given: dict[str, float] = field(default_factory=dict)
     """Parameter values in display units that override the random draw (``name → value``)."""
     repeatability_deg: float = 0.0
+    motor_rise_c: float = 0.0
+    """How far each axis' motor side warms above the air over the collection [K]: a first-order rise with time
+    constant :data:`MOTOR_TAU_S`, each axis 0.5–1.5× it (the data's ``temp_<joint>_c``); 0: no motor temperatures."""
     """The robot's repeatability: at each visit every joint lands off its command by N(0, σ) [deg; mm for a
     prismatic joint] (the file records the command)."""
 
@@ -144,13 +149,18 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
             + 0.4 * np.sin(2 * np.pi * pose_start / 3000.0 + 0.7))
     from .model import Context
     direction = approach(q, q_before=None if q_before is None else np.ravel(q_before))
+    motor = None
+    if opts.motor_rise_c > 0:
+        rise = opts.motor_rise_c * rng.uniform(0.5, 1.5, robot.dof)
+        motor = temp[:, None] + rise[None] * (1.0 - np.exp(-pose_start / MOTOR_TAU_S))[:, None]
     q_true = q
     if opts.repeatability_deg > 0:
         rev = np.array([j.kind == "revolute" for j in robot.joints])
         q_true = q + rng.normal(size=q.shape) * np.where(rev, np.radians(opts.repeatability_deg),
                                                           opts.repeatability_deg * 1e-3)
     # Visibility from the hidden robot's pose and the true tracker position.
-    truth_world = truth.predict(q_true, Context(time_s=pose_start, temp_c=temp, direction=direction), frame="world")
+    truth_world = truth.predict(q_true, Context(time_s=pose_start, temp_c=temp, direction=direction,
+                                                temp_joint_c=motor), frame="world")
     T_wt = T_world_tracker(truth)
     R_wf = truth_world.R_tcp @ robot.T_flange_tcp[:3, :3].T
     vis = visible(robot, truth_world.points[:, :-1], R_wf, T_wt[:3, 3])
@@ -159,7 +169,8 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
     order_in_pose = np.cumsum(vis, axis=1)[pose_idx, targ_idx] - 1
     t_obs = pose_start[pose_idx] + order_in_pose * opts.read_s
     # Each reading at its own time (tracker drift acts per reading).
-    meas = truth.predict(q_true[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx], direction=direction[pose_idx]),
+    meas = truth.predict(q_true[pose_idx], Context(time_s=t_obs, temp_c=temp[pose_idx], direction=direction[pose_idx],
+                                                   temp_joint_c=None if motor is None else motor[pose_idx]),
                          frame="tracker")
     xyz = meas.points[np.arange(len(pose_idx)), targ_idx]
     rng_dist = np.linalg.norm(truth_world.points[pose_idx, targ_idx] - T_wt[:3, 3], axis=1)
@@ -174,7 +185,7 @@ def simulate(robot: Robot, q: Array, truth: FlexibleModel, rng: np.random.Genera
         xyz[k] += dirs * rng.uniform(0.3e-3, 2e-3, size=(int(k.sum()), 1))
         outl = [(ids[pose_idx[i]], robot.targets[targ_idx[i]].name) for i in np.flatnonzero(k)]
     data = dataset_from_arrays(robot, ids, q, pose_idx, targ_idx, xyz, time_s=pose_start, temp_c=temp,
-                               direction=direction)
+                               direction=direction, temp_joint_c=motor)
     used = np.unique(pose_idx)
     if len(used) < n:
         data = data.subset(used)

@@ -22,7 +22,7 @@ EM, BL, TG = JointErrorMotion.name, Backlash.name, ThermalGradient.name
 
 
 def _recover(robot, effect_spec: str, effect: str, n: int, seed: int, given: dict | None = None,
-             magnitude: float = 3.0):
+             magnitude: float = 3.0, sim: dict | None = None):
     """(true, fitted) values [SI] of ``effect``'s parameters: simulated on rigid + the effect (tracker noise
     0.1 µm), calibrated with the same model."""
     rng = np.random.default_rng(seed)
@@ -30,7 +30,7 @@ def _recover(robot, effect_spec: str, effect: str, n: int, seed: int, given: dic
     truth = draw_truth(robot, parse_spec(robot, "tracker_frame+smr_offset+" + spec), rng, magnitude)
     apply_given(truth, given or {})
     q = random_poses(robot, n, rng)
-    data = simulate(robot, q, truth, rng, SimOptions(noise=1e-7, dropout=0.0)).data
+    data = simulate(robot, q, truth, rng, SimOptions(noise=1e-7, dropout=0.0, **(sim or {}))).data
     model = FlexibleModel(robot, spec)
     cal = calibrate(model, data, None)
     fitted = cal.model.registry
@@ -239,3 +239,18 @@ def test_what_the_training_data_cannot_determine(kr360):
         "the training data have no time_s")
     assert ThermalGradient().unidentified(kr360, motor, data) == (
         "the training data have no column temp_q3_c on every pose")
+
+
+def test_simulated_motor_temperatures_round_trip_and_are_recovered(kr360, tmp_path):
+    from app.cli import main
+
+    out = tmp_path / "m.csv"
+    assert main(["simulate", "--poses", "30", "--seed", "3", "--motor-rise", "12", "--effects",
+                 f"rigid+{TG}@q3(tau=motor)", "--out", str(out)]) == 0
+    data = read_measurements(out, kr360)
+    warm = data.temp_joint_c - data.temp_c[:, None]
+    assert warm.shape == (data.n_poses, kr360.dof) and np.all(np.isfinite(warm))
+    assert 0.0 <= warm.min() and warm[-1].max() < 18.0 + 1e-3 and np.all(np.diff(warm[:, 3]) >= -2e-3)
+    assert main(["simulate", "--poses", "3", "--motor-rise", "-1", "--out", str(out)]) == 2
+    want, got = _recover(kr360, f"{TG}@q3(tau=motor)", TG, 50, 9, sim={"motor_rise_c": 12.0})
+    assert want[0] > 0 and got[0] == pytest.approx(want[0], rel=0.02)

@@ -43,9 +43,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not 0 <= args.repeatability_deg <= 1:
         raise CockpitError(f"--repeatability-deg {args.repeatability_deg:g}: give σ per joint and visit in degrees, "
                            "0 … 1 (mm for a prismatic joint)")
+    if not 0 <= args.motor_rise <= 100:
+        raise CockpitError(f"--motor-rise {args.motor_rise:g}: give the motors' warm-up above the air in K, 0 … 100")
     opts = SimOptions(noise=noise, dropout=args.dropout, outliers=args.outliers, magnitude=args.magnitude,
                       temp_start_c=args.temp_start, temp_rise_c=args.temp_rise, given=_parse_set(args.set),
-                      repeatability_deg=args.repeatability_deg)
+                      repeatability_deg=args.repeatability_deg, motor_rise_c=args.motor_rise)
     truth = draw_truth(robot, effects_for(robot, args.effects), rng, opts.magnitude)
     try:
         apply_given(truth, opts.given)
@@ -66,7 +68,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     comments = [f"simulated by cockpit simulate: robot {robot.name}, effects {args.effects}, seed {args.seed}, "
                 f"noise {args.noise_mm} mm", "x, y, z in mm in the tracker frame; joints in deg / mm"]
     text = format_measurements(robot, d.pose_ids, d.q, d.obs_pose, [d.target_names[i] for i in d.obs_target],
-                               d.xyz, time_s=t_obs, temp_c=d.temp_c, comments=comments)
+                               d.xyz, time_s=t_obs, temp_c=d.temp_c, comments=comments, temp_joint_c=d.temp_joint_c)
     atomic_write(args.out, text)
     if args.truth:
         save_params(sim.truth, args.truth, truth=True, seed=args.seed,
@@ -93,6 +95,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     s.add_argument("--magnitude", type=float, default=1.0, help="scale of the random effect sizes")
     s.add_argument("--temp-start", type=float, default=20.5, help="temperature at the start [°C]")
     s.add_argument("--temp-rise", type=float, default=1.0, help="temperature rise over 3 h [°C]")
+    s.add_argument("--motor-rise", type=float, default=0.0,
+                   help="each axis' motor side warms by about this much above the air over the collection [K] "
+                        "(20 min time constant; writes temp_<joint>_c columns; 0: none)")
     s.add_argument("--repeatability-deg", type=float, default=0.0,
                    help="the robot's repeatability: at each visit every joint lands off its command by N(0, σ) "
                         "[deg; mm for a prismatic joint] (the file records the command)")
