@@ -69,6 +69,8 @@ class Case:
     magnitude: float = 1.0
     small_volume: bool = False
     temp_rise: float = 1.0
+    motor_rise: float = 0.0
+    """Each axis' motor-side warm-up above the air [K] (the data then carry ``temp_<joint>_c``)."""
     repeatability_deg: float = 0.0
     """The robot's repeatability per joint and visit; the held-out set then revisits 6 configurations 5 times, and
     the case is right when no effect is added and the remaining-gap breakdown measures it within ±40 %."""
@@ -131,6 +133,8 @@ CASES = [
     Case("backlash@q4 (0.5 arcmin)", RIGID + "+backlash@q4", RIGID, {"backlash@q4"}),
     Case("thermal_gradient@q3 (upper arm warming, τ 30 min)", RIGID + "+thermal_gradient@q3(tau=1800)", RIGID,
          {"thermal_gradient@q3", "thermal_gradient@*"}),
+    Case("thermal_gradient@q3 read from the motor temperatures (12 K)", RIGID + "+thermal_gradient@q3(tau=motor)",
+         RIGID, {"thermal_gradient@q3", "thermal_gradient@*"}, motor_rise=12.0),
     Case("outside the vocabulary: q1 axis tilt at 2× the q3 angle", RIGID + "+cross_tilt@q1(by=q3;order=2)", RIGID,
          {"unexplained"}, magnitude=3.0),
     Case("seed story: rigid in a small volume", "seed", RIGID, {"joint_compliance@*", "link_compliance@*"},
@@ -158,7 +162,8 @@ def run_case(robot, case: Case, seed: int) -> dict:
     if case.repeatability_deg:
         hold_set = add_repeats(robot, hold_set, configs=6, visits=5)
     q_hold = hold_set.q
-    opts = SimOptions(noise="tracker", temp_rise_c=case.temp_rise, repeatability_deg=case.repeatability_deg)
+    opts = SimOptions(noise="tracker", temp_rise_c=case.temp_rise, repeatability_deg=case.repeatability_deg,
+                      motor_rise_c=case.motor_rise)
     sim = simulate(robot, np.vstack([q_train, q_hold]), truth, rng, opts)
     n_tr = int(np.sum(np.unique(sim.data.obs_pose) < len(q_train)))
     train, hold = sim.data.subset(np.arange(n_tr)), sim.data.subset(np.arange(n_tr, sim.data.n_poses))
