@@ -337,3 +337,53 @@ def test_a_diagnosis_without_held_out_readings_names_it(kr360):
     empty = sim.data.subset(np.arange(0))
     with pytest.raises(NotEnoughData, match="the diagnosis has no held-out readings"):
         diagnose(kr360, sim.data, empty, "rigid")
+
+
+def test_the_leave_range_out_cv_is_what_refits_without_each_range_give(kr360):
+    """The linearised leave-range-out CV (issue 21 #4: a quarter of the poses at each end of each joint's range)
+    equals refitting the model without each such block and predicting it (kinematics.extrapolation.cv_rms)."""
+    from kinematics.calibrate import calibrate
+    from kinematics.diagnosis.fit import range_cv
+    from kinematics.extrapolation import block_folds, cv_rms
+
+    rng = np.random.default_rng(2)
+    spec = "rigid+joint_compliance@q2"
+    truth = draw_truth(kr360, effects_for(kr360, spec), rng)
+    data = simulate(kr360, random_pose_set(kr360, VOLUME, 60, np.radians(30), rng).q, truth, rng,
+                    SimOptions(noise="tracker")).data
+    m = FlexibleModel(kr360, spec)
+    calibrate(m, data, None)
+    refits = cv_rms(lambda d: FlexibleModel(kr360, spec), data, block_folds(data.q))
+    assert range_cv(m, data, 15e-6) == pytest.approx(refits, rel=1e-3)
+    assert range_cv(m, data, 15e-6) > 1.02 * cv_rms_kfold(m, data)  # extrapolating is harder than interpolating
+
+
+def cv_rms_kfold(m, data):
+    from kinematics.crossval import cv_rms, pose_folds
+
+    return cv_rms(m, data, pose_folds(data, 5), 15e-6)
+
+
+def test_a_small_gain_in_range_for_a_large_loss_out_of_range_is_not_taken(kr360):
+    """A candidate that lowers the k-fold CV by less than 5 % and raises the leave-range-out CV by more than 10 %
+    interpolates the training poses (the bench's repeatability case: a fine table fitting the robot's scatter):
+    rejected with both figures; with a large gain, or extrapolating as well, it is taken."""
+    from kinematics.diagnosis import Candidate
+    from kinematics.diagnosis.select import confirm
+
+    model = FlexibleModel(kr360, "joint_offset@q2")
+
+    def cand(cv, rng):
+        return {"label": "t", "cv_rms_mm": cv, "cv_range_rms_mm": rng, "bic": 0.0, "n_parameters": 30,
+                "effect": "joint_offset", "log10_p": -20.0, "rss_over_noise": 1.0, "_model": model,
+                "_candidate": Candidate("joint_offset", "q2")}
+
+    bar = (-5.0, 1.0)
+    for got, taken in (((0.1358, 0.1693), False), ((0.0734, 0.1836), True), ((0.1358, 0.1450), True),
+                       ((0.1358, None), False)):
+        t = cand(*got)
+        best, rejected, _ = confirm([t], [t], bar, lambda x, t=t: t, current=(0.1384, 0.1401))
+        assert (best is t) == taken, got
+        if not taken:
+            assert rejected[0]["why"].startswith("a small gain inside the training ranges (0.1384 -> 0.1358 mm, "
+                                                 "k-fold) for a large loss outside them (0.1401 -> ")

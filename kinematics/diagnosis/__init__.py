@@ -59,7 +59,7 @@ from ..robot import Robot
 from ..spec import EffectInstance, parse_spec
 from ..tape import parallel_kernels
 from .candidates import Candidate, candidates, data_candidates
-from .fit import hold_near_dependent
+from .fit import hold_near_dependent, range_cv
 from .floor import log10_chi2_sf, noise_floor, noise_sigma, rms_at
 from .options import AT_FLOOR, NOISE_MM_MAX, DiagnoseOptions, NoNoiseFloor, Progress
 from .select import search
@@ -138,20 +138,21 @@ class _Run:
         self.say(1.0, "done")
         return Diagnosis(report, model, cal.model)
 
-    def gap(self) -> tuple[Calibration, np.ndarray, tuple[float, float]]:
-        """1. The current model calibrated on the training poses; its cross-validated and held-out RMS [m]."""
+    def gap(self) -> tuple[Calibration, np.ndarray, tuple[float, float, float]]:
+        """1. The current model calibrated on the training poses; its cross-validated (k-fold), held-out and
+        leave-range-out cross-validated RMS [m]."""
         self.say(0.02, "calibrating the current model")
         cal = calibrate(FlexibleModel(self.robot, self.insts), self.train, None, should_stop=self.should_stop)
         folds = pose_folds(self.train, self.opts.folds, self.opts.cv_seed)
         base_hold, base_cv = self.hold_rms(cal.model), cv_rms(cal.model, self.train, folds, self.sigma)
-        return cal, folds, (base_cv, base_hold)
+        return cal, folds, (base_cv, base_hold, range_cv(cal.model, self.train, self.sigma))
 
     def where(self, model: FlexibleModel) -> list[dict]:
         """2. Structure in the held-out residuals."""
         self.say(0.15, "looking for structure in the held-out residuals")
         return where(self.seen_by_hold(model), self.hold, self.sigma)
 
-    def which(self, model: FlexibleModel, folds: np.ndarray, base: tuple[float, float]
+    def which(self, model: FlexibleModel, folds: np.ndarray, base: tuple[float, float, float]
               ) -> tuple[FlexibleModel, list[dict], list[dict], float, list[dict], list[dict], int]:
         """3. The candidates the training data can determine, and the forward search over them (training poses
         only); the others are recorded (:attr:`unidentified`)."""
@@ -182,7 +183,7 @@ class _Run:
         self.unidentified = list(dropped.values())
         return keep
 
-    def how_far(self, model: FlexibleModel, cal: Calibration, folds: np.ndarray, base: tuple[float, float],
+    def how_far(self, model: FlexibleModel, cal: Calibration, folds: np.ndarray, base: tuple[float, float, float],
                 where_before: list[dict], found: tuple[list[dict], int, list[dict]], current_hold: float) -> dict:
         """4. The held-out RMS before and after, the verdict, what is left and REPORT.json."""
         ranked_first, n_candidates, steps = found

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..crossval import (
     WeightFit,
+    cholesky_solver,
     fit_weights,
     gram,
     hat_trace,
@@ -178,9 +179,11 @@ def fit_record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: f
     bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
     reg = m2.registry
     n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
+    rcv = range_cv(m2, train, sigma)
     return {"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
             "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
             "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
+            "cv_range_rms_mm": rcv * 1e3 if np.isfinite(rcv) else None,
             "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
             "rss_over_noise": float(rss1 / max((n_res - fit.n_effective) * sigma**2, 1e-300)),
             "_model": m2, "_candidate": c, "_score": s}
@@ -242,6 +245,34 @@ def solve_chosen(t: dict, base: Base, train: Dataset, hold: Callable[[FlexibleMo
     out = fit_record(t["_score"], m2, t["_candidate"], fit, rss_at(m2, train), base, train, hold, sigma)
     out["_settled"] = None if fixed else walked
     return out
+
+
+def range_cv(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals | None = None) -> float:
+    """Leave-range-out cross-validated RMS 3D error [m] of ``m`` at its fit (issue 21 #4): each fold is a quarter
+    of the training poses at one end of one joint's range (:func:`kinematics.extrapolation.block_folds`), refitted
+    without it from one linearisation (the priors as in the fit) and predicted there — extrapolation by tens of
+    degrees, as programs over the whole cell do, where the k-fold CV interpolates. ``res``: the residuals and
+    Jacobian at ``m``'s values, when at hand."""
+    from ..extrapolation import block_folds
+
+    res = residuals(m, train) if res is None else res
+    assert res.J is not None
+    s = linearise(m, train, np.zeros(train.n_poses, dtype=int), sigma, res, rows=False)
+    keep = s.keep if s.keep is not None else np.ones(len(res.r), dtype=bool)
+    J, r = res.J[keep], res.r[keep]
+    pose = np.repeat(train.obs_pose, 3)[keep]
+    sq, n = 0.0, 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        for f in block_folds(train.q):
+            rows = np.isin(pose, f)
+            if not rows.any() or not s.n:
+                continue
+            Jf, rf = J[rows], r[rows]
+            d = -cholesky_solver(s.A - Jf.T @ Jf)(s.g - Jf.T @ rf)
+            e = rf + Jf @ d
+            sq, n = sq + float(e @ e), n + len(rf)
+    rms = float(np.sqrt(3.0 * sq / n)) if n and np.isfinite(sq) else float("inf")
+    return rms if rms < 1.0 else float("inf")  # inf: a fold only it determines (an undetermined solve, ≥ 1 m)
 
 
 def _effective(model: FlexibleModel, J: Array, sigma: float) -> float:

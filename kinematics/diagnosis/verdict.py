@@ -19,8 +19,9 @@ REPORT_KEYS = {
     "noise_floor_mm": "the noise floor: √3 σ per axis, mm",
     "noise_sigma_axis_mm": "the tracker's σ per axis, mm",
     "noise_floor_source": "where the floor comes from (target distances, or `--noise-mm`)",
-    "baseline": "the current model calibrated: `model`, `calibration_rms_mm`, `cv_rms_mm`, `holdout_rms_mm`, "
-                "`n_parameters`, `held_parameters` (near-dependent ones held during the search)",
+    "baseline": "the current model calibrated: `model`, `calibration_rms_mm`, `cv_rms_mm`, `cv_range_rms_mm` "
+                "(leaving ranges of each joint out: extrapolation), `holdout_rms_mm`, `n_parameters`, "
+                "`held_parameters` (near-dependent ones held during the search)",
     "data": "`training_poses`, `training_readings`, `holdout_poses`, `holdout_readings`, `holdout_tracker`, "
             "`enough` (whether the training poses are enough for the candidates), `holdout_poses_in_training`, "
             "`file`",
@@ -31,7 +32,8 @@ REPORT_KEYS = {
     "candidates": "the refitted candidates of the first step: `effect`, `location`, `options`, `label`, `cv_rms_mm`, "
                   "`holdout_rms_mm`, `p_value`, `log10_p`, `n_parameters`, `n_effective`, `bic`, `score_log10_p`",
     "n_candidates": "how many candidates the score test ranked",
-    "steps": "the added effects in order: `label`, `cv_rms_mm_before`/`_after`, `holdout_rms_mm_before`/`_after`, "
+    "steps": "the added effects in order: `label`, `cv_rms_mm_before`/`_after`, `cv_range_rms_mm_before`/`_after` "
+             "(leave-range-out), `holdout_rms_mm_before`/`_after`, "
              "`p_value`, `log10_p`, `n_parameters`, `n_effective`, `gap_closed`",
     "verdict": "`status` (`none`, `explained`, `partly_explained`, `unexplained`), `remaining_rms_mm`, "
                "`remaining_vs_floor`, `baseline_vs_floor`, `unexplained_where`, `remaining_breakdown`, "
@@ -94,14 +96,14 @@ def enough_data(model: FlexibleModel, sizes: list[int], train: Dataset) -> dict:
 
 
 def make_report(robot: Robot, spec: str | list[EffectInstance], insts: list[EffectInstance], cal: Calibration,
-            sets: tuple[Dataset, Dataset, np.ndarray], noise: tuple[float, float, str], base: tuple[float, float],
+            sets: tuple[Dataset, Dataset, np.ndarray], noise: tuple[float, float, str], base: tuple[float, float, float],
             wheres: tuple[list[dict], list[dict]],
             ranked_first: list[dict], n_candidates: int, steps: list[dict], verdict: dict, model: FlexibleModel,
             opts: DiagnoseOptions) -> dict:
     """REPORT.json of the diagnosis."""
     train, hold, folds = sets
     sigma, floor, floor_source = noise
-    base_cv, base_hold = base
+    base_cv, base_hold, base_range = base
     where_before, where_after = wheres
     base_train = cal.result.rms
     return {
@@ -110,7 +112,9 @@ def make_report(robot: Robot, spec: str | list[EffectInstance], insts: list[Effe
         "noise_floor_source": floor_source,
         "baseline": {"model": spec if isinstance(spec, str) else "+".join(e.label for e in insts),
                      "calibration_rms_mm": base_train * 1e3, "cv_rms_mm": base_cv * 1e3,
-                     "holdout_rms_mm": base_hold * 1e3, "n_parameters": int(cal.model.registry.active.sum())},
+                     "cv_range_rms_mm": base_range * 1e3 if np.isfinite(base_range) else None,
+                     "holdout_rms_mm": base_hold * 1e3,
+                     "n_parameters": int(cal.model.registry.active.sum())},
         "data": {"training_poses": train.n_poses, "training_readings": train.n_obs, "holdout_poses": hold.n_poses,
                  "holdout_readings": hold.n_obs, "holdout_tracker": opts.holdout_tracker},
         "sources": {
