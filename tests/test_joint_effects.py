@@ -254,3 +254,20 @@ def test_simulated_motor_temperatures_round_trip_and_are_recovered(kr360, tmp_pa
     assert main(["simulate", "--poses", "3", "--motor-rise", "-1", "--out", str(out)]) == 2
     want, got = _recover(kr360, f"{TG}@q3(tau=motor)", TG, 50, 9, sim={"motor_rise_c": 12.0})
     assert want[0] > 0 and got[0] == pytest.approx(want[0], rel=0.02)
+
+
+def test_a_new_direction_or_motor_temperature_is_a_new_tape(kr360):
+    # the kept tape is keyed by every condition: the sides and the motor temperatures too (not a stale chain)
+    from kinematics.model import Context
+
+    model = FlexibleModel(kr360, f"{BL}@q4+{TG}@q3(tau=motor)")
+    model.registry.values[:] = [np.radians(0.01), 10e-6]
+    q = random_poses(kr360, 4, np.random.default_rng(1))
+    up, temps = np.ones((4, kr360.dof)), np.full((4, kr360.dof), 30.0)
+    a = model.predict(q, Context(direction=up, temp_joint_c=temps)).points
+    b = model.predict(q, Context(direction=-up, temp_joint_c=temps)).points
+    c = model.predict(q, Context(direction=-up, temp_joint_c=temps + 10)).points
+    fresh = FlexibleModel(kr360, f"{BL}@q4+{TG}@q3(tau=motor)")
+    fresh.registry.values[:] = model.registry.values
+    assert np.array_equal(c, fresh.predict(q, Context(direction=-up, temp_joint_c=temps + 10)).points)
+    assert np.abs(a - b).max() > 1e-5 and np.abs(b - c).max() > 1e-6
