@@ -156,7 +156,18 @@ def _open(page, server, fragment: str = "") -> None:
     _wait(page, "document.body.dataset.ready === '1'")
 
 
+HIDE_SOFTWARE_GL = """document.querySelectorAll('.mantine-Notification-root').forEach(n => {
+    if (n.textContent.includes('Software WebGL')) n.style.display = 'none'; })"""
+"""The 3D client's notice that headless chromium renders WebGL in software: the test machine's, not what a user
+sees (the pictures are the documentation's: docs/screenshots.py)."""
+
+
 def _shot(page, name: str, full: bool = True) -> None:
+    for frame in page.frames:
+        try:
+            frame.evaluate(HIDE_SOFTWARE_GL)
+        except Exception:  # a frame navigating or detached: nothing of it in the picture to hide
+            pass
     page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=full)
 
 
