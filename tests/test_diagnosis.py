@@ -261,7 +261,9 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     convergence it is tested again and rejected (REPORT.json rejected_after_fit); every step added lowers the
     cross-validated RMS; the other day does not confirm what the 37 postures chose, and the verdict says so.
     Since issue 24 the map's knots are under a prior whose σ the cross-validation chooses: it then shrinks to
-    nothing and fails the step's test before any fit to convergence (no gain out of fold)."""
+    nothing and fails the step's test before any fit to convergence (no gain out of fold). Since a refusal as
+    implausible no longer ends a step, the map may be reached after the refused ones: taken then only as the
+    prior shrinks it (45 effective parameters of 246), and the other day confirms it (held out 3.82 -> 3.47 mm)."""
     from conftest import data_file
 
     from kinematics.measurements import read_measurements
@@ -276,7 +278,11 @@ def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
         assert torso[0].get("cv_rms_mm_fitted", 0.0) > 1.0 or "mm (plausible -2…2)" in torso[0]["why"]
     else:  # shrunk by its prior: no gain out of fold, so it never passed
         assert tried and tried[0]["cv_rms_mm"] > 0.99 * rep["baseline"]["cv_rms_mm"]
-    assert not any(s["effect"] == "rail_local_anomaly" for s in rep["steps"])
+    # a map that is taken is one its prior has shrunk far below its knot count, and the other day confirms it
+    for s in rep["steps"]:
+        if s["effect"] == "rail_local_anomaly":
+            assert s["n_effective"] < 0.25 * s["n_parameters"]
+            assert s["holdout_rms_mm_after"] < s["holdout_rms_mm_before"]
     for s in rep["steps"]:
         assert s["cv_rms_mm_after"] < 0.99 * s["cv_rms_mm_before"]
     worse = rep["verdict"]["remaining_rms_mm"] > rep["baseline"]["holdout_rms_mm"]

@@ -100,7 +100,9 @@ class _Run:
         if hold.n_obs == 0 or train.n_obs == 0:
             which = "held-out" if hold.n_obs == 0 else "training"
             raise NotEnoughData(f"{(hold if hold.n_obs == 0 else train).source}: the diagnosis has no {which} "
-                                "readings (every target hidden or left out): it needs both to score its findings")
+                                f"readings ({len(train.pose_ids)} training poses, {len(hold.pose_ids)} held out; "
+                                "every target hidden or left out): it needs at least one pose on each side to score "
+                                "its findings — measure more poses or hold out another share")
         self.robot, self.train, self.hold, self.spec, self.opts = robot, train, hold, spec, opts
         self.progress, self.should_stop = progress, should_stop
         self.sigma, self.floor_source = noise_sigma(train, opts)

@@ -191,18 +191,22 @@ def fit_record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: f
 
 def refit_best(base: Base, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
                 sigma: float, opts: DiagnoseOptions, folds: np.ndarray,
-                should_stop: Callable[[], bool] | None) -> list[dict]:
-    """Fit the best-scored candidates (one per effect and location, at most ``refit_top``), each with its prior
-    weight chosen by cross-validation (:func:`fit_candidate`) — on ``opts.engine`` when one is given (they are
-    independent); their cross-validated RMS over the training poses is what the choice uses. The held-out RMS is
-    computed for the report only."""
+                should_stop: Callable[[], bool] | None, skip: frozenset[tuple[str, str]] = frozenset(),
+                count: int | None = None) -> list[dict]:
+    """Fit the best-scored candidates (one per effect and location, at most ``count``, default ``refit_top``; none
+    of the effects and locations in ``skip``: those fitted already), each with its prior weight chosen by
+    cross-validation (:func:`fit_candidate`) — on ``opts.engine`` when one is given (they are independent); their
+    cross-validated RMS over the training poses is what the choice uses. The held-out RMS is computed for the
+    report only."""
     picked: list[dict] = []
-    seen: set[tuple[str, str]] = set()
+    seen: set[tuple[str, str]] = set(skip)
     for s in scored:
         c = s["candidate"]
-        if (c.effect, c.location) not in seen and len(picked) < opts.refit_top:
+        if (c.effect, c.location) not in seen and len(picked) < (opts.refit_top if count is None else count):
             seen.add((c.effect, c.location))
             picked.append(s)
+    if not picked:
+        return []
     if should_stop and should_stop():
         raise Cancelled("diagnosis cancelled")
     items = [(base, s["candidate"], train, sigma, folds) for s in picked]

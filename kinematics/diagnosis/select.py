@@ -43,12 +43,12 @@ def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMod
         say(0.2 + 0.7 * step / opts.max_steps, f"step {step + 1}: scoring {len(cands)} candidates")
         lin = linearise_base(settled or settle(model, train, sigma), train, sigma)
         scored = score_candidates(lin.model, train, cands, sigma, lin.res, opts.threads)
-        tried = refit_best(lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
-        ranked_first = tried if step == 0 else ranked_first
         bar = (threshold, current_cv * (1 - opts.min_gain))
-        best, rejected, implausible_ = confirm([t for t in tried if passes(t, bar)], tried, bar,
-                                  partial(solve_chosen, base=lin, train=train, hold=hold_rms, sigma=sigma,
-                                          folds=folds, should_stop=should_stop), (current_cv * 1e3, current_range))
+        refit = partial(refit_best, lin, train, hold_rms, scored, sigma, opts, folds, should_stop)
+        solve_ = partial(solve_chosen, base=lin, train=train, hold=hold_rms, sigma=sigma, folds=folds,
+                         should_stop=should_stop)
+        tried, best, rejected, implausible_ = _step(refit, solve_, bar, (current_cv * 1e3, current_range))
+        ranked_first = tried if step == 0 else ranked_first
         rejected_all += [{"step": step + 1, **r} for r in rejected]
         implausible_all += [{"step": step + 1, **r} for r in implausible_]
         if best is None:
@@ -64,6 +64,28 @@ def search(model: FlexibleModel, train: Dataset, hold_rms: Callable[[FlexibleMod
         if current_cv <= floor:  # nothing left to find (within 15 % of the floor a real effect still is)
             break
     return model, steps, ranked_first, current_hold, rejected_all, implausible_all
+
+
+def _step(refit: Callable[..., list[dict]], solve_: Callable[[dict], dict], bar: tuple[float, float],
+          current: tuple[float, float | None]) -> tuple[list[dict], dict | None, list[dict], list[dict]]:
+    """One step's refits and choice: the best-scored candidates fitted (``refit``: :func:`refit_best` with this
+    step's base) and confirmed (:func:`confirm`). A candidate refused because its fit leaves what real robots have
+    is no reason to stop looking: while no choice is made and the last batch had one refused so, the next
+    ``refit_top`` candidates of the ranking are fitted and confirmed (the UR10's series C: a backlash fit of b < 0
+    and its neighbours had taken the four slots of step 2, and the link compliance ranked eighth was never fitted:
+    D held out 0.512 mm, 0.396 with it). Returns every fitted candidate, the choice (or None), the rejected and
+    the implausible ones."""
+    tried = refit()
+    best, rejected, unphysical = confirm([t for t in tried if passes(t, bar)], tried, bar, solve_, current)
+    refused = len(unphysical)
+    while best is None and refused:
+        more = refit(skip=frozenset((t["effect"], t["location"]) for t in tried), count=None)
+        if not more:
+            break
+        tried += more
+        best, rej, imp = confirm([t for t in more if passes(t, bar)], tried, bar, solve_, current)
+        rejected, unphysical, refused = rejected + rej, unphysical + imp, len(imp)
+    return tried, best, rejected, unphysical
 
 
 RANGE_TIE = 1.25
