@@ -3,7 +3,9 @@
 own port answers only the relay: every request must carry the per-start secret the relay adds (issue 27 #4).
 
 viser's client opens its websocket at its own page's URL (``/scene/`` → ``ws://HOST/scene``), so nothing in
-viser needs to know it is proxied.
+viser needs to know it is proxied. The page names its tab in that URL (``/scene/?websocket=ws://HOST/scene?tab=ID``,
+viser's own parameter): the relay passes the id on to viser's port in a header, where the scene's connect callback
+reads it (``app/scene/clients.py``) and gives that client a scene of its own (issue 22 #4).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from .errors import Conflict
 from .routes.deps import TOKEN_COOKIE, CockpitDep, check_token, token_ok
+from .scene.clients import CONNECTING_TAB, TAB_HEADER, tab_id
 
 router = APIRouter(include_in_schema=False)
 MAX_MESSAGE = 50 * 1024 * 1024  # viser's own websocket limit
@@ -53,12 +56,16 @@ def viser_guarded(secret: str) -> Iterator[None]:
     real_serve = websockets.asyncio.server.serve
     guarded: list[bool] = []
 
-    def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+    def serve(viser_handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
         def check(connection: Any, request: Any) -> Any:
             if not token_ok(request.headers.get(SECRET_HEADER), secret):
                 return connection.respond(http.HTTPStatus.FORBIDDEN, "the 3D scene is reached through the "
                                           "cockpit's /scene/ (behind its token)\n")
             return None if process_request is None else process_request(connection, request)
+        async def handler(connection: Any) -> None:  # the tab the relay named, for the scene's connect callback
+            CONNECTING_TAB.set(tab_id(connection.request.headers.get(TAB_HEADER)))
+            await viser_handler(connection)
+
         guarded.append(True)
         return real_serve(handler, *args, process_request=check, **kwargs)
 
@@ -113,10 +120,12 @@ async def scene_socket(ws: WebSocket) -> None:
         await ws.close(code=1008)
         return
     protocols = [Subprotocol(p.strip()) for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
+    tab = tab_id(ws.query_params.get("tab"))  # the page's tab (issue 22 #4): its scene is its own; else shared
     try:
         upstream = await connect(f"ws://127.0.0.1:{_port(cockpit)}/", subprotocols=protocols or None,
                                  max_size=MAX_MESSAGE, compression=None, open_timeout=5,
-                                 additional_headers={SECRET_HEADER: cockpit.scene_secret})
+                                 additional_headers={SECRET_HEADER: cockpit.scene_secret,
+                                                     **({TAB_HEADER: tab} if tab else {})})
     except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
         await ws.close(code=1011)
         return

@@ -26,6 +26,7 @@ from kinematics.measurements import Dataset, Targets, format_measurements, read_
 from kinematics.model import Context, FlexibleModel
 from kinematics.model_error import attach
 from kinematics.params_io import params_document, params_text
+from kinematics.poses import PoseSet
 from kinematics.robot import Robot, load_robot
 from kinematics.solver import Cancelled
 from kinematics.threads import limit_blas_threads
@@ -479,7 +480,7 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
                  ) -> tuple[dict, str, np.ndarray, list[str]]:
     """A pose set in a working volume: (summary, pose-file text, joint values (N, dof) [rad, m], pose ids); ``repeats``
     configurations visited 3 times in all, spread over the collection (``cockpit poses --repeats``)."""
-    from kinematics.poses import add_repeats, optimal_pose_set, pose_ids, random_pose_set
+    from kinematics.poses import add_repeats, optimal_pose_set, random_pose_set
 
     vol = np.array(volume_mm, dtype=float) / 1000.0
     if np.any(np.abs(vol[3:] - vol[:3]) < 1e-6):
@@ -495,6 +496,14 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
         ps = add_repeats(robot, ps, repeats, 3)
     except ValueError as exc:  # the library's argument checks ("only 0 of 50 poses …")
         raise CockpitError(str(exc)) from None
+    summary, text, ids = poseset_record(robot, ps)
+    return summary, text, ps.q, ids
+
+
+def poseset_record(robot: Robot, ps: PoseSet) -> tuple[dict, str, list[str]]:
+    """A pose set as the store keeps it: (summary, pose-file text, pose ids)."""
+    from kinematics.poses import pose_ids
+
     q_file = robot.to_file(ps.q)
     ids = pose_ids(ps)
     lines = [",".join(["pose", *robot.joint_names])] + [
@@ -502,7 +511,7 @@ def make_poseset(robot: Robot, volume_mm: Sequence[float], count: int, method: s
     revisits = 0 if ps.repeat_of is None else int(np.sum(ps.repeat_of >= 0))
     summary = {"count": len(q_file), "revisits": revisits, "collection_time_s": ps.collection_time_s,
                "condition_number": ps.condition_number, "visible": int(ps.visible.sum()), "method": ps.method}
-    return summary, "\n".join(lines) + "\n", ps.q, ids
+    return summary, "\n".join(lines) + "\n", ids
 
 
 def poses_view(robot: Robot, q: np.ndarray, ids: Sequence[str] | None = None) -> list[dict]:

@@ -31,6 +31,8 @@ from .transforms import Array
 MARGIN_M = 0.1
 """How far the pool's volume reaches beyond the program's TCP box [m] on every side."""
 POOL_FACTOR = 5
+COVER_MIN, COVER_MAX = 6, 60
+"""The bounds of :func:`cover_count`."""
 
 
 @dataclass
@@ -104,3 +106,12 @@ def outside_share(envelope: Envelope, robot: Robot, q: Array) -> float:
     """The share of configurations ``q`` outside ``envelope`` (joints, TCP volume, tool axis)."""
     found = envelope.outside(robot, q, None, *tcp_pose_world(robot, q), context=())
     return float(np.mean([bool(o) for o in found])) if len(found) else 0.0
+
+
+def cover_count(model: FlexibleModel) -> int:
+    """How many poses to measure where a program leaves a calibration's envelope (the page's "measure N more
+    poses there"): three readings per parameter of the calibration's model, so that the new poses alone would
+    determine it there — ⌈P / t⌉ poses of ``t`` targets (3 coordinates each) for ``P`` parameters — within
+    [:data:`COVER_MIN`, :data:`COVER_MAX`]."""
+    per_pose = max(len(model.robot.targets), 1)
+    return int(min(max(-(-len(model.registry.names) // per_pose), COVER_MIN), COVER_MAX))

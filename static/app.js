@@ -14,24 +14,28 @@ const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const robotInfo = () => state.robots.find((r) => r.name === state.robot);
 /** A model spec short enough for a heading (the whole spec stays in the tooltip and the tables). */
 const short = (spec) => (String(spec).length > 48 ? String(spec).slice(0, 45) + "…" : String(spec));
-// One 3D scene serves every tab: the tab in use shows its own state in it. A page marks itself the scene's owner
-// (localStorage, shared by this browser's tabs) whenever it changes the scene; back in front after another tab
-// changed it, a page puts its robot, pose set and calibration (or none) back: no other page's stale vectors.
-const PAGE_ID = Math.random().toString(36).slice(2);
+// Each tab has its own 3D scene (issue 22 #4): its scene frame connects naming this tab's id (viser's ?websocket=
+// parameter: /scene?tab=…), and the tab's scene requests name it too (?client=…). Until the frame has connected
+// the server answers 409 "… not connected": the request is retried; the requests keep their order.
+const PAGE_ID = Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, "0")).join("");
 document.body.dataset.page = PAGE_ID;
-function ownScene() { try { localStorage.setItem("cockpit.scene.owner", PAGE_ID); } catch { /* no storage: shared as before */ } }
-const focus = (body) => { ownScene(); return post("/scene/focus", body).catch(() => {}); };
-async function reclaimScene() {
-  let owner = null;
-  try { owner = localStorage.getItem("cockpit.scene.owner"); } catch { return; }
-  if (!owner || owner === PAGE_ID || document.hidden || $("scene").hidden || document.body.dataset.ready !== "1") return;
-  await focus({ kind: "robot", id: state.robot });
-  if (state.poseset && state.poseset.id) await focus({ kind: "poseset", id: state.poseset.id });
-  if (state.cal) { const pose = $("res-pose").value; await focus(Object.assign({ kind: "calibration", id: state.cal.id }, pose ? { pose } : {})); }
-  else await focus({ kind: "clear" });
+const sceneApi = (path) => `${path}${path.includes("?") ? "&" : "?"}client=${PAGE_ID}`;
+const sceneFrameUrl = (url) => `${url}?websocket=${encodeURIComponent(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/scene?tab=${PAGE_ID}`)}`;
+let sceneQueue = Promise.resolve();
+function sceneFocus(body) {
+  const run = async () => {
+    for (let k = 0; ; k++) {
+      try { return await post(sceneApi("/scene/focus"), body); } catch (e) {
+        if (e.status !== 409 || !/not connected/.test(e.message) || k >= 60 || $("scene").hidden) throw e;
+        await sleep(500);
+      }
+    }
+  };
+  const p = sceneQueue.then(run, run);
+  sceneQueue = p.catch(() => {});
+  return p;
 }
-window.addEventListener("focus", reclaimScene);
-document.addEventListener("visibilitychange", reclaimScene);
+const focus = (body) => sceneFocus(body).catch(() => {});
 
 // ------------------------------------------------------------------------------------------ the address bar
 function readHash() { return new URLSearchParams(location.hash.slice(1)); }
@@ -112,7 +116,7 @@ function header() {
 function resetSteps() {
   state.robotGen++;
   state.poseset = state.dataset = state.cal = state.cmp = state.diag = state.calFailed = null;
-  for (const id of ["poses-out", "scrub-out", "measure-out", "upload-out", "cal-out", "diag-out", "comp-out", "robot-out", "ident", "diag-actions"]) show(id, "");
+  for (const id of ["poses-out", "scrub-out", "measure-out", "upload-out", "cal-out", "diag-out", "comp-out", "comp-cover", "robot-out", "ident", "diag-actions"]) show(id, "");
   for (const id of ["measure-progress", "cal-progress", "diag-progress"]) $(id).value = 0;
   $("scrub").hidden = true; $("btn-measure").disabled = true; $("btn-vectors").disabled = true; $("btn-comp").disabled = true;
   $("upload").value = ""; $("comp-file").value = ""; setModel("seed");
@@ -228,6 +232,7 @@ $("btn-poses").onclick = async () => {
     const ps = await post("/posesets", { robot: state.robot, volume, count: Number($("count").value), method: $("method").value, orientation_deg: Number($("orient").value),
       repeats: Number($("repeats").value || 0) });
     showPoseset(ps);
+    focus({ kind: "poseset", id: ps.id });  // this tab's scene shows it
     await refreshHistory();
   } catch (e) { show("poses-out", e.message, true); }
 };
@@ -379,7 +384,7 @@ function closeCalibration() {
   const xs = $("res-x"); clear(xs); xs.append(h("option", { value: "index" }, "reading"));
   const ps = $("res-pose"); clear(ps); ps.append(h("option", { value: "" }, "all"));
   $("btn-vectors").disabled = true; $("btn-comp").disabled = true;
-  clear("comp-table"); $("plot-comp").hidden = true;
+  clear("comp-table"); $("plot-comp").hidden = true; clear("comp-sigma"); show("comp-cover", "");
 }
 
 // ------------------------------------------------------------------------------------------ inspect
@@ -411,8 +416,7 @@ $("res-pose").onchange = () => { drawResiduals(); showVectors(); };
 function showVectors() {
   if (!state.cal) return;
   const pose = $("res-pose").value;
-  ownScene();
-  post("/scene/focus", Object.assign({ kind: "calibration", id: state.cal.id }, pose ? { pose } : {})).catch((e) => { if (e.status !== 409) show("cal-out", e.message, true); });
+  sceneFocus(Object.assign({ kind: "calibration", id: state.cal.id }, pose ? { pose } : {})).catch((e) => { if (e.status !== 409) show("cal-out", e.message, true); });
 }
 $("btn-vectors").onclick = showVectors;
 
@@ -596,7 +600,7 @@ $("btn-comp").onclick = async () => {
   if (!f) { show("comp-out", "choose a target file first", true); return; }
   show("comp-out", `compensating ${f.name} with calibration ${state.cal.id}…`);
   try {
-    const out = await upload("/compensations", { file: f, calibration: state.cal.id, frame: $("comp-frame").value, tcp: $("comp-tcp").value || undefined });
+    const out = await upload(sceneApi("/compensations"), { file: f, calibration: state.cal.id, frame: $("comp-frame").value, tcp: $("comp-tcp").value || undefined });
     renderCompensation(out, state.cal.id);
     try { sessionStorage.setItem(`cockpit.comp.${state.cal.id}`, JSON.stringify(out)); } catch { /* too large to keep: not restored */ }
   } catch (e) { show("comp-out", e.message, true); }
@@ -612,9 +616,44 @@ function renderCompensation(out, calId) {
   $("plot-comp").hidden = false; compensationChart($("plot-comp"), out);
   const unit = (n) => { const j = robotInfo() && robotInfo().joints.find((x) => x.name === n); return j ? ` [${j.unit}]` : ""; };
   // a target not reached has no joint command (joints null): its cells stay empty, as in the CSV
-  fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached", "outside the calibration"], out.rows.map((r) =>
+  const bands = Array.isArray(out.sigma_bands_mm) ? out.sigma_bands_mm : null;
+  fillTable("comp-table", ["pose", ...out.joints.map((n) => n + unit(n)), "pos err [µm]", "rot err [µrad]", "converged", "within limits", "why not reached", "σ [mm]", "outside the calibration"], out.rows.map((r) =>
     [r.pose, ...out.joints.map((n) => (r.joints ? fmt(r.joints[n], 4) : "")), fmt(r.pos_err_um, 4), fmt(r.rot_err_urad, 4), r.converged ? "yes" : "NO", r.within_limits ? "yes" : "NO", r.reason || "",
+      typeof r.sigma_mm === "number" ? h("span", { class: `sig sig-${sigmaBand(r.sigma_mm, bands)}` }, fmt(r.sigma_mm, 4)) : "",
       r.outside ? `${r.outside} (${r.outside_by})` : ""]));
+  sigmaLegend(bands);
+  coverOffer(out, calId);
+}
+/** 0 green, 1 amber, 2 red: a σ [mm] against the calibration's bands (the scene colours the TCPs the same way). */
+function sigmaBand(s, bands) { return !bands ? 0 : s <= bands[0] ? 0 : s <= bands[1] ? 1 : 2; }
+function sigmaLegend(bands) {
+  const box = $("comp-sigma"); clear(box);
+  if (!bands) return;
+  const dot = (b) => h("span", { class: `sig sig-${b}` }, "●");
+  box.append("σ per axis of the compensated TCP, in the table and in the 3D scene: ", dot(0), ` ≤ ${fmt(bands[0], 3)} mm (1.5× the median σ at the calibration's own poses) · `,
+    dot(1), ` ≤ ${fmt(bands[1], 3)} mm (3×) · `, dot(2), " beyond");
+}
+/** "This program lies X % outside the calibration's envelope — measure N more poses there", and the button that
+ * makes that pose set (POST /api/posesets/cover with the compensation's joint commands) and opens it. */
+function coverOffer(out, calId) {
+  const box = $("comp-cover"); show(box, "");
+  const joints = out.rows.filter((r) => r.joints).map((r) => r.joints);
+  if (!(out.outside > 0 && out.cover_poses > 0 && joints.length)) return;
+  const pct = (100 * out.outside_share).toFixed(0);
+  const btn = h("button", { id: "btn-cover", onclick: async () => {
+    btn.disabled = true;
+    show(box, `making the ${out.cover_poses} poses…`);
+    try {
+      const ps = await post("/posesets/cover", { calibration: calId, joints });
+      showPoseset(ps);
+      focus({ kind: "poseset", id: ps.id });
+      show(box, `pose set ${ps.id}: ${ps.count} poses covering the ${ps.outside} of ${ps.targets} targets outside calibration ${ps.calibration}'s envelope`
+        + ` (${(100 * ps.left_outside).toFixed(0)} % of them still outside the new poses' envelope); it is the open pose set: measure it (step 3), then calibrate on both data sets`);
+      await refreshHistory();
+    } catch (e) { show(box, e.message, true); btn.disabled = false; }
+  } }, `Make these ${out.cover_poses} poses`);
+  show(box, [`this program lies ${pct} % outside the calibration's envelope — measure ${out.cover_poses} more poses there `, btn]);
+  box.classList.add("warn");
 }
 function restoreCompensation(calId) {
   let out = null;
@@ -635,7 +674,7 @@ async function watchScene() {
     await sleep(1500);
     if (document.hidden || !state.cal || $("scene").hidden) continue;
     try {
-      const st = await api("/scene/state");
+      const st = await api(sceneApi("/scene/state"));
       const sel = st.selected;
       if (sceneSeq === null) { sceneSeq = sel ? sel.seq : 0; continue; }
       if (sel && sel.seq !== sceneSeq) {
@@ -656,7 +695,7 @@ window.addEventListener("hashchange", () => location.reload());
     const c = await api("/cell");
     state.cell = c.description;  // the cell the server drives (cockpit serve --cell), named in the header
     if (c.headless) { $("scene").hidden = true; $("scene-off").hidden = false; }
-    else $("scene").src = c.scene_url;  // the 3D scene through this server (behind the token)
+    else $("scene").src = sceneFrameUrl(c.scene_url);  // this tab's 3D scene through this server (behind the token)
     const want = readHash();
     setModel(want.get("model") || "seed");
     await refreshRobots(want.get("robot") || undefined);

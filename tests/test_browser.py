@@ -10,6 +10,7 @@ that do not look at the 3D scene leave its frame empty: ``no_scene``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -18,8 +19,10 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -131,6 +134,24 @@ def page(server):
         browser.close()
 
 
+@contextlib.contextmanager
+def one_page(viewport: dict, **options) -> Iterator:
+    """A chromium of its own with one page (120 s timeouts, its script errors in ``page.errors``), for a test that
+    shares no page with others; the browser closes after it."""
+    pw = pytest.importorskip("playwright.sync_api")
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    with pw.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport=viewport, **options)
+            page.set_default_timeout(120000)
+            page.errors = []  # type: ignore[attr-defined]
+            page.on("pageerror", lambda e: page.errors.append(str(e)))  # type: ignore[attr-defined]
+            yield page
+        finally:
+            browser.close()
+
+
 def _scene_frame(url: str) -> bool:
     return urllib.parse.urlsplit(url).path.startswith("/scene/")  # the viser client, not /api/scene/...
 
@@ -169,6 +190,27 @@ def _shot(page, name: str, full: bool = True) -> None:
         except Exception:  # a frame navigating or detached: nothing of it in the picture to hide
             pass
     page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=full)
+
+
+def _api_path(url: str) -> str:
+    """A request's path without its query: the page's scene requests name its tab (``?client=…``)."""
+    return urllib.parse.urlsplit(url).path
+
+
+def _scene_state(page, server, timeout: float = 60) -> dict:
+    """The 3D scene state of the page's own tab (``/scene/state?client=<its tab id>``, issue 22 #4), once its scene
+    frame has connected (409 "not connected" until then)."""
+    tab = page.evaluate("document.body.dataset.page")
+    t_end = time.time() + timeout
+    while True:
+        try:
+            st = server.call(f"/scene/state?client={tab}")
+            assert isinstance(st, dict)
+            return st
+        except urllib.error.HTTPError as exc:
+            if exc.code != 409 or time.time() > t_end:
+                raise
+        page.wait_for_timeout(200)  # not time.sleep: a page's routed requests are served in this thread
 
 
 def _text(page, sel: str) -> str:
@@ -365,8 +407,10 @@ def test_compensation_round_trip(page, server, no_scene):
     targets.write_text("\n".join(lines) + "\n")
     page.set_input_files("#comp-file", str(targets))
     page.select_option("#comp-tcp", "TCP2")
-    with page.expect_response(lambda r: r.url.endswith("/api/compensations")) as resp:
+    with page.expect_response(lambda r: _api_path(r.url) == "/api/compensations") as resp:
         page.click("#btn-comp")
+    assert urllib.parse.parse_qs(urllib.parse.urlsplit(resp.value.url).query)["client"] == [
+        page.evaluate("document.body.dataset.page")]  # the tab's own scene shows the compensated TCPs
     out = resp.value.json()
     _wait(page, "/targets \\(TCP TCP2\\), IK residual max/.test(document.getElementById('comp-out').textContent)",
           timeout=180000)
@@ -440,15 +484,18 @@ def test_robot_switch_resets_the_steps_and_reframes(page, server):
     cal = server.call("/calibrations")[0]["id"]  # type: ignore[index]
     _open(page, server, f"#robot=kr360-rail&cal={cal}")
     assert "PARAMS.json" in _text(page, "#exports")
-    before = server.call("/scene/state")
-    assert before["robot"] == "kr360-rail"  # type: ignore[index]
+    before = _scene_state(page, server)  # this tab's own scene (issue 22 #4)
+    assert before["robot"] == "kr360-rail"
+    tab = page.evaluate("document.body.dataset.page")
+
     def robot_focus(r) -> bool:  # not the calibration's focus the page may still have in flight from _open
-        return (r.url.endswith("/api/scene/focus") and r.request.method == "POST"
+        return (_api_path(r.url) == "/api/scene/focus" and r.request.method == "POST"
                 and json.loads(r.request.post_data or "{}").get("kind") == "robot")
 
     with page.expect_response(robot_focus) as resp:
         page.select_option("#robot", "ur10-tmac")
     assert json.loads(resp.value.request.post_data or "{}") == {"kind": "robot", "id": "ur10-tmac"}
+    assert urllib.parse.parse_qs(urllib.parse.urlsplit(resp.value.url).query) == {"client": [tab]}
     assert resp.value.ok
     _wait(page, "document.getElementById('history-robot').textContent === '(ur10-tmac)'")
     assert _hash(page) == {"robot": "ur10-tmac"}
@@ -460,9 +507,9 @@ def test_robot_switch_resets_the_steps_and_reframes(page, server):
     assert page.locator("#stats tr").count() == 0
     assert page.locator("#dataset option").count() == 0  # the KR360's data are not the UR10's
     # the scene shows the UR10 and frames it (its box and camera are the UR10's, not the KR360's)
-    after = server.call("/scene/state")
-    assert after["robot"] == "ur10-tmac"  # type: ignore[index]
-    assert after["framing"] != before["framing"] and after["vectors"] is None  # type: ignore[index]
+    after = _scene_state(page, server)
+    assert after["robot"] == "ur10-tmac"
+    assert after["framing"] != before["framing"] and after["vectors"] is None
     def diagonal(st: dict) -> float:
         return float(np.linalg.norm(np.subtract(st["framing"]["hi"], st["framing"]["lo"])))
     assert diagonal(after) < 0.5 * diagonal(before)  # type: ignore[arg-type]  # a UR10-sized box, not the rail cell

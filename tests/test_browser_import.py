@@ -6,7 +6,7 @@ test_browser's kind."""
 from __future__ import annotations
 
 import pytest
-from test_browser import ARGS, CHROMIUM, HOSTILE, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, server  # noqa: F401
+from test_browser import HOSTILE, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, one_page, server  # noqa: F401
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]
 MAPPING = """name = "AT960"
@@ -19,7 +19,6 @@ columns = { target = "Point", x = "X", y = "Y", z = "Z", time = "Time" }
 
 
 def test_a_tracker_export_is_previewed_as_text_then_accepted(server, tmp_path):  # noqa: F811
-    pw = pytest.importorskip("playwright.sync_api")
     from kinematics.measurements import read_measurements
     from kinematics.robot import load_robot
 
@@ -33,13 +32,7 @@ def test_a_tracker_export_is_previewed_as_text_then_accepted(server, tmp_path): 
                   f"{d.time_s[d.obs_pose[k]] + 5e4:.3f}".replace(".", ",")]) for k in range(d.n_obs)]  # type: ignore[index]
     (tmp_path / "at960.txt").write_text("\n".join(rows) + "\n")
     (tmp_path / "at960.toml").write_text(MAPPING)
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    with pw.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": 1440, "height": 1000})
-        page.set_default_timeout(120000)
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
+    with one_page(viewport={"width": 1440, "height": 1000}) as page:
         page.route(_scene_frame, _empty_scene)
         page.goto(f"{server.url}/?token={TOKEN}#robot=kr360-rail&ps={ps['id']}")
         _wait(page, "document.body.dataset.ready === '1'")
@@ -65,5 +58,4 @@ def test_a_tracker_export_is_previewed_as_text_then_accepted(server, tmp_path): 
         assert [(x["source"], x["name"], x["n_readings"]) for x in new] == [("import", "at960.txt", d.n_obs)]
         assert f"ds={new[0]['id']}" in page.evaluate("location.hash")
         _wait(page, f"document.getElementById('dataset').value === '{new[0]['id']}'")
-        assert errors == []
-        browser.close()
+        assert page.errors == []  # type: ignore[attr-defined]

@@ -10,26 +10,19 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from test_browser import ARGS, CHROMIUM, HOSTILE, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, server  # noqa: F401
+from test_browser import HOSTILE, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, one_page, server  # noqa: F401
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]
 PROGRAM = Path(__file__).parent / "data" / "programs" / "kr360.nc"
 
 
 def test_measurement_program_download_and_a_program_filtered_in_the_page(server):  # noqa: F811
-    pw = pytest.importorskip("playwright.sync_api")
     ps = server.call("/posesets", {"count": 30, "seed": 4, "repeats": 0})
     meas = server.wait("measurements", server.call("/measurements", {"poseset": ps["id"]})["id"])  # type: ignore[index]
     cal = server.wait("calibrations", server.call("/calibrations", {  # type: ignore[index]
         "dataset": meas["result"]["dataset"], "model": "rigid"})["id"])
     assert cal["status"] == "done", cal
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    with pw.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": 1440, "height": 1000}, accept_downloads=True)
-        page.set_default_timeout(120000)
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
+    with one_page(viewport={"width": 1440, "height": 1000}, accept_downloads=True) as page:
         page.route(_scene_frame, _empty_scene)
         page.goto(f"{server.url}/?token={TOKEN}#robot=kr360-rail&ps={ps['id']}&cal={cal['id']}")
         _wait(page, "document.body.dataset.ready === '1'")
@@ -58,5 +51,4 @@ def test_measurement_program_download_and_a_program_filtered_in_the_page(server)
             page.click("#filt-out a")
         text = Path(dl.value.path()).read_text()
         assert text.count("(cockpit: corrected") == 4 and text.splitlines()[:3] == PROGRAM.read_text().splitlines()[:3]
-        assert errors == []
-        browser.close()
+        assert page.errors == []  # type: ignore[attr-defined]

@@ -1,18 +1,31 @@
-"""The page as a new user meets it (issue 22 #3, #5, #6, #7, #13), in Debian's chromium at 1440×900 and 390×844:
-the 3D view as the large panel (viser's desktop layout, its panel collapsed, the legend, the tracker of the UR10's
-cell), a phone's stacked cards, one source of truth for the model, "preparing" while the server warms up, the
-live line in mm, the compensation's IK residual named as such, the outputs and the model restored on reload, the
-cards in their order, a favicon. One server of test_browser's kind; each test opens its own page."""
+"""The page as a new user meets it (issue 22 #3, #4, #5, #6, #7, #13), in Debian's chromium at 1440×900 and
+390×844: the 3D view as the large panel (viser's desktop layout, its panel collapsed, the legend, the tracker of the
+UR10's cell), each tab's own 3D scene, a phone's stacked cards, one source of truth for the model, "preparing"
+while the server warms up, the live line in mm, the compensation's IK residual named as such, the outputs and the
+model restored on reload, the cards in their order, a favicon. One server of test_browser's kind; each test opens
+its own page."""
 
 from __future__ import annotations
 
 import json
 import re
 import time
+import urllib.error
 import urllib.request
 
 import pytest
-from test_browser import ARGS, CHROMIUM, SHOTS, TOKEN, _empty_scene, _scene_frame, _wait, server  # noqa: F401
+from test_browser import (  # noqa: F401
+    ARGS,
+    CHROMIUM,
+    SHOTS,
+    TOKEN,
+    _api_path,
+    _empty_scene,
+    _scene_frame,
+    _scene_state,
+    _wait,
+    server,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser2")]  # the second browser chain: the other worker
 DESKTOP = {"width": 1440, "height": 900}
@@ -151,8 +164,8 @@ def test_compensation_names_the_ik_residual_and_survives_a_reload(browser, serve
            "max_rot_err_urad": 0.002, "joints": ["e1", "q1"], "csv": "pose,e1,q1\nt1,1.0,2.0\n",
            "rows": [{"pose": "t1", "joints": {"e1": 1.0, "q1": 2.0}, "pos_err_um": 0.007, "rot_err_urad": 0.002,
                      "converged": True, "within_limits": True, "reason": ""}]}
-    pg.route("**/api/compensations", lambda r: r.fulfill(status=200, content_type="application/json",
-                                                         body=json.dumps(out)))
+    pg.route(lambda url: _api_path(url) == "/api/compensations",  # the page names its tab: ?client=…
+             lambda r: r.fulfill(status=200, content_type="application/json", body=json.dumps(out)))
     f = tmp_path / "targets.csv"
     f.write_text("pose,x,y,z,rx,ry,rz\nt1,2500,2200,1200,0,90,0\n")
     pg.set_input_files("#comp-file", str(f))
@@ -198,40 +211,61 @@ def test_scene_desktop_layout_legend_and_the_ur10_tracker(browser, server, calib
     _wait(pg, "document.getElementById('history-robot').textContent === '(ur10-tmac)'")
     # the UR10's cell does not know its tracker's placement: drawn where the cell (and its simulation) puts it,
     # labelled so (the label is drawn in the canvas; tests/test_first_hour_scene.py checks the node)
-    t_end = time.time() + 30
-    while server.call("/scene/state")["robot"] != "ur10-tmac" and time.time() < t_end:  # type: ignore[index]
+    t_end = time.time() + 30  # this tab's own scene (issue 22 #4)
+    while _scene_state(pg, server)["robot"] != "ur10-tmac" and time.time() < t_end:
         time.sleep(0.2)
-    assert server.call("/scene/state")["robot"] == "ur10-tmac"  # type: ignore[index]
+    assert _scene_state(pg, server)["robot"] == "ur10-tmac"
     time.sleep(3)
     pg.screenshot(path=str(SHOTS / "first_hour_scene_ur10.png"))
     assert pg.errors == []  # type: ignore[attr-defined]
     pg.close()
 
 
-def test_the_page_in_front_shows_its_own_scene(browser, server, calibration):  # noqa: F811
-    """Issue 22 #4: one scene for every tab showed another page's robot and vectors; the page brought to the front
-    puts its own back (robot, pose set, calibration's vectors, or none)."""
-    ctx = browser.new_context(viewport=DESKTOP)  # two tabs of one browser: they share localStorage
-    ctx.route(_scene_frame, _empty_scene)
+def test_each_tab_has_its_own_scene(browser, server, calibration):  # noqa: F811
+    """Issue 22 #4: one scene for every tab showed another page's robot and vectors (14,946 of them froze another
+    robot's page). Two tabs of one browser, each with its 3D scene: A on the KR360 with the calibration's error
+    vectors, B on the UR10 with none; what B does leaves A's scene as it was, and closing B frees B's."""
+    ctx = browser.new_context(viewport=DESKTOP)
     a, b = ctx.new_page(), ctx.new_page()
-    for pg, frag in ((a, f"#robot=kr360-rail&cal={calibration}"), (b, "#robot=ur10-tmac")):
+    for pg, frag in ((a, f"#robot=kr360-rail&cal={calibration}"), (b, "#robot=kr360-rail")):
+        pg.errors = []  # type: ignore[attr-defined]
+        pg.on("pageerror", lambda e, pg=pg: pg.errors.append(str(e)))  # type: ignore[attr-defined]
         pg.goto(f"{server.url}/?token={TOKEN}{frag}")
         _wait(pg, "document.body.dataset.ready === '1'")
+    tab_a, tab_b = (pg.evaluate("document.body.dataset.page") for pg in (a, b))
+    assert tab_a != tab_b
 
-    def scene_is(robot: str, vectors: bool) -> bool:
-        t_end = time.time() + 30
+    def scene_is(pg, robot: str, vectors: bool) -> dict:
+        t_end = time.time() + 60
         while time.time() < t_end:
-            st = server.call("/scene/state")
-            if st["robot"] == robot and (st["vectors"] is not None) == vectors:  # type: ignore[index]
-                return True
-            a.wait_for_timeout(200)  # not time.sleep: the pages' requests pass the context's route in this thread
-        return False
+            st = _scene_state(pg, server)
+            if st["robot"] == robot and (st["vectors"] is not None) == vectors:
+                return st
+            pg.wait_for_timeout(200)
+        raise AssertionError(f"{robot} with{'' if vectors else 'out'} vectors expected, the tab's scene shows {st}")
 
-    assert scene_is("ur10-tmac", False)  # b was opened last
-    a.bring_to_front()
-    a.evaluate("window.dispatchEvent(new Event('focus'))")  # headless: no OS focus change to fire it
-    assert scene_is("kr360-rail", True)  # a's robot and its calibration's vectors again
-    b.bring_to_front()
-    b.evaluate("window.dispatchEvent(new Event('focus'))")
-    assert scene_is("ur10-tmac", False)
+    scene_is(a, "kr360-rail", True)  # A's calibration's vectors in A's scene, then its envelope
+    t_end = time.time() + 30
+    while (st_a := _scene_state(a, server))["envelope"] is None and time.time() < t_end:
+        a.wait_for_timeout(200)
+    assert st_a["vectors"]["shown"] > 0 and st_a["envelope"] is not None
+    assert scene_is(b, "kr360-rail", False)["vectors"] is None  # none in B's: the same robot, no calibration open
+    b.select_option("#robot", "ur10-tmac")  # B goes to another robot: its scene only
+    _wait(b, "document.getElementById('history-robot').textContent === '(ur10-tmac)'")
+    st_b = scene_is(b, "ur10-tmac", False)
+    assert st_b["framing"] != st_a["framing"]
+    again = _scene_state(a, server)
+    assert again == st_a  # A's robot, vectors, framing and selection as they were
+    b.close()  # B's scene is freed with its tab
+    t_end = time.time() + 20
+    while True:
+        try:
+            server.call(f"/scene/state?client={tab_b}")
+        except urllib.error.HTTPError as exc:
+            assert exc.code == 409 and "not connected" in json.loads(exc.read())["detail"]
+            break
+        assert time.time() < t_end, "the closed tab's scene is still kept"
+        time.sleep(0.2)
+    assert _scene_state(a, server) == st_a
+    assert a.errors == [] and b.errors == []  # type: ignore[attr-defined]
     ctx.close()

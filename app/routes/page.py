@@ -5,9 +5,15 @@
 - ``GET /api/views/calibrations/{id}`` — one calibration as the page shows it: the residual table with each
   reading's time and temperature, the parameter table (value, σ, unit, active, strongest correlations) and the
   identifiability result.
-- ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp`` by name):
+- ``POST /api/compensations`` — multipart ``file`` (target poses) + ``calibration`` (+ ``frame``, ``tcp`` by name;
+  ``?client=TAB`` the browser tab whose 3D scene shows the compensated TCPs, else the server-wide scene):
   the joint commands of the calibrated model with their reached errors and why a target is missed, as rows and as
-  the CSV of ``cockpit compensate`` (the same code: ``services.compensate_targets``).
+  the CSV of ``cockpit compensate`` (the same code: ``services.compensate_targets``); per row ``sigma_mm`` (σ per
+  axis of the compensated TCP; null where not reached), ``outside``, ``outside_by``; ``outside_share`` (of the
+  targets), ``cover_poses`` (the N of "measure N more poses there": ``POST /api/posesets/cover``; 0 when none is
+  outside), ``sigma_bands_mm`` (the σ colours' bounds: green ≤ the first, amber ≤ the second, red beyond; 1.5× and
+  3× the median σ of the calibration's own poses, :func:`sigma_bands`). The 3D
+  scene shows the reached targets' TCPs in those colours.
 - ``GET /api/warmup`` — whether the server is still preparing (``cockpit serve`` compiles and loads the solver's
   kernels in the background at start: the first pose set of a fresh install waited 14–63 s for them).
 - ``GET /vendor/plotly.min.js`` — plotly.js from the installed ``plotly`` Python package (no CDN, no copy in
@@ -35,8 +41,9 @@ from kinematics.robot import Robot
 
 from ..errors import ERRORS, Conflict, NotFound
 from ..store import Store
-from .deps import RegistryDep, SettingsDep, StoreDep, upload_text
+from .deps import CockpitDep, RegistryDep, SettingsDep, StoreDep, upload_text
 from .jobs import need_job
+from .scene import Client
 
 router = APIRouter(tags=["page"], responses=ERRORS)
 log = logging.getLogger("cockpit.page")
@@ -201,19 +208,63 @@ def _model_of(store: Store, robot: Robot, cid: str) -> Any:
 
 
 @router.post("/compensations")
-async def compensate(store: StoreDep, registry: RegistryDep, settings: SettingsDep,
+async def compensate(cockpit: CockpitDep, settings: SettingsDep,
                      file: Annotated[UploadFile, File()], calibration: Annotated[str, Form()],
                      frame: Annotated[str, Form(pattern="^(tracker|world)$")] = "tracker",
-                     tcp: Annotated[str | None, Form()] = None) -> dict:
-    """Joint commands putting the calibrated TCP on the uploaded target poses, with the reached errors."""
-    j = _done_calibration(store, calibration)
+                     tcp: Annotated[str | None, Form()] = None, client: Client = None) -> dict:
+    """Joint commands putting the calibrated TCP on the uploaded target poses, with the reached errors; the
+    compensated TCPs drawn in the 3D scene (of the tab ``client``, or the server-wide one), coloured by their σ."""
+    j = _done_calibration(cockpit.store, calibration)
     text = await upload_text(file, settings)
-    robot = registry.get(j["params"]["robot"])
+    robot = cockpit.registry.get(j["params"]["robot"])
     name = Path(file.filename or "targets.csv").name  # a name only: no path reaches the file system
-    return await run_in_threadpool(_compensate, store, robot, calibration, name, text, frame, tcp or None)
+    out, tcp_world = await run_in_threadpool(_compensate, cockpit.store, robot, calibration, name, text, frame,
+                                             tcp or None)
+    if cockpit.scene is not None:
+        try:
+            view = await run_in_threadpool(cockpit.scene.view, client)  # a connecting tab's waits for it
+        except LookupError:  # the tab's 3D scene is not connected (a frame not loaded): the answer stands alone
+            return out
+        sig = [r["sigma_mm"] for r in out["rows"] if r["joints"] is not None]
+        await run_in_threadpool(view.set_robot, robot)
+        await run_in_threadpool(view.show_sigma, tcp_world, np.array(sig, dtype=float), out["sigma_bands_mm"])
+    return out
 
 
-def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str, tcp: str | None) -> dict:
+BAND_POSES = 200
+"""At most this many of a calibration's poses give the σ its compensations' colours are measured against."""
+
+
+def sigma_bands(store: Store, job: dict, model: Any, tcp: str | None, frame: str) -> list[float]:
+    """The σ colour bands [mm] of a calibration's compensations: green up to 1.5×, amber up to 3× the σ the model
+    has where it was measured — the median σ per axis of the TCP (``tcp``, in ``frame``) over its data set's poses
+    (at most :data:`BAND_POSES`, evenly spread), the same σ as the compensation's, inside the envelope; red beyond.
+    A calibration without a covariance: its held-out RMS / √3 (its training RMS without a held-out part)."""
+    from kinematics.compensate import model_for_tcp
+    from kinematics.envelope import Envelope
+    from kinematics.prediction import limits
+
+    from ..services import load_dataset
+
+    res = job["result"]
+    held = (((res.get("holdout") or {}).get("calibrated") or {}).get("targets") or {}).get("rms_mm")
+    own = float(held if held is not None else res["training"]["rms_mm"]) / np.sqrt(3.0)
+    try:
+        data = load_dataset(store, job["params"]["dataset"], model.robot)
+    except (CockpitError, NotFound):  # its data set removed: the RMS figure
+        return [round(1.5 * own, 6), round(3.0 * own, 6)]
+    at = np.unique(np.linspace(0, data.n_poses - 1, min(data.n_poses, BAND_POSES)).round().astype(int))
+    env = Envelope.from_json(model.envelope) if model.envelope is not None else None
+    lim = limits(model_for_tcp(model, tcp), data.q[at], data.context(at), env, frame)
+    if lim.sigma is not None:
+        own = float(np.median(lim.sigma[:, -1])) * 1e3
+    return [round(1.5 * own, 6), round(3.0 * own, 6)]
+
+
+def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, frame: str, tcp: str | None
+                ) -> tuple[dict, np.ndarray]:
+    """The compensation's JSON and the world positions [m] of its reached targets' calibrated TCPs."""
+    from kinematics.cover import cover_count
     from kinematics.envelope import outside_columns
     from kinematics.measurements import read_pose_context, read_targets
 
@@ -222,23 +273,35 @@ def _compensate(store: Store, robot: Robot, cid: str, name: str, text: str, fram
     tg = read_targets(name, robot, text=text)
     if len(tg.pose_ids) > MAX_TARGETS:
         raise CockpitError(f"{name}: {len(tg.pose_ids)} targets; at most {MAX_TARGETS} per request")
-    res, lines, outside = compensate_targets(_model_of(store, robot, cid), tg, frame, tcp, f"calibration {cid}",
+    model = _model_of(store, robot, cid)
+    res, lines, outside = compensate_targets(model, tg, frame, tcp, f"calibration {cid}",
                                              read_pose_context(name, robot, text=text), where=name)
     q_file = robot.to_file(res.q)
+    table = [ln.split(",") for ln in lines if not ln.startswith("#")]  # the CSV's own σ: the JSON says the same
+    at = table[0].index("sigma_mm")
+    sigma = [float(row[at]) if row[at] else None for row in table[1:]]
     # a target not reached has no joint command (null), as its CSV row has empty joint cells
     rows = [{"pose": pid, "joints": dict(zip(robot.joint_names, np.round(q_file[k], 6).tolist(), strict=True))
              if res.reached[k] else None,
              "pos_err_um": float(res.pos_err[k] * 1e6), "rot_err_urad": float(res.rot_err[k] * 1e6),
              "converged": bool(res.converged[k]), "within_limits": bool(res.within_limits[k]),
-             "reason": res.reason[k], "outside": outside_columns(outside[k])[0],
+             "reason": res.reason[k], "sigma_mm": sigma[k], "outside": outside_columns(outside[k])[0],
              "outside_by": outside_columns(outside[k])[1]} for k, pid in enumerate(tg.pose_ids)]
     ok = res.reached
-    return {"calibration": cid, "frame": frame, "tcp": tcp or (robot.tcps[0].name if robot.tcps else "TCP"),
-            "targets": len(rows), "not_reached": int(np.sum(~ok)),
-            "outside": int(sum(bool(o) for o in outside)),
-            "max_pos_err_um": float(res.pos_err[ok].max(initial=0) * 1e6),
-            "max_rot_err_urad": float(res.rot_err[ok].max(initial=0) * 1e6),
-            "joints": robot.joint_names, "rows": rows, "csv": "\n".join(lines) + "\n"}
+    n_out = int(sum(bool(o) for o in outside))
+    out = {"calibration": cid, "frame": frame, "tcp": tcp or (robot.tcps[0].name if robot.tcps else "TCP"),
+           "targets": len(rows), "not_reached": int(np.sum(~ok)), "outside": n_out,
+           "outside_share": n_out / len(rows) if rows else 0.0,
+           "cover_poses": cover_count(model) if n_out else 0,
+           "sigma_bands_mm": sigma_bands(store, need_job(store, "calibration", cid), model, tcp, frame),
+           "max_pos_err_um": float(res.pos_err[ok].max(initial=0) * 1e6),
+           "max_rot_err_urad": float(res.rot_err[ok].max(initial=0) * 1e6),
+           "joints": robot.joint_names, "rows": rows, "csv": "\n".join(lines) + "\n"}
+    from kinematics.compensate import model_for_tcp
+
+    shown = model_for_tcp(model, tcp)
+    tcp_world = shown.predict(res.q[ok], frame="world").points[:, -1] if ok.any() else np.zeros((0, 3))
+    return out, tcp_world
 
 
 @vendor.get("/vendor/plotly.min.js")

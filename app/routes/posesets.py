@@ -1,4 +1,11 @@
-"""Pose sets: generated in a working volume (random or D-optimal), listed, read, downloaded as a pose file."""
+"""Pose sets: generated in a working volume (random or D-optimal), listed, read, downloaded as a pose file.
+
+- ``POST /api/posesets/cover`` — ``{calibration, joints: [{joint: value}, …] (file units: deg, mm), seed?}``: the
+  pose set whose envelope covers the configurations of those that lie outside the calibration's envelope (the
+  REST form of ``cockpit poses --cover``; the page sends a compensation's joint commands), I-optimal for the
+  calibration's model at them, its size from :func:`kinematics.cover.cover_count`; stored, shown as ghosts, and
+  answered as a new pose set with ``calibration``, ``targets``, ``outside``, ``outside_share``, ``left_outside``.
+  None outside → 422 saying so; an unknown calibration → 404."""
 
 from __future__ import annotations
 
@@ -13,7 +20,16 @@ from kinematics.errors import CockpitError
 from kinematics.robot import Robot
 
 from ..errors import ERRORS
-from ..services import DEFAULT_VOLUME_MM, MAX_RANDOM_POSES, make_poseset, poses_view, poseset_limits, store_poseset
+from ..services import (
+    DEFAULT_VOLUME_MM,
+    MAX_RANDOM_POSES,
+    make_poseset,
+    poses_view,
+    poseset_limits,
+    poseset_record,
+    store_poseset,
+)
+from ..store import Store
 from .deps import CockpitDep, StoreDep
 from .exports import CSV_OK, csv_response
 from .jobs import JobAccepted
@@ -103,8 +119,7 @@ async def create_poseset(cockpit: CockpitDep, body: PoseSetCreate) -> PoseSetPub
                                               body.repeats)
     pid = cockpit.store.add_poseset(r.name, body.model_dump(), summary, csv)
     if cockpit.scene is not None:
-        cockpit.scene.set_robot(r)
-        cockpit.scene.show_poseset(q, body.volume)
+        cockpit.scene.poseset_made(r, q, body.volume)
     return PoseSetPublic(id=pid, robot=r.name, **summary, poses=[Pose(**p) for p in poses_view(r, q, ids)])
 
 
@@ -133,3 +148,75 @@ def create_poseset_job(cockpit: CockpitDep, body: PoseSetCreate) -> JobAccepted:
     params = {**body.model_dump(), "robot": r.name}
     jid = cockpit.jobs.submit_process("poseset", params, "poseset_job", after=store_poseset(cockpit.store, params))
     return JobAccepted(id=jid, status="queued")
+
+
+class CoverCreate(BaseModel):
+    calibration: str
+    joints: list[dict[str, Annotated[float, Field(allow_inf_nan=False)]]] = Field(
+        min_length=1, max_length=2000, description="the program's configurations: every joint by name, in file "
+                                                   "units (deg, mm): a compensation's joint commands")
+    seed: int = Field(default=0, ge=0, le=2**63 - 1, strict=True)
+
+
+class CoverPublic(PoseSetPublic):
+    """A pose set covering where a program leaves a calibration's envelope."""
+
+    calibration: str
+    targets: int = Field(description="the program's configurations sent")
+    outside: int = Field(description="of them, outside the calibration's envelope (joints, TCP volume, tool axis)")
+    outside_share: float = Field(description="outside / targets")
+    left_outside: float = Field(description="share of the outside ones still outside the new pose set's envelope")
+
+
+def _cover(store: Store, r: Robot, cid: str, model_spec: str, body: CoverCreate) -> tuple[dict, str, list[str], np.ndarray]:
+    from kinematics.cover import cover_count, cover_pose_set, outside_share, program_configurations
+    from kinematics.envelope import Envelope, envelope_of, tcp_pose_world
+    from kinematics.measurements import dataset_from_arrays
+
+    from .page import _model_of
+    from .scene import check_joints
+
+    for k, row in enumerate(body.joints):
+        missing = [n for n in r.joint_names if n not in row]
+        if missing:
+            raise CockpitError(f"joints[{k}]: no value for {', '.join(missing)} (every joint of {r.name}, deg / mm)")
+        check_joints(r, row)
+    model = _model_of(store, r, cid)
+    if model.envelope is None:
+        raise CockpitError(f"calibration {cid} records no envelope (made before the envelope was kept): "
+                           "calibrate again to compare a program with it")
+    env = Envelope.from_json(model.envelope)
+    q = r.to_si(np.array([[row[n] for n in r.joint_names] for row in body.joints], dtype=float))
+    found = env.outside(r, q, None, *tcp_pose_world(r, q), context=())
+    out = np.array([bool(f) for f in found])
+    if not out.any():
+        raise CockpitError(f"none of the {len(q)} targets lies outside calibration {cid}'s envelope (joints, TCP "
+                           "volume, tool axis): no poses to add there")
+    program = program_configurations(r, None, q[out])
+    try:
+        ps = cover_pose_set(r, program, cover_count(model), np.random.default_rng(body.seed), model_spec)
+    except ValueError as exc:
+        raise CockpitError(f"no pose set covers those targets: {exc}") from None
+    summary, csv, ids = poseset_record(r, ps)
+    n = len(ps.q)
+    new = envelope_of(r, dataset_from_arrays(r, ids, ps.q, np.arange(n), np.zeros(n, dtype=int), np.zeros((n, 3))))
+    facts = {"calibration": cid, "targets": len(q), "outside": int(out.sum()), "outside_share": float(out.mean()),
+             "left_outside": outside_share(new, r, program.q)}
+    return {**summary, **facts}, csv, ids, ps.q
+
+
+@router.post("/posesets/cover", status_code=201)
+async def create_cover_poseset(cockpit: CockpitDep, body: CoverCreate) -> CoverPublic:
+    """The pose set to measure where a program leaves a calibration's envelope (``cockpit poses --cover``)."""
+    from .page import _done_calibration
+
+    j = _done_calibration(cockpit.store, body.calibration)
+    r = await run_in_threadpool(cockpit.registry.get, j["params"]["robot"])
+    summary, csv, ids, q = await run_in_threadpool(_cover, cockpit.store, r, body.calibration,
+                                                   j["params"]["model"], body)
+    params = {"method": "cover", "calibration": body.calibration, "targets": summary["targets"],
+              "outside": summary["outside"], "seed": body.seed}
+    pid = cockpit.store.add_poseset(r.name, params, {k: summary[k] for k in PoseSetSummary.model_fields}, csv)
+    if cockpit.scene is not None:
+        cockpit.scene.poseset_made(r, q, None, ids)
+    return CoverPublic(id=pid, robot=r.name, **summary, poses=[Pose(**p) for p in poses_view(r, q, ids)])

@@ -1,17 +1,19 @@
 """The 3D scene: what it shows (a robot, a pose, a pose set, a calibration's error vectors) and the live
-readings of a running measurement. Only POST changes the scene."""
+readings of a running measurement. Only POST changes the scene. ``?client=TAB`` names the browser tab whose own
+scene is meant (issue 22 #4); without it, the server-wide scene every client sees (as before)."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
 from kinematics.errors import CockpitError
 from kinematics.robot import Robot
 
 from ..errors import CONFLICT, ERRORS, Conflict, NotFound
+from ..scene.clients import TAB_PATTERN
 from .deps import CockpitDep, JobsDep
 from .jobs import need_job
 
@@ -32,6 +34,19 @@ class Ok(BaseModel):
     ok: bool
 
 
+Client = Annotated[str | None, Query(pattern=TAB_PATTERN, description=(
+    "The browser tab whose 3D scene is meant (the tab id its scene frame connected with): that tab's scene only. "
+    "None: the server-wide scene, which every client sees (the behaviour before per-tab scenes)."))]
+
+
+def scene_view(cockpit: CockpitDep, client: str | None):
+    """The view a request means: its tab's (409 when that tab has no 3D scene connected) or the server-wide one."""
+    try:
+        return cockpit.need_scene().view(client)
+    except LookupError as exc:
+        raise Conflict(str(exc)) from None
+
+
 class LivePoints(BaseModel):
     points: list[list[float]]
     """The latest SMR readings [mm] in the tracker frame of a running measurement (empty once it has ended)."""
@@ -49,8 +64,8 @@ def check_joints(robot: Robot, joints: dict[str, float]) -> None:
 
 
 @router.post("/scene/focus", responses=CONFLICT)
-def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
-    scene = cockpit.need_scene()
+def scene_focus(cockpit: CockpitDep, body: SceneFocus, client: Client = None) -> Ok:
+    scene = scene_view(cockpit, client)
     if body.kind == "robot" and body.id:
         scene.set_robot(cockpit.registry.get(body.id))
     elif body.kind == "calibration" and body.id:
@@ -80,11 +95,12 @@ def scene_focus(cockpit: CockpitDep, body: SceneFocus) -> Ok:
 
 
 @router.get("/scene/state", responses=CONFLICT)
-def scene_state(cockpit: CockpitDep) -> dict:
-    """Read only: the robot shown, the pose last clicked in the scene (``selected``: pose id, ``source``
-    ``reading``/``poseset``, ``index``, ``seq`` growing on every click), layers shown, error-vector scale and
-    colour legend [mm], camera framing."""
-    return cockpit.need_scene().state()
+def scene_state(cockpit: CockpitDep, client: Client = None) -> dict:
+    """Read only (of the tab ``client``'s scene, or the server-wide one): the robot shown, the pose last clicked in
+    the scene (``selected``: pose id, ``source`` ``reading``/``poseset``, ``index``, ``seq`` growing on every
+    click), layers shown, error-vector scale and colour legend [mm], the compensated TCPs' σ colours (``sigma``),
+    the envelope drawn, camera framing."""
+    return scene_view(cockpit, client).state()
 
 
 @router.get("/scene/live")

@@ -43,7 +43,7 @@ class Layers(SceneState):
         if old is not None:
             old.points, old.colors = np.asarray(points, dtype=np.float32), colors
         else:
-            self._layer(layer, self.server.scene.add_point_cloud(name, np.asarray(points), colors=colors,
+            self._layer(layer, self.target.scene.add_point_cloud(name, np.asarray(points), colors=colors,
                                                                  point_size=size, point_shape="circle"))
 
     def _update_legend(self) -> None:

@@ -14,7 +14,7 @@ class Panel(Selection):
 
     def _build_panel(self) -> None:
         """The panel's folders and the legend panel (the joint sliders come with the robot)."""
-        gui = self.server.gui
+        gui = self.target.gui
         gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
         with gui.add_folder("Show", order=1):
             self.show = {"ghosts": gui.add_checkbox("pose ghosts", True), "vectors": gui.add_checkbox("error vectors",

@@ -10,7 +10,7 @@ from kinematics.transforms import Array
 
 from .framing import box_edges
 from .robot_view import RobotView
-from .vectors import error_colors, legend, thinned, thinned_note, vector_magnification
+from .vectors import error_colors, legend, sigma_colors, thinned, thinned_note, vector_magnification
 
 
 class Readings(RobotView):
@@ -19,7 +19,7 @@ class Readings(RobotView):
     def show_poseset(self, q: Array, volume_mm: list[float] | None, ids: list[str] | None = None) -> None:
         """Ghosts (TCP and targets) of a pose set (P, dof) [rad, m] and its working volume [mm]."""
         with self.lock:
-            s = self.server.scene
+            s = self.target.scene
             pred = FlexibleModel(self.robot, []).predict(q, frame="world")
             self.poses = (list(ids) if ids is not None else [str(k + 1) for k in range(len(q))], np.asarray(q))
             self.ghost_points = pred.points[:, -1]
@@ -49,7 +49,7 @@ class Readings(RobotView):
             box = (envelope or {}).get("tcp_box_mm")
             if box:
                 lo, hi = np.asarray(box[0], dtype=float) / 1000.0, np.asarray(box[1], dtype=float) / 1000.0
-                self._layer("volume", self.server.scene.add_line_segments(
+                self._layer("volume", self.target.scene.add_line_segments(
                     "/envelope", box_edges(lo, hi), colors=(255, 140, 0), thickness=2.0, thickness_units="screen"))
             joints = (envelope or {}).get("joints", {})
             for jt, sl in zip(self.robot.joints, self.sliders, strict=True):
@@ -59,6 +59,21 @@ class Readings(RobotView):
                                                        if ivs else "")
                 sl.hint = f"calibrated over {'; '.join(f'{a:.0f}…{b:.0f}' for a, b in ivs)} {jt.unit}" if ivs else None
 
+    def show_sigma(self, points: Array, sigma_mm: Array, bands_mm: list[float]) -> None:
+        """Compensated targets' TCPs (N, 3) [m, world] coloured by their σ [mm] (``vectors.sigma_colors``), in the
+        vectors layer; ``sigma_shown`` in ``state()`` counts each colour."""
+        with self.lock:
+            colors = sigma_colors(sigma_mm, bands_mm)
+            for h in [h for h in self.layer_handles["vectors"] if h.name == "/sigma"]:
+                h.remove()
+            self.layer_handles["vectors"] = [h for h in self.layer_handles["vectors"] if h.name != "/sigma"]
+            if len(points):
+                self._layer("vectors", self.target.scene.add_point_cloud(
+                    "/sigma", np.asarray(points, dtype=np.float32), colors=colors,
+                    point_size=0.012 * max(self.diagonal, 1.0), point_shape="circle"))
+            band = np.minimum(np.searchsorted(np.asarray(bands_mm, dtype=float), np.asarray(sigma_mm, dtype=float)), 2)
+            self.sigma_shown = {"bands_mm": list(bands_mm), "counts": [int(np.sum(band == b)) for b in range(3)]}
+
     def show_live(self, points_mm: list[list[float]]) -> None:
         """Live readings (tracker frame, mm) shown in the world through the cell's tracker placement."""
         if not points_mm:
@@ -66,7 +81,7 @@ class Readings(RobotView):
         T = self.robot.T_world_tracker
         p = np.asarray(points_mm, dtype=float) / 1000.0 @ T[:3, :3].T + T[:3, 3]
         with self.lock:
-            self.server.scene.add_point_cloud("/live", p, colors=(255, 215, 0), point_size=0.004 * self.diagonal,
+            self.target.scene.add_point_cloud("/live", p, colors=(255, 215, 0), point_size=0.004 * self.diagonal,
                                               point_shape="circle")
 
     def clear_errors(self) -> None:
@@ -75,7 +90,7 @@ class Readings(RobotView):
             for h in self.layer_handles["vectors"]:
                 h.remove()
             self.layer_handles["vectors"].clear()
-            self.errors, self.error_pose, self.vectors = None, None, None
+            self.errors, self.error_pose, self.vectors, self.sigma_shown = None, None, None, None
             self.mag_text.content = "no error vectors shown"
             self._update_legend()
 
@@ -106,7 +121,7 @@ class Readings(RobotView):
                             "shown": int(len(keep)), "legend": legend(p95 * 1e3)}
             p, e, norm = p[keep], e[keep], norm[keep]
             colors = error_colors(norm, p95)
-            s = self.server.scene
+            s = self.target.scene
             tip = p + e * mag
             w = 0.0015 * max(self.diagonal, 1.0)
             seg = np.stack([p, tip], axis=1).astype(np.float32)

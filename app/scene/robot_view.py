@@ -43,7 +43,7 @@ class RobotView(Layers):
     """The robot, its cell and its joint sliders."""
 
     def _build(self, robot: Robot) -> None:
-        s = self.server.scene
+        s = self.target.scene
         self.q = home_pose(robot)
         self.kin = LinkKinematics(robot)
         self.box = framing_box(robot)
@@ -79,7 +79,7 @@ class RobotView(Layers):
                     "laser tracker (placement not known: a calibration fits it)",
                     position=(0.0, 0.0, 0.35))  # removed with /tracker
         s.add_box("/tracker/body", color=(30, 30, 30), dimensions=(0.25, 0.25, 0.35), position=(0, 0, -0.2))
-        gui = self.server.gui
+        gui = self.target.gui
         folder = gui.add_folder(f"Joints of {robot.name}", order=0)
         self.folder = folder
         with folder:
@@ -96,9 +96,12 @@ class RobotView(Layers):
                 self.sliders.append(sl)
         self._build_tool()
         self.draw_robot()
-        for client in self.server.get_clients().values():
-            client.camera.position, client.camera.look_at = self.camera
-        self.server.initial_camera.position, self.server.initial_camera.look_at = self.camera
+        if self.target is self.server:  # the server-wide scene: every client's camera and a new one's
+            for client in self.server.get_clients().values():
+                client.camera.position, client.camera.look_at = self.camera
+            self.server.initial_camera.position, self.server.initial_camera.look_at = self.camera
+        else:  # one client's scene: its camera only
+            self.target.camera.position, self.target.camera.look_at = self.camera
 
     def _slider(self, k: int, value: float) -> None:
         self.q[k] = value
@@ -122,7 +125,7 @@ class RobotView(Layers):
 
     def _build_tool(self) -> None:
         """The flange frame with the targets, the TCP and the end effector (a cylinder flange → TCP) in it."""
-        s = self.server.scene
+        s = self.target.scene
         self.tool_frame = s.add_frame("/robot/tool", show_axes=False)
         r = 0.006 * max(self.diagonal, 1.0)
         for t in self.robot.targets:

@@ -61,9 +61,9 @@ class Selection(Readings):
                 raise ValueError("nothing to select: no pose set or error vectors shown")
             self.selections += 1
             self.selected = {"pose": pose, "source": source, "index": int(index), "seq": self.selections}
-            self.server.scene.add_icosphere("/selected", radius=0.03 * max(self.diagonal, 1.0), color=(255, 0, 255),
+            self.target.scene.add_icosphere("/selected", radius=0.03 * max(self.diagonal, 1.0), color=(255, 0, 255),
                                             opacity=0.3, position=tuple(at))
-            self.server.scene.add_label("/selected/label", f"pose {pose}", position=(0.0, 0.0, 0.0))
+            self.target.scene.add_label("/selected/label", f"pose {pose}", position=(0.0, 0.0, 0.0))
             return dict(self.selected)
 
     def state(self) -> dict:
@@ -74,6 +74,7 @@ class Selection(Readings):
                     "selected": dict(self.selected) if self.selected else None,
                     "layers": {k: bool(cb.value) for k, cb in self.show.items()},
                     "vectors": dict(self.vectors) if self.vectors else None,
+                    "sigma": dict(self.sigma_shown) if self.sigma_shown else None,
                     "envelope": None if self.envelope is None else
                     {"tcp_box_mm": self.envelope.get("tcp_box_mm"),
                      "sliders": [sl.label for sl in self.sliders]},

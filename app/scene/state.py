@@ -14,9 +14,13 @@ if TYPE_CHECKING:
 
 
 class SceneState:
-    """The viser server, the lock every change takes, and what is shown (set in ``Scene.__init__``)."""
+    """The viser server, where it is drawn, the lock every change takes, and what is shown (set in
+    ``SceneView.__init__``)."""
 
     server: viser.ViserServer
+    target: viser.ViserServer | viser.ClientHandle
+    """Where it is drawn (its ``scene`` and ``gui``): the server (every client sees it) or one client (only that
+    browser tab sees it)."""
     lock: threading.RLock
     robot: Robot
     errors: dict | None
@@ -28,6 +32,8 @@ class SceneState:
     selections: int
     vectors: dict | None
     """Scale, counts and legend of the drawn error vectors (``state()["vectors"]``)."""
+    sigma_shown: dict | None
+    """The σ bands [mm] and how many compensated targets are drawn in each colour (``show_sigma``), or none."""
     envelope: dict | None
     """The open calibration's envelope drawn (its TCP box, the sliders' marks), or none."""
     handles: list

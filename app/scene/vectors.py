@@ -63,3 +63,13 @@ def legend_markup(v: dict) -> str:
         f'<div style="color:#666">red: ≥ 95th percentile ({v["p95_mm"]:.3g} mm), max {v["max_mm"]:.3g} mm'
         f'{thinned_note(v)}</div>'
         "</div>")
+
+
+SIGMA_COLORS = ((0, 170, 60), (240, 170, 0), (215, 25, 28))
+"""Green, amber, red: a compensated target's σ within the first band, the second, beyond."""
+
+
+def sigma_colors(sigma_mm: Array, bands_mm: list[float]) -> np.ndarray:
+    """RGB (N, 3) uint8 of each σ [mm] on the three-colour scale of ``bands_mm`` ([green ≤, amber ≤])."""
+    band = np.searchsorted(np.asarray(bands_mm, dtype=float), np.asarray(sigma_mm, dtype=float), side="left")
+    return np.array(SIGMA_COLORS, dtype=np.uint8)[np.minimum(band, 2)]
