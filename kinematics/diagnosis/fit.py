@@ -14,6 +14,7 @@ from ..crossval import (
     WeightFit,
     cholesky_solver,
     fit_weights,
+    fold_grams,
     gram,
     hat_trace,
     linearise,
@@ -268,11 +269,12 @@ def range_cv(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals | No
     sq, n = 0.0, 0
     with np.errstate(over="ignore", invalid="ignore"):
         for f in block_folds(train.q):
-            rows = np.isin(pose, f)
-            if not rows.any() or not s.n:
+            rows = np.flatnonzero(np.isin(pose, f))
+            if not len(rows) or not s.n:
                 continue
-            Jf, rf = J[rows], r[rows]
-            d = -cholesky_solver(s.A - Jf.T @ Jf)(s.g - Jf.T @ rf)
+            Jf, rf = J[rows], r[rows]  # the fold's normal equations by the sparse kernel where J is a table's
+            (Af, gf, _), = fold_grams(Jf, rf, np.zeros(len(rows), dtype=np.int64), 1)[0]
+            d = -cholesky_solver(s.A - Af)(s.g - gf)
             e = rf + Jf @ d
             sq, n = sq + float(e @ e), n + len(rf)
     rms = float(np.sqrt(3.0 * sq / n)) if n and np.isfinite(sq) else float("inf")
