@@ -2,8 +2,8 @@
 
     python docs/screenshots.py
 
-runs the real-browser test (tests/test_browser.py: Debian's chromium drives the cockpit page through the operator's
-path) with its screenshots going to a temporary folder, then copies the ones the tutorial shows into docs/img/,
+runs the real-browser tests (tests/test_browser.py: Debian's chromium drives the cockpit page through the operator's
+path; tests/test_browser_cover.py: a program partly outside the calibration's envelope) with its screenshots going to a temporary folder, then copies the ones the tutorial shows into docs/img/,
 scaled to at most 1200 px wide. The README's picture is docs/img/cockpit.png (the pose set in the 3D scene).
 """
 
@@ -25,6 +25,7 @@ SHOTS = {  # the browser test's name → the documentation's
     "08_compensation.png": "compensation.png",
     "09_radians_failed.png": "radians.png",
     "study.png": "study.png",
+    "compensation_sigma_cover.png": "compensation_sigma.png",
 }
 WIDTH = 1200
 
@@ -44,7 +45,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="cockpit-shots-") as tmp:
         env = {**os.environ, "COCKPIT_SCREENSHOTS": tmp}
         run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
-                              "tests/test_browser.py"], cwd=REPO, env=env)
+                              "tests/test_browser.py", "tests/test_browser_cover.py"], cwd=REPO, env=env)
         IMG.mkdir(parents=True, exist_ok=True)
         missing = []
         for src, dst in SHOTS.items():
