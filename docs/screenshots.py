@@ -3,8 +3,9 @@
     python docs/screenshots.py
 
 runs the real-browser tests (tests/test_browser.py: Debian's chromium drives the cockpit page through the operator's
-path; tests/test_browser_cover.py: a program partly outside the calibration's envelope) with its screenshots going to a temporary folder, then copies the ones the tutorial shows into docs/img/,
-scaled to at most 1200 px wide. The README's picture is docs/img/cockpit.png (the pose set in the 3D scene).
+path; tests/test_browser_cover.py: a program partly outside the calibration's envelope) with their screenshots
+going to a temporary folder, then copies the ones the tutorial shows into docs/img/, scaled to at most 1200 px wide.
+The README's picture is docs/img/cockpit.png (the pose set in the 3D scene).
 """
 
 from __future__ import annotations

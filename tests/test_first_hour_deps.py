@@ -59,5 +59,7 @@ def test_ci_installs_the_lock_then_runs_the_readme_command_and_tries_the_newest_
     lock_at = ci.index("pip install -q -r requirements-test.lock")
     assert lock_at < ci.index(command)
     assert "pip install -q --no-deps ." in ci[lock_at:ci.index(command)]
+    # under set -e a failure inside an && list (ruff, mypy) does not end the script: the line must end it itself
+    assert command + " || exit 1\n" in ci
     tail = ci[ci.index(command):]
     assert "NEWEST VERSIONS BREAK" in tail and "newest >" in tail and "|| rc=$?" in tail  # reported, never fatal
