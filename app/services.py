@@ -24,7 +24,7 @@ from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
 from kinematics.model import Context, FlexibleModel
-from kinematics.model_error import attach
+from kinematics.model_error import attach, note_against_rigid
 from kinematics.params_io import params_document, params_text
 from kinematics.poses import PoseSet
 from kinematics.robot import Robot, load_robot
@@ -359,6 +359,7 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
         ctx.progress(0.93, "the model's own error (leave-block-out over the training poses)", force=True)
         rep = cal.report
         rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
+        note_against_rigid(rep, cal.model, train)  # the page shows its warning
         ctx.progress(0.95, "validation", force=True)
         result = {"report": rep, "holdout": rep.get("holdout"), "training": rep["training"],
                   "residuals": _residual_table(cal.model, cal.nominal, hold if hold is not None else train)}

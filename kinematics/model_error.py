@@ -21,6 +21,7 @@ import numpy as np
 import scipy.optimize
 
 from .envelope import Envelope, envelope_of
+from .errors import FitFailed, NotEnoughData
 from .extrapolation import EXTRAPOLATION_FRACTION, block_folds
 from .measurements import Dataset
 from .model import FlexibleModel
@@ -42,12 +43,14 @@ def distance_out(envelope: Envelope, model: FlexibleModel, q: Array) -> Array:
 
 def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
              fraction: float = EXTRAPOLATION_FRACTION) -> dict | None:
-    """``{"a_mm2", "b_mm2_per_unit2", "folds", "readings", "method"}`` for PARAMS.json's ``model_error`` (display:
-    mm² per axis, per deg² or mm² of distance), or None with too few poses. ``model`` is the calibrated model;
-    each fold is refitted from its values on the other poses (robust solver, the model's priors)."""
+    """``{"a_mm2", "b_mm2_per_unit2", "folds", "readings", "cv_block_rms_mm", "fraction", "method"}`` for
+    PARAMS.json's ``model_error`` (display: mm² per axis, per deg² or mm² of distance; ``cv_block_rms_mm`` the RMS
+    3D error of the held-back readings, gross errors left out), or None with too few poses. ``model`` is the
+    calibrated model; each fold is refitted from its values on the other poses (robust solver, the model's
+    priors)."""
     if train.n_poses < MIN_POSES:
         return None
-    d_all, ex_all = [], []
+    d_all, ex_all, sq_all = [], [], []
     for f in block_folds(train.q, fraction):
         rest_idx = np.setdiff1d(np.arange(train.n_poses), f)
         rest, held = train.subset(rest_idx), train.subset(f)
@@ -64,6 +67,7 @@ def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
         d = distance_out(envelope_of(model.robot, rest), model, held.q)[held.obs_pose]
         d_all.append(d[keep])
         ex_all.append(e3[keep] ** 2 / 3.0 - s_par[keep] ** 2 - sigma_noise**2)
+        sq_all.append(e3[keep] ** 2)
     if not d_all:
         return None
     d, ex = np.concatenate(d_all), np.concatenate(ex_all)
@@ -72,8 +76,9 @@ def estimate(model: FlexibleModel, train: Dataset, sigma_noise: float,
     sol = scipy.optimize.lsq_linear(A, ex, bounds=(0.0, np.inf))
     a, b = (float(v) for v in sol.x)
     return {"a_mm2": a * 1e6, "b_mm2_per_unit2": b * 1e6, "folds": len(d_all), "readings": int(len(d)),
-            "fraction": fraction, "method": "leave-block-out over the training poses: sigma_model^2 = a + b d^2, "
-                                             "d the largest joint distance outside the refit's envelope"}
+            "cv_block_rms_mm": float(np.sqrt(np.mean(np.concatenate(sq_all)))) * 1e3, "fraction": fraction,
+            "method": "leave-block-out over the training poses: sigma_model^2 = a + b d^2, d the largest joint "
+                      "distance outside the refit's envelope"}
 
 
 def attach(model: FlexibleModel, train: Dataset, sigma_noise: float) -> dict | None:
@@ -90,3 +95,50 @@ def model_sigma(rec: dict | None, envelope: Envelope | None, model: FlexibleMode
         return None
     d = distance_out(envelope, model, q)
     return np.sqrt(np.maximum(rec["a_mm2"] + rec["b_mm2_per_unit2"] * d**2, 0.0)) * 1e-3
+
+
+WORSE_THAN_RIGID = 1.10
+"""A model whose leave-block-out RMS over its own training poses exceeds rigid's by this factor is said to
+extrapolate worse than rigid (:func:`against_rigid`): 10 %, beyond the folds' scatter between models that
+extrapolate alike (UR10 series C: rigid 0.508, rigid + joint compliance 0.510, ``seed`` 0.591 mm)."""
+
+
+def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None) -> dict | None:
+    """``model``'s leave-block-out RMS (``own``: its :func:`estimate`) against that of ``rigid`` calibrated on the
+    same training poses and measured the same way — whether the richer model extrapolates worse than the plain
+    geometry on the data it was given (REPORT.json ``against_rigid``: ``cv_block_rms_mm``,
+    ``rigid_cv_block_rms_mm``, ``ratio``, ``worse``, ``text`` when worse). None for a model of rigid effects only,
+    or without a model error. Series C of the UR10 (shoulder_pan over 128°): ``seed`` 1.16× rigid's, and on
+    series D (another day, the joint over 404°) it predicts 1.64 mm where rigid predicts 0.80."""
+    from .calibrate import RIGID_EFFECTS, calibrate  # calibrate's module does not import this one
+
+    if own is None or "cv_block_rms_mm" not in own or all(e.effect in RIGID_EFFECTS for e in model.effects):
+        return None
+    try:
+        rigid = calibrate(FlexibleModel(model.robot, "rigid"), train, None)
+    except (FitFailed, NotEnoughData):  # no rigid fit to compare with: nothing to say
+        return None
+    base = estimate(rigid.model, train, rigid.result.sigma_hat)
+    if base is None or not base["cv_block_rms_mm"] > 0:
+        return None
+    ratio = own["cv_block_rms_mm"] / base["cv_block_rms_mm"]
+    out: dict = {"cv_block_rms_mm": own["cv_block_rms_mm"], "rigid_cv_block_rms_mm": base["cv_block_rms_mm"],
+                 "ratio": ratio, "worse": bool(ratio > WORSE_THAN_RIGID)}
+    if out["worse"]:
+        out["text"] = (f"this model extrapolates worse than rigid on its own training data: leave-block-out RMS "
+                       f"{own['cv_block_rms_mm']:.4f} mm against rigid's {base['cv_block_rms_mm']:.4f} mm "
+                       f"({ratio:.2f}×; each quarter of the poses at one end of a joint's range predicted from the "
+                       "rest) — outside the training ranges expect it to predict worse than rigid; measure over "
+                       "the ranges the programs use, or calibrate rigid")
+    return out
+
+
+def note_against_rigid(report: dict, model: FlexibleModel, train: Dataset) -> dict | None:
+    """:func:`against_rigid` of ``model`` (its ``report["model_error"]`` measured already) into ``report``:
+    ``against_rigid``, and its text among the ``warnings`` when the model extrapolates worse. What it found."""
+    found = against_rigid(model, train, report.get("model_error"))
+    if found is not None:
+        report["against_rigid"] = found
+        if found["worse"]:
+            report.setdefault("warnings", []).append(found["text"])
+    return found

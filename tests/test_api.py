@@ -122,7 +122,13 @@ def test_calibration_job_and_exports(client, measured):
     assert len(res["calibrated_mm"]) == len(res["nominal_mm"]) == hold["readings"]
     assert client.get(f"/api/calibrations/{j['id']}/params").json()["robot"] == "kr360-rail"
     assert "<robot" in client.get(f"/api/calibrations/{j['id']}/urdf").text
-    assert client.get(f"/api/calibrations/{j['id']}/report").json()["n_parameters_fitted"] > 10
+    report = client.get(f"/api/calibrations/{j['id']}/report").json()
+    assert report["n_parameters_fitted"] > 10
+    # seed beyond rigid: its leave-block-out RMS compared with rigid's on the same poses; a warning only when worse
+    vs = report["against_rigid"]
+    assert vs["ratio"] == pytest.approx(vs["cv_block_rms_mm"] / vs["rigid_cv_block_rms_mm"])
+    assert vs["cv_block_rms_mm"] == report["model_error"]["cv_block_rms_mm"]
+    assert (vs.get("text") in report["warnings"]) == vs["worse"] == (vs["ratio"] > 1.1)
     assert client.get(f"/api/calibrations/{j['id']}/html").status_code == 404
     assert client.get(f"/api/calibrations/{j['id']}/zip").status_code == 404
     assert [x["id"] for x in client.get("/api/calibrations").json()] == [j["id"]]

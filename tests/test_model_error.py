@@ -78,3 +78,38 @@ def test_too_few_poses_measure_no_model_error(kr360, flexible_robot_rigid_model)
     model, train, _ = flexible_robot_rigid_model
     few = train.subset(np.arange(10))
     assert attach(model.with_effects([]), few, 15e-6) is None
+
+
+def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said_so(ur10, tmp_path, capsys):
+    """UR10 series C (every 8th pose): ``seed`` predicts each quarter of the poses at one end of a joint's range
+    from the rest 1.3x worse than rigid does (on series D, another day, it is 1.64 mm against rigid's 0.80); rigid
+    + joint compliance extrapolates as rigid does and is not flagged; a rigid model is not compared with itself.
+    The CLI writes the figures in REPORT.json (``against_rigid``) and says the warning."""
+    from conftest import data_file
+
+    from app.cli import main
+    from kinematics.measurements import read_measurements
+    from kinematics.model_error import WORSE_THAN_RIGID, against_rigid
+
+    c = read_measurements(data_file("ur10-ipa/series_C.csv"), ur10)
+    sub = c.subset(np.arange(0, c.n_poses, 8))
+    found = {}
+    for spec in ("seed", "rigid+joint_compliance", "rigid"):
+        cal = calibrate(FlexibleModel(ur10, spec), sub, None)
+        found[spec] = against_rigid(cal.model, sub, attach(cal.model, sub, cal.result.sigma_hat))
+    assert found["rigid"] is None
+    assert found["seed"]["worse"] and found["seed"]["ratio"] > 1.2 and "text" in found["seed"]
+    assert found["seed"]["rigid_cv_block_rms_mm"] == pytest.approx(found["rigid+joint_compliance"]["rigid_cv_block_rms_mm"])
+    assert not found["rigid+joint_compliance"]["worse"] and found["rigid+joint_compliance"]["ratio"] < WORSE_THAN_RIGID
+    assert "text" not in found["rigid+joint_compliance"]
+    assert found["seed"]["text"].startswith("this model extrapolates worse than rigid on its own training data: "
+                                            "leave-block-out RMS ")
+    lines = data_file("ur10-ipa/series_C.csv").read_text().splitlines()  # one reading per pose: every 8th pose
+    path = tmp_path / "c.csv"
+    path.write_text("\n".join([lines[0], *lines[1::8]]) + "\n")
+    rep = tmp_path / "r.json"
+    assert main(["calibrate", str(path), "--robot", "ur10-tmac", "--model", "seed", "--holdout-fraction", "0",
+                 "--out", str(tmp_path / "p.json"), "--report", str(rep)]) == 0
+    written = json.loads(rep.read_text())
+    assert written["against_rigid"]["worse"] and written["against_rigid"]["text"] in written["warnings"]
+    assert f"warning: {written['against_rigid']['text']}" in capsys.readouterr().err

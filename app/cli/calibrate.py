@@ -12,7 +12,7 @@ from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.measurements import Dataset, atomic_write
 from kinematics.model import FlexibleModel
-from kinematics.model_error import attach
+from kinematics.model_error import attach, note_against_rigid
 from kinematics.params_io import load_params, save_params
 from kinematics.robot import Robot, load_robot
 from kinematics.spec import EffectInstance
@@ -22,6 +22,8 @@ from .args import count_arg, coverage_arg, load_data, warn
 REPORT_FILE_KEYS = {
     **REPORT_KEYS,
     "model_error": "the model's own error inside and outside the training envelope (kinematics.model_error)",
+    "against_rigid": "a model beyond rigid: its leave-block-out RMS on the training poses against rigid's "
+                     "(`cv_block_rms_mm`, `rigid_cv_block_rms_mm`, `ratio`, `worse`, `text` when worse)",
     "coverage": "`--coverage R|auto`: `ratio`, `cv_rms_mm` per ratio (auto), `fixed`, `uncovered`, `lowest`",
     "extrapolation": "`--extrapolation auto`: `procedure`, `fraction`, `folds`, `fold_poses`, `fold_reach`, "
                      "`cv_rms_mm` per candidate, `failed`, `chosen`, `prior_sigma`, `coverage_ratio`, `fixed`",
@@ -29,7 +31,7 @@ REPORT_FILE_KEYS = {
     "holdout_file": "the held-out file (`--holdout`), else null",
 }
 """REPORT.json as `cockpit calibrate --report` writes it: the library's keys and the command's."""
-REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation"}
+REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation", "against_rigid"}
 
 
 def _spec(robot: Robot, text: str) -> list[EffectInstance]:
@@ -123,6 +125,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise
     rep = cal.report
     rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
+    if (rigid := note_against_rigid(rep, cal.model, train)) is not None and rigid["worse"]:
+        warn([rigid["text"]])
     if coverage is not None:
         rep["coverage"] = coverage
     if extrapolation is not None:
