@@ -355,7 +355,7 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
 
         cal = calibrate(model, train, hold, select=params.get("select", "none"), progress=prog,
                         should_stop=ctx.should_stop, holdout_ids=hold_ids,
-                        holdout_tracker=params.get("holdout_tracker", "same"))
+                        holdout_tracker=params.get("holdout_tracker", "same"), pin=True)
         ctx.progress(0.93, "the model's own error (leave-block-out over the training poses)", force=True)
         rep = cal.report
         rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)

@@ -74,9 +74,10 @@ def score(model: FlexibleModel, hold: Dataset, sigma_noise: float, refit: bool) 
 
 
 def fit(robot: Robot, spec: str, train: Dataset, noise: float) -> FlexibleModel | str:
-    """The calibrated model with its own error measured on ``train`` (:func:`kinematics.model_error.attach`)."""
+    """The calibrated model, as `cockpit calibrate` fits it (``pin``), with its own error measured on ``train``
+    (:func:`kinematics.model_error.attach`)."""
     try:
-        cal = calibrate(FlexibleModel(robot, spec), train, None)
+        cal = calibrate(FlexibleModel(robot, spec), train, None, pin=True)
     except CockpitError as exc:
         return f"failed: {str(exc).splitlines()[0][:90]}"
     attach(cal.model, train, noise)

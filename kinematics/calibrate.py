@@ -16,7 +16,7 @@ from .effects.tracker import TrackerFrame
 from .envelope import envelope_of
 from .measurements import Dataset
 from .model import FlexibleModel
-from .plausibility import implausible
+from .plausibility import implausible, pin_undetermined
 from .registration import register
 from .residuals import residuals
 from .sanity import check_enough_data, check_fit, check_readings
@@ -50,6 +50,8 @@ REPORT_KEYS = {
                        "`bounded`, `tcps` (`sigma_position_mm`, `sigma_rotation_deg`, `undetermined`)",
     "envelope": "what the training data cover: joint intervals, context, TCP box, tool axis",
     "implausible": "fitted parameters outside what real robots have: `parameter`, `value`, `sigma`, `determined`",
+    "pinned": "parameters the data left free that a first fit put outside what real robots have, refitted under a "
+              "prior of their plausible range (its middle, σ its half-width)",
 }
 """REPORT.json of a calibration, its top-level keys (the reference's schema). An evaluation (`training.calibrated`,
 `holdout.calibrated`, `holdout.nominal`) has `targets` and `all_targets` (`n`, `rms_mm`, `max_mm`,
@@ -200,11 +202,14 @@ def refit_tracker(model: FlexibleModel, data: Dataset) -> FlexibleModel:
 def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, register_first: bool = True,
               select: str = "none", opts: SolveOptions | None = None, progress: Progress | None = None,
               should_stop: Callable[[], bool] | None = None, holdout_ids: list[str] | None = None,
-              holdout_tracker: str = "same") -> Calibration:
+              holdout_tracker: str = "same", pin: bool = False) -> Calibration:
     """Fit ``model``'s active parameters on ``train``; validate on ``holdout`` beside the registered nominal robot.
 
     ``holdout_tracker``: ``same`` (the held-out poses were measured from the same tracker station) or ``refit``
     (another station: only the tracker frame is fitted again on the held-out data, every robot parameter kept).
+    ``pin``: refit once with a prior on what the data leave free and the fit put where no robot is
+    (:func:`kinematics.plausibility.pin_undetermined`; REPORT.json ``pinned``) — the calibrations written for use
+    (``cockpit calibrate``, the server's); the diagnosis and the studies fit without it.
     """
     if holdout_tracker not in ("same", "refit"):
         raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {holdout_tracker!r}")
@@ -231,6 +236,9 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     elif select != "none":
         raise ValueError(f"select must be 'none' or 'bic', got {select!r}")
+    pinned = pin_undetermined(model) if pin else []  # what the data leave free and the fit put where no robot is
+    if pinned:
+        result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     report: dict = {
         "robot": robot.name,
         "model": [e.label for e in model.effects],
@@ -244,6 +252,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         "correlations": result.correlations,
         "outliers": [{"pose": p, "smr": t, "error_mm": e * 1e3} for p, t, e in result.outliers],
         "selection": selection,
+        "pinned": pinned,
     }
     if holdout is not None and holdout.n_obs:
         m_h, n_h = model, nominal

@@ -97,25 +97,27 @@ def model_sigma(rec: dict | None, envelope: Envelope | None, model: FlexibleMode
     return np.sqrt(np.maximum(rec["a_mm2"] + rec["b_mm2_per_unit2"] * d**2, 0.0)) * 1e-3
 
 
-WORSE_THAN_RIGID = 1.10
+WORSE_THAN_RIGID = 1.05
 """A model whose leave-block-out RMS over its own training poses exceeds rigid's by this factor is said to
-extrapolate worse than rigid (:func:`against_rigid`): 10 %, beyond the folds' scatter between models that
-extrapolate alike (UR10 series C: rigid 0.508, rigid + joint compliance 0.510, ``seed`` 0.591 mm)."""
+extrapolate worse than rigid (:func:`against_rigid`): 5 %, beyond the folds' scatter between models that
+extrapolate alike (UR10 series C, calibrated as ``cockpit calibrate`` does: rigid 0.5077, rigid + joint
+compliance 0.5072, ``seed`` 0.5520, rigid + encoder eccentricity 0.5535 mm)."""
 
 
-def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None) -> dict | None:
+def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None, pin: bool = True) -> dict | None:
     """``model``'s leave-block-out RMS (``own``: its :func:`estimate`) against that of ``rigid`` calibrated on the
     same training poses and measured the same way — whether the richer model extrapolates worse than the plain
     geometry on the data it was given (REPORT.json ``against_rigid``: ``cv_block_rms_mm``,
     ``rigid_cv_block_rms_mm``, ``ratio``, ``worse``, ``text`` when worse). None for a model of rigid effects only,
-    or without a model error. Series C of the UR10 (shoulder_pan over 128°): ``seed`` 1.16× rigid's, and on
-    series D (another day, the joint over 404°) it predicts 1.64 mm where rigid predicts 0.80."""
+    or without a model error. Rigid is calibrated as the model was (``pin``: :func:`kinematics.calibrate.calibrate`).
+    Series C of the UR10 (shoulder_pan over 128°): ``seed`` 1.09× rigid's, and on series D (another day, the joint
+    over 404°) it predicts 1.63 mm where rigid predicts 0.80."""
     from .calibrate import RIGID_EFFECTS, calibrate  # calibrate's module does not import this one
 
     if own is None or "cv_block_rms_mm" not in own or all(e.effect in RIGID_EFFECTS for e in model.effects):
         return None
     try:
-        rigid = calibrate(FlexibleModel(model.robot, "rigid"), train, None)
+        rigid = calibrate(FlexibleModel(model.robot, "rigid"), train, None, pin=pin)
     except (FitFailed, NotEnoughData):  # no rigid fit to compare with: nothing to say
         return None
     base = estimate(rigid.model, train, rigid.result.sigma_hat)

@@ -59,3 +59,25 @@ def describe(found: list[dict], limit: int = 3) -> str:
            + ("" if f["determined"] else "; the data do not determine it") + ")" for f in found[:limit]]
     return ", ".join(txt) + (f" and {len(found) - limit} more" if len(found) > limit else "")
 
+
+
+def pin_undetermined(model: FlexibleModel) -> list[str]:
+    """A prior on each fitted parameter that lies outside its plausible range where the data do not determine it
+    (:func:`implausible` with ``determined`` false: its σ is wider than the range, the value is arbitrary): mean the
+    range's middle, σ its half-width — so that a refit holds it where a real robot has it, without moving what the
+    data determine. Not for tables judged about their mean. Returns the names pinned."""
+    reg, robot = model.registry, model.robot
+    loose = {f["name"] for f in implausible(model) if not f["determined"]}
+    pinned = []
+    for inst in model.effects:
+        if inst.kind.plausible_about_mean:
+            continue
+        for i, d in zip(model.indices(inst).tolist(), inst.kind.declare(robot, inst), strict=True):
+            name = reg.params[i].name
+            rng = inst.kind.plausible_range(robot, inst, d)
+            if name not in loose or rng is None or np.isfinite(reg.prior_sigma[i]):
+                continue
+            lo, hi = rng
+            reg.set_prior(name, (hi - lo) / 2 / d.scale, reg.params[i].nominal + (lo + hi) / 2 / d.scale)
+            pinned.append(name)
+    return pinned

@@ -128,7 +128,8 @@ def test_calibration_job_and_exports(client, measured):
     vs = report["against_rigid"]
     assert vs["ratio"] == pytest.approx(vs["cv_block_rms_mm"] / vs["rigid_cv_block_rms_mm"])
     assert vs["cv_block_rms_mm"] == report["model_error"]["cv_block_rms_mm"]
-    assert (vs.get("text") in report["warnings"]) == vs["worse"] == (vs["ratio"] > 1.1)
+    assert (vs.get("text") in report["warnings"]) == vs["worse"] == (vs["ratio"] > 1.05)
+    assert report["pinned"] == [] or set(report["pinned"]).isdisjoint(f["name"] for f in report["implausible"])
     assert client.get(f"/api/calibrations/{j['id']}/html").status_code == 404
     assert client.get(f"/api/calibrations/{j['id']}/zip").status_code == 404
     assert [x["id"] for x in client.get("/api/calibrations").json()] == [j["id"]]

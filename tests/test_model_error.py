@@ -82,7 +82,7 @@ def test_too_few_poses_measure_no_model_error(kr360, flexible_robot_rigid_model)
 
 def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said_so(ur10, tmp_path, capsys):
     """UR10 series C (every 8th pose): ``seed`` predicts each quarter of the poses at one end of a joint's range
-    from the rest 1.3x worse than rigid does (on series D, another day, it is 1.64 mm against rigid's 0.80); rigid
+    from the rest 1.2x worse than rigid does (on series D, another day, it is 1.63 mm against rigid's 0.80); rigid
     + joint compliance extrapolates as rigid does and is not flagged; a rigid model is not compared with itself.
     The CLI writes the figures in REPORT.json (``against_rigid``) and says the warning."""
     from conftest import data_file
@@ -95,10 +95,10 @@ def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said
     sub = c.subset(np.arange(0, c.n_poses, 8))
     found = {}
     for spec in ("seed", "rigid+joint_compliance", "rigid"):
-        cal = calibrate(FlexibleModel(ur10, spec), sub, None)
+        cal = calibrate(FlexibleModel(ur10, spec), sub, None, pin=True)  # as cockpit calibrate fits
         found[spec] = against_rigid(cal.model, sub, attach(cal.model, sub, cal.result.sigma_hat))
     assert found["rigid"] is None
-    assert found["seed"]["worse"] and found["seed"]["ratio"] > 1.2 and "text" in found["seed"]
+    assert found["seed"]["worse"] and found["seed"]["ratio"] > 1.1 and "text" in found["seed"]
     assert found["seed"]["rigid_cv_block_rms_mm"] == pytest.approx(found["rigid+joint_compliance"]["rigid_cv_block_rms_mm"])
     assert not found["rigid+joint_compliance"]["worse"] and found["rigid+joint_compliance"]["ratio"] < WORSE_THAN_RIGID
     assert "text" not in found["rigid+joint_compliance"]

@@ -3,6 +3,8 @@ and the effects the training data cannot determine (their variable does not vary
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -78,15 +80,28 @@ def test_calibrate_warns_of_parameters_no_robot_has(tmp_path, capsys):
     assert rep["implausible"] == [] and "outside what real robots have" not in capsys.readouterr().err
 
 
-def test_a_ur10_rigid_calibration_names_the_offset_the_data_leave_free(tmp_path, capsys):
-    """Series C's T-Mac point sits millimetres from the wrist_3 axis: its offset is left to wander by the data."""
+def test_a_ur10_rigid_calibration_pins_the_offset_the_data_leave_free(tmp_path, capsys, ur10):
+    """Series C's T-Mac point sits millimetres from the wrist_3 axis: the data leave its offset free, and a first
+    fit puts it outside what real robots have (the library without ``pin`` says so); `cockpit calibrate` refits it
+    under a prior of its plausible range (the middle, σ the half-width), says so, and nothing is left outside."""
     from conftest import data_file
 
     from app.cli import main
+    from kinematics.calibrate import calibrate
+    from kinematics.measurements import read_measurements
 
     path = data_file("ur10-ipa/series_C.csv")
+    free = calibrate(FlexibleModel(ur10, "rigid"), read_measurements(path, ur10), None).report
+    assert [(f["name"], f["determined"]) for f in free["implausible"]] == [("joint_offset.wrist_3_joint.offset", False)]
+    assert free["pinned"] == []
+    rep = tmp_path / "r.json"
     assert main(["calibrate", str(path), "--robot", "ur10-tmac", "--model", "rigid", "--holdout-fraction", "0",
-                 "--out", str(tmp_path / "p.json")]) == 0
+                 "--out", str(tmp_path / "p.json"), "--report", str(rep)]) == 0
     err = capsys.readouterr().err
-    assert "fitted parameters lie outside what real robots have: joint_offset.wrist_3_joint.offset = " in err
-    assert "(plausible -5…5; the data do not determine it)" in err
+    assert ("warning: 1 parameters the data leave free had gone outside what real robots have and are held within "
+            "it by a prior, refitted (REPORT.json pinned): joint_offset.wrist_3_joint.offset") in err
+    written = json.loads(rep.read_text())
+    assert written["pinned"] == ["joint_offset.wrist_3_joint.offset"] and written["implausible"] == []
+    assert "fitted parameters lie outside" not in err
+    # what the data determine did not move: the training RMS is the free fit's
+    assert written["training"]["rms_mm"] == pytest.approx(free["training"]["rms_mm"], rel=1e-3)

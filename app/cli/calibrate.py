@@ -77,7 +77,11 @@ def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Datase
     return ext
 
 
-def _warn_implausible(found: list[dict]) -> None:
+def _warn_implausible(found: list[dict], pinned: list[str]) -> None:
+    if pinned:
+        names = ", ".join(pinned[:3]) + (f" and {len(pinned) - 3} more" if len(pinned) > 3 else "")
+        warn([f"{len(pinned)} parameters the data leave free had gone outside what real robots have and are held "
+              f"within it by a prior, refitted (REPORT.json pinned): {names}"])
     if found:
         from kinematics.plausibility import describe
 
@@ -118,7 +122,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     try:
         cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
-                        progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
+                        progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker, pin=True)
     except FitFailed as exc:  # keep the failed fit's report for a look; no parameter file
         if args.report and exc.report is not None:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
@@ -137,7 +141,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                                   "training_rms_mm": rep["training"]["rms_mm"]})
     if args.report:
         atomic_write(args.report, json.dumps(rep, indent=1, default=float) + "\n")
-    _warn_implausible(rep["implausible"])
+    _warn_implausible(rep["implausible"], rep["pinned"])
     t = rep["training"]
     print(f"{robot.name}: {rep['n_parameters_fitted']} parameters fitted on {t['poses']} poses "
           f"({t['readings']} readings), training RMS {t['rms_mm']:.4f} mm, {t['iterations']} iterations"
