@@ -236,7 +236,9 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     elif select != "none":
         raise ValueError(f"select must be 'none' or 'bic', got {select!r}")
-    pinned = pin_undetermined(model) if pin else []  # what the data leave free and the fit put where no robot is
+    # what the data leave free and a converged fit put where no robot is (a fit that did not converge stays as it
+    # is: check_fit fails it below, a refit from its end must not pass it)
+    pinned = pin_undetermined(model) if pin and result.converged else []
     if pinned:
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     report: dict = {

@@ -105,3 +105,20 @@ def test_a_ur10_rigid_calibration_pins_the_offset_the_data_leave_free(tmp_path, 
     assert "fitted parameters lie outside" not in err
     # what the data determine did not move: the training RMS is the free fit's
     assert written["training"]["rms_mm"] == pytest.approx(free["training"]["rms_mm"], rel=1e-3)
+
+
+def test_a_fit_that_did_not_converge_is_not_pinned_into_passing(ur10):
+    """Pinning refits from a converged fit only: one stopped at its iteration cap stays a failure (`full` on
+    series C ran 100 iterations without converging; refitted from there it had converged, 604 mm off on series D)."""
+    from conftest import data_file
+
+    from kinematics.calibrate import calibrate
+    from kinematics.errors import FitFailed
+    from kinematics.measurements import read_measurements
+    from kinematics.solver import SolveOptions
+
+    c = read_measurements(data_file("ur10-ipa/series_C.csv"), ur10)
+    sub = c.subset(np.arange(0, c.n_poses, 8))
+    with pytest.raises(FitFailed, match="without converging") as failed:
+        calibrate(FlexibleModel(ur10, "rigid"), sub, None, opts=SolveOptions(max_iterations=2), pin=True)
+    assert failed.value.report["pinned"] == []
