@@ -19,7 +19,7 @@ from .model import FlexibleModel
 from .plausibility import implausible, pin_undetermined
 from .registration import register
 from .residuals import residuals
-from .sanity import check_enough_data, check_fit, check_readings
+from .sanity import check_enough_data, check_fit, check_readings, fit_problems
 from .solver import Progress, SolveOptions, SolveResult, solve
 from .tcp_uncertainty import tcp_uncertainty
 from .tcps import apply_nest_priors
@@ -236,9 +236,9 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     elif select != "none":
         raise ValueError(f"select must be 'none' or 'bic', got {select!r}")
-    # what the data leave free and a converged fit put where no robot is (a fit that did not converge stays as it
-    # is: check_fit fails it below, a refit from its end must not pass it)
-    pinned = pin_undetermined(model) if pin and result.converged else []
+    # what the data leave free and a fit put where no robot is; not for a fit check_fit fails below (one stopped
+    # with its cost still falling: a refit from its end must not pass it)
+    pinned = pin_undetermined(model) if pin and not fit_problems(robot, result)[0] else []
     if pinned:
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     report: dict = {

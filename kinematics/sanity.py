@@ -139,6 +139,25 @@ def check_fit(robot: Robot, data: Dataset, result: SolveResult, report: dict | N
     iteration limit with the cost still falling by more than :data:`STALL_FRACTION` over its last
     :data:`STALL_WINDOW` iterations (a fit that stops there having levelled off is kept, with a warning).
     ``report`` gets ``status`` (``ok`` / ``failed``) and ``warnings``; when failed, ``failure`` and ``hints``."""
+    problems, warnings = fit_problems(robot, result)
+    if report is not None:
+        report["status"] = "failed" if problems else "ok"
+        report["warnings"] = warnings
+    if not problems:
+        return
+    found = hints(robot, data)
+    msg = f"the fit failed: {_where(data)}{'; '.join(problems)}. " + (
+        "Likely cause: " + "; ".join(found) if found else
+        "Check that the file is of this robot, its joint columns in order and in deg / mm, x, y, z in mm; or fit "
+        "a smaller model")
+    if report is not None:
+        report["failure"] = msg
+        report["hints"] = found
+    raise FitFailed(msg, report, found)
+
+
+def fit_problems(robot: Robot, result: SolveResult) -> tuple[list[str], list[str]]:
+    """What :func:`check_fit` finds in a fit: the problems that fail it and the warnings that keep it."""
     rms_mm = result.rms * 1e3
     problems: list[str] = []
     warnings: list[str] = []
@@ -158,17 +177,4 @@ def check_fit(robot: Robot, data: Dataset, result: SolveResult, report: dict | N
         else:
             warnings.append(what + f"; the cost had levelled off (< {STALL_FRACTION * 100:g} % over its last "
                             f"{STALL_WINDOW} iterations), so the fit is kept")
-    if report is not None:
-        report["status"] = "failed" if problems else "ok"
-        report["warnings"] = warnings
-    if not problems:
-        return
-    found = hints(robot, data)
-    msg = f"the fit failed: {_where(data)}{'; '.join(problems)}. " + (
-        "Likely cause: " + "; ".join(found) if found else
-        "Check that the file is of this robot, its joint columns in order and in deg / mm, x, y, z in mm; or fit "
-        "a smaller model")
-    if report is not None:
-        report["failure"] = msg
-        report["hints"] = found
-    raise FitFailed(msg, report, found)
+    return problems, warnings

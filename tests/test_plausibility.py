@@ -107,9 +107,9 @@ def test_a_ur10_rigid_calibration_pins_the_offset_the_data_leave_free(tmp_path, 
     assert written["training"]["rms_mm"] == pytest.approx(free["training"]["rms_mm"], rel=1e-3)
 
 
-def test_a_fit_that_did_not_converge_is_not_pinned_into_passing(ur10):
-    """Pinning refits from a converged fit only: one stopped at its iteration cap stays a failure (`full` on
-    series C ran 100 iterations without converging; refitted from there it had converged, 604 mm off on series D)."""
+def test_a_failed_fit_is_not_pinned_into_passing(ur10):
+    """Pinning refits only a fit that passes: one stopped at its iteration cap with its cost still falling stays a
+    failure (`full` on series C; refitted from there it had converged, 604 mm off on series D)."""
     from conftest import data_file
 
     from kinematics.calibrate import calibrate
