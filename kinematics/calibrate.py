@@ -16,7 +16,7 @@ from .effects.tracker import TrackerFrame
 from .envelope import envelope_of
 from .measurements import Dataset
 from .model import FlexibleModel
-from .plausibility import implausible, pin_undetermined
+from .plausibility import describe_clamped, hold_physical, implausible
 from .registration import register
 from .residuals import residuals
 from .sanity import check_enough_data, check_fit, check_readings, fit_problems
@@ -52,6 +52,9 @@ REPORT_KEYS = {
     "implausible": "fitted parameters outside what real robots have: `parameter`, `value`, `sigma`, `determined`",
     "pinned": "parameters the data left free that a first fit put outside what real robots have, refitted under a "
               "prior of their plausible range (its middle, σ its half-width)",
+    "clamped": "parameters the data put outside what real robots have, held at the range's edge (no longer fitted) "
+               "and the rest refitted: `name`, `fitted` (the value the fit wanted), `held` (the edge, or `prior` for "
+               "a table), `unit`",
 }
 """REPORT.json of a calibration, its top-level keys (the reference's schema). An evaluation (`training.calibrated`,
 `holdout.calibrated`, `holdout.nominal`) has `targets` and `all_targets` (`n`, `rms_mm`, `max_mm`,
@@ -207,9 +210,10 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
 
     ``holdout_tracker``: ``same`` (the held-out poses were measured from the same tracker station) or ``refit``
     (another station: only the tracker frame is fitted again on the held-out data, every robot parameter kept).
-    ``pin``: refit once with a prior on what the data leave free and the fit put where no robot is
-    (:func:`kinematics.plausibility.pin_undetermined`; REPORT.json ``pinned``) — the calibrations written for use
-    (``cockpit calibrate``, the server's); the diagnosis and the studies fit without it.
+    ``pin``: keep the fit where real robots are (:func:`kinematics.plausibility.hold_physical`): refit with a prior
+    on what the data leave free and the fit put where no robot is (REPORT.json ``pinned``), then hold at its
+    range's edge what the data put there (``clamped``) — the calibrations written for use (``cockpit calibrate``,
+    the server's); the diagnosis and the studies fit without it.
     """
     if holdout_tracker not in ("same", "refit"):
         raise ValueError(f"holdout_tracker must be 'same' or 'refit', got {holdout_tracker!r}")
@@ -236,11 +240,13 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         result = solve(model, train, opts, progress=progress, should_stop=should_stop)
     elif select != "none":
         raise ValueError(f"select must be 'none' or 'bic', got {select!r}")
-    # what the data leave free and a fit put where no robot is; not for a fit check_fit fails below (one stopped
-    # with its cost still falling: a refit from its end must not pass it)
-    pinned = pin_undetermined(model) if pin and not fit_problems(robot, result)[0] else []
-    if pinned:
-        result = solve(model, train, opts, progress=progress, should_stop=should_stop)
+    # what the data leave free and a fit put where no robot is, and what they put there (kinematics/plausibility.py)
+    pinned: list[str] = []
+    clamped: list[dict] = []
+    if pin:
+        result, pinned, clamped = hold_physical(
+            model, result, lambda: solve(model, train, opts, progress=progress, should_stop=should_stop),
+            lambda r: bool(fit_problems(robot, r)[0]))
     report: dict = {
         "robot": robot.name,
         "model": [e.label for e in model.effects],
@@ -255,6 +261,7 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
         "outliers": [{"pose": p, "smr": t, "error_mm": e * 1e3} for p, t, e in result.outliers],
         "selection": selection,
         "pinned": pinned,
+        "clamped": clamped,
     }
     if holdout is not None and holdout.n_obs:
         m_h, n_h = model, nominal
@@ -265,6 +272,8 @@ def calibrate(model: FlexibleModel, train: Dataset, holdout: Dataset | None, *, 
                              "nominal": evaluate(n_h, holdout)}
     report["training"]["calibrated"] = evaluate(model, train)
     check_fit(robot, train, result, report)  # absurd fit: FitFailed (kinematics/sanity.py)
+    if clamped:
+        report["warnings"].append(describe_clamped(clamped))  # the page shows them
     report["tcp_uncertainty"] = tcp_uncertainty(model, train, result.sigma_hat, result.fixed)
     model.envelope = report["envelope"] = envelope_of(robot, train).to_json()
     report["implausible"] = implausible(model)

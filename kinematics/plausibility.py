@@ -10,12 +10,22 @@ fitted parameters of a model outside their range, each with its value, σ and wh
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol, TypeVar
+
 import numpy as np
 
 from .measurements import Dataset
 from .model import FlexibleModel
 from .robot import Robot
 from .spec import EffectInstance
+
+
+class _Fit(Protocol):
+    rms: float
+
+
+R = TypeVar("R", bound=_Fit)
 
 
 def implausible(model: FlexibleModel, insts: list[EffectInstance] | None = None) -> list[dict]:
@@ -81,3 +91,87 @@ def pin_undetermined(model: FlexibleModel) -> list[str]:
             reg.set_prior(name, (hi - lo) / 2 / d.scale, reg.params[i].nominal + (lo + hi) / 2 / d.scale)
             pinned.append(name)
     return pinned
+
+
+def clamp_implausible(model: FlexibleModel) -> list[dict]:
+    """Hold each fitted parameter that lies outside its plausible range at the range's nearest edge (fixed there,
+    no longer fitted) — a fit bounded by what real robots have, as a bounded least squares holds a bound it
+    presses against. A table judged about its mean (the mean trades against the joint offset) with values outside
+    gets instead a prior on its values less their mean, σ the range's half-width (``held``: ``"prior"``).
+    Returns ``name``, ``fitted`` (value less nominal, display unit), ``held`` (the edge) and ``unit`` of each."""
+    from .params import Penalty
+
+    reg, robot = model.registry, model.robot
+    found = {f["name"]: f for f in implausible(model)}
+    held = []
+    for inst in model.effects:
+        if inst.kind.plausible_about_mean:
+            idx = model.indices(inst)
+            out = [found[reg.params[i].name] for i in idx.tolist() if reg.params[i].name in found]
+            name = f"plausible.{inst.effect}.{inst.location}"
+            if out and not any(p.name == name for p in reg.penalties):
+                d = inst.kind.declare(robot, inst)[0]
+                lo, hi = out[0]["plausible"]
+                n = len(idx)
+                reg.add_penalty(Penalty(name, idx, np.eye(n) - 1.0 / n, (2 * d.scale / (hi - lo)) ** 2))
+                held += [{"name": f["name"], "fitted": f["value"], "held": "prior", "unit": f["unit"]} for f in out]
+            continue
+        for i, d in zip(model.indices(inst).tolist(), inst.kind.declare(robot, inst), strict=True):
+            f = found.get(reg.params[i].name)
+            if f is None:
+                continue
+            lo, hi = f["plausible"]
+            edge = min(max(f["value"], lo), hi)
+            reg.values[i] = reg.params[i].nominal + edge / d.scale
+            reg.active[i] = False
+            held.append({"name": f["name"], "fitted": f["value"], "held": edge, "unit": f["unit"]})
+    return held
+
+
+HOLD_ROUNDS = 4
+"""At most this many refits of :func:`hold_physical` after the first fit."""
+CLAMP_RMS_RISE = 1.05
+"""A clamp that raises the training RMS by more than this factor is undone (the data insist on a value no robot
+has: the model lacks something, and the report lists the parameter as ``implausible`` instead)."""
+
+
+def hold_physical(model: FlexibleModel, result: R, refit: Callable[[], R], failed: Callable[[R], bool]
+                  ) -> tuple[R, list[str], list[dict]]:
+    """Keep a calibration where real robots are: after the first fit (``result``), a prior on what the data
+    leave free (:func:`pin_undetermined`) and a refit, until nothing free is left outside; then what the data
+    put outside is held at its range's edge (:func:`clamp_implausible`) and the rest refitted — undone when the
+    training RMS rises by more than :data:`CLAMP_RMS_RISE`. Never for a fit that ``failed`` (one stopped with its
+    cost still falling: a refit from its end must not pass). Returns the last fit, the names pinned and the
+    parameters clamped."""
+    pinned: list[str] = []
+    clamped: list[dict] = []
+    reg = model.registry
+    for _ in range(HOLD_ROUNDS):
+        if failed(result):
+            break
+        more = pin_undetermined(model)
+        if more:
+            pinned += more
+            result = refit()
+            continue
+        saved = reg.values.copy(), reg.active.copy(), list(reg.penalties)
+        held = clamp_implausible(model)
+        if not held:
+            break
+        trial = refit()
+        if failed(trial) or not trial.rms <= CLAMP_RMS_RISE * result.rms:
+            reg.values[:], reg.active[:], reg.penalties = saved
+            result = refit()
+            break
+        clamped += held
+        result = trial
+    return result, pinned, clamped
+
+
+def describe_clamped(clamped: list[dict], limit: int = 3) -> str:
+    """The warning of :func:`hold_physical`'s clamped parameters (the CLI's and the page's)."""
+    txt = [f"{c['name']} {c['fitted']:.4g} -> {c['held'] if c['held'] == 'prior' else format(c['held'], 'g')} "
+           f"{c['unit']}" for c in clamped[:limit]]
+    return (f"{len(clamped)} parameters the data put outside what real robots have are held at the edge of their "
+            f"plausible range, the rest refitted (REPORT.json clamped): {', '.join(txt)}"
+            + (f" and {len(clamped) - limit} more" if len(clamped) > limit else ""))

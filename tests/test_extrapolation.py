@@ -172,7 +172,9 @@ def test_cli_calibrate_coverage_fixes_what_a_narrow_pose_set_does_not_cover(tiag
     cov = r1["coverage"]
     assert cov["ratio"] == 0.1 and cov["uncovered"] and f"fixed for poor coverage: {cov['uncovered'][0]}" in out
     assert all(c["ratio"] < 0.1 for c in cov["lowest"] if c["parameter"] in cov["uncovered"])
-    assert r1["n_parameters_fitted"] == r0["n_parameters_fitted"] - len(cov["uncovered"])
+    # fixed for coverage before the fit; what the fit then put outside a robot's range is held at its edge
+    held = [{c["name"] for c in r["clamped"]} for r in (r0, r1)]
+    assert r1["n_parameters_fitted"] + len(held[1]) == r0["n_parameters_fitted"] + len(held[0]) - len(cov["uncovered"])
     with pytest.raises(SystemExit):
         main([*args, "--coverage", "-1"])
     assert "expected 'auto' or a ratio >= 0" in capsys.readouterr().err

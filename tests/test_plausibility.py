@@ -122,3 +122,77 @@ def test_a_failed_fit_is_not_pinned_into_passing(ur10):
     with pytest.raises(FitFailed, match="without converging") as failed:
         calibrate(FlexibleModel(ur10, "rigid"), sub, None, opts=SolveOptions(max_iterations=2), pin=True)
     assert failed.value.report["pinned"] == []
+
+
+def _fit(rms: float):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(rms=rms)
+
+
+def test_what_the_data_put_where_no_robot_is_is_held_at_the_edge_unless_the_data_insist(kr360):
+    """hold_physical: a determined eccentricity of 0.3° (plausible ±0.1°) is held at 0.1° and no longer fitted;
+    when the refit with it held raises the training RMS by more than 5 %, the clamp is undone."""
+    from kinematics.plausibility import CLAMP_RMS_RISE, hold_physical
+
+    def model():
+        m = FlexibleModel(kr360, "rigid+encoder_eccentricity@q2")
+        i = m.registry.index("encoder_eccentricity.q2.sin1")
+        m.registry.values[i], m.registry.sigma[i] = np.radians(0.3), np.radians(0.01)
+        return m, i
+
+    m, i = model()
+    refits = []
+    res, pinned, clamped = hold_physical(m, _fit(1.0), lambda: refits.append(1) or _fit(1.01), lambda r: False)
+    assert pinned == [] and clamped == [{"name": "encoder_eccentricity.q2.sin1", "fitted": pytest.approx(0.3),
+                                         "held": 0.1, "unit": "deg"}]
+    assert np.degrees(m.registry.values[i]) == pytest.approx(0.1) and not m.registry.active[i]
+    assert res.rms == 1.01 and implausible(m) == [] and len(refits) == 1
+    m, i = model()
+    res, _, clamped = hold_physical(m, _fit(1.0), lambda: _fit(1.0 * CLAMP_RMS_RISE * 1.01), lambda r: False)
+    assert clamped == [] and m.registry.active[i] and np.degrees(m.registry.values[i]) == pytest.approx(0.3)
+    m, i = model()
+    assert hold_physical(m, _fit(1.0), lambda: _fit(0.5), lambda r: True)[2] == []  # a failed fit: left alone
+
+
+@pytest.mark.parametrize("truth", ["seed", "full"])
+def test_every_preset_on_a_simulated_cell_keeps_its_parameters_where_robots_have_them(kr360, truth):
+    """The presets calibrated as `cockpit calibrate` fits them (``pin``) on simulated cells leave no parameter
+    outside its plausible range (the list is the assertion's message); `full` fitted freely does (its
+    eccentricities, harmonics and tables at one joint trade against each other)."""
+    from kinematics.calibrate import calibrate
+    from kinematics.poses import random_pose_set
+    from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate
+
+    rng = np.random.default_rng(1)
+    truth_values = draw_truth(kr360, effects_for(kr360, truth), rng)
+    q = random_pose_set(kr360, np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3]), 120, np.radians(35), rng).q
+    data = simulate(kr360, q, truth_values, rng, SimOptions(noise="tracker")).data
+    found = {}
+    for spec in ("rigid", "seed", "full"):
+        cal = calibrate(FlexibleModel(kr360, spec), data, None, pin=True)
+        found[spec] = describe(cal.report["implausible"], 10)
+        assert cal.report["implausible"] == implausible(cal.model)
+    assert all(v == "" for v in found.values()), found
+    if truth == "seed":
+        free = calibrate(FlexibleModel(kr360, "full"), data, None)
+        assert len(free.report["implausible"]) >= 3 and free.report["clamped"] == []
+
+
+def test_the_seed_preset_on_ur10_series_c_holds_the_eccentricity_the_data_push_past_a_robots(ur10):
+    """Series C fitted with `seed`: the shoulder_lift eccentricity goes past 0.1° (plausible ±0.1°), determined by
+    the data (0.105° and 0.134° once the free wrist_3 parameters are pinned); held at 0.1° the training RMS moves
+    by less than 1 %, and nothing is left outside."""
+    from conftest import data_file
+
+    from kinematics.calibrate import calibrate
+    from kinematics.measurements import read_measurements
+
+    c = read_measurements(data_file("ur10-ipa/series_C.csv"), ur10)
+    free = calibrate(FlexibleModel(ur10, "seed"), c, None).report
+    held = calibrate(FlexibleModel(ur10, "seed"), c, None, pin=True).report
+    names = {"encoder_eccentricity.shoulder_lift_joint.sin1", "encoder_eccentricity.shoulder_lift_joint.cos1"}
+    assert "encoder_eccentricity.shoulder_lift_joint.cos1" in {f["name"] for f in free["implausible"] if f["determined"]}
+    assert {c["name"]: c["held"] for c in held["clamped"]} == dict.fromkeys(names, 0.1)
+    assert held["implausible"] == [] and any("REPORT.json clamped" in w for w in held["warnings"])
+    assert held["training"]["rms_mm"] == pytest.approx(free["training"]["rms_mm"], rel=0.01)

@@ -77,7 +77,11 @@ def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Datase
     return ext
 
 
-def _warn_implausible(found: list[dict], pinned: list[str]) -> None:
+def _warn_implausible(found: list[dict], pinned: list[str], clamped: list[dict]) -> None:
+    if clamped:
+        from kinematics.plausibility import describe_clamped
+
+        warn([describe_clamped(clamped)])
     if pinned:
         names = ", ".join(pinned[:3]) + (f" and {len(pinned) - 3} more" if len(pinned) > 3 else "")
         warn([f"{len(pinned)} parameters the data leave free had gone outside what real robots have and are held "
@@ -141,7 +145,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                                   "training_rms_mm": rep["training"]["rms_mm"]})
     if args.report:
         atomic_write(args.report, json.dumps(rep, indent=1, default=float) + "\n")
-    _warn_implausible(rep["implausible"], rep["pinned"])
+    _warn_implausible(rep["implausible"], rep["pinned"], rep["clamped"])
     t = rep["training"]
     print(f"{robot.name}: {rep['n_parameters_fitted']} parameters fitted on {t['poses']} poses "
           f"({t['readings']} readings), training RMS {t['rms_mm']:.4f} mm, {t['iterations']} iterations"
