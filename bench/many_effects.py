@@ -8,8 +8,9 @@ q3, a rail wave (straightness, cubic) and thermal growth over a 1 °C drift. It 
 model on 200 training poses (300 held out, as bench/diagnosis.py). The figure is the RMS 3D distance between the
 final model's and the truth's targets at 300 *new* poses (noise-free, the tracker frame, the held-out poses'
 conditions): what the model would predict wrong. The same is printed for the truth = ``seed`` alone (the model
-that has every effect of the truth: the figure then measures only what 200 noisy poses can determine).
-Aim ≤ 0.015 mm (moonshot 0.010).
+that has every effect of the truth: the figure then measures only what 200 noisy poses can determine). Beside the
+diagnosis' model, the column *truth's effects* calibrates the truth's own effect set on the same training poses: what
+the data can give when the structure is known, the floor under the diagnosis' figure. Aim ≤ 0.015 mm (moonshot 0.010).
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchjson  # noqa: E402
 from diagnosis import VOLUME  # noqa: E402
 
+from kinematics.calibrate import calibrate  # noqa: E402
 from kinematics.diagnosis import diagnose  # noqa: E402
-from kinematics.model import Context  # noqa: E402
+from kinematics.model import Context, FlexibleModel  # noqa: E402
 from kinematics.poses import random_pose_set  # noqa: E402
 from kinematics.robot import load_robot  # noqa: E402
 from kinematics.simulate import SimOptions, draw_truth, effects_for, simulate  # noqa: E402
@@ -59,7 +61,9 @@ def run(robot, truth_spec: str, seed: int, n_train: int) -> dict:
     ctx = Context(time_s=None if hold.time_s is None else hold.time_s[k],
                   temp_c=None if hold.temp_c is None else hold.temp_c[k])
     rep = d.report
-    return {"added": [f"{s['effect']}@{s['location']}" for s in rep["steps"]], "status": rep["verdict"]["status"],
+    oracle = calibrate(FlexibleModel(robot, truth_spec), train, None, pin=True)
+    return {"oracle_mm": truth_distance_mm(oracle.model, truth, q_new, ctx),
+            "added": [f"{s['effect']}@{s['location']}" for s in rep["steps"]], "status": rep["verdict"]["status"],
             "truth_mm": truth_distance_mm(d.model, truth, q_new, ctx),
             "baseline_truth_mm": truth_distance_mm(d.baseline, truth, q_new, ctx),
             "holdout_mm": rep["verdict"]["remaining_rms_mm"], "floor_mm": rep["noise_floor_mm"], "seconds": dt}
@@ -80,20 +84,26 @@ def main(argv: list[str] | None = None) -> None:
 def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     robot = load_robot("kr360-rail")
     print(f"{'truth':<8} {'seed':>4}  {'model vs truth':>14} {'seed model':>10} {'held-out':>8} {'floor':>6} "
-          f"{'verdict':<17} added")
+          f"{'truth fx':>8} {'verdict':<17} added")
     for name, spec in (("many", MANY), ("seed", "seed")):
-        got = []
+        got, best = [], []
         for s in (int(x) for x in args.seeds.split(",")):
             r = run(robot, spec, s, args.poses)
             got.append(r["truth_mm"])
+            best.append(r["oracle_mm"])
             print(f"{name:<8} {s:>4}  {r['truth_mm']:>11.4f} mm {r['baseline_truth_mm']:>7.4f} mm "
-                  f"{r['holdout_mm']:>8.4f} {r['floor_mm']:>6.4f} {r['status']:<17} {', '.join(r['added']) or '-'}"
+                  f"{r['holdout_mm']:>8.4f} {r['floor_mm']:>6.4f} {r['oracle_mm']:>8.4f} {r['status']:<17} "
+                  f"{', '.join(r['added']) or '-'}"
                   f"  ({r['seconds']:.0f} s)", flush=True)
         aim = "≤ 0.015 mm (moonshot 0.010)" if name == "many" else None
         print(f"{name}: model vs truth on new poses, mean {np.mean(got):.4f} mm over {len(got)} seeds"
               + (f" (aim {aim})" if aim else ""))
+        print(f"{name}: the truth's own effects calibrated on the same poses, mean {np.mean(best):.4f} mm "
+              "(what the data give with the structure known)")
         rec.figure(f"{name}: model vs truth on new poses (mean of {len(got)} seeds)", round(float(np.mean(got)), 4),
                    "mm", aim=aim)
+        rec.figure(f"{name}: the truth's effects calibrated, vs truth (mean of {len(best)} seeds)",
+                   round(float(np.mean(best)), 4), "mm")
 
 
 if __name__ == "__main__":
