@@ -17,7 +17,8 @@ it extrapolates — chosen on the training poses alone.
 - :func:`extrapolate` (``cockpit calibrate --extrapolation auto``) chooses among every family here (none, priors
   towards nominal, coverage ratios) by a leave-block-out CV (:func:`block_folds`: a quarter of the poses at each
   end of each joint's range held back, so each fold extrapolates by tens of degrees, as the use over the joint
-  limits does).
+  limits does); :func:`range_cv_folds` adds to them the volume's and time's ends (:func:`context_folds`) for the
+  diagnosis' leave-range-out CV.
 """
 
 from __future__ import annotations
@@ -232,6 +233,51 @@ def block_folds(q: Array, fraction: float = EXTRAPOLATION_FRACTION) -> list[np.n
     if not 0 < fraction < 0.5:
         raise ValueError(f"block fraction must be in (0, 0.5), got {fraction}")
     return range_folds(q, max(1, int(fraction * len(q))))
+
+
+CONTEXT_SPAN = {"time_s": 60.0, "temp_c": 0.2}
+"""The least span over the training poses [s, °C] for which :func:`context_folds` leaves out the ends of the
+collection's time or of the air temperature (below it, there is no later hour or warmer day to extrapolate to)."""
+SAME_FOLD = 0.8
+"""A fold of :func:`context_folds` sharing more than this share of its poses with an earlier fold is dropped: it
+would score the same extrapolation twice (a thermal drift that follows the clock; a volume axis that follows the
+rail or the base joint)."""
+
+
+def context_folds(data: Dataset, fraction: float = EXTRAPOLATION_FRACTION,
+                  after: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Leave-range-out folds beyond the joints' (issue 21 #4: ranges of the volume and of time): per axis of the
+    measured volume (each pose's mean measured point, tracker frame) its ⌊fraction·P⌋ lowest and highest poses, the
+    first and the last ⌊fraction·P⌋ of the collection (``time_s``) and the coolest and warmest (``temp_c``) where
+    they span :data:`CONTEXT_SPAN` — each fold's fit never sees that part of the cell, that hour or that
+    temperature. Folds that repeat one of ``after`` or of each other (:data:`SAME_FOLD`) are left out."""
+    n_end = max(1, int(fraction * data.n_poses))
+    cnt = np.maximum(np.bincount(data.obs_pose, minlength=data.n_poses), 1)
+    centre = np.stack([np.bincount(data.obs_pose, data.xyz[:, a], minlength=data.n_poses) / cnt for a in range(3)],
+                      axis=1)
+    seen = np.bincount(data.obs_pose, minlength=data.n_poses) > 0
+    columns = [centre[:, a] for a in range(3)]
+    for key, span in CONTEXT_SPAN.items():
+        v = getattr(data, key)
+        if v is not None and np.ptp(v) >= span:
+            columns.append(np.asarray(v, dtype=float))
+    out: list[np.ndarray] = []
+    prior = list(after or [])
+    for col in columns:
+        order = np.flatnonzero(seen)[np.argsort(col[seen], kind="stable")]
+        if len(order) < 4 * n_end:
+            continue
+        for f in (np.sort(order[:n_end]), np.sort(order[-n_end:])):
+            if all(len(np.intersect1d(f, g)) <= SAME_FOLD * len(f) for g in prior + out):
+                out.append(f)
+    return out
+
+
+def range_cv_folds(data: Dataset, fraction: float = EXTRAPOLATION_FRACTION) -> list[np.ndarray]:
+    """The folds of the diagnosis' leave-range-out cross-validation: each joint's (:func:`block_folds`), then
+    the volume's and time's that they do not repeat (:func:`context_folds`)."""
+    joints = block_folds(data.q, fraction)
+    return joints + context_folds(data, fraction, joints)
 
 
 def fold_reach(q: Array, folds: list[np.ndarray]) -> np.ndarray:

@@ -346,11 +346,12 @@ def test_a_diagnosis_without_held_out_readings_names_it(kr360):
 
 
 def test_the_leave_range_out_cv_is_what_refits_without_each_range_give(kr360):
-    """The linearised leave-range-out CV (issue 21 #4: a quarter of the poses at each end of each joint's range)
-    equals refitting the model without each such block and predicting it (kinematics.extrapolation.cv_rms)."""
+    """The linearised leave-range-out CV (issue 21 #4: a quarter of the poses at each end of each joint's range, of
+    each axis of the volume, of the collection's time and temperature) equals refitting the model without each
+    such block and predicting it (kinematics.extrapolation.cv_rms)."""
     from kinematics.calibrate import calibrate
     from kinematics.diagnosis.fit import range_cv
-    from kinematics.extrapolation import block_folds, cv_rms
+    from kinematics.extrapolation import block_folds, cv_rms, range_cv_folds
 
     rng = np.random.default_rng(2)
     spec = "rigid+joint_compliance@q2"
@@ -359,9 +360,50 @@ def test_the_leave_range_out_cv_is_what_refits_without_each_range_give(kr360):
                     SimOptions(noise="tracker")).data
     m = FlexibleModel(kr360, spec)
     calibrate(m, data, None)
-    refits = cv_rms(lambda d: FlexibleModel(kr360, spec), data, block_folds(data.q))
+    folds = range_cv_folds(data)
+    assert len(folds) > len(block_folds(data.q))  # the volume's and the collection's ends as well
+    refits = cv_rms(lambda d: FlexibleModel(kr360, spec), data, folds)
     assert range_cv(m, data, 15e-6) == pytest.approx(refits, rel=1e-3)
     assert range_cv(m, data, 15e-6) > 1.02 * cv_rms_kfold(m, data)  # extrapolating is harder than interpolating
+
+
+def test_the_leave_range_out_folds_leave_out_the_ends_of_the_volume_time_and_temperature(kr360):
+    """Beyond the joints' ranges (issue 21 #4): per axis of the measured volume, of the collection's time and of its
+    temperature, the quarter of the poses at each end, each beyond every pose the fold's fit keeps; a temperature
+    that follows the clock gives no second pair of folds, and a span too short to extrapolate over gives none."""
+    from dataclasses import replace
+
+    from kinematics.extrapolation import CONTEXT_SPAN, context_folds
+
+    rng = np.random.default_rng(8)
+    data = simulate(kr360, random_pose_set(kr360, VOLUME, 41, np.radians(30), rng).q,
+                    draw_truth(kr360, effects_for(kr360, "rigid"), rng), rng, SimOptions(noise="tracker")).data
+    t = np.linspace(0.0, 3600.0, data.n_poses)
+    centre = np.stack([np.bincount(data.obs_pose, data.xyz[:, a]) / np.bincount(data.obs_pose) for a in range(3)], 1)
+    both = replace(data, time_s=t, temp_c=20.0 + np.cos(t / 600.0))  # temperature not monotone in time
+    folds = context_folds(both)
+    assert len(folds) == 10 and all(len(f) == 10 for f in folds)  # 3 axes, time, temperature; ⌊41 / 4⌋ poses each
+    columns = [centre[:, 0], centre[:, 1], centre[:, 2], t, both.temp_c]
+    for i, f in enumerate(folds):
+        v, rest = columns[i // 2], np.setdiff1d(np.arange(data.n_poses), f)
+        assert (v[f].max() <= v[rest].min()) if i % 2 == 0 else (v[f].min() >= v[rest].max())
+    drift = replace(data, time_s=t, temp_c=20.0 + t / 3600.0)  # a thermal drift that follows the clock
+    assert len(context_folds(drift)) == 8
+    short = replace(data, time_s=t * (0.9 * CONTEXT_SPAN["time_s"] / 3600.0), temp_c=np.full(data.n_poses, 21.0))
+    assert len(context_folds(short)) == 6
+    assert context_folds(drift, after=context_folds(drift)) == []  # what an earlier fold holds is not held again
+
+
+def test_the_leave_range_out_cv_of_a_candidate_is_computed_once_when_asked():
+    """A fitted candidate's leave-range-out CV is computed when a rule first asks for it and kept ([m] -> mm; a fold
+    only it determines, inf, is None); a record without one has none."""
+    from kinematics.diagnosis.fit import range_of
+
+    calls = []
+    t = {"_range": lambda: calls.append(1) or 2.5e-4}
+    assert range_of(t) == pytest.approx(0.25) and range_of(t) == pytest.approx(0.25) and len(calls) == 1
+    assert "_range" not in t and t["cv_range_rms_mm"] == pytest.approx(0.25)
+    assert range_of({"_range": lambda: float("inf")}) is None and range_of({}) is None
 
 
 def cv_rms_kfold(m, data):

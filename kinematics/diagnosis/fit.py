@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -180,14 +181,22 @@ def fit_record(s: dict, m2: FlexibleModel, c: Candidate, fit: WeightFit, rss1: f
     bic = n_res * np.log(max(rss1, 1e-300) / n_res) + k * np.log(n_res)
     reg = m2.registry
     n_par = int(sum(reg.active[reg.select(c.effect, inst.location)].sum() for inst in c.instances))
-    rcv = range_cv(m2, train, sigma)
     return {"bic": float(bic), "effect": c.effect, "location": c.location, "options": c.options,
             "label": c.label, "score_log10_p": round(s["log10_p"], 2), "log10_p": round(-mlogp, 2),
             "p_value": float(10 ** -mlogp), "cv_rms_mm": fit.cv_rms * 1e3,
-            "cv_range_rms_mm": rcv * 1e3 if np.isfinite(rcv) else None,
             "holdout_rms_mm": hold(m2) * 1e3, "n_parameters": n_par, "n_effective": round(k, 1),
             "rss_over_noise": float(rss1 / max((n_res - fit.n_effective) * sigma**2, 1e-300)),
-            "_model": m2, "_candidate": c, "_score": s}
+            "_model": m2, "_candidate": c, "_score": s, "_range": partial(range_cv, m2, train, sigma)}
+
+
+def range_of(t: dict) -> float | None:
+    """A fitted candidate's leave-range-out cross-validated RMS [mm] (:func:`range_cv`; None: a fold only it
+    determines), computed when first asked (the rules ask it of the candidates near the best and of the chosen one:
+    the others' would cost a factorisation per fold for nothing) and kept in the record (``cv_range_rms_mm``)."""
+    if "cv_range_rms_mm" not in t and "_range" in t:
+        rcv = t.pop("_range")()
+        t["cv_range_rms_mm"] = rcv * 1e3 if np.isfinite(rcv) else None
+    return t.get("cv_range_rms_mm")
 
 
 def refit_best(base: Base, train: Dataset, hold: Callable[[FlexibleModel], float], scored: list[dict],
@@ -248,17 +257,19 @@ def solve_chosen(t: dict, base: Base, train: Dataset, hold: Callable[[FlexibleMo
     fixed = solve(m2, train, SolveOptions(sigma_ref=sigma, damping=1e-12), should_stop=should_stop).fixed
     fit = fit_weights(m2, train, folds, sigma, [{}])[0]
     out = fit_record(t["_score"], m2, t["_candidate"], fit, rss_at(m2, train), base, train, hold, sigma)
+    range_of(out)  # at this fit: the model is walked on no more
     out["_settled"] = None if fixed else walked
     return out
 
 
 def range_cv(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals | None = None) -> float:
     """Leave-range-out cross-validated RMS 3D error [m] of ``m`` at its fit (issue 21 #4): each fold is a quarter
-    of the training poses at one end of one joint's range (:func:`kinematics.extrapolation.block_folds`), refitted
+    of the training poses at one end of one joint's range, of one axis of the measured volume, of the collection's
+    time or of its temperature (:func:`kinematics.extrapolation.range_cv_folds`), refitted
     without it from one linearisation (the priors as in the fit) and predicted there — extrapolation by tens of
     degrees, as programs over the whole cell do, where the k-fold CV interpolates. ``res``: the residuals and
     Jacobian at ``m``'s values, when at hand."""
-    from ..extrapolation import block_folds
+    from ..extrapolation import range_cv_folds
 
     res = residuals(m, train) if res is None else res
     assert res.J is not None
@@ -268,7 +279,7 @@ def range_cv(m: FlexibleModel, train: Dataset, sigma: float, res: Residuals | No
     pose = np.repeat(train.obs_pose, 3)[keep]
     sq, n = 0.0, 0
     with np.errstate(over="ignore", invalid="ignore"):
-        for f in block_folds(train.q):
+        for f in range_cv_folds(train):
             rows = np.flatnonzero(np.isin(pose, f))
             if not len(rows) or not s.n:
                 continue

@@ -14,7 +14,7 @@ from ..model import FlexibleModel
 from ..plausibility import describe, implausible
 from ..spec import EFFECTS
 from .candidates import Candidate
-from .fit import linearise_base, refit_best, settle, solve_chosen
+from .fit import linearise_base, range_of, refit_best, settle, solve_chosen
 from .options import DiagnoseOptions, Progress
 from .score import score_candidates
 from .verdict import step_record
@@ -114,7 +114,7 @@ def _choose(ok: list[dict]) -> dict:
     extrapolate clearly worse than the best of them (:data:`RANGE_TIE`) drop out."""
     lowest = min(t["cv_rms_mm"] for t in ok)
     near = [t for t in ok if t["cv_rms_mm"] <= lowest * 1.02]
-    ranged = [t.get("cv_range_rms_mm") for t in near]  # None: a fold only it determines (no comparison)
+    ranged = [range_of(t) for t in near]  # None: a fold only it determines (no comparison)
     if any(r is not None for r in ranged):  # the ones that extrapolate as well as the best of them
         best_range = min(r for r in ranged if r is not None)
         near = [t for t, r in zip(near, ranged, strict=True) if r is None or r <= RANGE_TIE * best_range]
@@ -165,7 +165,7 @@ def confirm(ok: list[dict], tried: list[dict], bar: tuple[float, float],
 def _extrapolates_worse(t: dict, current: tuple[float, float | None]) -> str | None:
     """Why a fitted candidate buys a small gain in range with a large loss out of range, or None."""
     cv, rng = current
-    got = t.get("cv_range_rms_mm")
+    got = range_of(t)
     if rng is None or not np.isfinite(cv) or t["cv_rms_mm"] < cv * (1 - SMALL_GAIN):
         return None
     if got is not None and got <= rng * (1 + RANGE_LOSS):

@@ -20,7 +20,8 @@ REPORT_KEYS = {
     "noise_sigma_axis_mm": "the tracker's σ per axis, mm",
     "noise_floor_source": "where the floor comes from (target distances, or `--noise-mm`)",
     "baseline": "the current model calibrated: `model`, `calibration_rms_mm`, `cv_rms_mm`, `cv_range_rms_mm` "
-                "(leaving ranges of each joint out: extrapolation), `holdout_rms_mm`, `n_parameters`, "
+                "(leaving out the ends of each joint's range, of the volume and of time: extrapolation), "
+                "`holdout_rms_mm`, `n_parameters`, "
                 "`held_parameters` (near-dependent ones held during the search)",
     "data": "`training_poses`, `training_readings`, `holdout_poses`, `holdout_readings`, `holdout_tracker`, "
             "`enough` (whether the training poses are enough for the candidates), `holdout_poses_in_training`, "
@@ -30,7 +31,8 @@ REPORT_KEYS = {
              "significant first",
     "where_after": "the same after the added effects",
     "candidates": "the refitted candidates of the first step: `effect`, `location`, `options`, `label`, `cv_rms_mm`, "
-                  "`holdout_rms_mm`, `p_value`, `log10_p`, `n_parameters`, `n_effective`, `bic`, `score_log10_p`",
+                  "`holdout_rms_mm`, `p_value`, `log10_p`, `n_parameters`, `n_effective`, `bic`, `score_log10_p`, "
+                  "`cv_range_rms_mm` (where a rule compared it: those near the best)",
     "n_candidates": "how many candidates the score test ranked",
     "steps": "the added effects in order: `label`, `cv_rms_mm_before`/`_after`, `cv_range_rms_mm_before`/`_after` "
              "(leave-range-out), `holdout_rms_mm_before`/`_after`, "
