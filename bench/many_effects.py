@@ -10,7 +10,10 @@ final model's and the truth's targets at 300 *new* poses (noise-free, the tracke
 conditions): what the model would predict wrong. The same is printed for the truth = ``seed`` alone (the model
 that has every effect of the truth: the figure then measures only what 200 noisy poses can determine). Beside the
 diagnosis' model, the column *truth's effects* calibrates the truth's own effect set on the same training poses: what
-the data can give when the structure is known, the floor under the diagnosis' figure. Aim ≤ 0.015 mm (moonshot 0.010).
+the data can give when the structure is known, the floor under the diagnosis' figure; *no thermal* the same without
+the thermal growth: the held-out and new poses lie up to ~1 °C above the training poses' temperatures, and a drift
+of 1.2 °C over the training collection is too small for the diagnosis to find significant (it then extrapolates
+the temperature as a model without it). Aim ≤ 0.015 mm (moonshot 0.010).
 """
 
 from __future__ import annotations
@@ -62,7 +65,10 @@ def run(robot, truth_spec: str, seed: int, n_train: int) -> dict:
                   temp_c=None if hold.temp_c is None else hold.temp_c[k])
     rep = d.report
     oracle = calibrate(FlexibleModel(robot, truth_spec), train, None, pin=True)
+    cold = "+".join(x for x in truth_spec.split("+") if not x.startswith("thermal_expansion"))
+    no_thermal = oracle if cold == truth_spec else calibrate(FlexibleModel(robot, cold), train, None, pin=True)
     return {"oracle_mm": truth_distance_mm(oracle.model, truth, q_new, ctx),
+            "no_thermal_mm": truth_distance_mm(no_thermal.model, truth, q_new, ctx),
             "added": [f"{s['effect']}@{s['location']}" for s in rep["steps"]], "status": rep["verdict"]["status"],
             "truth_mm": truth_distance_mm(d.model, truth, q_new, ctx),
             "baseline_truth_mm": truth_distance_mm(d.baseline, truth, q_new, ctx),
@@ -84,26 +90,31 @@ def main(argv: list[str] | None = None) -> None:
 def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> None:
     robot = load_robot("kr360-rail")
     print(f"{'truth':<8} {'seed':>4}  {'model vs truth':>14} {'seed model':>10} {'held-out':>8} {'floor':>6} "
-          f"{'truth fx':>8} {'verdict':<17} added")
+          f"{'truth fx':>8} {'no therm':>8} {'verdict':<17} added")
     for name, spec in (("many", MANY), ("seed", "seed")):
-        got, best = [], []
+        got, best, cold = [], [], []
         for s in (int(x) for x in args.seeds.split(",")):
             r = run(robot, spec, s, args.poses)
             got.append(r["truth_mm"])
             best.append(r["oracle_mm"])
+            cold.append(r["no_thermal_mm"])
             print(f"{name:<8} {s:>4}  {r['truth_mm']:>11.4f} mm {r['baseline_truth_mm']:>7.4f} mm "
-                  f"{r['holdout_mm']:>8.4f} {r['floor_mm']:>6.4f} {r['oracle_mm']:>8.4f} {r['status']:<17} "
+                  f"{r['holdout_mm']:>8.4f} {r['floor_mm']:>6.4f} {r['oracle_mm']:>8.4f} {r['no_thermal_mm']:>8.4f} "
+                  f"{r['status']:<17} "
                   f"{', '.join(r['added']) or '-'}"
                   f"  ({r['seconds']:.0f} s)", flush=True)
         aim = "≤ 0.015 mm (moonshot 0.010)" if name == "many" else None
         print(f"{name}: model vs truth on new poses, mean {np.mean(got):.4f} mm over {len(got)} seeds"
               + (f" (aim {aim})" if aim else ""))
         print(f"{name}: the truth's own effects calibrated on the same poses, mean {np.mean(best):.4f} mm "
-              "(what the data give with the structure known)")
+              f"(what the data give with the structure known); without its thermal growth {np.mean(cold):.4f} mm")
         rec.figure(f"{name}: model vs truth on new poses (mean of {len(got)} seeds)", round(float(np.mean(got)), 4),
                    "mm", aim=aim)
         rec.figure(f"{name}: the truth's effects calibrated, vs truth (mean of {len(best)} seeds)",
                    round(float(np.mean(best)), 4), "mm")
+        if cold != best:
+            rec.figure(f"{name}: the truth's effects but thermal growth calibrated, vs truth (mean of {len(cold)} "
+                       "seeds)", round(float(np.mean(cold)), 4), "mm")
 
 
 if __name__ == "__main__":
