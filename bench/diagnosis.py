@@ -197,6 +197,7 @@ def run_case(robot, case: Case, seed: int) -> dict:
             "after": rep["verdict"]["remaining_rms_mm"], "seconds": dt,
             "gap_at": [w["factor"] for w in (rep["verdict"].get("remaining_breakdown") or {}).get(
                 "pose_dependent_where", [])],
+            "carrier": ((rep["verdict"].get("remaining_breakdown") or {}).get("pose_dependent_carrier") or {}).get("joint"),
             "where": (rep["where"][0]["factor"] + ": " + rep["where"][0]["what"] if rep["where"] else "") + rep_check}
 
 
@@ -245,7 +246,8 @@ def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> list[dict]:
         if "repeatability" in r["where"] and r["right"]:
             print(f"checked: {r['case']}: {r['where']}")
         if r["case"].startswith("outside the vocabulary"):
-            print(f"checked: {r['case']}: the pose-dependent rest lies at {', '.join(r['gap_at']) or 'no joint'}")
+            print(f"checked: {r['case']}: the pose-dependent rest lies at {', '.join(r['gap_at']) or 'no joint'}"
+                  f"{', carried by ' + r['carrier'] + chr(39) + 's link' if r['carrier'] else ''}")
         if not r["right"]:
             print(f"wrong: {r['case']}: added {r['added'] or 'nothing'}, verdict {r['status']}; top finding {r['where']}")
     return rows

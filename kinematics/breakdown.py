@@ -17,7 +17,9 @@ Given the residuals ``e`` (K, 3) of held-out readings after the last model, the 
 5. **other** — the rest.
 
 ``pose_dependent_where`` names the joints whose angle alone carries most of the predicted part (out-of-fold
-R² of the predicted error on that angle), with the angle range where the predicted error is largest.
+R² of the predicted error on that angle), with the angle range where the predicted error is largest. The
+diagnosis adds ``pose_dependent_carrier``: the link whose frame carries it (:func:`kinematics.diagnosis.verdict.carrier`),
+which :func:`describe` names.
 """
 
 from __future__ import annotations
@@ -229,6 +231,9 @@ def describe(b: dict) -> str:
     if b["pose_dependent_where"]:
         w = b["pose_dependent_where"][0]
         where = f" near {w['factor']} {w['range'][0]:.0f}…{w['range'][1]:.0f} {w['unit']}"
+    c = b.get("pose_dependent_carrier")
+    if c:  # the link whose frame carries it (the diagnosis' carrier analysis)
+        where += f", carried by {c['joint']}'s link ({100 * c['share']:.0f} % of the rest)"
     parts.append(f"~{b['pose_dependent_mm']:.3f} pose-dependent outside the vocabulary{where}")
     parts.append(f"{b['other_mm']:.3f} other")
     return f"{b['remaining_rms_mm']:.3f} mm left: " + ", ".join(parts)

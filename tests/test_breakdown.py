@@ -38,7 +38,9 @@ def test_parts_add_up_and_match_what_was_injected():
     assert b["pose_dependent_mm"] == pytest.approx(np.sqrt(np.mean(np.sum(pose**2, 1))) * 1e3, rel=0.2)
     assert b["time_temperature_mm"] < 0.3 * b["pose_dependent_mm"]
     assert b["pose_dependent_where"][0]["factor"] == "b"
-    assert "mm left" in describe(b) and "near b" in describe(b)
+    assert "mm left" in describe(b) and "near b" in describe(b) and "carried" not in describe(b)
+    b["pose_dependent_carrier"] = {"joint": "a", "share": 0.62, "driven_by": "b", "shares": {"a": 0.62}}
+    assert ", carried by a's link (62 % of the rest)," in describe(b)
 
 
 def test_no_repeats_gives_null_repeatability_and_a_drift_is_time():

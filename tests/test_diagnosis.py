@@ -406,6 +406,28 @@ def test_the_leave_range_out_cv_of_a_candidate_is_computed_once_when_asked():
     assert range_of({"_range": lambda: float("inf")}) is None and range_of({}) is None
 
 
+@pytest.mark.parametrize(("at", "by"), [("q1", "q3"), ("q3", "q5")])
+def test_the_rest_of_a_tilt_another_joint_drives_is_carried_by_the_tilting_link(kr360, at, by):
+    """Issue 24: a joint's axis tilting at twice another joint's angle (outside the vocabulary) is driven by that
+    angle and carried by the tilting joint's link — the link whose frame's six motions, modulated by the driving
+    angle, explain the held-out rest of a rigid calibration best out of fold (the next best clearly behind)."""
+    from kinematics.calibrate import calibrate
+    from kinematics.diagnosis.verdict import carrier
+    from kinematics.residuals import residuals
+
+    rng = np.random.default_rng(5)
+    truth = draw_truth(kr360, effects_for(kr360, f"rigid+cross_tilt@{at}(by={by};order=2)"), rng, 3.0)
+    sim = simulate(kr360, random_pose_set(kr360, VOLUME, 300, np.radians(35), rng).q, truth, rng,
+                   SimOptions(noise="tracker"))
+    train, hold = sim.data.subset(np.arange(150)), sim.data.subset(np.arange(150, 300))
+    m = FlexibleModel(kr360, "rigid")
+    calibrate(m, train, None)
+    c = carrier(m, hold, residuals(m, hold, jacobian=False).r.reshape(-1, 3), by)
+    assert c is not None and c["joint"] == at and c["driven_by"] == by
+    assert c["share"] > 1.05 * max(v for k, v in c["shares"].items() if k != at)
+    assert carrier(m, hold, np.random.default_rng(0).normal(size=(hold.n_obs, 3)) * 1e-5, by) is None  # noise
+
+
 def cv_rms_kfold(m, data):
     from kinematics.crossval import cv_rms, pose_folds
 

@@ -146,9 +146,69 @@ def step_record(best: dict, cv_before: float, hold_before: float, base_hold: flo
 
 
 def hold_breakdown(model: FlexibleModel, hold: Dataset, sigma: float) -> dict:
-    """The remaining held-out error split into noise, repeatability, time/temperature, pose-dependent, other."""
+    """The remaining held-out error split into noise, repeatability, time/temperature, pose-dependent, other; where
+    a pose-dependent part is placed at a joint's angle, the link that carries it (:func:`carrier`)."""
     e = residuals(model, hold, jacobian=False).r.reshape(-1, 3)
     keep = ~gross_errors(np.linalg.norm(e, axis=1))
     data = hold.without_readings(~keep)
     rev = np.array([j.kind == "revolute" for j in model.robot.joints])
-    return remaining_breakdown(data, e[keep], sigma, rev)
+    out = remaining_breakdown(data, e[keep], sigma, rev)
+    if out["pose_dependent_where"]:
+        out["pose_dependent_carrier"] = carrier(model, data, e[keep], out["pose_dependent_where"][0]["factor"])
+    return out
+
+
+CARRIER_MIN = 0.05
+"""The least out-of-fold share of the remaining residuals' sum of squares that a link must explain to be named."""
+
+
+def carrier(model: FlexibleModel, data: Dataset, e: np.ndarray, driver: str, folds: int = 5) -> dict | None:
+    """Which link carries a pose-dependent rest that ``driver``'s angle drives (issue 24: a q1 axis tilt turning
+    with the q3 angle is q1's, whatever angle moves it). For each revolute joint i with a joint after it, the six
+    small motions of the frame that turns with i (the next joint's geometry ΔA: a constant transform from it) with
+    coefficients that are Fourier terms of the driver's angle up to order 2 (polynomials of its position for a
+    rail), are fitted to the residuals ``e`` (K, 3) of ``data``; the link whose motions explain the largest share
+    of their sum of squares out of fold (by pose) carries it: a rest of one link's frame is constant there up to the
+    driver's modulation, in another link's frame it also turns with the joints between. ``{"joint", "share",
+    "driven_by", "shares"}`` or None (none reaches :data:`CARRIER_MIN`)."""
+    robot = model.robot
+    names = [j.name for j in robot.joints]
+    if driver not in names or data.n_obs < 4 * folds:
+        return None
+    m = model.with_effects("link_geometry")
+    reg = m.registry
+    links = [(names[k], reg.select("link_geometry", names[k + 1])) for k in range(len(names) - 1)
+             if robot.joints[k].kind == "revolute" and len(reg.select("link_geometry", names[k + 1]))]
+    if not links:
+        return None
+    act, mask = reg.active.copy(), np.zeros(len(reg.active), dtype=bool)
+    mask[np.concatenate([ix for _, ix in links])] = True
+    reg.active[:] = mask
+    try:
+        J = residuals(m, data).J
+    finally:
+        reg.active[:] = act
+    assert J is not None
+    col = {int(i): c for c, i in enumerate(np.flatnonzero(mask))}  # the Jacobian's columns: the geometry's, in order
+    x = data.q[data.obs_pose, names.index(driver)]
+    if robot.joints[names.index(driver)].kind == "revolute":
+        B = np.column_stack([np.ones_like(x), np.cos(x), np.sin(x), np.cos(2 * x), np.sin(2 * x)])
+    else:
+        u = (x - x.min()) / max(float(np.ptp(x)), 1e-12) * 2 - 1
+        B = np.column_stack([u**k for k in range(5)])
+    r = e.reshape(-1)
+    fold = np.repeat(data.obs_pose % folds, 3)
+    total = float(r @ r)
+    shares: dict[str, float] = {}
+    for name, ix in links:
+        X = (J[:, [col[int(i)] for i in ix]][:, :, None] * np.repeat(B, 3, axis=0)[:, None, :]).reshape(len(r), -1)
+        pred = np.zeros_like(r)
+        for f in range(folds):
+            tr, te = fold != f, fold == f
+            coef = np.linalg.lstsq(X[tr], r[tr], rcond=1e-10)[0]
+            pred[te] = X[te] @ coef
+        shares[name] = max(0.0, 1.0 - float(np.sum((r - pred) ** 2)) / total) if total > 0 else 0.0
+    best = max(shares, key=lambda k: shares[k])
+    if shares[best] < CARRIER_MIN:
+        return None
+    return {"joint": best, "share": shares[best], "driven_by": driver, "shares": shares}
