@@ -31,6 +31,13 @@ from .transforms import Array
 
 REPEAT_TOL_RAD = np.radians(0.05)
 REPEAT_TOL_M = 5e-5
+MIN_SPAN_RAD, MIN_SPAN_M = np.radians(1.0), 1e-3
+"""A joint the held-out poses move over less than this (1°, 1 mm) is not named where the pose-dependent part lies:
+its angle cannot drive a pose-dependent error; the bins of its values would only stand for the poses."""
+MIN_BIN_RAD, MIN_BIN_M = np.radians(0.1), 1e-4
+"""The narrowest bin of a joint's angle in :func:`_where` (0.1°, 0.1 mm; quantile edges closer are merged): series
+D of the UR10 holds wrist_3 at −90, 0 and 90°, each within a few hundredths of a degree, and quantile bins of
+that jitter stood for the poses and "explained" 42 % of the rest."""
 
 
 def repeat_groups(data: Dataset, rev: np.ndarray) -> np.ndarray:
@@ -121,6 +128,20 @@ def _explained_ms(Y: Array, pred: Array, fold: np.ndarray) -> float:
     return max(0.0, float(np.mean(np.sum((Y - mean) ** 2, axis=1)) - np.mean(np.sum((Y - pred) ** 2, axis=1))))
 
 
+def _merged(edges: Array, width: float) -> Array:
+    """Sorted bin edges with those closer than ``width`` to the previous one merged (the last edge kept)."""
+    keep = [float(edges[0])]
+    for e in edges[1:]:
+        if e - keep[-1] >= width:
+            keep.append(float(e))
+    if keep[-1] < edges[-1]:
+        if len(keep) > 1:
+            keep[-1] = float(edges[-1])
+        else:
+            keep.append(float(edges[-1]))
+    return np.array(keep)
+
+
 def _where(data: Dataset, rev: np.ndarray, q_obs: Array, pred: Array, fold: np.ndarray, top: int = 3,
            bins: int = 24) -> list[dict]:
     """Joints whose angle alone predicts the predicted error best (out-of-fold R² of binned means over
@@ -131,9 +152,11 @@ def _where(data: Dataset, rev: np.ndarray, q_obs: Array, pred: Array, fold: np.n
     out: list[dict] = []
     for j, name in enumerate(data.joint_names):
         x = q_obs[:, j]
-        if np.ptp(x) <= 0:
+        if np.ptp(x) <= (MIN_SPAN_RAD if rev[j] else MIN_SPAN_M):
             continue
-        edges = np.unique(np.quantile(x, np.linspace(0, 1, bins + 1)))
+        edges = _merged(np.unique(np.quantile(x, np.linspace(0, 1, bins + 1))), MIN_BIN_RAD if rev[j] else MIN_BIN_M)
+        if len(edges) < 3:  # one bin: nothing to tell apart
+            continue
         b = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
         nb = len(edges) - 1
         fit = np.zeros_like(pred)
@@ -230,7 +253,9 @@ def describe(b: dict) -> str:
     where = ""
     if b["pose_dependent_where"]:
         w = b["pose_dependent_where"][0]
-        where = f" near {w['factor']} {w['range'][0]:.0f}…{w['range'][1]:.0f} {w['unit']}"
+        lo, hi = w["range"]
+        d = max(0, 1 - int(np.floor(np.log10(max(abs(hi - lo), 1e-9)))))  # a tenth of the range shows
+        where = f" near {w['factor']} {lo:.{d}f}…{hi:.{d}f} {w['unit']}"
     c = b.get("pose_dependent_carrier")
     if c:  # the link whose frame carries it (the diagnosis' carrier analysis)
         where += f", carried by {c['joint']}'s link ({100 * c['share']:.0f} % of the rest)"

@@ -96,3 +96,34 @@ def test_repeatability_of_pure_noise_is_not_resolved_and_its_bound_covers_a_real
     assert b2["repeatability_resolved"] is True and b2["repeatability_mm"] <= b2["repeatability_upper_mm"]
     assert b2["repeatability_upper_mm"] >= 0.6 * rep * 1e3
     assert f"{b2['repeatability_mm']:.3f} repeatability" in describe(b2)
+
+
+def test_a_joint_that_hardly_moves_is_not_named_where_the_rest_lies():
+    """A joint the poses move over less than 1° cannot drive a pose-dependent error: its values only stand for the
+    poses (series D of the UR10 holds wrist_3 within 0.003°, whose bins had "explained" 42 % of the rest)."""
+    rng = np.random.default_rng(4)
+    d = _data(rng, repeats=0, visits=0)
+    d.q[:, 2] = np.radians(0.5) * d.q[:, 1] / 2.5  # joint c: a 1° image of joint b
+    e = 100e-6 * np.stack([np.sin(3 * d.q[:, 1]), np.cos(2 * d.q[:, 1]), 0 * d.q[:, 1]], -1)
+    e += rng.normal(0, 15e-6, e.shape)
+    where = [w["factor"] for w in remaining_breakdown(d, e, 15e-6, np.ones(3, bool))["pose_dependent_where"]]
+    assert where[0] == "b" and "c" not in where
+    d.q[:, 2] *= 1.1  # 1.1°: a joint that moves, named
+    assert "c" in [w["factor"] for w in remaining_breakdown(d, e, 15e-6, np.ones(3, bool))["pose_dependent_where"]]
+
+
+def test_the_jitter_of_a_joint_held_at_a_few_angles_does_not_stand_for_the_poses():
+    """A joint held at −90, 0 and 90° (series D's wrist_3), its reading jittering by hundredths of a degree with the
+    pose: bins narrower than 0.1° are merged, so its three angles are what is tested, and they carry nothing here."""
+    rng = np.random.default_rng(6)
+    d = _data(rng, repeats=0, visits=0)
+    level = np.radians(rng.choice([-90.0, 0.0, 90.0], d.n_poses))
+    d.q[:, 2] = level + np.radians(0.02) * np.tanh(d.q[:, 1])  # the jitter follows the pose
+    e = 100e-6 * np.stack([np.sin(3 * d.q[:, 1]), np.cos(2 * d.q[:, 1]), 0 * d.q[:, 1]], -1)
+    e += rng.normal(0, 15e-6, e.shape)
+    b = remaining_breakdown(d, e, 15e-6, np.ones(3, bool))
+    assert b["pose_dependent_where"][0]["factor"] == "b"
+    # what three angles drawn at random explain by chance (0.75 with the jitter's quantile bins)
+    assert all(w["share"] < 0.1 for w in b["pose_dependent_where"] if w["factor"] == "c")
+    w = b["pose_dependent_where"][0]
+    assert f"near b {w['range'][0]:.1f}…" in describe(b) or f"near b {w['range'][0]:.0f}…" in describe(b)
