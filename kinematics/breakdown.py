@@ -34,6 +34,9 @@ REPEAT_TOL_M = 5e-5
 MIN_SPAN_RAD, MIN_SPAN_M = np.radians(1.0), 1e-3
 """A joint the held-out poses move over less than this (1°, 1 mm) is not named where the pose-dependent part lies:
 its angle cannot drive a pose-dependent error; the bins of its values would only stand for the poses."""
+CLOSE = 1.2
+"""A second link whose share of the rest is within this factor of the carrier's is named beside it (:func:`describe`):
+the data do not tell the two apart (parallel axes: a tilt at q2 or at q3 of a KR360)."""
 MIN_BIN_RAD, MIN_BIN_M = np.radians(0.1), 1e-4
 """The narrowest bin of a joint's angle in :func:`_where` (0.1°, 0.1 mm; quantile edges closer are merged): series
 D of the UR10 holds wrist_3 at −90, 0 and 90°, each within a few hundredths of a degree, and quantile bins of
@@ -257,8 +260,11 @@ def describe(b: dict) -> str:
         d = max(0, 1 - int(np.floor(np.log10(max(abs(hi - lo), 1e-9)))))  # a tenth of the range shows
         where = f" near {w['factor']} {lo:.{d}f}…{hi:.{d}f} {w['unit']}"
     c = b.get("pose_dependent_carrier")
-    if c:  # the link whose frame carries it (the diagnosis' carrier analysis)
-        where += f", carried by {c['joint']}'s link ({100 * c['share']:.0f} % of the rest)"
+    if c:  # the link whose frame carries it (the diagnosis' carrier analysis), and the next when it is close
+        others = sorted(((v, k) for k, v in (c.get("shares") or {}).items() if k != c["joint"]), reverse=True)
+        close = others[0] if others and others[0][0] * CLOSE > c["share"] else None
+        where += (f", carried by {c['joint']}'s link ({100 * c['share']:.0f} % of the rest"
+                  + (f"; {close[1]}'s {100 * close[0]:.0f} % close behind)" if close else ")"))
     parts.append(f"~{b['pose_dependent_mm']:.3f} pose-dependent outside the vocabulary{where}")
     parts.append(f"{b['other_mm']:.3f} other")
     return f"{b['remaining_rms_mm']:.3f} mm left: " + ", ".join(parts)

@@ -41,6 +41,8 @@ def test_parts_add_up_and_match_what_was_injected():
     assert "mm left" in describe(b) and "near b" in describe(b) and "carried" not in describe(b)
     b["pose_dependent_carrier"] = {"joint": "a", "share": 0.62, "driven_by": "b", "shares": {"a": 0.62}}
     assert ", carried by a's link (62 % of the rest)," in describe(b)
+    b["pose_dependent_carrier"]["shares"] = {"a": 0.62, "b": 0.55, "c": 0.1}  # b within 1.2x: not told apart
+    assert ", carried by a's link (62 % of the rest; b's 55 % close behind)," in describe(b)
 
 
 def test_no_repeats_gives_null_repeatability_and_a_drift_is_time():

@@ -7,6 +7,7 @@ import numpy as np
 
 from ..breakdown import remaining_breakdown
 from ..calibrate import Calibration
+from ..effects.geometry import LinkGeometry
 from ..measurements import Dataset
 from ..model import FlexibleModel
 from ..residuals import residuals
@@ -175,10 +176,11 @@ def carrier(model: FlexibleModel, data: Dataset, e: np.ndarray, driver: str, fol
     names = [j.name for j in robot.joints]
     if driver not in names or data.n_obs < 4 * folds:
         return None
-    m = model.with_effects("link_geometry")
+    geo = LinkGeometry.name
+    m = model.with_effects(geo)
     reg = m.registry
-    links = [(names[k], reg.select("link_geometry", names[k + 1])) for k in range(len(names) - 1)
-             if robot.joints[k].kind == "revolute" and len(reg.select("link_geometry", names[k + 1]))]
+    links = [(names[k], reg.select(geo, names[k + 1])) for k in range(len(names) - 1)
+             if robot.joints[k].kind == "revolute" and len(reg.select(geo, names[k + 1]))]
     if not links:
         return None
     act, mask = reg.active.copy(), np.zeros(len(reg.active), dtype=bool)
