@@ -82,8 +82,10 @@ class FakeTracker(threading.Thread):
         model = FlexibleModel(ROBOT, [])
         seen = -1
         while not self.stop.is_set():
-            pose = self.folder / "pose.json"
-            doc = json.loads(pose.read_text()) if pose.exists() else None
+            try:  # the cockpit may remove the last pose's file between a look and a read
+                doc = json.loads((self.folder / "pose.json").read_text())
+            except FileNotFoundError:
+                doc = None
             if doc is None or doc["sequence"] == seen or (self.folder / "export.txt").exists():
                 time.sleep(0.01)
                 continue
