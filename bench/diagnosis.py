@@ -246,8 +246,8 @@ def _run(args: argparse.Namespace, rec: benchjson.Recorder) -> list[dict]:
         if "repeatability" in r["where"] and r["right"]:
             print(f"checked: {r['case']}: {r['where']}")
         if r["case"].startswith("outside the vocabulary"):
-            print(f"checked: {r['case']}: the pose-dependent rest lies at {', '.join(r['gap_at']) or 'no joint'}"
-                  f"{', carried by ' + r['carrier'] + chr(39) + 's link' if r['carrier'] else ''}")
+            carried = f", carried by {r['carrier']}'s link" if r["carrier"] else ""
+            print(f"checked: {r['case']}: the pose-dependent rest lies at {', '.join(r['gap_at']) or 'no joint'}{carried}")
         if not r["right"]:
             print(f"wrong: {r['case']}: added {r['added'] or 'nothing'}, verdict {r['status']}; top finding {r['where']}")
     return rows

@@ -252,10 +252,10 @@ def context_folds(data: Dataset, fraction: float = EXTRAPOLATION_FRACTION,
     they span :data:`CONTEXT_SPAN` — each fold's fit never sees that part of the cell, that hour or that
     temperature. Folds that repeat one of ``after`` or of each other (:data:`SAME_FOLD`) are left out."""
     n_end = max(1, int(fraction * data.n_poses))
-    cnt = np.maximum(np.bincount(data.obs_pose, minlength=data.n_poses), 1)
-    centre = np.stack([np.bincount(data.obs_pose, data.xyz[:, a], minlength=data.n_poses) / cnt for a in range(3)],
-                      axis=1)
-    seen = np.bincount(data.obs_pose, minlength=data.n_poses) > 0
+    cnt = np.bincount(data.obs_pose, minlength=data.n_poses)
+    seen = cnt > 0
+    centre = np.stack([np.bincount(data.obs_pose, data.xyz[:, a], minlength=data.n_poses) / np.maximum(cnt, 1)
+                       for a in range(3)], axis=1)
     columns = [centre[:, a] for a in range(3)]
     for key, span in CONTEXT_SPAN.items():
         v = getattr(data, key)

@@ -179,8 +179,8 @@ def carrier(model: FlexibleModel, data: Dataset, e: np.ndarray, driver: str, fol
     geo = LinkGeometry.name
     m = model.with_effects(geo)
     reg = m.registry
-    links = [(names[k], reg.select(geo, names[k + 1])) for k in range(len(names) - 1)
-             if robot.joints[k].kind == "revolute" and len(reg.select(geo, names[k + 1]))]
+    links = [(names[k], ix) for k in range(len(names) - 1)
+             if robot.joints[k].kind == "revolute" and len(ix := reg.select(geo, names[k + 1]))]
     if not links:
         return None
     act, mask = reg.active.copy(), np.zeros(len(reg.active), dtype=bool)
@@ -191,7 +191,7 @@ def carrier(model: FlexibleModel, data: Dataset, e: np.ndarray, driver: str, fol
     finally:
         reg.active[:] = act
     assert J is not None
-    col = {int(i): c for c, i in enumerate(np.flatnonzero(mask))}  # the Jacobian's columns: the geometry's, in order
+    cols = np.flatnonzero(mask)  # the Jacobian's columns: the geometry's parameters, in order
     x = data.q[data.obs_pose, names.index(driver)]
     if robot.joints[names.index(driver)].kind == "revolute":
         B = np.column_stack([np.ones_like(x), np.cos(x), np.sin(x), np.cos(2 * x), np.sin(2 * x)])
@@ -203,7 +203,7 @@ def carrier(model: FlexibleModel, data: Dataset, e: np.ndarray, driver: str, fol
     total = float(r @ r)
     shares: dict[str, float] = {}
     for name, ix in links:
-        X = (J[:, [col[int(i)] for i in ix]][:, :, None] * np.repeat(B, 3, axis=0)[:, None, :]).reshape(len(r), -1)
+        X = (J[:, np.searchsorted(cols, ix)][:, :, None] * np.repeat(B, 3, axis=0)[:, None, :]).reshape(len(r), -1)
         pred = np.zeros_like(r)
         for f in range(folds):
             tr, te = fold != f, fold == f
