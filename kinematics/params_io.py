@@ -125,5 +125,9 @@ def load_params(path: str | Path, robot: Robot) -> tuple[FlexibleModel, dict]:
     if me is not None and not (isinstance(me, dict) and all(isinstance(me.get(k), (int, float)) and me[k] >= 0
                                                               for k in ("a_mm2", "b_mm2_per_unit2"))):
         raise ParamsFileError(f"{path}: model_error needs a_mm2 and b_mm2_per_unit2, numbers >= 0")
+    per_joint = None if me is None else me.get("b_joint_mm2_per_unit2")
+    if per_joint is not None and not (isinstance(per_joint, dict) and all(
+            isinstance(v, (int, float)) and v >= 0 for v in per_joint.values())):
+        raise ParamsFileError(f"{path}: model_error b_joint_mm2_per_unit2 needs a number >= 0 per joint")
     model.model_error = me
     return model, doc

@@ -13,7 +13,7 @@ import scipy.stats
 from kinematics.calibrate import calibrate
 from kinematics.envelope import Envelope
 from kinematics.model import FlexibleModel
-from kinematics.model_error import attach, distance_out, model_sigma
+from kinematics.model_error import attach, distance_out, joint_distances, model_sigma
 from kinematics.params_io import load_params, save_params
 from kinematics.poses import random_pose_set
 from kinematics.prediction import limits, point_sigma
@@ -42,9 +42,16 @@ def test_the_model_error_grows_outside_and_its_sigma_covers_what_the_parameters_
     rec = attach(model, train, 15e-6)
     assert rec is not None and rec["folds"] == 2 * model.robot.dof and rec["a_mm2"] >= 0 and rec["b_mm2_per_unit2"] > 0
     env = Envelope.from_json(model.envelope)
-    d = distance_out(env, model, hold.q)
+    d = joint_distances(env, model, hold.q)
     s_mod = model_sigma(rec, env, model, hold.q)
-    assert s_mod is not None and np.all(np.diff(s_mod[np.argsort(d)]) >= -1e-15)  # grows with the distance
+    assert s_mod is not None and (d > 0).any()
+    # grows with each joint's distance: a pose at least as far out along every joint has at least its σ
+    farther = np.all(d[:, None, :] >= d[None, :, :], axis=2)
+    assert np.all((s_mod[:, None] >= s_mod[None, :] - 1e-15)[farther])
+    b = np.array([rec["b_joint_mm2_per_unit2"][n] for n in model.robot.joint_names])
+    assert np.all(b >= 0) and rec["b_mm2_per_unit2"] == b.max() > 0 and 0 < rec["cv_coverage_95"] <= 1
+    assert np.allclose(s_mod**2 * 1e6, rec["a_mm2"] + d**2 @ b)
+    assert np.allclose(distance_out(env, model, hold.q), d.max(axis=1))
     e3 = np.linalg.norm(model.predict(hold.q, hold.context(), frame="tracker").points[hold.obs_pose, hold.obs_target]
                         - hold.xyz, axis=1)
     s_par = point_sigma(model, hold.q, hold.context(), "tracker")[hold.obs_pose, hold.obs_target]
@@ -52,9 +59,10 @@ def test_the_model_error_grows_outside_and_its_sigma_covers_what_the_parameters_
     covered_par = np.mean(e3**2 / (s_par**2 + 15e-6**2) <= chi)
     s_tot = limits(model, hold.q, hold.context(), env, "tracker").sigma[hold.obs_pose, hold.obs_target]
     covered_tot = np.mean(e3**2 / (s_tot**2 + 15e-6**2) <= chi)
-    # the rigid model lacks the flexibility: the parameters' σ covers half the errors, the model error most (this
-    # cell 75 %; bench/limits.py: 77 % on 200 poses, the UR10's C -> D 94 %)
-    assert covered_par < 0.55 and covered_tot > covered_par + 0.2 and covered_tot > 0.7
+    # the rigid model lacks the flexibility: the parameters' σ covers few of the errors (this cell 6 %), the model
+    # error most of them (62 %; bench/limits.py: 67 % on 200 poses, where the held-out poses lie up to 1 m of rail
+    # beyond the envelope and the folds 0.6 m; the UR10's C -> D 95 %)
+    assert covered_par < 0.3 and covered_tot > covered_par + 0.4 and covered_tot > 0.55
     assert np.allclose(s_tot, np.sqrt(s_par**2 + s_mod[hold.obs_pose] ** 2))
 
 
@@ -113,3 +121,17 @@ def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said
     written = json.loads(rep.read_text())
     assert written["against_rigid"]["worse"] and written["against_rigid"]["text"] in written["warnings"]
     assert f"warning: {written['against_rigid']['text']}" in capsys.readouterr().err
+
+
+def test_the_growth_fit_recovers_its_coefficients_at_the_scale_of_squared_errors_in_metres():
+    """Squared errors in m² (~1e-9) against distances of a rail in mm and joints in degrees: the fit must find the
+    coefficients, not stop where it started (an iterative least squares on these scales did), and hold them ≥ 0."""
+    from kinematics.model_error import fit_growth
+
+    rng = np.random.default_rng(3)
+    d = np.abs(rng.normal(0.0, [400.0, 10.0, 20.0], (600, 3))) * (rng.random((600, 3)) < 0.4)
+    a, b = 4e-10, np.array([2e-15, 0.0, 3e-12])  # (20 µm)², 0.045 µm/mm of rail, none, 1.7 µm/deg
+    a_fit, b_fit = fit_growth(d, a + d**2 @ b)
+    assert a_fit == pytest.approx(a, rel=1e-6) and np.allclose(b_fit, b, rtol=1e-6, atol=1e-20)
+    a_fit, b_fit = fit_growth(d, a + d**2 @ b + rng.normal(0.0, 2e-10, 600))
+    assert a_fit == pytest.approx(a, rel=0.1) and b_fit[1] < 1e-13 and b_fit[2] == pytest.approx(b[2], rel=0.1)
