@@ -154,14 +154,14 @@ def hold_physical(model: FlexibleModel, result: R, refit: Callable[[], R], faile
             pinned += more
             result = refit()
             continue
-        saved = reg.values.copy(), reg.active.copy(), list(reg.penalties)
+        saved = reg.values.copy(), reg.active.copy(), list(reg.penalties), reg.sigma.copy(), reg.covariance
         held = clamp_implausible(model)
         if not held:
             break
         trial = refit()
         if failed(trial) or not trial.rms <= CLAMP_RMS_RISE * result.rms:
-            reg.values[:], reg.active[:], reg.penalties = saved
-            result = refit()
+            # back to the fit before the clamp, as it was: its values, σ and covariance (no refit to redo it)
+            reg.values[:], reg.active[:], reg.penalties, reg.sigma[:], reg.covariance = saved
             break
         clamped += held
         result = trial

@@ -149,8 +149,12 @@ def test_what_the_data_put_where_no_robot_is_is_held_at_the_edge_unless_the_data
     assert np.degrees(m.registry.values[i]) == pytest.approx(0.1) and not m.registry.active[i]
     assert res.rms == 1.01 and implausible(m) == [] and len(refits) == 1
     m, i = model()
-    res, _, clamped = hold_physical(m, _fit(1.0), lambda: _fit(1.0 * CLAMP_RMS_RISE * 1.01), lambda r: False)
+    first, refits = _fit(1.0), []
+    res, _, clamped = hold_physical(m, first, lambda: refits.append(1) or _fit(1.0 * CLAMP_RMS_RISE * 1.01),
+                                    lambda r: False)
     assert clamped == [] and m.registry.active[i] and np.degrees(m.registry.values[i]) == pytest.approx(0.3)
+    # undone as it was, σ included: the first fit is kept, not fitted again
+    assert res is first and len(refits) == 1 and np.degrees(m.registry.sigma[i]) == pytest.approx(0.01)
     m, i = model()
     assert hold_physical(m, _fit(1.0), lambda: _fit(0.5), lambda r: True)[2] == []  # a failed fit: left alone
 
@@ -179,6 +183,7 @@ def test_every_preset_on_a_simulated_cell_keeps_its_parameters_where_robots_have
         assert len(free.report["implausible"]) >= 3 and free.report["clamped"] == []
 
 
+@pytest.mark.slow
 def test_the_seed_preset_on_ur10_series_c_holds_the_eccentricity_the_data_push_past_a_robots(ur10):
     """Series C fitted with `seed`: the shoulder_lift eccentricity goes past 0.1° (plausible ±0.1°), determined by
     the data (0.105° and 0.134° once the free wrist_3 parameters are pinned); held at 0.1° the training RMS moves
