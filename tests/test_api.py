@@ -211,6 +211,7 @@ def test_diagnosis_refuses_bad_input_with_a_4xx_not_a_failed_job(client, measure
     assert "Traceback" not in r.text
 
 
+@pytest.mark.slow
 def test_diagnosis_holdout_tracker_and_recorded_split(client, measured):
     """The REST diagnosis takes holdout_tracker (C -> D on another tracker station, as the CLI) and records the
     ids of the poses it held out, as the CLI's report does."""

@@ -255,6 +255,7 @@ def test_a_choice_that_fails_once_fitted_is_rejected_for_the_next(kr360):
                                     "(plausible -5…5)")
 
 
+@pytest.mark.slow
 def test_tiago_diagnosis_adds_no_map_that_interpolates_its_postures(tiago):
     """TIAGo's 37 postures (four markers of one body: 6 independent numbers each): a 246-parameter torso map
     interpolates them, where the linearised cross-validation sees nothing left out of fold (0.0001 mm). Fitted to
@@ -321,6 +322,7 @@ def test_the_settled_base_is_at_the_candidates_optimum(kr360):
     assert map_objective(settled, residuals(settled, train).r, sigma) <= map_objective(base.model, base.res.r, sigma)
 
 
+@pytest.mark.slow
 def test_threads_give_the_same_diagnosis(kr360):
     # --threads: the chain kernel's rows split over numba's threads, the score test's products on BLAS threads
     train, hold = _cell(kr360, "rigid+joint_compliance@q3", 3)

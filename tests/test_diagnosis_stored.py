@@ -108,6 +108,7 @@ def test_the_comparison_sees_a_change():
                                        f"{moved['verdict']['remaining_rms_mm']!r}"]
 
 
+@pytest.mark.slow  # 7-18 s each: the slow tier (`-m slow`; after a change to the diagnosis, run it first)
 @pytest.mark.parametrize("name", sorted(SIM))
 def test_simulated_cells_give_the_stored_reports(name):
     stored = json.loads((STORED / f"{name}.json").read_text())

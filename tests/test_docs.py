@@ -184,6 +184,7 @@ def test_the_pages_and_the_readme_carry_no_lab_notebook():
     assert len((REPO / "README.md").read_text().splitlines()) <= 250
 
 
+@pytest.mark.slow
 def test_the_site_builds_strict_and_offline(tmp_path):
     """`mkdocs build --strict` (what CI runs: a broken link, a missing page or a failing generator fails it), and the
     site loads nothing from elsewhere (no web font, no CDN, no analytics)."""

@@ -246,6 +246,7 @@ def test_candidates_apply_a_prior_or_fix_by_coverage(tiago):
     assert not np.isfinite(m.registry.prior_sigma).any()
 
 
+@pytest.mark.slow
 def test_cli_extrapolation_auto_chooses_the_argmin_and_does_no_harm_on_a_well_spread_cell(tiago, tmp_path, capsys):
     """A simulated cell measured over the whole joint limits (rigid truth, 10 µm noise): ``--extrapolation auto``
     reports the CV RMS of every candidate, chooses its argmin, and its held-out error is no worse than rigid's."""
