@@ -54,8 +54,10 @@ from ..crossval import cv_rms, pose_folds
 from ..errors import NotEnoughData
 from ..measurements import Dataset
 from ..model import FlexibleModel
-from ..plausibility import unidentified
+from ..plausibility import hold_physical, unidentified
 from ..robot import Robot
+from ..sanity import fit_problems
+from ..solver import SolveOptions, solve
 from ..spec import EffectInstance, parse_spec
 from ..tape import parallel_kernels
 from .candidates import Candidate, candidates, data_candidates
@@ -130,21 +132,41 @@ class _Run:
         model, held = hold_near_dependent(cal.model, self.train, self.sigma)
         where_before = self.where(model)
         model, steps, ranked_first, current_hold, rejected, unphysical, n_candidates = self.which(model, folds, base)
+        held_final: list[dict] = []
+        if steps:
+            held_final = self.physical(model)
+            if held_final:
+                current_hold = self.hold_rms(model)
         report = self.how_far(model, cal, folds, base, where_before, (ranked_first, n_candidates, steps),
                               current_hold)
         report["baseline"]["held_parameters"] = held
         report["rejected_after_fit"] = rejected
         report["rejected_implausible"] = self.unidentified + unphysical
+        report["final_clamped"] = held_final
         report["recommended"] = recommended(report["steps"], base[1])
         report["data"]["enough"] = self.enough
         self.say(1.0, "done")
         return Diagnosis(report, model, cal.model)
 
+    def physical(self, model: FlexibleModel) -> list[dict]:
+        """The final model held where real robots are, as `cockpit calibrate` holds a fit
+        (:func:`kinematics.plausibility.hold_physical`): what the data leave free and a fit put where no robot is
+        gets a prior; what the data put there — a base parameter the chosen effects pushed out, like the UR10's
+        wrist_3 offset at −19.7° beside its transmission tables, where only the curvature of a point 5.5 mm from
+        the axis tells it from the point's own offset — is held at its range's edge, unless the training RMS rises
+        by more than :data:`kinematics.plausibility.CLAMP_RMS_RISE`. In place; the parameters clamped (REPORT.json
+        ``final_clamped``)."""
+        opts = SolveOptions(sigma_ref=self.sigma)
+        first = solve(model, self.train, opts, should_stop=self.should_stop)
+        _, _, clamped = hold_physical(model, first, lambda: solve(model, self.train, opts, should_stop=self.should_stop),
+                                      lambda r: bool(fit_problems(self.robot, r)[0]))
+        return clamped
+
     def gap(self) -> tuple[Calibration, np.ndarray, tuple[float, float, float]]:
         """1. The current model calibrated on the training poses; its cross-validated (k-fold), held-out and
         leave-range-out cross-validated RMS [m]."""
         self.say(0.02, "calibrating the current model")
-        cal = calibrate(FlexibleModel(self.robot, self.insts), self.train, None, should_stop=self.should_stop)
+        cal = calibrate(FlexibleModel(self.robot, self.insts), self.train, None, should_stop=self.should_stop, pin=True)
         folds = pose_folds(self.train, self.opts.folds, self.opts.cv_seed)
         base_hold, base_cv = self.hold_rms(cal.model), cv_rms(cal.model, self.train, folds, self.sigma)
         return cal, folds, (base_cv, base_hold, range_cv(cal.model, self.train, self.sigma))

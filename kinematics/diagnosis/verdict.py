@@ -46,6 +46,9 @@ REPORT_KEYS = {
     "rejected_implausible": "candidates the training data do not vary enough, and choices whose fit leaves what real "
                             "robots have (`label`, `why`, …)",
     "recommended": "the added effects worth keeping: the steps up to the lowest held-out RMS",
+    "final_clamped": "parameters of the final model the data put outside what real robots have, held at their "
+                     "range's edge and the rest refitted (`name`, `fitted`, `held`, `unit`), as `calibrate` holds "
+                     "a fit",
 }
 """REPORT.json of a diagnosis, its top-level keys (the reference's schema)."""
 
