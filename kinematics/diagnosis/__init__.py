@@ -54,7 +54,7 @@ from ..crossval import cv_rms, pose_folds
 from ..errors import NotEnoughData
 from ..measurements import Dataset
 from ..model import FlexibleModel
-from ..plausibility import hold_physical, unidentified
+from ..plausibility import hold_physical, implausible, unidentified
 from ..robot import Robot
 from ..sanity import fit_problems
 from ..solver import SolveOptions, solve
@@ -152,10 +152,12 @@ class _Run:
         """The final model held where real robots are, as `cockpit calibrate` holds a fit
         (:func:`kinematics.plausibility.hold_physical`): what the data leave free and a fit put where no robot is
         gets a prior; what the data put there — a base parameter the chosen effects pushed out, like the UR10's
-        wrist_3 offset at −19.7° beside its transmission tables, where only the curvature of a point 5.5 mm from
+        wrist_3 offset at −19.8° beside its transmission tables, where only the curvature of a point 5.5 mm from
         the axis tells it from the point's own offset — is held at its range's edge, unless the training RMS rises
         by more than :data:`kinematics.plausibility.CLAMP_RMS_RISE`. In place; the parameters clamped (REPORT.json
         ``final_clamped``)."""
+        if not implausible(model):  # nothing outside: no refit
+            return []
         opts = SolveOptions(sigma_ref=self.sigma)
         first = solve(model, self.train, opts, should_stop=self.should_stop)
         _, _, clamped = hold_physical(model, first, lambda: solve(model, self.train, opts, should_stop=self.should_stop),
@@ -166,7 +168,7 @@ class _Run:
         """1. The current model calibrated on the training poses; its cross-validated (k-fold), held-out and
         leave-range-out cross-validated RMS [m]."""
         self.say(0.02, "calibrating the current model")
-        cal = calibrate(FlexibleModel(self.robot, self.insts), self.train, None, should_stop=self.should_stop, pin=True)
+        cal = calibrate(FlexibleModel(self.robot, self.insts), self.train, None, should_stop=self.should_stop)
         folds = pose_folds(self.train, self.opts.folds, self.opts.cv_seed)
         base_hold, base_cv = self.hold_rms(cal.model), cv_rms(cal.model, self.train, folds, self.sigma)
         return cal, folds, (base_cv, base_hold, range_cv(cal.model, self.train, self.sigma))

@@ -73,8 +73,8 @@ def _step(refit: Callable[..., list[dict]], solve_: Callable[[dict], dict], bar:
     is no reason to stop looking: while no choice is made and the last batch had one refused so, the next
     ``refit_top`` candidates of the ranking are fitted and confirmed (the UR10's series C: a backlash fit of b < 0
     and its neighbours had taken the four slots of step 2, and the link compliance ranked eighth was never fitted:
-    D held out 0.512 mm, 0.396 with it). Returns every fitted candidate, the choice (or None), the rejected and
-    the implausible ones."""
+    D held out 0.512 mm, 0.396 with it).
+    Returns every fitted candidate, the choice (or None), the rejected and the implausible ones."""
     tried = refit()
     best, rejected, unphysical = confirm([t for t in tried if passes(t, bar)], tried, bar, solve_, current)
     refused = len(unphysical)
