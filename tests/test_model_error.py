@@ -80,6 +80,24 @@ def test_the_model_error_round_trips_and_another_model_drops_it(flexible_robot_r
     from kinematics.errors import ParamsFileError
     with pytest.raises(ParamsFileError, match="model_error needs a_mm2 and b_mm2_per_unit2, numbers >= 0"):
         load_params(path, kr360)
+    doc["model_error"] = {"a_mm2": 0.01, "b_mm2_per_unit2": 1e-4, "b_joint_mm2_per_unit2": {"q1": -1e-4}}
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ParamsFileError, match="model_error b_joint_mm2_per_unit2 needs a number >= 0 per joint"):
+        load_params(path, kr360)
+
+
+def test_an_older_record_grows_with_the_largest_distance_and_a_newer_one_per_joint(flexible_robot_rigid_model):
+    """A model_error written before the per-joint rates (``b_mm2_per_unit2`` alone) still gives σ, on the largest
+    joint distance; with ``b_joint_mm2_per_unit2`` each joint at its own rate (a joint missing there: the largest)."""
+    model, _, hold = flexible_robot_rigid_model
+    env = Envelope.from_json(model.envelope)
+    d = joint_distances(env, model, hold.q)
+    old = {"a_mm2": 0.01, "b_mm2_per_unit2": 1e-4}
+    assert np.allclose(model_sigma(old, env, model, hold.q) ** 2 * 1e6, 0.01 + 1e-4 * d.max(axis=1) ** 2)
+    names = model.robot.joint_names
+    new = old | {"b_joint_mm2_per_unit2": {n: (2e-4 if n == "q2" else 0.0) for n in names if n != "q3"}}
+    want = 0.01 + 2e-4 * d[:, names.index("q2")] ** 2 + 1e-4 * d[:, names.index("q3")] ** 2
+    assert np.allclose(model_sigma(new, env, model, hold.q) ** 2 * 1e6, want)
 
 
 def test_too_few_poses_measure_no_model_error(kr360, flexible_robot_rigid_model):
