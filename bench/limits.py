@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -31,7 +30,7 @@ from kinematics.envelope import Envelope, tcp_pose_world  # noqa: E402
 from kinematics.errors import CockpitError  # noqa: E402
 from kinematics.measurements import Dataset, read_measurements  # noqa: E402
 from kinematics.model import FlexibleModel  # noqa: E402
-from kinematics.model_error import attach, model_sigma  # noqa: E402
+from kinematics.model_error import CHI2_3_95, attach, model_sigma  # noqa: E402
 from kinematics.plausibility import implausible  # noqa: E402
 from kinematics.prediction import needed_context, point_sigma  # noqa: E402
 from kinematics.robot import Robot, load_robot  # noqa: E402
@@ -41,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchjson.py, 
 import benchjson  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-CHI2_95 = float(scipy.stats.chi2.ppf(0.95, 3))
+CHI2_95 = CHI2_3_95
 VOLUME = np.array([0.0, 1.5, 0.3, 4.0, 3.2, 2.3])
 SMALL = np.array([1.5, 1.8, 0.9, 2.5, 2.5, 1.5])
 

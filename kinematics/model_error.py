@@ -18,15 +18,15 @@ on scaled columns; ``cv_coverage_95`` is the share of the held-back readings ins
 folds cannot say is how the error grows beyond their own distances (a quarter of each range): a rigid calibration
 of a flexible cell in a small volume, held out over the whole (up to 1 m of rail and 75° of q3 beyond the
 envelope, where the folds reach 0.6 m and 13°), has 93 % of the folds' readings and 67 % of the new poses' inside
-their intervals. The prediction's σ is then
-√(σ_parameters² + σ_model²) (:func:`kinematics.prediction.limits`). The held-out data
-of a report play no part in it.
+their intervals. The prediction's σ is then √(σ_parameters² + σ_model²) (:func:`kinematics.prediction.limits`).
+The held-out data of a report play no part in it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.optimize
+import scipy.stats
 
 from .envelope import Envelope, envelope_of
 from .errors import FitFailed, NotEnoughData
@@ -43,8 +43,8 @@ MIN_POSES = 24
 """Fewer training poses than this leave folds too small to say anything: no model error is estimated."""
 
 
-CHI2_3_95 = 7.814727903251178
-"""χ²₃(0.95): a 3D error inside its 95 % interval when |e|² / σ² (σ per axis) stays below it."""
+CHI2_3_95 = float(scipy.stats.chi2.ppf(0.95, 3))
+"""χ²₃(0.95) = 7.81: a 3D error inside its 95 % interval when |e|² / σ² (σ per axis) stays below it."""
 
 
 def distance_out(envelope: Envelope, model: FlexibleModel, q: Array) -> Array:
