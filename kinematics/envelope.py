@@ -24,24 +24,11 @@ import numpy as np
 from .measurements import Dataset
 from .model import Context, FlexibleModel
 from .robot import Robot
+from .spans import GAP_DEG, GAP_MM, intervals
 from .transforms import Array
 
-GAP_DEG = 10.0
-"""A revolute joint's training values split into two intervals where no pose lies within this many degrees."""
-GAP_MM = 100.0
-"""The same for a prismatic joint (the rail) [mm]."""
 TOL = {"deg": 0.05, "mm": 0.5, "°C": 0.05, "kg": 0.05, "s": 1.0}
 """How far beyond an interval still counts as inside (encoder and sensor resolution, file rounding)."""
-
-
-def intervals(values: Array, gap: float) -> list[list[float]]:
-    """Sorted values split into [low, high] intervals wherever consecutive values lie more than ``gap`` apart."""
-    v = np.sort(np.asarray(values, dtype=float))
-    if len(v) == 0:
-        return []
-    cut = np.flatnonzero(np.diff(v) > gap)
-    starts, ends = np.r_[0, cut + 1], np.r_[cut, len(v) - 1]
-    return [[float(v[a]), float(v[b])] for a, b in zip(starts, ends, strict=True)]
 
 
 def distance(x: float, ivs: list[list[float]]) -> float:

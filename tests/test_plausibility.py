@@ -59,9 +59,20 @@ def test_what_the_training_data_cannot_determine(kr360):
     assert unidentified(kr360, parse_spec(kr360, "tracker_drift"), flat) == (
         "the time spans 300 s in the training data; a drift needs at least 10 min")
     assert unidentified(kr360, parse_spec(kr360, "joint_harmonic@q3(orders=2)"), flat) == (
-        "q3 moves over 95.0° in the training data, less than one period (180.0°) of order 2")
+        "q3 is exercised over 95.0° in the training data, less than the 180.0° a harmonic of order 2 needs")
     assert unidentified(kr360, parse_spec(kr360, "joint_harmonic@q3(orders=4)"), flat) is None
     assert unidentified(kr360, parse_spec(kr360, "encoder_eccentricity@q3"), flat) is None
+    # the exercised angles, not the extremes: 64° and one pose 32° beyond is 64° of a turn (UR10 series C's
+    # shoulder_lift), too little for an error motion of order 1 (a quarter turn); 0…80° and one pose at 180° is
+    # 80°, less than a period of order 2. The eccentricity's range bounds it (the calibration's guard judges it)
+    q[:, 3] = np.radians(np.r_[np.linspace(-186.0, -122.0, 39), -90.0])
+    short = _data(kr360, q)
+    assert unidentified(kr360, parse_spec(kr360, "joint_error_motion@q3(orders=1)"), short) == (
+        "q3 is exercised over 64.0° in the training data, less than the 90.0° an error motion of order 1 needs")
+    assert unidentified(kr360, parse_spec(kr360, "encoder_eccentricity@q3"), short) is None
+    q[:, 3] = np.radians(np.r_[np.linspace(0.0, 80.0, 39), 180.0])
+    assert unidentified(kr360, parse_spec(kr360, "joint_harmonic@q3(orders=2)"), _data(kr360, q)) == (
+        "q3 is exercised over 80.0° in the training data, less than the 180.0° a harmonic of order 2 needs")
     warm = _data(kr360, q, temp=20.0 + np.linspace(0, 3.5, 40), time=np.linspace(0, 3 * 3600, 40))
     assert unidentified(kr360, thermal + parse_spec(kr360, "tracker_drift"), warm) is None
 
@@ -78,6 +89,36 @@ def test_calibrate_warns_of_parameters_no_robot_has(tmp_path, capsys):
     import json
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["implausible"] == [] and "outside what real robots have" not in capsys.readouterr().err
+
+
+def test_calibrate_leaves_out_what_its_data_cannot_determine(tmp_path, capsys, kr360):
+    """A thermal expansion asked of a collection whose temperature moved 0.58 K (the simulator's): `cockpit calibrate`
+    leaves it out before the fit, says why (REPORT.json ``held_unidentified``, a warning) and writes a model
+    without it; ``--keep-all`` fits it as asked."""
+    import json
+
+    from app.cli import main
+    from kinematics.params_io import load_params
+
+    meas = tmp_path / "m.csv"
+    assert main(["simulate", "--poses", "40", "--seed", "3", "--effects", "rigid", "--out", str(meas)]) == 0
+    capsys.readouterr()
+    run = ["calibrate", str(meas), "--model", "rigid+thermal_expansion@q2", "--out", str(tmp_path / "p.json"),
+           "--report", str(tmp_path / "r.json")]
+    assert main(run) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    why = "the temperature spans 0.58 K in the training data; a thermal expansion needs at least 1 K"
+    assert rep["held_unidentified"] == [{"effect": "thermal_expansion@q2", "why": why}]
+    assert "thermal_expansion@q2" not in rep["model"]
+    text = ("left out 1 effects the training data cannot determine (thermal_expansion@q2: " + why
+            + "; REPORT.json held_unidentified); measure over the ranges they need, or `cockpit calibrate "
+            "--keep-all` fits them")
+    assert text in rep["warnings"] and f"warning: {text}" in capsys.readouterr().err
+    model, _ = load_params(tmp_path / "p.json", kr360)
+    assert not model.has("thermal_expansion")
+    assert main([*run, "--keep-all"]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert "held_unidentified" not in rep and "thermal_expansion@q2" in rep["model"]
 
 
 def test_a_ur10_rigid_calibration_pins_the_offset_the_data_leave_free(tmp_path, capsys, ur10):

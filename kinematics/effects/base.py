@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from ..errors import SpecError
+from ..spans import GAP_DEG, exercised
 from ..transforms import AXES, Array
 
 if TYPE_CHECKING:
@@ -272,6 +273,13 @@ class Effect:
         (the temperature's span, the time's, a period of a harmonic's order over the exercised angles) — or None."""
         return None
 
+    def not_for_use(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        """Why a calibration written for use leaves this instance out (:func:`kinematics.guard.held_unidentified`):
+        what :meth:`unidentified` says, and for a term that a calibration would carry over a whole turn from a
+        stretch of it, that stretch being too short — or None. The diagnosis may still try such a term (its size
+        against the noise shows it); a calibration used on the rest of the turn may not."""
+        return self.unidentified(robot, inst, train)
+
     def probe(self, joint: Joint) -> tuple[str, dict[str, str]] | None:
         """The diagnosis' "where" probe at a joint: (what it looks for, the options probed), or None."""
         return None
@@ -298,6 +306,29 @@ def too_short(values: Array | None, least: float, what: str, shown: str, need: s
     ``need``'."""
     span = 0.0 if values is None else float(np.ptp(values))
     return f"{what} spans {shown.format(span)} in the training data; {need}" if span < least else None
+
+
+ORDER1_SPAN_DEG = 90.0
+"""The least a joint must be exercised over in the training data to tell a term once per turn (an error motion of
+order 1; for a calibration written for use, an encoder's eccentricity) from the rigid geometry, the joint offset and
+a gravity load that is itself a sinusoid of the angle [deg]: a quarter turn. Orders k ≥ 2 need a whole period,
+360°/k. (UR10 series C: an eccentricity fitted over shoulder_lift's 64° predicts series D, the joint over 151°, at
+1.15 mm where rigid predicts 0.80; on a simulated KR360 over 75° of q1, leaving the eccentricity there out moves the
+held-out RMS by 0.3 µm.)"""
+
+
+def short_of_turn(robot: Robot, location: str, train: Dataset, order: int, what: str) -> str | None:
+    """Why ``train`` exercises the joint at ``location`` too little for a periodic term of ``order`` (``what``)
+    — the total length of its exercised intervals (:func:`kinematics.spans.exercised`: the gaps of more than
+    :data:`kinematics.spans.GAP_DEG` left out) below :data:`ORDER1_SPAN_DEG` for order 1, one period for more —
+    or None."""
+    need = ORDER1_SPAN_DEG if order == 1 else 360.0 / order
+    k = robot.joint_names.index(location)
+    span = exercised(np.degrees(train.q[:, k]), GAP_DEG) if train.n_poses else 0.0
+    if span < need:
+        return (f"{location} is exercised over {span:.1f}° in the training data, less than the {need:.1f}° "
+                f"{what} of order {order} needs")
+    return None
 
 
 def joint_unit(robot: Robot, location: str, component: str) -> Decl:

@@ -45,7 +45,7 @@ import numpy as np
 
 from ..errors import SpecError
 from ..transforms import Array
-from .base import DEG, Decl, Effect, World, parse_int_list, revolute
+from .base import DEG, Decl, Effect, World, parse_int_list, revolute, short_of_turn
 
 if TYPE_CHECKING:
     from ..chain import Stage
@@ -58,8 +58,6 @@ MOTIONS = {"radial": ("x", "y"), "axial": ("z",), "tilt": ("a", "b")}
 DIRECTIONS = ("x", "y", "z", "a", "b")
 REF_REACH = 1.8
 """[m] the reach (sum of the joints' origin offsets) the sizes are given for: a UR10's."""
-ORDER1_SPAN_DEG = 90.0
-"""The least span of the joint in the training data that tells order 1 from the rigid geometry [deg]."""
 
 
 @dataclass(frozen=True)
@@ -144,17 +142,10 @@ class JointErrorMotion(Effect):
         return size / k
 
     def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
-        """The joint must move over one period of the lowest order ≥ 2 in the training data, or a quarter turn
-        (:data:`ORDER1_SPAN_DEG`) for order 1, else the motion is a curve on a stretch of the turn that the
-        geometry and the joint offset take."""
-        low = min(inst.config.orders)
-        need = ORDER1_SPAN_DEG if low == 1 else 360.0 / low
-        k = robot.joint_names.index(inst.location)
-        span = float(np.degrees(np.ptp(train.q[:, k]))) if train.n_poses else 0.0
-        if span < need:
-            return (f"{inst.location} moves over {span:.1f}° in the training data, less than the {need:.1f}° an "
-                    f"error motion of order {low} needs")
-        return None
+        """The joint must be exercised over one period of the lowest order ≥ 2 in the training data, or a quarter
+        turn for order 1 (:func:`kinematics.effects.base.short_of_turn`), else the motion is a curve on a stretch
+        of the turn that the geometry and the joint offset take."""
+        return short_of_turn(robot, inst.location, train, min(inst.config.orders), "an error motion")
 
     def candidates(self, robot: Robot, location: str, opts: Any) -> list[dict[str, str]]:
         return [{"orders": str(k)} for k in (1, 2, 3)]

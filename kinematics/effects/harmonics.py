@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import SpecError
-from .base import Decl, Effect, World, joint_unit, parse_int_list, revolute
+from .base import Decl, Effect, World, joint_unit, parse_int_list, revolute, short_of_turn
 
 if TYPE_CHECKING:
     from ..chain import Stage
@@ -36,18 +36,17 @@ class _Harmonics(Effect):
         return [joint_unit(robot, inst.location, f"{f}{k}") for k in self.orders(inst) for f in ("sin", "cos")]
 
     def unidentified(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
-        """Orders ≥ 2 (gear harmonics): the joint must move over at least one period of the lowest order in the
-        training data, else the harmonic is a curve fitted to a stretch of the turn (order 1, the encoder's
-        eccentricity, is a circle's offset: its range bounds it)."""
+        """Orders ≥ 2 (gear harmonics): the joint must be exercised over at least one period of the lowest order in
+        the training data (:func:`kinematics.effects.base.short_of_turn`), else the harmonic is a curve fitted to a
+        stretch of the turn. Order 1, the encoder's eccentricity, is a circle's offset: its range bounds it, and a
+        calibration that extrapolates worse with it holds it (:mod:`kinematics.guard`)."""
         low = min(self.orders(inst), default=1)
-        if low < 2:
-            return None
-        k = robot.joint_names.index(inst.location)
-        span = float(np.degrees(np.ptp(train.q[:, k]))) if train.n_poses else 0.0
-        if span < 360.0 / low:
-            return (f"{inst.location} moves over {span:.1f}° in the training data, less than one period "
-                    f"({360.0 / low:.1f}°) of order {low}")
-        return None
+        return None if low < 2 else short_of_turn(robot, inst.location, train, low, "a harmonic")
+
+    def not_for_use(self, robot: Robot, inst: EffectInstance, train: Dataset) -> str | None:
+        """Order 1 too: a calibration carries the eccentricity fitted over a stretch of the turn to the whole of it —
+        a quarter turn at least (:data:`kinematics.effects.base.ORDER1_SPAN_DEG`)."""
+        return short_of_turn(robot, inst.location, train, min(self.orders(inst), default=1), "a harmonic")
 
     def emit(self, chain: Stage, inst: EffectInstance) -> None:
         idx = chain.index(inst)
