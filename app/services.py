@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from kinematics.calibrate import calibrate, split_holdout
+from kinematics.calibrate import split_holdout
 from kinematics.compensate import IKResult
 from kinematics.diagnosis import DiagnoseOptions, diagnose
 from kinematics.errors import CockpitError
+from kinematics.guard import calibrate_for_use
 from kinematics.measurements import Dataset, Targets, format_measurements, read_measurements
 from kinematics.model import Context, FlexibleModel
-from kinematics.model_error import attach, note_against_rigid
+from kinematics.model_error import attach
 from kinematics.params_io import params_document, params_text
 from kinematics.poses import PoseSet
 from kinematics.robot import Robot, load_robot
@@ -353,13 +354,15 @@ def calibration_job(store: Store, get_robot: Callable[[str], Robot] = load_robot
             ctx.progress(min(0.1 + 0.8 * it / 30, 0.9), f"iteration {it}, cost {cost:.4e} m², step {step:.2e}",
                          iteration=it, cost=cost, rms_mm=1e3 * float(np.sqrt(2 * cost / max(train.n_obs, 1))))
 
-        cal = calibrate(model, train, hold, select=params.get("select", "none"), progress=prog,
-                        should_stop=ctx.should_stop, holdout_ids=hold_ids,
-                        holdout_tracker=params.get("holdout_tracker", "same"), pin=True)
-        ctx.progress(0.93, "the model's own error (leave-block-out over the training poses)", force=True)
+        def note(line: str) -> None:  # the guard's fits (kinematics/guard.py)
+            ctx.progress(0.92, line.strip(), force=True)
+
+        # the model's own error (leave-block-out over the training poses), against rigid's: the page shows its
+        # warning; the effects that extrapolate worse held unless the request keeps them all
+        cal = calibrate_for_use(model, train, hold, keep_all=bool(params.get("keep_all", False)), note=note,
+                                select=params.get("select", "none"), progress=prog, should_stop=ctx.should_stop,
+                                holdout_ids=hold_ids, holdout_tracker=params.get("holdout_tracker", "same"))
         rep = cal.report
-        rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
-        note_against_rigid(rep, cal.model, train)  # the page shows its warning
         ctx.progress(0.95, "validation", force=True)
         result = {"report": rep, "holdout": rep.get("holdout"), "training": rep["training"],
                   "residuals": _residual_table(cal.model, cal.nominal, hold if hold is not None else train)}

@@ -164,31 +164,35 @@ extrapolate alike (UR10 series C, calibrated as ``cockpit calibrate`` does: rigi
 compliance 0.5072, ``seed`` 0.5520, rigid + encoder eccentricity 0.5535 mm)."""
 
 
-def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None, pin: bool = True) -> dict | None:
+def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None, pin: bool = True,
+                  rigid_cv: float | None = None) -> dict | None:
     """``model``'s leave-block-out RMS (``own``: its :func:`estimate`) against that of ``rigid`` calibrated on the
     same training poses and measured the same way — whether the richer model extrapolates worse than the plain
     geometry on the data it was given (REPORT.json ``against_rigid``: ``cv_block_rms_mm``,
     ``rigid_cv_block_rms_mm``, ``ratio``, ``worse``, ``text`` when worse). None for a model of rigid effects only,
-    or without a model error. Rigid is calibrated as the model was (``pin``: :func:`kinematics.calibrate.calibrate`).
+    or without a model error. Rigid is calibrated as the model was (``pin``: :func:`kinematics.calibrate.calibrate`)
+    unless its figure is given (``rigid_cv``: measured already on these poses).
     Series C of the UR10 (shoulder_pan over 128°): ``seed`` 1.09× rigid's, and on series D (another day, the joint
     over 404°) it predicts 1.63 mm where rigid predicts 0.80."""
     from .calibrate import RIGID_EFFECTS, calibrate  # calibrate's module does not import this one
 
     if own is None or "cv_block_rms_mm" not in own or all(e.effect in RIGID_EFFECTS for e in model.effects):
         return None
-    try:
-        rigid = calibrate(FlexibleModel(model.robot, "rigid"), train, None, pin=pin)
-    except (FitFailed, NotEnoughData):  # no rigid fit to compare with: nothing to say
+    if rigid_cv is None:
+        try:
+            rigid = calibrate(FlexibleModel(model.robot, "rigid"), train, None, pin=pin)
+        except (FitFailed, NotEnoughData):  # no rigid fit to compare with: nothing to say
+            return None
+        found = estimate(rigid.model, train, rigid.result.sigma_hat)
+        rigid_cv = None if found is None else found["cv_block_rms_mm"]
+    if rigid_cv is None or not rigid_cv > 0:
         return None
-    base = estimate(rigid.model, train, rigid.result.sigma_hat)
-    if base is None or not base["cv_block_rms_mm"] > 0:
-        return None
-    ratio = own["cv_block_rms_mm"] / base["cv_block_rms_mm"]
-    out: dict = {"cv_block_rms_mm": own["cv_block_rms_mm"], "rigid_cv_block_rms_mm": base["cv_block_rms_mm"],
+    ratio = own["cv_block_rms_mm"] / rigid_cv
+    out: dict = {"cv_block_rms_mm": own["cv_block_rms_mm"], "rigid_cv_block_rms_mm": rigid_cv,
                  "ratio": ratio, "worse": bool(ratio > WORSE_THAN_RIGID)}
     if out["worse"]:
         out["text"] = (f"this model extrapolates worse than rigid on its own training data: leave-block-out RMS "
-                       f"{own['cv_block_rms_mm']:.4f} mm against rigid's {base['cv_block_rms_mm']:.4f} mm "
+                       f"{own['cv_block_rms_mm']:.4f} mm against rigid's {rigid_cv:.4f} mm "
                        f"({ratio:.2f}×; each quarter of the poses at one end of a joint's range predicted from the "
                        "rest) — outside the training ranges expect it to predict worse than rigid; measure over "
                        "the ranges the programs use, or calibrate rigid")

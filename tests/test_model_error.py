@@ -106,11 +106,14 @@ def test_too_few_poses_measure_no_model_error(kr360, flexible_robot_rigid_model)
     assert attach(model.with_effects([]), few, 15e-6) is None
 
 
+@pytest.mark.slow
 def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said_so(ur10, tmp_path, capsys):
     """UR10 series C (every 8th pose): ``seed`` predicts each quarter of the poses at one end of a joint's range
     from the rest 1.2x worse than rigid does (on series D, another day, it is 1.63 mm against rigid's 0.80); rigid
     + joint compliance extrapolates as rigid does and is not flagged; a rigid model is not compared with itself.
-    The CLI writes the figures in REPORT.json (``against_rigid``) and says the warning."""
+    ``cockpit calibrate --keep-all`` writes the figures in REPORT.json (``against_rigid``) and says the warning;
+    without it, the effects that make it so are held (``held_extrapolating``) and the model left is no longer
+    worse; shoulder_lift's eccentricity (the joint exercised over 64°) is left out before the fit."""
     from conftest import data_file
 
     from app.cli import main
@@ -121,7 +124,7 @@ def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said
     sub = c.subset(np.arange(0, c.n_poses, 8))
     found = {}
     for spec in ("seed", "rigid+joint_compliance", "rigid"):
-        cal = calibrate(FlexibleModel(ur10, spec), sub, None, pin=True)  # as cockpit calibrate fits
+        cal = calibrate(FlexibleModel(ur10, spec), sub, None, pin=True)  # as cockpit calibrate --keep-all fits
         found[spec] = against_rigid(cal.model, sub, attach(cal.model, sub, cal.result.sigma_hat))
     assert found["rigid"] is None
     assert found["seed"]["worse"] and found["seed"]["ratio"] > 1.1 and "text" in found["seed"]
@@ -134,11 +137,66 @@ def test_a_model_that_extrapolates_worse_than_rigid_on_its_training_data_is_said
     path = tmp_path / "c.csv"
     path.write_text("\n".join([lines[0], *lines[1::8]]) + "\n")
     rep = tmp_path / "r.json"
-    assert main(["calibrate", str(path), "--robot", "ur10-tmac", "--model", "seed", "--holdout-fraction", "0",
-                 "--out", str(tmp_path / "p.json"), "--report", str(rep)]) == 0
+    run = ["calibrate", str(path), "--robot", "ur10-tmac", "--model", "seed", "--holdout-fraction", "0",
+           "--out", str(tmp_path / "p.json"), "--report", str(rep)]
+    assert main([*run, "--keep-all"]) == 0
     written = json.loads(rep.read_text())
     assert written["against_rigid"]["worse"] and written["against_rigid"]["text"] in written["warnings"]
+    assert "held_extrapolating" not in written and "held_unidentified" not in written
     assert f"warning: {written['against_rigid']['text']}" in capsys.readouterr().err
+    assert main(run) == 0
+    written, out = json.loads(rep.read_text()), capsys.readouterr()
+    held = written["held_extrapolating"]
+    assert held["held"] and held["final_cv_block_rms_mm"] < held["cv_block_rms_mm"] and held["text"] in written["warnings"]
+    assert not written["against_rigid"]["worse"]
+    assert written["against_rigid"]["cv_block_rms_mm"] == pytest.approx(held["final_cv_block_rms_mm"], rel=0.02)
+    assert set(held["held"]).isdisjoint(written["model"])
+    # shoulder_lift exercised over 64°: its eccentricity is left out before the fit, a calibration would carry it
+    # over the whole turn
+    assert [u["effect"] for u in written["held_unidentified"]] == ["encoder_eccentricity@shoulder_lift_joint"]
+    assert "encoder_eccentricity@shoulder_lift_joint" not in written["model"]
+    assert "the model extrapolates worse than rigid on its own training data: fitting it without" in out.out
+    assert f"warning: {held['text']}" in out.err
+
+
+def test_the_effects_that_extrapolate_worse_are_held_kind_first_then_one_by_one(ur10, monkeypatch):
+    """:func:`kinematics.guard.hold_extrapolating` on a table of leave-block-out figures: the kind whose absence
+    helps most is held, the instance of it that helps alone given back; then each instance whose absence stays
+    within 1 % of the best figure seen is held too (the simplest model as good as the best); a figure that rises
+    more stops it. Every fit tried is recorded once."""
+    import kinematics.guard as guard
+    from kinematics.calibrate import Calibration
+
+    model = FlexibleModel(ur10, "rigid+encoder_eccentricity@shoulder_pan_joint,elbow_joint"
+                                "+joint_compliance@shoulder_lift_joint,elbow_joint")
+    ecc1, ecc3, jc2, jc3 = (e.label for e in model.effects if e.effect in ("encoder_eccentricity", "joint_compliance"))
+    table = {(ecc1, ecc3, jc2, jc3): 0.60,  # as fitted: worse than rigid's 0.50
+             (jc2, jc3): 0.52, (ecc1, ecc3): 0.58,  # without the eccentricities; without the compliances
+             (ecc1, jc2, jc3): 0.49, (ecc3, jc2, jc3): 0.53,  # one eccentricity given back
+             (ecc1, jc3): 0.492, (ecc1, jc2): 0.51, (ecc1,): 0.53, (jc3,): 0.55}  # then one at a time
+    table = {tuple(sorted(k)): v for k, v in table.items()}
+
+    def fake_fit(insts):
+        key = tuple(sorted(i.label for i in insts if i.effect in ("encoder_eccentricity", "joint_compliance")))
+        m = FlexibleModel(ur10, insts)
+        m.cv = table[key]
+        return Calibration(m, m, type("R", (), {"sigma_hat": 1e-5})(), {})
+
+    monkeypatch.setattr(guard, "estimate", lambda m, train, s: {"cv_block_rms_mm": m.cv})
+    kept, rec = guard.hold_extrapolating(model, None, fake_fit, 0.60, 0.50)
+    assert sorted(i.label for i in kept if i.effect not in guard.RIGID_EFFECTS) == sorted([ecc1, jc3])
+    assert rec["held"] == [ecc3, jc2] and rec["final_cv_block_rms_mm"] == 0.492
+    assert rec["cv_block_rms_mm"] == 0.60 and rec["rigid_cv_block_rms_mm"] == 0.50
+    assert [t.get("without") or t.get("with") for t in rec["tried"]] == [
+        "encoder_eccentricity", "joint_compliance", ecc1, ecc3, jc2, jc3, jc3, ecc1]
+    assert [t["cv_block_rms_mm"] for t in rec["tried"]] == [0.52, 0.58, 0.49, 0.53, 0.492, 0.51, 0.53, 0.55]
+    assert rec["text"].startswith(f"held at their nominal values 2 effects that extrapolate worse than the model "
+                                  f"without them ({ecc3}, {jc2}): leave-block-out RMS 0.6000 mm with them, 0.4920 mm")
+    assert not rec["budget_reached"]
+    monkeypatch.setattr(guard, "MAX_FITS", 3)  # the search stops where it is after its fits
+    kept, rec = guard.hold_extrapolating(model, None, fake_fit, 0.60, 0.50)
+    assert rec["budget_reached"] and rec["held"] == [ecc1, ecc3] and rec["final_cv_block_rms_mm"] == 0.52
+    assert len(rec["tried"]) == 3 and "; the search stopped after 3 fits;" in rec["text"]
 
 
 def test_the_growth_fit_recovers_its_coefficients_at_the_scale_of_squared_errors_in_metres():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from kinematics.calibrate import REPORT_KEYS, REPORT_OPTIONAL
@@ -12,7 +13,6 @@ from kinematics.effects.tracker import TrackerFrame
 from kinematics.errors import CockpitError, FitFailed
 from kinematics.measurements import Dataset, atomic_write
 from kinematics.model import FlexibleModel
-from kinematics.model_error import attach, note_against_rigid
 from kinematics.params_io import load_params, save_params
 from kinematics.robot import Robot, load_robot
 from kinematics.spec import EffectInstance
@@ -24,6 +24,9 @@ REPORT_FILE_KEYS = {
     "model_error": "the model's own error inside and outside the training envelope (kinematics.model_error)",
     "against_rigid": "a model beyond rigid: its leave-block-out RMS on the training poses against rigid's "
                      "(`cv_block_rms_mm`, `rigid_cv_block_rms_mm`, `ratio`, `worse`, `text` when worse)",
+    "held_extrapolating": "a model worse than rigid there, unless `--keep-all`: the effects held at their nominal "
+                          "values and the fits tried (`cv_block_rms_mm`, `rigid_cv_block_rms_mm`, `tried`, `held`, "
+                          "`final_cv_block_rms_mm`, `text`; kinematics.guard)",
     "coverage": "`--coverage R|auto`: `ratio`, `cv_rms_mm` per ratio (auto), `fixed`, `uncovered`, `lowest`",
     "extrapolation": "`--extrapolation auto`: `procedure`, `fraction`, `folds`, `fold_poses`, `fold_reach`, "
                      "`cv_rms_mm` per candidate, `failed`, `chosen`, `prior_sigma`, `coverage_ratio`, `fixed`",
@@ -31,7 +34,7 @@ REPORT_FILE_KEYS = {
     "holdout_file": "the held-out file (`--holdout`), else null",
 }
 """REPORT.json as `cockpit calibrate --report` writes it: the library's keys and the command's."""
-REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation", "against_rigid"}
+REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation", "against_rigid", "held_extrapolating"}
 
 
 def _spec(robot: Robot, text: str) -> list[EffectInstance]:
@@ -77,6 +80,20 @@ def _extrapolation(args: argparse.Namespace, model: FlexibleModel, train: Datase
     return ext
 
 
+def _warn_guard(rep: dict) -> None:
+    """The warnings of :func:`kinematics.guard.calibrate_for_use`: effects left out, held, or a model still worse
+    than rigid."""
+    from kinematics.guard import unidentified_text
+
+    texts = [unidentified_text(rep["held_unidentified"])] if rep.get("held_unidentified") else []
+    if (held := rep.get("held_extrapolating")) and held["held"]:
+        texts.append(held["text"])
+    if (rigid := rep.get("against_rigid")) is not None and rigid["worse"]:
+        texts.append(rigid["text"])
+    if texts:
+        warn(texts)
+
+
 def _warn_implausible(found: list[dict], pinned: list[str], clamped: list[dict]) -> None:
     if clamped:
         from kinematics.plausibility import describe_clamped
@@ -93,8 +110,22 @@ def _warn_implausible(found: list[dict], pinned: list[str], clamped: list[dict])
               "is not a robot predicts badly outside the poses it was measured on (REPORT.json implausible)"])
 
 
+class _Notes:
+    """The guard's lines (:func:`kinematics.guard.calibrate_for_use`), under a heading said once."""
+
+    def __init__(self, out: Callable[[str], None]) -> None:
+        self.out, self.said = out, False
+
+    def __call__(self, line: str) -> None:
+        if not self.said:
+            self.out("the model extrapolates worse than rigid on its own training data: fitting it without some "
+                     "effects (--keep-all: keep them)")
+            self.said = True
+        self.out(line)
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from kinematics.calibrate import calibrate
+    from kinematics.guard import calibrate_for_use
     from kinematics.registration import register
     from kinematics.validation import table
 
@@ -125,16 +156,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(f"  iteration {it:3d}  cost {cost:.6e} m²  step {step:.3e}", file=sys.stderr)
 
     try:
-        cal = calibrate(model, train, hold, register_first=not args.from_params, select=args.select,
-                        progress=progress, holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker, pin=True)
+        cal = calibrate_for_use(model, train, hold, keep_all=args.keep_all, note=_Notes(print),
+                                register_first=not args.from_params, select=args.select, progress=progress,
+                                holdout_ids=hold_ids, holdout_tracker=args.holdout_tracker)
     except FitFailed as exc:  # keep the failed fit's report for a look; no parameter file
         if args.report and exc.report is not None:
             atomic_write(args.report, json.dumps(exc.report, indent=1, default=float) + "\n")
         raise
     rep = cal.report
-    rep["model_error"] = attach(cal.model, train, cal.result.sigma_hat)
-    if (rigid := note_against_rigid(rep, cal.model, train)) is not None and rigid["worse"]:
-        warn([rigid["text"]])
+    _warn_guard(rep)
     if coverage is not None:
         rep["coverage"] = coverage
     if extrapolation is not None:
@@ -197,6 +227,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="auto: choose among none, priors towards nominal and coverage ratios by a leave-block-out "
                         "cross-validation (a quarter of the training poses at each end of each joint's range held "
                         "back); for models that must extrapolate beyond the training joint ranges")
+    s.add_argument("--keep-all", action="store_true",
+                   help="fit every effect of --model even when the model extrapolates worse than rigid on its own "
+                        "training data (by default the effects that make it so are held at their nominal values: "
+                        "REPORT.json held_extrapolating)")
     s.add_argument("--from", dest="from_params", help="start from an earlier PARAMS.json; refit only --model's effects")
     s.add_argument("--out", required=True, help="PARAMS.json to write")
     s.add_argument("--report", help="REPORT.json to write")

@@ -37,6 +37,9 @@ class CalibrationCreate(BaseModel):
     select: str = Field(default="none", pattern="^(none|bic)$")
     holdout_tracker: str = Field(default="same", pattern="^(same|refit)$")
     seed: int = Field(default=0, ge=0, le=2**63 - 1)
+    keep_all: bool = Field(default=False, description="fit every effect of the model even when it extrapolates "
+                           "worse than rigid on its own training data (by default the effects that make it so are "
+                           "held at their nominal values: the report's held_extrapolating)")
 
 
 class DiagnosisCreate(BaseModel):
