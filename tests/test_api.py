@@ -141,6 +141,7 @@ def test_calibration_job_and_exports(client, measured):
     ({"dataset": "DS", "holdout": "nope"}, 404, "no held-out dataset 'nope'"),
     ({"dataset": "DS", "model": "rigid+bogus"}, 422, "unknown effect 'bogus'"),
     ({"dataset": "DS", "select": "maybe"}, 422, "pattern"),
+    ({"dataset": "DS", "keep_all": "maybe"}, 422, "valid boolean"),
 ])
 def test_calibration_errors(client, measured, body, status, text):
     _, ds = measured
