@@ -24,10 +24,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from kinematics.calibrate import calibrate, refit_tracker  # noqa: E402
+from kinematics.calibrate import RIGID_EFFECTS, calibrate, refit_tracker  # noqa: E402
 from kinematics.diagnosis import DiagnoseOptions, diagnose, noise_floor  # noqa: E402
 from kinematics.envelope import Envelope, tcp_pose_world  # noqa: E402
 from kinematics.errors import CockpitError  # noqa: E402
+from kinematics.guard import calibrate_for_use  # noqa: E402
 from kinematics.measurements import Dataset, read_measurements  # noqa: E402
 from kinematics.model import FlexibleModel  # noqa: E402
 from kinematics.model_error import CHI2_3_95, attach, model_sigma  # noqa: E402
@@ -72,13 +73,22 @@ def score(model: FlexibleModel, hold: Dataset, sigma_noise: float, refit: bool) 
     return out
 
 
-def fit(robot: Robot, spec: str, train: Dataset, noise: float) -> FlexibleModel | str:
-    """The calibrated model, as `cockpit calibrate` fits it (``pin``), with its own error measured on ``train``
-    (:func:`kinematics.model_error.attach`)."""
+def fit(robot: Robot, spec: str, train: Dataset, noise: float, keep_all: bool = False) -> FlexibleModel | str:
+    """The calibrated model, as `cockpit calibrate` fits it (:func:`kinematics.guard.calibrate_for_use`: ``pin``,
+    the effects the data cannot determine left out, those that extrapolate worse than rigid held, unless
+    ``keep_all``), with its own error measured on ``train`` at the tracker's σ ``noise``
+    (:func:`kinematics.model_error.attach`). Says what was left out or held."""
     try:
-        cal = calibrate(FlexibleModel(robot, spec), train, None, pin=True)
+        cal = calibrate_for_use(FlexibleModel(robot, spec), train, None, keep_all=keep_all)
     except CockpitError as exc:
         return f"failed: {str(exc).splitlines()[0][:90]}"
+    out = [u["effect"] for u in cal.report.get("held_unidentified", [])]
+    held = cal.report.get("held_extrapolating", {}).get("held", [])
+    if out or held:
+        print(f"  {spec}: left out (undetermined) {', '.join(out) or 'none'}; held (extrapolate worse) "
+              f"{', '.join(held) or 'none'}; kept rigid + "
+              f"{' + '.join(e.label for e in cal.model.effects if e.effect not in RIGID_EFFECTS) or 'nothing'}",
+              flush=True)
     attach(cal.model, train, noise)
     return cal.model
 
@@ -120,12 +130,13 @@ def ur10(root: Path) -> None:
     cal = calibrate(nominal, c, None)
     attach(cal.model, c, noise)
     rows.append(("nominal (tracker frame + target)", score(cal.model, d, noise, True)))
-    for spec in ("rigid", "rigid+joint_compliance", "rigid+joint_compliance+joint_harmonic(orders=2)", "seed",
-                 "full"):
+    for spec, keep in (("rigid", False), ("rigid+joint_compliance", False),
+                       ("rigid+joint_compliance+joint_harmonic(orders=2)", False), ("seed", False), ("seed", True),
+                       ("full", False)):
         t0 = time.perf_counter()
-        m = fit(robot, spec, c, noise)
-        rows.append((f"{spec} ({time.perf_counter() - t0:.0f} s)", m if isinstance(m, str) else score(m, d, noise,
-                                                                                                        True)))
+        m = fit(robot, spec, c, noise, keep)
+        name = f"{spec}{' --keep-all' if keep else ''} ({time.perf_counter() - t0:.0f} s)"
+        rows.append((name, m if isinstance(m, str) else score(m, d, noise, True)))
     t0 = time.perf_counter()
     diag = diagnose(robot, c, d, "rigid", DiagnoseOptions(noise_mm=0.01, holdout_tracker="refit"))
     attach(diag.model, c, noise)

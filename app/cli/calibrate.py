@@ -24,9 +24,11 @@ REPORT_FILE_KEYS = {
     "model_error": "the model's own error inside and outside the training envelope (kinematics.model_error)",
     "against_rigid": "a model beyond rigid: its leave-block-out RMS on the training poses against rigid's "
                      "(`cv_block_rms_mm`, `rigid_cv_block_rms_mm`, `ratio`, `worse`, `text` when worse)",
+    "held_unidentified": "unless `--keep-all`: the effects the training data cannot determine, left out before the "
+                         "fit (`effect`, `why`; kinematics.guard)",
     "held_extrapolating": "a model worse than rigid there, unless `--keep-all`: the effects held at their nominal "
                           "values and the fits tried (`cv_block_rms_mm`, `rigid_cv_block_rms_mm`, `tried`, `held`, "
-                          "`final_cv_block_rms_mm`, `text`; kinematics.guard)",
+                          "`final_cv_block_rms_mm`, `budget_reached`, `text`; kinematics.guard)",
     "coverage": "`--coverage R|auto`: `ratio`, `cv_rms_mm` per ratio (auto), `fixed`, `uncovered`, `lowest`",
     "extrapolation": "`--extrapolation auto`: `procedure`, `fraction`, `folds`, `fold_poses`, `fold_reach`, "
                      "`cv_rms_mm` per candidate, `failed`, `chosen`, `prior_sigma`, `coverage_ratio`, `fixed`",
@@ -34,7 +36,8 @@ REPORT_FILE_KEYS = {
     "holdout_file": "the held-out file (`--holdout`), else null",
 }
 """REPORT.json as `cockpit calibrate --report` writes it: the library's keys and the command's."""
-REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation", "against_rigid", "held_extrapolating"}
+REPORT_FILE_OPTIONAL = REPORT_OPTIONAL | {"coverage", "extrapolation", "against_rigid", "held_unidentified",
+                                          "held_extrapolating"}
 
 
 def _spec(robot: Robot, text: str) -> list[EffectInstance]:
