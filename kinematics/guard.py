@@ -8,15 +8,20 @@ the training ranges at the cost of what lies beyond them — a sinusoid fitted t
 that trades against the geometry. Those effects are found and held at their nominal values
 (:func:`hold_extrapolating`): the kinds of effect first (leave each kind out, refit, measure), the one whose
 absence lowers the leave-block-out RMS the most by more than :data:`HOLD_GAIN` held; then each instance of that
-kind given back alone, kept when it lowers the figure again. Until the model is no longer worse than rigid, or
-nothing held helps. Every step is a calibration on the training poses alone (the held-out poses choose nothing);
-REPORT.json ``held_extrapolating`` lists what was tried and held, with the figures.
+kind given back alone, kept when it lowers the figure again — until the model is no longer worse than rigid, or
+nothing held helps; then each effect beyond rigid whose absence leaves the figure within :data:`HOLD_GAIN` of the
+best seen, one at a time (the simplest model as good as the best), within :data:`MAX_FITS` fits. Every step is a
+calibration on the training poses alone (the held-out poses choose nothing); REPORT.json ``held_extrapolating``
+lists what was tried and held, with the figures. Before any of it, the effects the training data cannot determine
+are left out (:func:`held_unidentified`: ``held_unidentified``).
 
-UR10 series C (shoulder_pan over 128°, shoulder_lift over 64°): ``seed`` 1.09× rigid's leave-block-out RMS,
-its encoder eccentricities at the joints that move over less than a turn held; on series D (another day,
-shoulder_pan over 404°) the held model predicts as rigid + joint compliance does, where ``seed`` as fitted was
-twice rigid's error. What the folds cannot see — an effect harmless over a quarter of each range and harmful far
-beyond it — stays, and the model's σ grows there (:func:`kinematics.model_error.model_sigma`).
+UR10 series C (shoulder_pan over 128°, shoulder_lift exercised over 64°): ``seed`` without the shoulder_lift
+eccentricity (left out: less than a quarter turn) 1.09× rigid's leave-block-out RMS; its five other
+eccentricities, the elbow's joint compliance and both link compliances held (18 fits), what is left — rigid + joint
+compliance at shoulder_lift — predicts series D (another day, shoulder_pan over 404°) at 0.638 mm where ``seed``
+as fitted predicts 1.523 and rigid 0.798 (``bench/limits.py``). What the folds cannot see — an effect harmless over
+a quarter of each range and harmful far beyond it — stays, and the model's σ grows there
+(:func:`kinematics.model_error.model_sigma`).
 """
 
 from __future__ import annotations
