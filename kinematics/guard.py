@@ -34,6 +34,7 @@ from .errors import CockpitError
 from .measurements import Dataset
 from .model import FlexibleModel
 from .model_error import WORSE_THAN_RIGID, against_rigid, attach, estimate
+from .solver import Cancelled
 from .spec import EffectInstance, sort_instances
 
 HOLD_GAIN = 0.01
@@ -170,6 +171,8 @@ class _Search:
                 cal = self.fit(sort_instances(self.model.robot, insts))
                 found = estimate(cal.model, self.train, cal.result.sigma_hat)
                 cv = float("inf") if found is None else float(found["cv_block_rms_mm"])
+            except Cancelled:
+                raise  # the user stopped the calibration: not a fit that failed
             except CockpitError:
                 cv = float("inf")
             self.cache[key] = cv

@@ -166,6 +166,7 @@ def test_the_effects_that_extrapolate_worse_are_held_kind_first_then_one_by_one(
     more stops it. Every fit tried is recorded once."""
     import kinematics.guard as guard
     from kinematics.calibrate import Calibration
+    from kinematics.solver import Cancelled
 
     model = FlexibleModel(ur10, "rigid+encoder_eccentricity@shoulder_pan_joint,elbow_joint"
                                 "+joint_compliance@shoulder_lift_joint,elbow_joint")
@@ -197,6 +198,12 @@ def test_the_effects_that_extrapolate_worse_are_held_kind_first_then_one_by_one(
     kept, rec = guard.hold_extrapolating(model, None, fake_fit, 0.60, 0.50)
     assert rec["budget_reached"] and rec["held"] == [ecc1, ecc3] and rec["final_cv_block_rms_mm"] == 0.52
     assert len(rec["tried"]) == 3 and "; the search stopped after 3 fits;" in rec["text"]
+
+    def cancelled(insts):
+        raise Cancelled("cancelled")
+
+    with pytest.raises(Cancelled):  # a cancelled calibration is not a fit that failed: the search stops with it
+        guard.hold_extrapolating(model, None, cancelled, 0.60, 0.50)
 
 
 def test_the_growth_fit_recovers_its_coefficients_at_the_scale_of_squared_errors_in_metres():
