@@ -172,8 +172,9 @@ def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None, pin: b
     ``rigid_cv_block_rms_mm``, ``ratio``, ``worse``, ``text`` when worse). None for a model of rigid effects only,
     or without a model error. Rigid is calibrated as the model was (``pin``: :func:`kinematics.calibrate.calibrate`)
     unless its figure is given (``rigid_cv``: measured already on these poses).
-    Series C of the UR10 (shoulder_pan over 128°): ``seed`` 1.09× rigid's, and on series D (another day, the joint
-    over 404°) it predicts 1.63 mm where rigid predicts 0.80."""
+    Series C of the UR10 (shoulder_pan over 128°): ``seed`` fitted with every effect 1.09× rigid's, and on series D
+    (another day, the joint over 404°) it predicts 1.52 mm where rigid predicts 0.80 — what
+    :func:`kinematics.guard.calibrate_for_use` acts on."""
     from .calibrate import RIGID_EFFECTS, calibrate  # calibrate's module does not import this one
 
     if own is None or "cv_block_rms_mm" not in own or all(e.effect in RIGID_EFFECTS for e in model.effects):
@@ -197,14 +198,3 @@ def against_rigid(model: FlexibleModel, train: Dataset, own: dict | None, pin: b
                        "rest) — outside the training ranges expect it to predict worse than rigid; measure over "
                        "the ranges the programs use, or calibrate rigid")
     return out
-
-
-def note_against_rigid(report: dict, model: FlexibleModel, train: Dataset) -> dict | None:
-    """:func:`against_rigid` of ``model`` (its ``report["model_error"]`` measured already) into ``report``:
-    ``against_rigid``, and its text among the ``warnings`` when the model extrapolates worse. What it found."""
-    found = against_rigid(model, train, report.get("model_error"))
-    if found is not None:
-        report["against_rigid"] = found
-        if found["worse"]:
-            report.setdefault("warnings", []).append(found["text"])
-    return found
